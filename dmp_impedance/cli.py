@@ -1,0 +1,51 @@
+"""The ``dmp-impedance`` user command: one entry point with subcommands.
+
+Each subcommand lives in its own module under :mod:`dmp_impedance.commands` and exposes
+``register(subparsers)``, which adds an argparse sub-parser whose ``func`` default runs it
+and returns an exit code. Expected errors (bad paths, bad files, bad values) raise
+:class:`CliError` (or ValueError/OSError) and are printed as one line, exit code 1.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+#: subcommand modules, in the order `--help` lists them
+SUBCOMMANDS = (
+    "dmp_impedance.commands.demo",
+)
+
+
+class CliError(Exception):
+    """An expected, user-facing failure: printed as one line without a traceback."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dmp-impedance",
+        description="Learn variable-impedance skills (trajectory + stiffness DMPs) from sEMG "
+        "demonstrations and run them on a (fake) Baxter over ROS 2.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in SUBCOMMANDS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("dmp-impedance: interrupted", file=sys.stderr)
+        return 130
+    except (CliError, ValueError, OSError) as exc:
+        print(f"dmp-impedance {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

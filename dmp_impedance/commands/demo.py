@@ -1,0 +1,1 @@
+"""`dmp-impedance demo`: placeholder registration, replaced by the real main job below."""

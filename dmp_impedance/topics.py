@@ -1,0 +1,38 @@
+"""Topic and frame names shared by every node (Baxter's names, as on the real robot).
+
+Plain constants, no rclpy import, so that core modules, nodes, tests and the CLI agree.
+"""
+
+# --- Baxter (mimicked; see shared/reference/baxter.md) ---------------------------------
+JOINT_STATES = "/robot/joint_states"
+LEFT_JOINT_COMMAND = "/robot/limb/left/joint_command"
+LEFT_COMMAND_TIMEOUT = "/robot/limb/left/joint_command_timeout"
+LEFT_SPEED_RATIO = "/robot/limb/left/set_speed_ratio"
+LEFT_ENDPOINT_POSE = "/robot/limb/left/endpoint_state/pose"
+LEFT_ENDPOINT_TWIST = "/robot/limb/left/endpoint_state/twist"
+LEFT_ENDPOINT_WRENCH = "/robot/limb/left/endpoint_state/wrench"
+LEFT_GRAVITY_TORQUES = "/robot/limb/left/gravity_compensation_torques"
+LEFT_SUPPRESS_GRAVITY = "/robot/limb/left/suppress_gravity_compensation"
+SET_SUPER_ENABLE = "/robot/set_super_enable"
+ROBOT_STATE = "/robot/state"
+BASE_FRAME = "base"
+
+LEFT_JOINT_NAMES = (
+    "left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2",
+)
+RIGHT_JOINT_NAMES = (
+    "right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2",
+)
+HEAD_JOINT_NAMES = ("head_pan",)
+
+# --- internal streams ------------------------------------------------------------------
+EMG_RAW = "/emg/raw"
+EMG_ENVELOPE = "/emg/envelope"
+STIFFNESS_INDICATOR = "/stiffness/indicator"
+STIFFNESS_JOINT = "/stiffness/joint"
+STIFFNESS_DIAGNOSTICS = "/stiffness/status"
+PLAN_SETPOINT = "/dmp/setpoint"
+PLAN_STIFFNESS = "/dmp/stiffness"
+PLAN_PROGRESS = "/dmp/progress"
+TASK_STATE = "/task/state"
+CLOCK = "/clock"

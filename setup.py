@@ -1,0 +1,37 @@
+"""ament_python build script for dmp_impedance.
+
+`colcon build` runs this with setuptools; setup.cfg sends the console scripts to
+`<prefix>/lib/dmp_impedance/`, where `ros2 run dmp_impedance <exe>` looks for them.
+`pip install -e .` (the README's virtual environment) uses the same entry points.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "dmp_impedance"
+
+# Every executable of the package: `ros2 run dmp_impedance <name>` on a ROS 2 install.
+CONSOLE_SCRIPTS = [
+    "dmp-impedance = dmp_impedance.cli:main",
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "benchmarks"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+        (f"share/{PACKAGE}/config/goals", sorted(glob("config/goals/*.yaml"))),
+        (f"share/{PACKAGE}/config/objects", sorted(glob("config/objects/*.yaml"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="dmp_impedance developers",
+    maintainer_email="dmp-impedance@example.org",
+    description="Variable-impedance skills from sEMG demonstrations with phase-synchronised DMPs",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+)

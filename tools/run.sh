@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# One entry point for a fresh machine (Debian/Ubuntu x86_64, Python >= 3.11, no ROS):
+#   bash tools/run.sh demo [ARGS...]   install everything, then run the main job
+#   bash tools/run.sh test [ARGS...]   install everything, then run the whole test suite
+# Installing is idempotent: a virtual environment `.venv` at the checkout root gets the pinned
+# requirements (ROS 2 Jazzy wheels included) and this package in editable mode; it is redone
+# only when requirements.txt, constraints.txt or setup.py change.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+venv="$root/.venv"
+
+pick_python() {
+  for py in "${PYTHON:-}" python3.13 python3.12 python3.11 python3; do
+    [ -n "$py" ] || continue
+    if command -v "$py" >/dev/null 2>&1 &&
+      "$py" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' 2>/dev/null; then
+      echo "$py"; return 0
+    fi
+  done
+  echo "error: Python >= 3.11 is required (set PYTHON=/path/to/python3.11)" >&2
+  return 1
+}
+
+ensure_venv() {
+  if [ -x "$venv/bin/python" ]; then return 0; fi
+  local py; py="$(pick_python)"
+  if ! "$py" -m venv "$venv" 2>/dev/null; then
+    rm -rf "$venv"
+    # Debian/Ubuntu ship venv separately; install it when we may.
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+      apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+        "python3-venv" "$(basename "$py")-venv" >/dev/null 2>&1 ||
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv >/dev/null
+      "$py" -m venv "$venv"
+    else
+      echo "error: '$py -m venv' failed; install python3-venv (apt-get install python3-venv)" >&2
+      exit 1
+    fi
+  fi
+}
+
+install_deps() {
+  local stamp="$venv/.dmp_impedance-installed"
+  local want
+  want="$(cat requirements.txt constraints.txt setup.py package.xml | sha256sum | cut -d' ' -f1)"
+  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then return 0; fi
+  echo "[run.sh] installing pinned dependencies into $venv ..." >&2
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade "pip==25.3" \
+    "setuptools==68.1.2" "wheel==0.45.1"
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check \
+    -r requirements.txt -c constraints.txt
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+  echo "$want" >"$stamp"
+}
+
+cmd="${1:-}"
+case "$cmd" in
+  demo|test|install) shift ;;
+  *) echo "usage: bash tools/run.sh {demo|test|install} [ARGS...]" >&2; exit 2 ;;
+esac
+
+ensure_venv
+install_deps
+export PATH="$venv/bin:$PATH"
+export MPLBACKEND=Agg
+case "$cmd" in
+  install) echo "[run.sh] environment ready: $venv" ;;
+  demo) exec "$venv/bin/dmp-impedance" demo "$@" ;;
+  test) exec "$venv/bin/python" -m pytest "$@" ;;
+esac
