@@ -24,7 +24,7 @@ def share_dir() -> Path:
             share = Path(get_package_share_directory(PACKAGE))
             if (share / "config").is_dir():
                 return share
-        except (PackageNotFoundError, ValueError, LookupError):
+        except (PackageNotFoundError, ValueError, LookupError, OSError):  # OSError: AMENT_PREFIX_PATH unset
             pass
     except ImportError:
         pass

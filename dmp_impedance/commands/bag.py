@@ -1,0 +1,107 @@
+"""``dmp-impedance bag info PATH`` / ``dmp-impedance bag reindex PATH``.
+
+``info`` stands in for ``ros2 bag info`` (same fields: files, size, storage, duration, start,
+end, message count, and per topic the type, count and serialization format). ``reindex``
+stands in for ``ros2 bag reindex``: it rebuilds ``metadata.yaml`` and, unlike rosbag2, also
+repairs storage files cut short by a crash (every finished chunk is kept).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+
+from dmp_impedance import bag as bagmod
+
+
+def _size(n: int) -> str:
+    units = ["B", "KiB", "MiB", "GiB", "TiB"]
+    x = float(n)
+    for u in units:
+        if x < 1024 or u == units[-1]:
+            return f"{x:.0f} {u}" if u == "B" else f"{x:.1f} {u}"
+        x /= 1024
+    return f"{n} B"  # pragma: no cover
+
+
+def _stamp(ns: int) -> str:
+    t = _dt.datetime.fromtimestamp(ns / 1e9, tz=_dt.timezone.utc)
+    return f"{t.strftime('%b %d %Y %H:%M:%S')}.{(ns // 1_000_000) % 1000:03d} UTC ({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})"
+
+
+def format_info(info: bagmod.BagInfo) -> str:
+    """Text in the layout of ``ros2 bag info``."""
+    pad = 19
+    lines = []
+    files = [f.name for f in info.files]
+    lines.append("Files:".ljust(pad) + files[0])
+    lines.extend(" " * pad + f for f in files[1:])
+    lines.append("Bag size:".ljust(pad) + _size(info.size_bytes))
+    lines.append("Storage id:".ljust(pad) + info.storage_identifier)
+    if info.metadata_version is not None:
+        lines.append("Metadata version:".ljust(pad) + str(info.metadata_version))
+    lines.append("ROS Distro:".ljust(pad) + (info.ros_distro or "unknown"))
+    lines.append("Compression:".ljust(pad) + info.compression)
+    d = info.duration_ns
+    lines.append("Duration:".ljust(pad) + f"{d // 1_000_000_000}.{d % 1_000_000_000:09d}s")
+    if info.message_count:
+        lines.append("Start:".ljust(pad) + _stamp(info.start_ns))
+        lines.append("End:".ljust(pad) + _stamp(info.end_ns))
+    lines.append("Messages:".ljust(pad) + str(info.message_count))
+    prefix = "Topic information: "
+    if not info.topics:
+        lines.append(prefix)
+    width = max((len(t.name) for t in info.topics), default=0)
+    twidth = max((len(t.type) for t in info.topics), default=0)
+    for i, t in enumerate(info.topics):
+        lead = prefix if i == 0 else " " * len(prefix)
+        lines.append(f"{lead}Topic: {t.name.ljust(width)} | Type: {t.type.ljust(twidth)} | "
+                     f"Count: {t.message_count} | Serialization Format: {t.serialization_format}")
+    return "\n".join(lines)
+
+
+def run_info(args: argparse.Namespace) -> int:
+    try:
+        info = bagmod.bag_info(args.path)
+    except bagmod.BagError as exc:
+        from dmp_impedance.cli import CliError  # noqa: PLC0415 - avoid an import cycle
+
+        raise CliError(str(exc)) from None
+    print(format_info(info))
+    return 0
+
+
+def run_reindex(args: argparse.Namespace) -> int:
+    try:
+        report = bagmod.reindex(args.path)
+    except bagmod.BagError as exc:
+        from dmp_impedance.cli import CliError  # noqa: PLC0415
+
+        raise CliError(str(exc)) from None
+    for name, count, repaired in report.files:
+        state = "repaired (original kept as .truncated)" if repaired else "ok"
+        print(f"{name}: {count} messages, {state}")
+    print(f"wrote {report.bag_dir / bagmod.METADATA_FILE} ({report.message_count} messages)")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return int(args.bag_func(args))
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("bag", help="inspect and repair rosbag2 MCAP bags",
+                              description="Inspect and repair rosbag2-compatible MCAP bags.")
+    sub = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
+    info = sub.add_parser("info", help="summary of a bag (like 'ros2 bag info')",
+                          description="Print files, size, storage, duration, start, end, "
+                          "message count and per-topic type/count of a bag directory or .mcap.")
+    info.add_argument("path", help="bag directory or .mcap file")
+    info.set_defaults(bag_func=run_info)
+    rx = sub.add_parser("reindex", help="rebuild metadata.yaml, repair crashed files "
+                        "(like 'ros2 bag reindex')",
+                        description="Rebuild metadata.yaml of a bag directory from its "
+                        "<name>_<N>.mcap files; files cut short by a crash are rewritten with "
+                        "every finished chunk (the original is kept as <file>.truncated).")
+    rx.add_argument("path", help="bag directory")
+    rx.set_defaults(bag_func=run_reindex)
+    p.set_defaults(func=run)

@@ -1,0 +1,241 @@
+"""``bag_recorder``: record topics into a rosbag2-compatible MCAP bag (stands in for ``ros2 bag record``).
+
+The node subscribes with *raw* subscriptions and writes the CDR bytes exactly as they came off
+the wire (never re-serialized), with ``log_time`` = receive time and ``publish_time`` = source
+time (both from the middleware's message info, ns since the epoch; with ``use_sim_time`` the
+log time is the node clock, as rosbag2 does). Topics are matched against ``topics`` (exact
+names or shell-style patterns, ``*`` = everything) and re-discovered every
+``discovery_period`` seconds, so publishers that appear later are recorded too.
+
+QoS is chosen as rosbag2 does: RELIABLE only if every publisher offers it (else BEST_EFFORT),
+TRANSIENT_LOCAL only if every publisher offers it (else VOLATILE), KEEP_LAST(``qos_depth``).
+
+The bag (``<output>/metadata.yaml`` v9 + ``<output>/<name>_0.mcap``) is finalized on SIGINT,
+SIGTERM, node shutdown and after ``max_duration``. Finished chunks go to the OS at once and the
+chunk in progress is closed every ``flush_period`` seconds, so after a SIGKILL
+``dmp-impedance bag reindex <output>`` recovers everything up to the last finished chunk.
+"""
+from __future__ import annotations
+
+import fnmatch
+import re
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+
+from dmp_impedance.bag import BagError, BagWriter, OfferedQos, message_class
+from dmp_impedance.nodes.common import Param, ParameterError, ParamNode, run_node
+
+
+def _check_regex(value: str) -> str | None:
+    try:
+        re.compile(value)
+    except re.error as exc:
+        return f"is not a valid regular expression ({exc})"
+    return None
+
+
+def _check_topics(value: list[str]) -> str | None:
+    for t in value:
+        if not t.strip():
+            return "contains an empty entry"
+    return None
+
+
+def adapt_qos(offers: list[OfferedQos], depth: int) -> QoSProfile:
+    """rosbag2's subscription QoS for a topic whose publishers offer ``offers``."""
+    reliable = bool(offers) and all(q.reliability == "reliable" for q in offers)
+    latched = bool(offers) and all(q.durability == "transient_local" for q in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+class BagRecorder(ParamNode):
+    NODE_NAME = "bag_recorder"
+    DESCRIPTION = __doc__
+    PARAMS = [
+        Param("output", "", "bag directory to create; empty = ./rosbag2_YYYY_MM_DD-HH_MM_SS",
+              read_only=True),
+        Param("topics", ["*"], "topics to record: exact names or shell patterns "
+              "(e.g. /robot/*); '*' = all topics", check=_check_topics, min_length=1,
+              type=ParameterType.PARAMETER_STRING_ARRAY),
+        Param("exclude", "", "regular expression; matching topics are not recorded "
+              "(empty = none)", check=_check_regex),
+        Param("include_hidden", False, "also record hidden topics (a path element starting "
+              "with '_')"),
+        Param("discovery_period", 0.5, "how often new topics/publishers are looked for",
+              min=0.05, max=60.0, unit="s"),
+        Param("compression", "zstd", "MCAP chunk compression", choices=("zstd", "lz4", "none"),
+              read_only=True),
+        Param("chunk_size", 1048576, "uncompressed MCAP chunk size", min=4096, max=1 << 30,
+              unit="B", read_only=True),
+        Param("flush_period", 1.0, "close the chunk in progress at least this often (bounds "
+              "what a crash can lose); 0 = only when full", min=0.0, max=3600.0, unit="s"),
+        Param("qos_depth", 1000, "KEEP_LAST depth of the recording subscriptions", min=1,
+              max=100000, read_only=True),
+        Param("overwrite", False, "replace an existing bag at output", read_only=True),
+        Param("max_duration", 0.0, "stop and finalize after this long (0 = until "
+              "SIGINT/SIGTERM)", min=0.0, unit="s", read_only=True),
+        Param("max_drain", 256, "messages taken per subscription wake-up (batching)", min=1,
+              max=100000, read_only=True),
+    ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        p = self.params
+        out = p["output"] or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+        try:
+            self.writer = BagWriter(out, compression=p["compression"], chunk_size=p["chunk_size"],
+                                    overwrite=p["overwrite"])
+        except BagError as exc:
+            raise ParameterError(str(exc)) from None
+        self.output = Path(out)
+        self._subs: dict[str, Any] = {}
+        self._offers: dict[str, list[OfferedQos]] = {}
+        self._skipped: set[str] = set()
+        self._exclude = re.compile(p["exclude"]) if p["exclude"] else None
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._discovery_timer = self.create_timer(p["discovery_period"], self._discover)
+        self._flush_timer = (self.create_timer(p["flush_period"], self.writer.flush)
+                             if p["flush_period"] > 0 else None)
+        if p["max_duration"] > 0:
+            self._stop_timer = self.create_timer(p["max_duration"], self._stop)
+        self.get_logger().info(f"recording to {self.output} (topics {p['topics']})")
+        self._discover()
+
+    # -- discovery -------------------------------------------------------------------
+    def _wanted(self, topic: str) -> bool:
+        if not self.params["include_hidden"] and topic_or_service_is_hidden(topic):
+            return False
+        if self._exclude is not None and self._exclude.search(topic):
+            return False
+        return any(pat == topic or fnmatch.fnmatchcase(topic, pat) for pat in self.params["topics"])
+
+    def _discover(self) -> None:
+        if self.writer.closed:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs:
+                self._refresh_offers(topic)
+                continue
+            if topic in self._skipped or not self._wanted(topic):
+                continue
+            if len(types) != 1:
+                self._skipped.add(topic)
+                self.get_logger().warning(f"not recording {topic}: several types {types}")
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue  # only subscribers so far: the publishers decide the QoS
+            try:
+                self._subscribe(topic, types[0], infos)
+            except BagError as exc:
+                self._skipped.add(topic)
+                self.get_logger().warning(f"not recording {topic}: {exc}")
+
+    def _refresh_offers(self, topic: str) -> None:
+        offers = self._offers[topic]
+        new = False
+        for info in self.get_publishers_info_by_topic(topic):
+            q = OfferedQos.from_rclpy(info.qos_profile)
+            if q not in offers:
+                offers.append(q)
+                new = True
+        if new:
+            self.writer.set_offered_qos(topic, offers)
+
+    def _subscribe(self, topic: str, type_name: str, infos: list[Any]) -> None:
+        cls = message_class(type_name)
+        offers: list[OfferedQos] = []
+        for info in infos:
+            q = OfferedQos.from_rclpy(info.qos_profile)
+            if q not in offers:
+                offers.append(q)
+        hashes = {str(i.topic_type_hash) for i in infos} - {"INVALID"}
+        qos = adapt_qos(offers, self.params["qos_depth"])
+        cid = self.writer.add_topic(topic, type_name, qos_profiles=offers,
+                                    type_hash=sorted(hashes)[0] if hashes else None)
+        self._offers[topic] = offers
+        callback = self._make_callback(cid, cls)
+        events = SubscriptionEventCallbacks(
+            incompatible_qos=lambda e, t=topic: self.get_logger().warning(
+                f"{t}: incompatible QoS with a publisher (policy {e.last_policy_kind})"))
+        sub = self.create_subscription(cls, topic, callback, qos, raw=True,
+                                       event_callbacks=events)
+        callback.sub = sub  # type: ignore[attr-defined]
+        self._subs[topic] = sub
+        self.get_logger().info(
+            f"recording {topic} [{type_name}] ({qos.reliability.name.lower()}, "
+            f"{qos.durability.name.lower()}, depth {qos.depth})")
+
+    def _make_callback(self, cid: int, cls: type) -> Any:
+        write = self.writer.write_id
+        drain = int(self.params["max_drain"])
+        sim = self._sim_time
+        clock = self.get_clock()
+
+        def callback(data: bytes, info: dict[str, Any]) -> None:
+            if sim:
+                write(cid, clock.now().nanoseconds, data, info["source_timestamp"])
+            else:
+                write(cid, info["received_timestamp"], data, info["source_timestamp"])
+            # batch: take what else is queued now, without a trip through the executor
+            handle = callback.sub.handle  # type: ignore[attr-defined]
+            with handle:
+                for _ in range(drain):
+                    got = handle.take_message(cls, True)
+                    if got is None:
+                        break
+                    d, i = got
+                    t = clock.now().nanoseconds if sim else i["received_timestamp"]
+                    write(cid, t, d, i["source_timestamp"])
+
+        callback.sub = None  # type: ignore[attr-defined]
+        return callback
+
+    # -- shutdown ----------------------------------------------------------------------
+    def _stop(self) -> None:
+        self.get_logger().info(f"max_duration {self.params['max_duration']} s reached")
+        self.close()
+        rclpy.try_shutdown()
+
+    def close(self) -> None:
+        if self.writer.closed:
+            return
+        for topic, sub in self._subs.items():  # what is queued but not yet taken
+            cid = self.writer.topics[topic]
+            try:
+                with sub.handle:
+                    while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
+                        self.writer.write_id(cid, got[1]["received_timestamp"], got[0],
+                                             got[1]["source_timestamp"])
+            except Exception as exc:  # noqa: BLE001 - best effort at shutdown
+                self.get_logger().debug(f"{topic}: final drain stopped ({exc})")
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self.writer.close()
+        counts = self.writer.counts()
+        text = ", ".join(f"{t}: {n}" for t, n in sorted(counts.items())) or "no topics"
+        line = f"bag {self.output} closed: {self.writer.message_count} messages ({text})"
+        if self.context.ok():
+            self.get_logger().info(line)
+        else:  # after SIGINT/SIGTERM the rosout publisher is gone
+            print(f"[bag_recorder] {line}", file=sys.stderr, flush=True)
+
+
+def main() -> None:
+    sys.exit(run_node(BagRecorder))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,132 @@
+"""Message conventions of the sEMG streams (shared by emg_publisher, stiffness_estimator, calibrate).
+
+* chunks: ``sensor_msgs/Image``, encoding ``64FC1``, ``height`` = samples, ``width`` = channels,
+  ``step = 8*width``, little-endian row-major float64, ``header.stamp`` = time of the FIRST
+  sample, ``header.frame_id = "emg"``;
+* stream info (latched ``<topic>/info``): ``diagnostic_msgs/DiagnosticStatus`` with key/values
+  ``sample_rate_hz``, ``channel_names`` (comma separated), ``pairs`` (e.g. ``0-1,2-3``),
+  ``units``, plus ``chunk_size``, ``full_scale`` (0 = unknown) and ``source``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from sensor_msgs.msg import Image
+
+ENCODING = "64FC1"
+FRAME_ID = "emg"
+
+
+def time_msg(ns: int) -> Time:
+    ns = int(ns)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def chunk_to_image(chunk: np.ndarray, first_sample_ns: int, frame_id: str = FRAME_ID) -> Image:
+    """``(n_samples, n_channels)`` float64 chunk -> Image 64FC1 (row-major, little-endian)."""
+    arr = np.ascontiguousarray(chunk, dtype="<f8")
+    msg = Image()
+    msg.header.stamp = time_msg(first_sample_ns)
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = int(arr.shape[0]), int(arr.shape[1])
+    msg.encoding = ENCODING
+    msg.is_bigendian = 0
+    msg.step = 8 * msg.width
+    msg.data = arr.tobytes()
+    return msg
+
+
+def image_layout_error(msg: Image, n_channels: int | None = None) -> str | None:
+    """Why ``msg`` is not a valid sEMG chunk (with ``n_channels`` columns), or ``None``."""
+    if msg.encoding != ENCODING:
+        return f"encoding '{msg.encoding}', expected '{ENCODING}'"
+    if msg.height < 1 or msg.width < 1:
+        return f"empty chunk {msg.height}x{msg.width}"
+    if n_channels is not None and msg.width != n_channels:
+        return f"{msg.width} channels, expected {n_channels}"
+    if msg.step != 8 * msg.width:
+        return f"step {msg.step}, expected {8 * msg.width}"
+    if len(msg.data) != msg.height * msg.step:
+        return f"{len(msg.data)} data bytes, expected {msg.height * msg.step}"
+    return None
+
+
+def image_to_chunk(msg: Image) -> np.ndarray:
+    """Image 64FC1 -> ``(height, width)`` float64 array (validate with :func:`image_layout_error`)."""
+    dt = ">f8" if msg.is_bigendian else "<f8"
+    arr = np.frombuffer(msg.data, dtype=dt).reshape(msg.height, msg.width)
+    return arr.astype(np.float64) if msg.is_bigendian else arr
+
+
+@dataclass
+class StreamInfo:
+    """Content of a ``<topic>/info`` message."""
+
+    sample_rate_hz: float
+    channel_names: list[str]
+    pairs: str = ""
+    units: str = ""
+    chunk_size: int = 0
+    full_scale: float = 0.0
+    source: str = ""
+    extra: dict[str, str] = field(default_factory=dict)
+
+    def to_msg(self, name: str, message: str = "", hardware_id: str = FRAME_ID) -> DiagnosticStatus:
+        values = {
+            "sample_rate_hz": repr(float(self.sample_rate_hz)),
+            "channel_names": ",".join(self.channel_names),
+            "pairs": self.pairs,
+            "units": self.units,
+            "chunk_size": str(int(self.chunk_size)),
+            "full_scale": repr(float(self.full_scale)),
+            "source": self.source,
+            **self.extra,
+        }
+        return DiagnosticStatus(level=DiagnosticStatus.OK, name=name, message=message or self.source,
+                                hardware_id=hardware_id,
+                                values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    @classmethod
+    def from_msg(cls, msg: DiagnosticStatus) -> "StreamInfo":
+        """Parse; raises ``ValueError`` for a missing/invalid rate or channel list."""
+        kv = {v.key: v.value for v in msg.values}
+        try:
+            fs = float(kv["sample_rate_hz"])
+        except (KeyError, ValueError):
+            raise ValueError("stream info without a valid 'sample_rate_hz'") from None
+        names = [n.strip() for n in kv.get("channel_names", "").split(",") if n.strip()]
+        if not (fs > 0) or not names:
+            raise ValueError("stream info needs sample_rate_hz > 0 and channel_names")
+        known = {"sample_rate_hz", "channel_names", "pairs", "units", "chunk_size", "full_scale", "source"}
+        try:
+            full_scale = float(kv.get("full_scale", "0") or 0)
+            chunk = int(kv.get("chunk_size", "0") or 0)
+        except ValueError:
+            full_scale, chunk = 0.0, 0
+        return cls(sample_rate_hz=fs, channel_names=names, pairs=kv.get("pairs", ""), units=kv.get("units", ""),
+                   chunk_size=chunk, full_scale=full_scale, source=kv.get("source", ""),
+                   extra={k: v for k, v in kv.items() if k not in known})
+
+
+def key_values(values: dict[str, object]) -> list[KeyValue]:
+    return [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+
+
+def joint_state(names: Sequence[str], values: np.ndarray, ns: int, frame_id: str = ""):
+    """``sensor_msgs/JointState`` named vector (values in ``position``)."""
+    from sensor_msgs.msg import JointState  # noqa: PLC0415
+
+    msg = JointState()
+    msg.header.stamp = time_msg(ns)
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    msg.position = [float(v) for v in values]
+    return msg

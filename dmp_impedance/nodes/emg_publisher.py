@@ -1,0 +1,197 @@
+"""``emg_publisher``: raw sEMG stream in chunks, synthetic or replayed from a file.
+
+Publishes ``/emg/raw`` (sensor_msgs/Image 64FC1 chunks, STREAM_QOS) and the latched
+``/emg/raw/info`` (diagnostic_msgs/DiagnosticStatus: rate, channel names, pairs, units).
+Pacing is drift-free (:class:`dmp_impedance.emg_source.Pacer`): chunk stamps are computed from
+the start time and the sample index, and a chunk is sent once its last sample "was acquired".
+"""
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from sensor_msgs.msg import Image
+
+from dmp_impedance import topics
+from dmp_impedance.emg import format_pairs, parse_pairs
+from dmp_impedance.emg_source import (
+    ActivationProfile,
+    FileSource,
+    Pacer,
+    SyntheticConfig,
+    SyntheticEmg,
+    default_channel_names,
+    load_recording,
+)
+from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image
+from rcl_interfaces.msg import ParameterType
+
+DBL_ARRAY = ParameterType.PARAMETER_DOUBLE_ARRAY
+
+
+def _check_profile_times(v: Any) -> str | None:
+    if len(v) and (v[0] < 0 or any(b <= a for a, b in zip(v, v[1:]))):
+        return "must start >= 0 and increase strictly"
+    return None
+
+
+def _csv(text: str) -> list[str]:
+    return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def _check_gains(text: str) -> str | None:
+    try:
+        g = [float(v) for v in _csv(text)]
+    except ValueError:
+        return f"'{text}' is not a comma-separated list of numbers"
+    if any(not (v >= 0) for v in g):
+        return "gains must be >= 0"
+    return None
+
+
+class EmgPublisher(ParamNode):
+    NODE_NAME = "emg_publisher"
+    DESCRIPTION = (
+        "Raw sEMG stream on /emg/raw (sensor_msgs/Image 64FC1 chunks: height = samples, width = channels, "
+        "stamp = first sample) with the latched /emg/raw/info (rate, channel names, pairs, units). "
+        "Synthetic source: Shwedyk-spectrum noise amplitude-modulated by a co-contraction profile, with "
+        "optional line noise, baseline wander, motion artefacts and clipping (seeded, deterministic). "
+        "File source: replays a CSV/NPY/NPZ recording at its own rate. Real-time pacing without drift."
+    )
+    PARAMS = [
+        Param("source", "synthetic", "where samples come from", choices=("synthetic", "file")),
+        Param("sample_rate_hz", 2000.0, "sample rate (synthetic; file source: used when the file has none)",
+              min=50.0, max=100000.0, unit="Hz"),
+        Param("chunk_size", 20, "samples per published chunk", min=1, max=10000),
+        Param("n_channels", 4, "channels (synthetic source)", min=1, max=64),
+        Param("channel_names", "", "channel names, comma separated (empty: biceps, triceps, forearm_flexor, "
+              "forearm_extensor for 4 channels, else ch0..)"),
+        Param("pairs", "", "antagonistic channel groups announced to receivers, e.g. '0-1,2-3' "
+              "(empty: consecutive pairs)"),
+        Param("units", "mV", "sample units"),
+        Param("seed", 0, "random seed of the synthetic source", min=0),
+        Param("profile_times", [0.0, 3.0, 5.0, 9.0, 11.0, 14.0], "activation profile breakpoints",
+              type=DBL_ARRAY, min=0.0, check=_check_profile_times, unit="s"),
+        Param("profile_levels", [0.05, 0.05, 0.65, 0.65, 0.05, 0.05], "co-contraction level at each "
+              "breakpoint (linear in between), shared by all channels", type=DBL_ARRAY, min=0.0, max=1.0),
+        Param("profile_loop", True, "repeat the profile (period = last breakpoint time)"),
+        Param("profile_file", "", "CSV activation profile (t, level or t, one level per channel); "
+              "overrides profile_times/levels"),
+        Param("channel_gains", "", "per-channel activation gain, comma separated (empty: 1)",
+              check=_check_gains),
+        Param("rest_amplitude", 0.01, "RMS of the sEMG carrier at activation 0", min=0.0, unit="units"),
+        Param("max_amplitude", 1.0, "RMS of the sEMG carrier at activation 1", min=0.0, unit="units"),
+        Param("noise_floor", 0.002, "white noise floor RMS", min=0.0, unit="units"),
+        Param("offset", 0.0, "DC offset", unit="units"),
+        Param("line_noise_hz", 50.0, "power-line frequency", min=1.0, max=1000.0, unit="Hz"),
+        Param("line_noise_amplitude", 0.0, "power-line noise amplitude (0 = off)", min=0.0, unit="units"),
+        Param("line_noise_harmonics", 1, "number of line harmonics (amplitude 1/h)", min=1, max=10),
+        Param("baseline_amplitude", 0.0, "baseline wander amplitude (0 = off)", min=0.0, unit="units"),
+        Param("baseline_hz", 1.0, "baseline wander frequency", min=0.01, max=20.0, unit="Hz"),
+        Param("artefact_rate_hz", 0.0, "mean rate of motion artefacts (0 = off)", min=0.0, max=100.0, unit="1/s"),
+        Param("artefact_amplitude", 2.0, "motion artefact step amplitude", min=0.0, unit="units"),
+        Param("clip_level", 0.0, "clip samples to +-clip_level (0 = off); announced as full_scale",
+              min=0.0, unit="units"),
+        Param("full_scale", 0.0, "sensor full scale announced to receivers (0: clip_level)", min=0.0, unit="units"),
+        Param("file_path", "", "recording to replay (.csv with header [t,]names, .npy, .npz)"),
+        Param("file_loop", True, "loop the recording"),
+        Param("max_burst_chunks", 50, "late chunks sent at once after a stall; older ones are skipped",
+              min=1, max=100000),
+        Param("frame_id", "emg", "header.frame_id of the chunks"),
+    ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._build_source()
+        self.pub = self.create_publisher(Image, topics.EMG_RAW, STREAM_QOS)
+        self.info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_RAW + "/info", LATCHED_QOS)
+        self.info_pub.publish(self.info.to_msg(self.NODE_NAME))
+        self.sent_chunks = 0
+        self.pacer = Pacer(self.fs, self.params["chunk_size"], self.get_clock().now().nanoseconds,
+                           self.params["max_burst_chunks"])
+        period = self.params["chunk_size"] / self.fs
+        self.timer = self.create_timer(min(period, 0.05), self._on_timer)
+        self._skipped_logged = 0
+        self.get_logger().info(
+            f"{self.source_kind} sEMG: {self.n_channels} ch {', '.join(self.names)} at {self.fs:g} Hz, "
+            f"{self.params['chunk_size']}-sample chunks ({self.fs / self.params['chunk_size']:.1f} Hz) on {topics.EMG_RAW}")
+
+    # ------------------------------------------------------------------ set-up
+    def check_parameters(self, params: dict[str, Any]) -> str | None:
+        if params["source"] == "file" and not params["file_path"]:
+            return "parameter 'file_path' is required with source:=file"
+        if params["source"] == "synthetic":
+            if len(params["profile_times"]) != len(params["profile_levels"]) or not params["profile_times"]:
+                return "'profile_times' and 'profile_levels' need the same non-zero length"
+            if params["max_amplitude"] < params["rest_amplitude"]:
+                return "'max_amplitude' must be >= 'rest_amplitude'"
+            if params["channel_gains"] and len(_csv(params["channel_gains"])) != params["n_channels"]:
+                return f"'channel_gains' needs {params['n_channels']} values"
+            if params["channel_names"] and len(_csv(params["channel_names"])) != params["n_channels"]:
+                return f"'channel_names' needs {params['n_channels']} names"
+        return None
+
+    def _build_source(self) -> None:
+        p = self.params
+        try:
+            if p["source"] == "file":
+                rec = load_recording(p["file_path"], fs=p["sample_rate_hz"],
+                                     channel_names=_csv(p["channel_names"]) or None)
+                self.src: Any = FileSource(rec, loop=p["file_loop"])
+                self.fs, self.names, units = rec.fs, rec.channel_names, rec.units
+                self.source_kind = f"file {p['file_path']}"
+            else:
+                n = p["n_channels"]
+                profile = (ActivationProfile.from_csv(p["profile_file"], p["profile_loop"]) if p["profile_file"]
+                           else ActivationProfile(p["profile_times"], p["profile_levels"], p["profile_loop"]))
+                cfg = SyntheticConfig(
+                    rest_amp=p["rest_amplitude"], max_amp=p["max_amplitude"], channel_gains=[float(v) for v in _csv(p["channel_gains"])],
+                    line_hz=p["line_noise_hz"], line_amp=p["line_noise_amplitude"],
+                    line_harmonics=p["line_noise_harmonics"], baseline_amp=p["baseline_amplitude"],
+                    baseline_hz=p["baseline_hz"], floor_std=p["noise_floor"], offset=p["offset"],
+                    artefact_rate_hz=p["artefact_rate_hz"], artefact_amp=p["artefact_amplitude"],
+                    clip_level=p["clip_level"])
+                self.fs = p["sample_rate_hz"]
+                self.src = SyntheticEmg(self.fs, n, profile, cfg, seed=p["seed"])
+                self.names = _csv(p["channel_names"]) or default_channel_names(n)
+                units = p["units"]
+                self.source_kind = "synthetic"
+            self.n_channels = len(self.names)
+            groups = parse_pairs(p["pairs"], self.n_channels)
+        except (OSError, ValueError) as exc:
+            raise ParameterError(str(exc)) from None
+        full_scale = p["full_scale"] or (p["clip_level"] if p["source"] == "synthetic" else 0.0)
+        self.info = StreamInfo(sample_rate_hz=self.fs, channel_names=self.names, pairs=format_pairs(groups),
+                               units=units, chunk_size=p["chunk_size"], full_scale=full_scale,
+                               source=self.source_kind)
+
+    # ------------------------------------------------------------------ streaming
+    def _on_timer(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        chunk = self.params["chunk_size"]
+        for k in self.pacer.due(now):
+            data = self.src.generate(chunk)
+            if data.shape[0] == 0:
+                if getattr(self.src, "exhausted", False):
+                    self.get_logger().info("end of recording reached (file_loop false)")
+                    self.timer.cancel()
+                return
+            self.pub.publish(chunk_to_image(data, self.pacer.stamp_ns(k), self.params["frame_id"]))
+            self.sent_chunks += 1
+        if self.pacer.skipped > self._skipped_logged:
+            self.get_logger().warning(f"publisher stalled: skipped {self.pacer.skipped - self._skipped_logged} "
+                                      f"chunk(s) (receivers see a stamp gap)")
+            self._skipped_logged = self.pacer.skipped
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        self.get_logger().warning(f"parameters {sorted(changed)} take effect after a restart")
+
+
+def main() -> None:
+    sys.exit(run_node(EmgPublisher))
+
+
+if __name__ == "__main__":
+    main()

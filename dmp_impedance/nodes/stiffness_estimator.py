@@ -1,0 +1,377 @@
+"""``stiffness_estimator``: raw sEMG chunks -> envelope -> indicator p -> joint stiffness K.
+
+Subscribes ``/emg/raw`` (Image 64FC1 chunks) and its latched ``/emg/raw/info``; per accepted chunk
+publishes ``/emg/envelope`` (same layout and stamp), ``/stiffness/indicator`` and
+``/stiffness/joint`` (JointState, stamp = time of the chunk's last sample); and the latched
+``/stiffness/status`` (DiagnosticStatus, OK / WARMUP / DEGRADED / STALE / FAULT with the reasons).
+All algorithms are in :class:`dmp_impedance.emg.StiffnessEstimator`; this node only wires them.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from sensor_msgs.msg import Image, JointState
+
+from dmp_impedance import topics
+from dmp_impedance.emg import Calibration, HealthConfig, StiffnessEstimator, format_pairs, parse_pairs
+from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.emg_msgs import (
+    StreamInfo,
+    image_layout_error,
+    image_to_chunk,
+    joint_state,
+    key_values,
+    stamp_ns,
+    time_msg,
+)
+from dmp_impedance.stiffness_map import load_mapping
+
+
+#: diagnostic_msgs level of each estimator state
+DIAG_LEVEL = {"OK": DiagnosticStatus.OK, "WARMUP": DiagnosticStatus.WARN, "DEGRADED": DiagnosticStatus.WARN,
+              "STALE": DiagnosticStatus.STALE, "FAULT": DiagnosticStatus.ERROR}
+
+FILTER_PARAMS = ("band_low_hz", "band_high_hz", "bp_order", "notch_hz", "notch_q", "notch_harmonics", "ma_ms",
+                 "lp_hz", "lp_order")
+HEALTH_PARAMS = ("clip_fraction", "nonfinite_fraction", "flat_window_s", "flat_ratio", "flat_min_std",
+                 "gap_reset_s", "warmup_s", "invalid_hold_s", "event_hold_s")
+
+
+def filter_kwargs(params: dict[str, Any]) -> dict[str, Any]:
+    """EnvelopeFilter keyword arguments from the node's (or calibrate's) filter parameters."""
+    return {"band": (params["band_low_hz"], params["band_high_hz"]), "bp_order": params["bp_order"],
+            "notch_hz": params["notch_hz"], "notch_q": params["notch_q"],
+            "notch_harmonics": params["notch_harmonics"], "ma_ms": params["ma_ms"], "lp_hz": params["lp_hz"],
+            "lp_order": params["lp_order"]}
+
+
+def _csv_names(text: str) -> list[str]:
+    return [n.strip() for n in text.split(",") if n.strip()]
+
+
+def _csv_floats(text: str) -> list[float]:
+    return [float(v) for v in _csv_names(text)]
+
+
+def _check_weights(text: str) -> str | None:
+    try:
+        w = _csv_floats(text)
+    except ValueError:
+        return f"'{text}' is not a comma-separated list of numbers"
+    if any(not math.isfinite(v) or v < 0 for v in w):
+        return "weights must be finite and >= 0"
+    return None
+
+
+class StiffnessEstimatorNode(ParamNode):
+    NODE_NAME = "stiffness_estimator"
+    DESCRIPTION = (
+        "Causal sEMG envelope (band-pass 20-450 Hz, notch, rectification, moving average, 2 Hz low-pass), "
+        "normalisation by calibrated rest / maximal co-contraction levels, co-contraction of antagonistic "
+        "pairs -> stiffness indicator p in [0,1] -> joint stiffness K (config/stiffness_mapping.yaml), "
+        "clamped and rate-limited. Subscribes /emg/raw (+ latched /emg/raw/info); publishes /emg/envelope, "
+        "/stiffness/indicator, /stiffness/joint at the chunk rate and the latched /stiffness/status "
+        "(OK / WARMUP / DEGRADED / STALE / FAULT with reasons). Bad input (NaN/inf, wrong layout, clipping, "
+        "flat lines, gaps, duplicates, stale stream) is handled without stopping; K stays within bounds."
+    )
+    PARAMS = [
+        Param("sample_rate_hz", 0.0, "stream sample rate (0: from /emg/raw/info)", min=0.0, max=100000.0, unit="Hz"),
+        Param("channel_names", "", "stream channel names, comma separated (empty: from /emg/raw/info)"),
+        Param("pairs", "", "antagonistic channel groups, e.g. '0-1,2-3' (empty: from info, else consecutive pairs)"),
+        Param("method", "mean", "co-contraction index of a group: mean of its activations or their min",
+              choices=("mean", "min")),
+        Param("weights", "", "weight of each group in p, comma separated (empty: equal)", check=_check_weights),
+        Param("calibration_file", "", "calibration YAML from `dmp-impedance calibrate` (empty: defaults, warned)"),
+        Param("default_rest_level", 0.0075, "rest envelope level used without calibration", min=0.0, unit="units"),
+        Param("default_mvc_level", 0.78, "maximal co-contraction envelope level used without calibration",
+              min=1e-12, unit="units"),
+        Param("mapping_file", "", "indicator -> stiffness mapping (empty: config/stiffness_mapping.yaml)"),
+        Param("band_low_hz", 20.0, "band-pass low edge (high-pass only when fs < 1 kHz)", min=0.1, unit="Hz"),
+        Param("band_high_hz", 450.0, "band-pass high edge", min=1.0, unit="Hz"),
+        Param("bp_order", 4, "band-pass Butterworth order", min=1, max=8),
+        Param("notch_hz", 50.0, "power-line notch (0 = off; 60 in the US)", min=0.0, unit="Hz"),
+        Param("notch_q", 30.0, "notch quality factor", min=1.0, max=200.0),
+        Param("notch_harmonics", 1, "notch the first N multiples of notch_hz", min=1, max=10),
+        Param("ma_ms", 50.0, "moving-average window after rectification (0 = off)", min=0.0, max=2000.0, unit="ms"),
+        Param("lp_hz", 2.0, "envelope low-pass cut-off", min=0.05, max=50.0, unit="Hz"),
+        Param("lp_order", 2, "envelope low-pass Butterworth order", min=1, max=6),
+        Param("full_scale", 0.0, "clipping rail (0: the stream info's full_scale; 0 there = no clip check)",
+              min=0.0, unit="units"),
+        Param("clip_fraction", 0.01, "share of a chunk at the rail that flags saturation", min=0.0, max=1.0),
+        Param("nonfinite_fraction", 0.05, "share of non-finite samples in a chunk that excludes the channel",
+              min=0.0, max=1.0),
+        Param("flat_window_s", 0.2, "window of the flat-line std test", min=0.01, max=10.0, unit="s"),
+        Param("flat_ratio", 0.1, "flat line when std < flat_ratio * calibrated rest std", min=0.0, max=1.0),
+        Param("flat_min_std", 0.0, "flat line when std <= this absolute floor", min=0.0, unit="units"),
+        Param("gap_reset_s", 0.1, "stamp gap above which the filters reset and warm up", min=0.0, max=10.0, unit="s"),
+        Param("warmup_s", 0.5, "settling time after a reset (K held)", min=0.0, max=10.0, unit="s"),
+        Param("invalid_hold_s", 0.5, "an excluded channel stays excluded this long after its last bad chunk",
+              min=0.0, max=60.0, unit="s"),
+        Param("event_hold_s", 1.0, "transient events (gaps, drops, clipping) are reported this long",
+              min=0.0, max=60.0, unit="s"),
+        Param("stale_s", 0.1, "no data this long -> STALE, K ramps to k_safe", min=0.01, max=10.0, unit="s"),
+        Param("publish_envelope", True, "publish /emg/envelope chunks"),
+        Param("status_period_s", 0.1, "status publication period (also on every state change)",
+              min=0.01, max=10.0, unit="s"),
+    ]
+
+    def __init__(self) -> None:
+        super().__init__()
+        try:
+            self.mapping = load_mapping(self.params["mapping_file"] or None)
+        except (OSError, ValueError) as exc:
+            raise ParameterError(str(exc)) from None
+        self.calibration: Calibration | None = None
+        self._load_calibration()
+        self.env_pub = self.create_publisher(Image, topics.EMG_ENVELOPE, STREAM_QOS)
+        self.env_info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_ENVELOPE + "/info", LATCHED_QOS)
+        self.p_pub = self.create_publisher(JointState, topics.STIFFNESS_INDICATOR, STREAM_QOS)
+        self.k_pub = self.create_publisher(JointState, topics.STIFFNESS_JOINT, STREAM_QOS)
+        self.status_pub = self.create_publisher(DiagnosticStatus, topics.STIFFNESS_DIAGNOSTICS, LATCHED_QOS)
+        self.est: StiffnessEstimator | None = None
+        self.info: StreamInfo | None = None
+        self.fault: str | None = None
+        self._last_rx: float | None = None
+        self._last_tick = time.monotonic()
+        self._last_status = -math.inf
+        self._last_level = ""
+        self._proc_us: deque[float] = deque(maxlen=2000)
+        self.k = self.mapping.k_safe.copy()
+        self.p = 0.0
+        self._p_msg = joint_state(["p"], np.zeros(1), 0)
+        self._k_msg = joint_state(self.mapping.joint_names, self.k, 0)
+        self._names_for: StiffnessEstimator | None = None
+        if self.params["sample_rate_hz"] > 0 and _csv_names(self.params["channel_names"]):
+            self._configure(StreamInfo(self.params["sample_rate_hz"], _csv_names(self.params["channel_names"]),
+                                       self.params["pairs"], source="parameters"))
+        self.create_subscription(DiagnosticStatus, topics.EMG_RAW + "/info", self._on_info, LATCHED_QOS)
+        self.create_subscription(Image, topics.EMG_RAW, self._on_raw, STREAM_QOS)
+        self.create_timer(0.01, self._on_timer)
+        self._publish_status(force=True)
+
+    # ------------------------------------------------------------------ configuration
+    def check_parameters(self, params: dict[str, Any]) -> str | None:
+        if params["default_mvc_level"] <= params["default_rest_level"]:
+            return "'default_mvc_level' must be > 'default_rest_level'"
+        if params["band_high_hz"] <= params["band_low_hz"]:
+            return "'band_high_hz' must be > 'band_low_hz'"
+        if params["pairs"]:
+            try:
+                parse_pairs(params["pairs"], 10 ** 6)
+            except ValueError as exc:
+                return f"parameter 'pairs': {exc}"
+        return None
+
+    def _load_calibration(self) -> None:
+        path = self.params["calibration_file"]
+        self.calibration = None
+        if not path:
+            self.get_logger().warning(
+                "no calibration_file: using default levels rest=%g, max=%g (stream units); run "
+                "`dmp-impedance calibrate` for subject-specific levels"
+                % (self.params["default_rest_level"], self.params["default_mvc_level"]))
+            return
+        try:
+            self.calibration = Calibration.load(path)
+        except (OSError, ValueError) as exc:
+            raise ParameterError(f"calibration_file: {exc}") from None
+        self.get_logger().info(f"calibration {path}: channels {', '.join(self.calibration.channel_names)}")
+
+    def _configure(self, info: StreamInfo) -> None:
+        """(Re)build the estimator for a stream; K carries over."""
+        p = self.params
+        fs = p["sample_rate_hz"] or info.sample_rate_hz
+        names = _csv_names(p["channel_names"]) or info.channel_names
+        if p["sample_rate_hz"] and abs(info.sample_rate_hz / p["sample_rate_hz"] - 1) > 1e-6 and info.source != "parameters":
+            self._set_fault(f"stream rate {info.sample_rate_hz:g} Hz differs from sample_rate_hz {p['sample_rate_hz']:g} Hz")
+            return
+        if p["channel_names"] and info.source != "parameters" and _csv_names(p["channel_names"]) != info.channel_names:
+            self._set_fault(f"stream channels {info.channel_names} differ from channel_names {p['channel_names']}")
+            return
+        calib = self.calibration
+        if calib is not None:
+            if calib.channel_names != names:
+                self.get_logger().error(f"calibration channels {calib.channel_names} do not match the stream "
+                                        f"{names}: using default levels")
+                calib = None
+            elif abs(calib.sample_rate_hz - fs) > 1e-6 * fs:
+                self.get_logger().warning(f"calibration recorded at {calib.sample_rate_hz:g} Hz, stream is {fs:g} Hz")
+            fk = filter_kwargs(p)
+            if calib is not None and calib.filter:
+                mine = {"lp_hz": fk["lp_hz"], "ma_ms": fk["ma_ms"], "notch_hz": fk["notch_hz"]}
+                theirs = {k: calib.filter.get(k) for k in mine}
+                if any(theirs[k] is not None and abs(float(theirs[k]) - float(v)) > 1e-9 for k, v in mine.items()):
+                    self.get_logger().warning(f"calibration made with filter {theirs}, estimator uses {mine}")
+        pairs = p["pairs"] or info.pairs
+        full_scale = p["full_scale"] or info.full_scale
+        health = HealthConfig(full_scale=full_scale, **{k: p[k] for k in HEALTH_PARAMS})
+        try:
+            est = StiffnessEstimator(fs, names, self.mapping, groups=pairs, weights=_csv_floats(p["weights"]) or None,
+                                     method=p["method"], calibration=calib,
+                                     default_rest=p["default_rest_level"], default_mvc=p["default_mvc_level"],
+                                     filter_kwargs=filter_kwargs(p), health=health)
+        except ValueError as exc:
+            self._set_fault(f"cannot configure for stream ({exc})")
+            return
+        est.k = self.k.copy()
+        est.p = self.p
+        self.est, self.info, self.fault = est, StreamInfo(fs, names, format_pairs(est.groups), info.units,
+                                                           info.chunk_size, full_scale, info.source), None
+        self.env_info_pub.publish(StreamInfo(fs, names, format_pairs(est.groups),
+                                             (info.units + " envelope").strip(), info.chunk_size, 0.0,
+                                             "stiffness_estimator").to_msg(self.NODE_NAME))
+        self.get_logger().info(f"estimating from {len(names)} channels at {fs:g} Hz, groups "
+                               f"{format_pairs(est.groups)}, calibrated={est.calibrated}")
+
+    def _set_fault(self, reason: str) -> None:
+        self.est, self.fault = None, reason
+        self.get_logger().error(reason)
+        self._publish_status(force=True)
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        if "mapping_file" in changed:
+            try:
+                self.mapping = load_mapping(self.params["mapping_file"] or None)
+            except (OSError, ValueError) as exc:
+                self.get_logger().error(f"mapping_file: {exc}; keeping the previous mapping")
+        if "calibration_file" in changed:
+            try:
+                self._load_calibration()
+            except ParameterError as exc:
+                self.get_logger().error(f"{exc}; running uncalibrated")
+        if self.info is not None or (self.params["sample_rate_hz"] > 0 and _csv_names(self.params["channel_names"])):
+            self._configure(self.info or StreamInfo(self.params["sample_rate_hz"],
+                                                    _csv_names(self.params["channel_names"]), self.params["pairs"],
+                                                    source="parameters"))
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_info(self, msg: DiagnosticStatus) -> None:
+        try:
+            info = StreamInfo.from_msg(msg)
+        except ValueError as exc:
+            self.reject("info", f"bad /emg/raw/info: {exc}")
+            return
+        cur = self.info
+        if cur is not None and self.est is not None and info.sample_rate_hz == cur.sample_rate_hz \
+                and info.channel_names == cur.channel_names and (self.params["pairs"] or info.pairs) == cur.pairs \
+                and info.full_scale == cur.full_scale:
+            return
+        self._configure(info)
+
+    def _on_raw(self, msg: Image) -> None:
+        t0 = time.perf_counter()
+        est = self.est
+        if est is None:
+            self.reject("not_configured", self.fault or "no /emg/raw/info received yet (or set sample_rate_hz "
+                        "and channel_names); chunk dropped")
+            return
+        why = image_layout_error(msg, est.n_channels)
+        if why:
+            self.reject("layout", f"bad /emg/raw chunk: {why}")
+            return
+        data = image_to_chunk(msg)
+        try:
+            out = est.process_chunk(stamp_ns(msg.header.stamp), data)
+        except ValueError as exc:  # pragma: no cover - layout checked above
+            self.reject("layout", str(exc))
+            return
+        self._last_rx = time.monotonic()
+        if out is None:
+            self.reject("sequence", "duplicate or out-of-order chunk dropped")
+            return
+        self.k, self.p = out.k, out.p
+        if self.params["publish_envelope"]:
+            env = Image(header=msg.header, height=msg.height, width=msg.width, encoding=msg.encoding,
+                        is_bigendian=0, step=msg.step)
+            env.data = np.ascontiguousarray(out.envelope, dtype="<f8").tobytes()
+            self.env_pub.publish(env)
+        self._publish_values(out.stamp_ns, out.p, out.group_indices, out.k)
+        self._proc_us.append((time.perf_counter() - t0) * 1e6)
+        if out.level != self._last_level:
+            self._publish_status(force=True)
+
+    def _publish_values(self, ns: int, p: float, groups: np.ndarray, k: np.ndarray) -> None:
+        est = self.est
+        if est is not None and est is not self._names_for:
+            self._names_for = est
+            self._p_msg.name = ["p"] + ["+".join(est.channel_names[i] for i in g) for g in est.groups]
+        stamp = time_msg(ns)
+        self._p_msg.header.stamp = stamp
+        self._p_msg.position = [float(p)] + groups.tolist() if len(self._p_msg.name) == 1 + len(groups) else [float(p)]
+        self.p_pub.publish(self._p_msg)
+        self._k_msg.header.stamp = stamp
+        self._k_msg.name = list(self.mapping.joint_names)
+        self._k_msg.position = k.tolist()
+        self.k_pub.publish(self._k_msg)
+
+    def _on_timer(self) -> None:
+        now = time.monotonic()
+        dt = now - self._last_tick
+        self._last_tick = now
+        silent = math.inf if self._last_rx is None else now - self._last_rx
+        if silent > self.params["stale_s"]:
+            if self.est is not None:
+                out = self.est.stale(dt, silent)
+                self.k, self.p = out.k, out.p
+                groups = out.group_indices
+            else:
+                self.k = self.mapping.toward_safe(self.k, dt)
+                groups = np.zeros(0)
+            self._publish_values(self.get_clock().now().nanoseconds, self.p, groups, self.k)
+            if self._last_level != "STALE" and self.fault is None:
+                self._publish_status(force=True)
+        self._publish_status()
+
+    # ------------------------------------------------------------------ status
+    def _publish_status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_status < self.params["status_period_s"]:
+            return
+        self._last_status = now
+        est = self.est
+        if self.fault is not None:
+            level, reasons = "FAULT", [self.fault]
+        elif est is None:
+            level, reasons = "WARMUP", ["waiting for /emg/raw/info"]
+        else:
+            level, reasons = est.level, list(est.reasons)
+            if self._last_rx is None:
+                level, reasons = "STALE", ["no sEMG data received yet; K at safe stiffness"]
+        self._last_level = level
+        values: dict[str, Any] = {"state": level, "reasons": "; ".join(reasons), "p": f"{self.p:.6f}",
+                                  "k": ",".join(f"{v:.6g}" for v in self.k),
+                                  "joint_names": ",".join(self.mapping.joint_names)}
+        if est is not None:
+            values.update({"sample_rate_hz": est.fs, "channel_names": ",".join(est.channel_names),
+                           "pairs": format_pairs(est.groups), "calibrated": str(est.calibrated).lower(),
+                           "calibration_file": self.params["calibration_file"],
+                           "channels_valid": ",".join(str(int(v)) for v in est.channel_valid)})
+            for key in ("chunks", "samples", "duplicates", "out_of_order", "overlaps", "gaps_bridged",
+                        "gap_resets", "restarts", "nonfinite_samples", "saturated_chunks", "flat_events",
+                        "state_resets", "stale_ticks", "rate_mismatch"):
+                values[key] = est.counts.get(key, 0)
+        for key, n in sorted(self.rejections.items()):
+            values[f"rejected_{key}"] = n
+        if self._proc_us:
+            arr = np.fromiter(self._proc_us, float)
+            values.update({"proc_us_p50": f"{np.percentile(arr, 50):.1f}",
+                           "proc_us_p99": f"{np.percentile(arr, 99):.1f}", "proc_us_max": f"{arr.max():.1f}",
+                           "proc_samples": arr.size})
+        msg = DiagnosticStatus(level=DIAG_LEVEL[level], name=self.NODE_NAME,
+                               message=level if not reasons else f"{level}: {'; '.join(reasons)}",
+                               hardware_id="emg", values=key_values(values))
+        self.status_pub.publish(msg)
+
+
+def main() -> None:
+    sys.exit(run_node(StiffnessEstimatorNode))
+
+
+if __name__ == "__main__":
+    main()

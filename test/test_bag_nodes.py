@@ -1,0 +1,427 @@
+"""Integration tests of bag_recorder / bag_player over real DDS (separate processes, no mocks).
+
+Judges: ``rosbags`` (Reader + Jazzy type store), the ``mcap`` reader, rclpy deserialization.
+No wall-clock thresholds: counts, orderings, byte equality and bounds only.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.typesys import Stores, get_typestore
+
+from conftest import _next_domain, executable, start_process
+from dmp_impedance import bag as B
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+JS_TOPIC = "/robot/joint_states"
+EMG_TOPIC = "/emg/raw"
+
+# A plain rclpy publisher process: sensor_msgs/JointState (7 joints, position[0] = index) at
+# --js-rate and EMG chunks (sensor_msgs/Image 64FC1, 20 samples x 4 channels, data = noise +
+# index) at --emg-rate, RELIABLE KEEP_LAST(--depth), after every topic has a subscriber.
+PUBLISHER = r'''
+import argparse, json, sys, time
+import numpy as np
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, JointState
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--js-topic", default="/robot/joint_states")
+ap.add_argument("--emg-topic", default="/emg/raw")
+ap.add_argument("--js-rate", type=float, default=1000.0)
+ap.add_argument("--emg-rate", type=float, default=100.0)
+ap.add_argument("--duration", type=float, default=10.0)
+ap.add_argument("--depth", type=int, default=1000)
+ap.add_argument("--ack-timeout", type=float, default=20.0)
+a = ap.parse_args()
+rclpy.init()
+node = rclpy.create_node("test_publisher")
+qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=a.depth,
+                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+pubs = {}
+if a.js_rate > 0:
+    pubs["js"] = node.create_publisher(JointState, a.js_topic, qos)
+if a.emg_rate > 0:
+    pubs["emg"] = node.create_publisher(Image, a.emg_topic, qos)
+deadline = time.monotonic() + 30.0
+while any(p.get_subscription_count() < 1 for p in pubs.values()):
+    if time.monotonic() > deadline:
+        print(json.dumps({"error": "no subscriber"}), flush=True)
+        sys.exit(3)
+    time.sleep(0.01)
+time.sleep(0.3)  # matched: let the reliable handshake complete
+print("publishing", flush=True)
+names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
+js = JointState(name=names, position=[0.0] * 7, velocity=[0.0] * 7, effort=[0.0] * 7)
+img = Image(height=20, width=4, encoding="64FC1", is_bigendian=0, step=32)
+img.header.frame_id = "emg"
+counts = {k: 0 for k in pubs}
+period = {"js": 1.0 / a.js_rate if a.js_rate > 0 else 0, "emg": 1.0 / a.emg_rate if a.emg_rate > 0 else 0}
+t0 = time.monotonic()
+nxt = {k: t0 for k in pubs}
+end = t0 + a.duration
+rng = np.random.default_rng(0)
+while True:
+    k = min(nxt, key=nxt.get)
+    t = nxt[k]
+    if t >= end:
+        break
+    now = time.monotonic()
+    if t > now:
+        time.sleep(t - now)
+    stamp = node.get_clock().now().to_msg()
+    i = counts[k]
+    if k == "js":
+        js.header.stamp = stamp
+        js.position = [float(i)] + [0.1 * j for j in range(6)]
+        pubs["js"].publish(js)
+    else:
+        img.header.stamp = stamp
+        img.data = (rng.standard_normal((20, 4)) + i).tobytes()
+        pubs["emg"].publish(img)
+    counts[k] += 1
+    nxt[k] = t0 + counts[k] * period[k]
+acked = all(p.wait_for_all_acked(Duration(seconds=a.ack_timeout)) for p in pubs.values())
+print(json.dumps({"counts": counts, "acked": acked}), flush=True)
+node.destroy_node()
+rclpy.shutdown()
+'''
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(_next_domain())
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class Procs:
+    """Child processes of one test; all are stopped (SIGINT, then SIGKILL) at teardown."""
+
+    def __init__(self, tmp: Path, env: dict[str, str]) -> None:
+        self.tmp, self.env, self.items = tmp, env, []
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        p = start_process(args, self.env, self.tmp / f"{name}.log")
+        p.log = self.tmp / f"{name}.log"  # type: ignore[attr-defined]
+        self.items.append(p)
+        return p
+
+    def recorder(self, output: Path, *params: str, name: str = "recorder") -> subprocess.Popen:
+        args = [executable("bag_recorder"), "--ros-args", "-p", f"output:={output}"]
+        for p in params:
+            args += ["-p", p]
+        return self.start(name, args)
+
+    def publisher(self, *args: str, name: str = "publisher") -> subprocess.Popen:
+        script = self.tmp / "publisher.py"
+        script.write_text(PUBLISHER)
+        return self.start(name, [sys.executable, str(script), *args])
+
+    def cleanup(self) -> None:
+        for p in self.items:
+            if p.poll() is None:
+                stop(p, signal.SIGINT, 10.0)
+
+
+def stop(p: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
+    """Send ``sig``; SIGKILL if still running after ``timeout``; return the exit code."""
+    if p.poll() is None:
+        p.send_signal(sig)
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(10)
+    return p.returncode
+
+
+def wait_exit(p: subprocess.Popen, timeout: float) -> int:
+    try:
+        return p.wait(timeout)
+    except subprocess.TimeoutExpired:
+        stop(p, signal.SIGKILL)
+        pytest.fail(f"{p.args[0]} did not finish; log:\n{p.log.read_text()[-3000:]}")
+
+
+def publisher_result(p: subprocess.Popen, timeout: float = 60.0) -> dict:
+    wait_exit(p, timeout)
+    lines = [line for line in p.log.read_text().splitlines() if line.startswith("{")]
+    assert lines, p.log.read_text()
+    return json.loads(lines[-1])
+
+
+def wait_for_line(p: subprocess.Popen, text: str, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in p.log.read_text():
+            return
+        if p.poll() is not None:
+            break
+        time.sleep(0.05)
+    pytest.fail(f"no '{text}' from {p.args}; log:\n{p.log.read_text()[-3000:]}")
+
+
+@pytest.fixture
+def procs(tmp_path, ros_env):
+    ps = Procs(tmp_path, ros_env)
+    try:
+        yield ps
+    finally:
+        ps.cleanup()
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """10 s of 1 kHz JointState + 100 Hz EMG chunks recorded by bag_recorder, stopped by SIGINT."""
+    tmp = tmp_path_factory.mktemp("recorded")
+    ps = Procs(tmp, _env())
+    try:
+        rec = ps.recorder(tmp / "demo", f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]")
+        pub = ps.publisher("--duration", "10")
+        result = publisher_result(pub, 90.0)
+        rc = stop(rec, signal.SIGINT)
+        yield {"bag": tmp / "demo", "result": result, "rc": rc, "log": rec.log.read_text(),
+               "procs": ps}
+    finally:
+        ps.cleanup()
+
+
+# --------------------------------------------------------------------------- recording
+def test_zero_loss_1khz_joint_states_and_emg_chunks(recorded):
+    res = recorded["result"]
+    assert res["acked"] and res["counts"] == {"js": 10000, "emg": 1000}
+    assert recorded["rc"] == 0, recorded["log"]  # SIGINT finalizes cleanly
+    bag = recorded["bag"]
+    counts = {}
+    positions, emg_means = [], []
+    for topic, type_name, log_ns, data in B.read_messages(bag):
+        counts[topic] = counts.get(topic, 0) + 1
+        msg = B.decode(type_name, data)
+        if topic == JS_TOPIC:
+            positions.append(msg.position[0])
+        else:
+            arr = np.frombuffer(bytes(msg.data), np.float64).reshape(msg.height, msg.width)
+            assert arr.shape == (20, 4) and msg.encoding == "64FC1"
+            emg_means.append(arr.mean())
+    assert counts == {JS_TOPIC: 10000, EMG_TOPIC: 1000}
+    assert positions == [float(i) for i in range(10000)]  # no loss, no duplicate, in order
+    assert np.all(np.abs(np.array(emg_means) - np.arange(1000)) < 1.0)
+
+
+def test_recorded_bag_is_read_by_rosbags_and_mcap(recorded):
+    bag = recorded["bag"]
+    assert sorted(p.name for p in bag.iterdir()) == ["demo_0.mcap", "metadata.yaml"]
+    n = 0
+    with RosbagsReader(bag) as r:
+        assert r.message_count == 11000
+        for conn in r.connections:
+            assert conn.ext.serialization_format == "cdr"
+            q = conn.ext.offered_qos_profiles[0]
+            assert q.reliability.name == "RELIABLE" and q.durability.name == "VOLATILE"
+        for conn, t, data in r.messages():
+            TS.deserialize_cdr(data, conn.msgtype)  # strict: rejects junk padding
+            n += 1
+    assert n == 11000
+    with open(bag / "demo_0.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        for ch in summary.channels.values():
+            schema = summary.schemas[ch.schema_id]
+            assert schema.encoding == "ros2msg" and ch.message_encoding == "cdr"
+            assert ch.metadata["topic_type_hash"] == TS.hash_rihs01(schema.name)
+            assert yaml.safe_load(ch.metadata["offered_qos_profiles"])[0]["reliability"] == "reliable"
+        m = 0
+        for _schema, _ch, msg in reader.iter_messages():
+            assert msg.publish_time <= msg.log_time  # source time, then receive time
+            m += 1
+    assert m == 11000
+    doc = yaml.safe_load((bag / "metadata.yaml").read_text())
+    assert B.validate_metadata(doc) == []
+    info = doc["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["message_count"] == 11000
+    assert info["relative_file_paths"] == ["demo_0.mcap"]
+
+
+def test_play_then_record_again_gives_identical_payloads(recorded, procs, tmp_path):
+    again = tmp_path / "again"
+    rec = procs.recorder(again, f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]", name="recorder2")
+    player = procs.start("player", [executable("bag_player"), "--ros-args",
+                                    "-p", f"bag:={recorded['bag']}", "-p", "rate:=2.0",
+                                    "-p", "wait_for_subscribers:=1"])
+    assert wait_exit(player, 60.0) == 0, player.log.read_text()
+    assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
+    first = list(B.read_messages(recorded["bag"]))
+    second = list(B.read_messages(again))
+    for topic in (JS_TOPIC, EMG_TOPIC):
+        a = [m.data for m in first if m.topic == topic]
+        b = [m.data for m in second if m.topic == topic]
+        assert len(a) == len(b) and a == b, topic
+    info = B.bag_info(again)
+    assert {t.name: t.type for t in info.topics} == {
+        JS_TOPIC: "sensor_msgs/msg/JointState", EMG_TOPIC: "sensor_msgs/msg/Image"}
+
+
+def test_sigterm_finalizes(procs, tmp_path):
+    rec = procs.recorder(tmp_path / "term", f"topics:=[{JS_TOPIC}]")
+    res = publisher_result(procs.publisher("--duration", "1", "--js-rate", "500",
+                                           "--emg-rate", "0"))
+    assert res["acked"]
+    assert stop(rec, signal.SIGTERM) == 0, rec.log.read_text()
+    assert (tmp_path / "term" / "metadata.yaml").exists()
+    assert B.bag_info(tmp_path / "term").topic(JS_TOPIC).message_count == res["counts"]["js"] == 500
+
+
+def test_max_duration_shuts_down_and_finalizes(procs, tmp_path):
+    rec = procs.recorder(tmp_path / "timed", "max_duration:=1.5", "topics:=[/rosout]")
+    assert wait_exit(rec, 30.0) == 0, rec.log.read_text()
+    info = B.bag_info(tmp_path / "timed")
+    assert info.metadata_version == 9
+    assert [t.name for t in info.topics] in ([], ["/rosout"])
+
+
+def test_sigkill_then_reindex_recovers_up_to_last_chunk(procs, tmp_path):
+    out = tmp_path / "killed"
+    rec = procs.recorder(out, f"topics:=[{JS_TOPIC}]", "flush_period:=0.25")
+    pub = procs.publisher("--duration", "4", "--emg-rate", "0", "--ack-timeout", "1")
+    wait_for_line(pub, "publishing")
+    time.sleep(2.0)
+    stop(rec, signal.SIGKILL)
+    res = publisher_result(pub)
+    assert not (out / "metadata.yaml").exists()
+    with pytest.raises(B.BagError, match="reindex"):
+        list(B.read_messages(out))
+    report = B.reindex(out)
+    assert report.files[0][2] is True  # repaired
+    got = [B.decode(t, d).position[0] for _, t, _, d in B.read_messages(out)]
+    assert 0 < len(got) < res["counts"]["js"]
+    assert got == [float(i) for i in range(len(got))]  # a clean prefix: nothing lost inside
+    with RosbagsReader(out) as r:
+        assert sum(1 for c, _, d in r.messages() if TS.deserialize_cdr(d, c.msgtype)) == len(got)
+
+
+def test_recorder_refuses_to_overwrite(procs, tmp_path):
+    out = tmp_path / "exists"
+    with B.BagWriter(out) as w:
+        w.add_topic("/x", "std_msgs/msg/Float64")
+        w.write("/x", 1, bytes([0, 1, 0, 0]) + bytes(8))
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    rec = procs.recorder(out)
+    assert wait_exit(rec, 30.0) == 2
+    err = rec.log.read_text().strip()
+    assert "already exists" in err and str(out) in err and "Traceback" not in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+# --------------------------------------------------------------------------- playing
+def _small_bag(path: Path) -> Path:
+    """/a and /c std_msgs/Float64 (data = i) every 10 ms for 1 s, written without ROS."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
+
+    t0 = 1_797_000_000_000_000_000
+    with B.BagWriter(path) as w:
+        for topic in ("/a", "/c"):
+            w.add_topic(topic, "std_msgs/msg/Float64",
+                        qos_profiles=[B.OfferedQos(reliability="reliable")])
+        for i in range(100):
+            for topic in ("/a", "/c"):
+                w.write(topic, t0 + i * 10_000_000, serialize_message(Float64(data=float(i))))
+    return path
+
+
+@pytest.fixture
+def listener(ros_env):
+    """In-process rclpy node (own context) collecting /b, /a, /c values and /clock stamps."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("bag_test_listener", context=ctx)
+    got: dict[str, list] = {"/a": [], "/b": [], "/c": [], "/clock": []}
+    for topic in ("/a", "/b", "/c"):
+        node.create_subscription(Float64, topic, lambda m, t=topic: got[t].append(m.data), 1000)
+    node.create_subscription(Clock, "/clock", lambda m: got["/clock"].append(
+        m.clock.sec * 1_000_000_000 + m.clock.nanosec), 1000)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+
+    def spin_until(cond, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not cond():
+            ex.spin_once(timeout_sec=0.02)
+        for _ in range(20):  # drain what is queued
+            ex.spin_once(timeout_sec=0.01)
+
+    try:
+        yield got, spin_until
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def test_player_remap_offset_selection_and_clock(procs, tmp_path, listener):
+    got, spin_until = listener
+    bag = _small_bag(tmp_path / "small")
+    player = procs.start("player", [
+        executable("bag_player"), "--ros-args", "-p", f"bag:={bag}", "-p", "topics:=[/a]",
+        "-p", "remap:=/a:=/b", "-p", "start_offset:=0.5", "-p", "clock:=100.0",
+        "-p", "rate:=2.0", "-p", "wait_for_subscribers:=1"])
+    spin_until(lambda: player.poll() is not None, 30.0)
+    assert player.wait(10) == 0, player.log.read_text()
+    assert got["/b"] == [float(i) for i in range(50, 100)]  # offset 0.5 s of the 1 s bag
+    assert got["/a"] == [] and got["/c"] == []  # remapped away / not selected
+    clock = got["/clock"]
+    t0 = 1_797_000_000_000_000_000
+    assert len(clock) >= 1 and clock == sorted(clock)
+    assert t0 + 500_000_000 <= clock[0] and clock[-1] <= t0 + 990_000_000 + 200_000_000
+
+
+def test_player_loop_until_sigint(procs, tmp_path, listener):
+    got, spin_until = listener
+    bag = _small_bag(tmp_path / "small")
+    player = procs.start("player", [
+        executable("bag_player"), "--ros-args", "-p", f"bag:={bag}", "-p", "loop:=true",
+        "-p", "rate:=10.0", "-p", "topics:=[/c]", "-p", "wait_for_subscribers:=1"])
+    spin_until(lambda: len(got["/c"]) >= 250, 30.0)
+    assert stop(player, signal.SIGINT) == 0, player.log.read_text()
+    c = got["/c"]
+    assert len(c) >= 250 and c[:200] == [float(i % 100) for i in range(200)]
+    assert got["/a"] == []
+
+
+def test_player_rejects_bad_bags(procs, tmp_path):
+    (tmp_path / "junk.mcap").write_text("not a bag")
+    for name, path, needle in (("p1", tmp_path / "nope", "no such file"),
+                               ("p2", tmp_path / "junk.mcap", "unknown format")):
+        p = procs.start(name, [executable("bag_player"), "--ros-args", "-p", f"bag:={path}"])
+        assert wait_exit(p, 30.0) == 2
+        err = p.log.read_text().strip()
+        assert needle in err and str(path) in err and "Traceback" not in err
+        assert err.count("\n") == 0
+
+
+def test_help_lists_parameters():
+    for exe, key in (("bag_recorder", "flush_period"), ("bag_player", "start_offset")):
+        out = subprocess.run([executable(exe), "--help"], capture_output=True, text=True,
+                             timeout=30)
+        assert out.returncode == 0 and key in out.stdout and "parameters:" in out.stdout

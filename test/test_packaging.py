@@ -1,0 +1,142 @@
+"""The package is a correct ament_python package: colcon identifies and builds it, every
+executable lands where ``ros2 run`` looks, the ament index resolves it after sourcing
+``install/setup.bash``, and the parameter files are installed. Plus a real DDS exchange
+between a node of the package and a subscriber in another process."""
+from __future__ import annotations
+
+import ast
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, VENV_BIN, executable, start_process
+
+IGNORE = shutil.ignore_patterns(".venv", ".venv-*", "build", "install", "log", ".git", "__pycache__",
+                                "*.egg-info", ".pytest_cache", "dmp_impedance_demo", "out")
+
+
+def console_scripts() -> list[str]:
+    tree = ast.parse((ROOT / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "CONSOLE_SCRIPTS" for t in node.targets):
+            return [ast.literal_eval(e).split("=")[0].strip() for e in node.value.elts]
+    raise AssertionError("CONSOLE_SCRIPTS not found in setup.py")
+
+
+def colcon_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
+    for key in ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "PYTHONPATH"):
+        env.pop(key, None)
+    return env
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    ws = tmp_path_factory.mktemp("colcon_ws")
+    shutil.copytree(ROOT, ws / "src" / "dmp_impedance", ignore=IGNORE)
+    res = subprocess.run([str(VENV_BIN / "colcon"), "build", "--event-handlers", "console_direct-"],
+                         cwd=ws, env=colcon_env(), capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return ws
+
+
+def in_sourced_shell(ws: Path, command: str) -> subprocess.CompletedProcess:
+    script = f"source {ws}/install/setup.bash && {command}"
+    return subprocess.run(["bash", "-c", script], cwd=ws, env=colcon_env(), capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_colcon_identifies_ament_python_package() -> None:
+    res = subprocess.run([str(VENV_BIN / "colcon"), "list", "--base-paths", str(ROOT)],
+                         env=colcon_env(), capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    rows = [line.split() for line in res.stdout.splitlines() if line.strip()]
+    assert ["dmp_impedance", str(ROOT), "(ros.ament_python)"] in rows
+
+
+def test_every_executable_is_installed_where_ros2_run_looks(workspace: Path) -> None:
+    libexec = workspace / "install" / "dmp_impedance" / "lib" / "dmp_impedance"
+    names = console_scripts()
+    for name in ("fake_baxter", "emg_publisher", "stiffness_estimator", "dmp_planner",
+                 "impedance_bridge", "bag_recorder", "bag_player", "dmp-impedance"):
+        assert name in names, f"console script {name} missing from setup.py"
+    for name in names:
+        exe = libexec / name
+        assert exe.is_file() and os.access(exe, os.X_OK), f"{exe} missing"
+        res = in_sourced_shell(workspace, f"{exe} --help")
+        assert res.returncode == 0, f"{name} --help failed: {res.stdout}{res.stderr}"
+        assert "usage" in res.stdout.lower(), res.stdout
+
+
+def test_ament_index_resolves_package_and_config(workspace: Path) -> None:
+    prefix = workspace / "install" / "dmp_impedance"
+    res = in_sourced_shell(workspace, f"{sys.executable} -c \"from ament_index_python.packages import "
+                           "get_package_prefix as p, get_package_share_directory as s; "
+                           "print(p('dmp_impedance')); print(s('dmp_impedance'))\"")
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.split()
+    assert Path(lines[0]) == prefix
+    share = Path(lines[1])
+    assert share == prefix / "share" / "dmp_impedance"
+    assert (share / "package.xml").is_file()
+    for src in sorted((ROOT / "config").rglob("*.yaml")):
+        rel = src.relative_to(ROOT / "config")
+        installed = share / "config" / rel
+        assert installed.is_file(), f"{rel} not installed"
+        assert installed.read_bytes() == src.read_bytes()
+    # the installed package finds its config through the ament index, not the source tree
+    res = in_sourced_shell(workspace, f"{sys.executable} -c \"import dmp_impedance.resources as r; "
+                           "print(r.__file__); print(r.share_dir())\"")
+    assert res.returncode == 0, res.stderr
+    module_file, share_dir = res.stdout.split()
+    assert module_file.startswith(str(prefix)) and Path(share_dir) == share
+
+
+def test_node_and_subscriber_exchange_messages_over_dds(ros_env: dict, tmp_path: Path) -> None:
+    """``emg_publisher`` in its own process; this test process subscribes on an isolated domain."""
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+
+    from dmp_impedance.nodes.common import STREAM_QOS
+
+    proc = start_process([executable("emg_publisher"), "--ros-args", "-p", "seed:=7"], ros_env,
+                         tmp_path / "emg_publisher.log")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        node = rclpy.create_node("packaging_probe", context=context)
+        got: list[Image] = []
+        node.create_subscription(Image, "/emg/raw", got.append, STREAM_QOS)
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(node)
+        deadline = time.monotonic() + 30.0
+        while len(got) < 20 and time.monotonic() < deadline and proc.poll() is None:
+            ex.spin_once(timeout_sec=0.1)
+        assert proc.poll() is None, (tmp_path / "emg_publisher.log").read_text()
+        assert len(got) >= 20, f"received {len(got)} chunks"
+        msg = got[-1]
+        assert msg.encoding == "64FC1" and msg.width == 4 and msg.height == 20
+        chunk = np.frombuffer(bytes(msg.data), dtype=np.float64).reshape(msg.height, msg.width)
+        assert np.all(np.isfinite(chunk)) and np.std(chunk) > 0
+        stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in got]
+        assert np.all(np.diff(stamps) > 0)
+        ex.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, (tmp_path / "emg_publisher.log").read_text()
