@@ -13,10 +13,13 @@ PACKAGE = "dmp_impedance"
 # Every executable of the package: `ros2 run dmp_impedance <name>` on a ROS 2 install.
 CONSOLE_SCRIPTS = [
     "dmp-impedance = dmp_impedance.cli:main",
+    "dmp_planner = dmp_impedance.nodes.dmp_planner:main",
+    "impedance_bridge = dmp_impedance.nodes.impedance_bridge:main",
     "emg_publisher = dmp_impedance.nodes.emg_publisher:main",
     "stiffness_estimator = dmp_impedance.nodes.stiffness_estimator:main",
     "bag_recorder = dmp_impedance.nodes.bag_recorder:main",
     "bag_player = dmp_impedance.nodes.bag_player:main",
+    "fake_baxter = dmp_impedance.nodes.fake_baxter:main",
 ]
 
 setup(

@@ -61,3 +61,5 @@ emg_publisher:
     max_burst_chunks: 50
     # header.frame_id of the chunks
     frame_id: emg
+    # start streaming only once this many /emg/raw subscribers matched (0 = start at once) range [0, 100]
+    wait_for_subscribers: 0

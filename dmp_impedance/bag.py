@@ -38,7 +38,9 @@ import io
 import os
 import re
 import shutil
+import struct
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, Iterable, Iterator, NamedTuple, Sequence
@@ -46,7 +48,22 @@ from typing import Any, BinaryIO, Iterable, Iterator, NamedTuple, Sequence
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.data_stream import RecordBuilder
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.opcode import Opcode
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
@@ -189,6 +206,17 @@ class OfferedQos:
             liveliness_lease_duration=dur(profile.liveliness_lease_duration),
             avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
         )
+
+
+def as_offered_qos(q: Any) -> OfferedQos:
+    """An :class:`OfferedQos`, a rosbag2 QoS dict or an rclpy ``QoSProfile`` -> OfferedQos."""
+    if isinstance(q, OfferedQos):
+        return q
+    if isinstance(q, dict):
+        return OfferedQos.from_dict(q)
+    if hasattr(q, "reliability") and hasattr(q, "durability"):
+        return OfferedQos.from_rclpy(q)
+    raise TypeError(f"not a QoS profile: {q!r}")
 
 
 def parse_qos_profiles(value: Any) -> list[OfferedQos]:
@@ -428,6 +456,210 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
                 "": CompressionType.NONE}
 
 
+
+_MSG_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
+_MSG_INDEX_HEADER = struct.Struct("<BQHI")  # opcode, record length, channel, entries length
+
+
+class FastMcapWriter:
+    """Minimal MCAP writer with a lean per-message path (what the recorder needs, no more).
+
+    Same output structure as ``mcap.writer.Writer`` (chunked, per-chunk message indexes,
+    chunk CRCs, full summary: schemas, channels, statistics, chunk and metadata indexes,
+    summary offsets, footer CRC) but a message costs one ``struct.pack`` and two appends.
+    Schema, Channel and Metadata records go to the data section (outside chunks) at once, so
+    a file cut short still has every definition in front of its messages.
+    """
+
+    def __init__(self, stream: Any, *, chunk_size: int = 1 << 20, compression: str = "zstd",
+                 profile: str = "ros2", library: str = LIBRARY) -> None:
+        if compression == "zstd":
+            import zstandard  # noqa: PLC0415
+
+            self._compress = zstandard.ZstdCompressor(level=3).compress
+        elif compression == "lz4":
+            import lz4.frame  # noqa: PLC0415
+
+            self._compress = lz4.frame.compress
+        elif compression in ("", "none"):
+            compression = ""
+            self._compress = None
+        else:
+            raise BagError(f"unknown compression '{compression}' (zstd, lz4 or none)")
+        self._compression = compression
+        self._out = stream
+        self._chunk_size = int(chunk_size)
+        self._chunk = bytearray()
+        self._index: dict[int, list[int]] = {}  # channel -> [log, offset, log, offset, ...]
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._channel_counts: dict[int, int] = {}
+        self._count = 0
+        self._start = None  # type: int | None
+        self._end = 0
+        self._metadata_count = 0
+        self._finished = False
+        stream.write(MCAP_MAGIC)
+        rb = RecordBuilder()
+        Header(profile=profile, library=library).write(rb)
+        self._out.write(rb.end())
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        rb = RecordBuilder()
+        schema.write(rb)
+        self._out.write(rb.end())
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str]) -> int:
+        channel = Channel(id=len(self._channels) + 1, topic=topic,
+                          message_encoding=message_encoding, schema_id=schema_id,
+                          metadata=dict(metadata))
+        self._channels.append(channel)
+        self._channel_counts[channel.id] = 0
+        rb = RecordBuilder()
+        channel.write(rb)
+        self._out.write(rb.end())
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes,
+                    publish_time: int, sequence: int = 0) -> None:
+        """Append one message to the chunk in progress (times in ns)."""
+        buf = self._chunk
+        idx = self._index.get(channel_id)
+        if idx is None:
+            if channel_id not in self._channel_counts:
+                raise BagError(f"unknown channel id {channel_id}")
+            idx = self._index[channel_id] = []
+        idx += (log_time, len(buf))
+        buf += _MSG_HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        buf += data
+        if len(buf) >= self._chunk_size:
+            self.flush()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        rb = RecordBuilder()
+        Metadata(name=name, metadata=dict(data)).write(rb)
+        rec = rb.end()
+        self._metadata_indexes.append(MetadataIndex(offset=self._out.tell(), length=len(rec),
+                                                    name=name))
+        self._out.write(rec)
+        self._metadata_count += 1
+
+    @property
+    def message_count(self) -> int:
+        return self._count + sum(len(v) for v in self._index.values()) // 2
+
+    def channel_counts(self) -> dict[int, int]:
+        out = dict(self._channel_counts)
+        for cid, idx in self._index.items():
+            out[cid] += len(idx) // 2
+        return out
+
+    def time_range(self) -> tuple[int | None, int]:
+        """(first, last) log time [ns] written so far (first is None when empty)."""
+        start, end = self._start, self._end
+        for idx in self._index.values():
+            ts = idx[0::2]
+            lo, hi = min(ts), max(ts)
+            start = lo if start is None or lo < start else start
+            end = hi if hi > end else end
+        return start, end
+
+    def flush(self) -> None:
+        """Write the chunk in progress (with its message indexes) to the stream."""
+        if not self._index:
+            return
+        raw = bytes(self._chunk)
+        start_c, end_c = None, 0
+        index_parts = []
+        offsets: dict[int, int] = {}
+        chunk_start = self._out.tell()
+        compressed = self._compress(raw) if self._compress is not None else raw
+        rb = RecordBuilder()
+        for cid in sorted(self._index):
+            idx = self._index[cid]
+            ts = idx[0::2]
+            lo, hi = min(ts), max(ts)
+            start_c = lo if start_c is None or lo < start_c else start_c
+            end_c = hi if hi > end_c else end_c
+            n = len(ts)
+            if any(ts[i] > ts[i + 1] for i in range(n - 1)):  # rare: keep indexes sorted
+                pairs = sorted(zip(ts, idx[1::2]))
+                idx = [v for pair in pairs for v in pair]
+            index_parts.append((cid, _MSG_INDEX_HEADER.pack(7, 6 + 16 * n, cid, 16 * n)
+                                + struct.pack(f"<{2 * n}Q", *idx)))
+            self._channel_counts[cid] += n
+            self._count += n
+        Chunk(compression=self._compression, data=compressed, message_start_time=start_c,
+              message_end_time=end_c, uncompressed_crc=zlib.crc32(raw),
+              uncompressed_size=len(raw)).write(rb)
+        chunk_rec = rb.end()
+        pos = chunk_start + len(chunk_rec)
+        for cid, rec in index_parts:
+            offsets[cid] = pos
+            pos += len(rec)
+        index_bytes = b"".join(rec for _, rec in index_parts)
+        self._out.write(chunk_rec + index_bytes)  # one write: a crash cuts at most the tail
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start_c, message_end_time=end_c, chunk_start_offset=chunk_start,
+            chunk_length=len(chunk_rec), message_index_offsets=offsets,
+            message_index_length=len(index_bytes), compression=self._compression,
+            compressed_size=len(compressed), uncompressed_size=len(raw)))
+        self._start = start_c if self._start is None or start_c < self._start else self._start
+        self._end = end_c if end_c > self._end else self._end
+        self._chunk = bytearray()
+        self._index = {}
+
+    def finish(self) -> None:
+        """Last chunk, DataEnd, summary section and footer."""
+        if self._finished:
+            return
+        self._finished = True
+        self.flush()
+        rb = RecordBuilder()
+        DataEnd(data_section_crc=0).write(rb)
+        self._out.write(rb.end())
+        summary_start = self._out.tell()
+        sb = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: int, records: list[Any]) -> None:
+            if not records:
+                return
+            begin = sb.count
+            for r in records:
+                r.write(sb)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin,
+                                         group_length=sb.count - begin))
+
+        group(Opcode.SCHEMA, self._schemas)
+        group(Opcode.CHANNEL, self._channels)
+        group(Opcode.STATISTICS, [Statistics(
+            message_count=self._count, schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0,
+            metadata_count=self._metadata_count, chunk_count=len(self._chunk_indexes),
+            message_start_time=self._start or 0, message_end_time=self._end,
+            channel_message_counts=dict(self._channel_counts))])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + sb.count
+        for o in offsets:
+            o.write(sb)
+        summary = sb.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start,
+                                     summary_offset_start), crc)
+        fb = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
+               summary_crc=crc).write(fb)
+        self._out.write(summary + fb.end() + MCAP_MAGIC)
+
+
 def _is_bag_content(p: Path) -> bool:
     return p.name == METADATA_FILE or p.suffix == ".mcap" or p.name.endswith((".mcap.truncated",
                                                                              ".mcap.zstd"))
@@ -489,24 +721,22 @@ class BagWriter:
         self.ros_distro = ros_distro
         self.custom_data = dict(custom_data or {})
         self._stream = _UnbufferedFile(self.file_path)
-        self._mcap = McapWriter(self._stream, chunk_size=int(chunk_size),
-                                compression=_COMPRESSION[compression])
-        self._mcap.start(profile="ros2", library=library)
+        self._mcap = FastMcapWriter(self._stream, chunk_size=int(chunk_size),
+                                    compression=compression, profile="ros2", library=library)
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, int] = {}
         self._info: dict[int, TopicInfo] = {}
-        self._counts: dict[int, int] = {}
-        self._start = None  # type: int | None
-        self._end = 0
-        self._total = 0
         self.closed = False
+        self._add = self._mcap.add_message
 
     # -- setup -------------------------------------------------------------------------
-    def add_topic(self, topic: str, type_name: str, *, qos_profiles: Sequence[OfferedQos] = (),
+    def add_topic(self, topic: str, type_name: str, *, qos_profiles: Sequence[Any] = (),
                   type_hash: str | None = None, definition: tuple[str, str] | None = None,
                   serialization_format: str = "cdr") -> int:
         """Register ``topic`` (idempotent); returns the channel id used by :meth:`write_id`.
 
+        ``qos_profiles``: the publishers' offered QoS (:class:`OfferedQos`, rosbag2 dicts or
+        rclpy ``QoSProfile`` objects); the player re-creates publishers from them.
         ``definition`` = ``(encoding, text)`` overrides the installed schema. A type without
         any known definition gets an empty schema with encoding ``unknown``, as rosbag2 does.
         """
@@ -523,19 +753,19 @@ class BagWriter:
                 full, definition[0], definition[1].encode("utf-8"))
         if type_hash is None:
             type_hash = msgdefs.type_hash(full)
-        profiles = list(qos_profiles)
+        profiles = [as_offered_qos(q) for q in qos_profiles]
         cid = self._mcap.register_channel(
             topic, serialization_format, self._schemas[full],
             {"offered_qos_profiles": qos_profiles_yaml(profiles), "topic_type_hash": type_hash or ""},
         )
         self._topics[topic] = cid
         self._info[cid] = TopicInfo(topic, full, serialization_format, profiles, type_hash or "")
-        self._counts[cid] = 0
         return cid
 
     def set_offered_qos(self, topic: str, qos_profiles: Sequence[OfferedQos]) -> None:
         """Update the QoS profiles reported in ``metadata.yaml`` (e.g. new publishers seen)."""
-        self._info[self._topics[topic]].offered_qos_profiles = list(qos_profiles)
+        self._info[self._topics[topic]].offered_qos_profiles = [as_offered_qos(q)
+                                                                 for q in qos_profiles]
 
     @property
     def topics(self) -> dict[str, int]:
@@ -546,16 +776,13 @@ class BagWriter:
     def write_id(self, channel_id: int, log_time_ns: int, data: bytes,
                  publish_time_ns: int | None = None) -> None:
         """Append one message (fast path, ``channel_id`` from :meth:`add_topic`)."""
-        if publish_time_ns is None:
-            publish_time_ns = log_time_ns
-        self._mcap.add_message(channel_id, log_time=log_time_ns, data=data,
-                               publish_time=publish_time_ns)
-        self._counts[channel_id] += 1
-        if self._start is None or log_time_ns < self._start:
-            self._start = log_time_ns
-        if log_time_ns > self._end:
-            self._end = log_time_ns
-        self._total += 1
+        self._add(channel_id, log_time_ns, data,
+                  log_time_ns if publish_time_ns is None else publish_time_ns)
+
+    @property
+    def add_message(self) -> Any:
+        """The raw fast path ``add(channel_id, log_time_ns, data, publish_time_ns)``."""
+        return self._add
 
     def write(self, topic: str, log_time_ns: int, data: bytes,
               publish_time_ns: int | None = None) -> None:
@@ -568,11 +795,12 @@ class BagWriter:
 
     @property
     def message_count(self) -> int:
-        return self._total
+        return self._mcap.message_count
 
     def counts(self) -> dict[str, int]:
         """Messages written so far per topic."""
-        return {info.name: self._counts[cid] for cid, info in self._info.items()}
+        per = self._mcap.channel_counts()
+        return {info.name: per[cid] for cid, info in self._info.items()}
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS (crash-safe point)."""
@@ -583,12 +811,14 @@ class BagWriter:
     def metadata(self) -> dict[str, Any]:
         """BagMetadata (v9) of what was written so far."""
         topics = []
+        per = self._mcap.channel_counts()
         for cid, info in self._info.items():
-            info.message_count = self._counts[cid]
+            info.message_count = per[cid]
             topics.append(info)
-        start = self._start or 0
-        files = [FileStats(self.file_name, start, (self._end - start) if self._total else 0,
-                           self._total)]
+        first, last = self._mcap.time_range()
+        total = self._mcap.message_count
+        start = first or 0
+        files = [FileStats(self.file_name, start, (last - start) if total else 0, total)]
         return metadata_dict(topics, files, ros_distro=self.ros_distro,
                              custom_data=self.custom_data)
 

@@ -311,13 +311,13 @@ class LeftArm:
         """Endpoint stiffness from joint stiffness, paper eq. (7): K_x = J^{+T}(K_j - K_g)J^{+}.
 
         ``k_joint``: (7,) diagonal or (7,7) [N m/rad]; ``wrench``: external force (3,) [N] or
-        wrench (6,) acting on the endpoint. Returns 6x6 ([N/m, N/rad; N m/m, N m/rad]).
+        wrench (6,) acting on the endpoint. Returns 6x6 ([N/m, N/rad; N m/m, N m/rad]); symmetric
+        when ``K_j`` is and the wrench is a pure force (K_g is then the Hessian of p(q).f).
         """
         Kj = np.diag(k_joint) if np.ndim(k_joint) == 1 else np.asarray(k_joint, dtype=float)
         J = self.jacobian(q)
         Jp = np.linalg.pinv(J)
-        Kx = Jp.T @ (Kj - self.geometric_stiffness(q, wrench)) @ Jp
-        return 0.5 * (Kx + Kx.T)
+        return Jp.T @ (Kj - self.geometric_stiffness(q, wrench)) @ Jp
 
     def joint_stiffness(self, q: np.ndarray, k_cart: np.ndarray, wrench: np.ndarray | None = None,
                         null_stiffness: float | np.ndarray = 0.0) -> np.ndarray:

@@ -15,6 +15,8 @@ from typing import Sequence
 #: subcommand modules, in the order `--help` lists them
 SUBCOMMANDS = (
     "dmp_impedance.commands.demo",
+    "dmp_impedance.commands.train",
+    "dmp_impedance.commands.generalize",
     "dmp_impedance.commands.calibrate",
     "dmp_impedance.commands.bag",
 )

@@ -609,8 +609,8 @@ class StiffnessEstimator:
         self._next_ns: int | None = None
         self._period_ns = 1e9 / self.fs
         self._events: dict[str, int] = {}      # reason -> stamp until which it is reported
-        self._invalid_until = np.full(self.n_channels, -(2 ** 62), dtype=np.int64)
-        self._invalid_why: list[str] = [""] * self.n_channels
+        self._nonfinite_until = np.full(self.n_channels, -(2 ** 62), dtype=np.int64)
+        self._flat_until = np.full(self.n_channels, -(2 ** 62), dtype=np.int64)
         self._saturated_until = np.full(self.n_channels, -(2 ** 62), dtype=np.int64)
         self._reset_stream(None)
 
@@ -633,7 +633,7 @@ class StiffnessEstimator:
     @property
     def channel_valid(self) -> np.ndarray:
         """Channels currently used (not excluded by a health check)."""
-        return self._invalid_until < self._now_ns
+        return np.maximum(self._nonfinite_until, self._flat_until) < self._now_ns
 
     # ------------------------------------------------------------------ chunks
     def process_chunk(self, stamp_ns: int, data: np.ndarray) -> EstimatorOutput | None:
@@ -706,9 +706,7 @@ class StiffnessEstimator:
             self.counts["nonfinite_samples"] += int(bad.sum())
             frac_bad = bad / n
             over = frac_bad > h.nonfinite_fraction
-            self._invalid_until[over] = end_ns + hold
-            for i in np.flatnonzero(over):
-                self._invalid_why[i] = "non-finite samples"
+            self._nonfinite_until[over] = end_ns + hold
             self._event("non-finite samples sanitised", end_ns + int(h.event_hold_s * 1e9))
         if h.full_scale > 0:
             clipped = (np.abs(xt) >= 0.999 * h.full_scale).sum(axis=1) / n > h.clip_fraction
@@ -729,11 +727,9 @@ class StiffnessEstimator:
             if self._ring_fill >= self._ring_len:
                 flat |= self._std_flat
             if flat.any():
-                newly = flat & (self._invalid_until < end_ns)
+                newly = flat & (self._flat_until < end_ns)
                 self.counts["flat_events"] += int(newly.sum())
-                self._invalid_until[flat] = end_ns + hold
-                for i in np.flatnonzero(flat):
-                    self._invalid_why[i] = "flat line (electrode off?)"
+                self._flat_until[flat] = end_ns + hold
         # ---- envelope, state guard
         env_t = self.filter.process_sanitized(xt)
         if not self.filter.state_finite():
@@ -746,7 +742,9 @@ class StiffnessEstimator:
         act[~(act >= 0.0)] = 0.0  # also NaN
         np.minimum(act, 1.0, out=act)
         act = act[None, :]
-        valid = self._invalid_until < end_ns
+        nonfinite = self._nonfinite_until >= end_ns
+        flat_now = self._flat_until >= end_ns
+        valid = ~(nonfinite | flat_now)
         p_all, gidx = self.cocon.indicator(act, valid)
         self.group_indices = gidx[-1]
         dt = n / self.fs
@@ -765,7 +763,8 @@ class StiffnessEstimator:
                 self.k = self.mapping.rate_limit(self.k, self.mapping.stiffness_scalar(self.p), dt)
         if not valid.all():
             for i in np.flatnonzero(~valid):
-                reasons.append(f"{self.channel_names[i]}: {self._invalid_why[i]}, excluded")
+                why = "non-finite samples" if nonfinite[i] else "flat line (electrode off?)"
+                reasons.append(f"{self.channel_names[i]}: {why}, excluded")
         sat = self._saturated_until >= end_ns
         if sat.any():
             for i in np.flatnonzero(sat):

@@ -204,7 +204,7 @@ def load_recording(path: str | Path, fs: float | None = None,
     * NPY: a (N, n_channels) array; ``fs`` required, names default to ``ch0..``;
     * NPZ: arrays ``data`` and ``sample_rate_hz`` (or ``fs``), optional ``channel_names``.
 
-    ``fs`` / ``channel_names`` given here override what the file says only when the file has none.
+    ``fs`` / ``channel_names`` given here are used only when the file has none.
     """
     p = Path(path)
     suffix = p.suffix.lower()
@@ -225,7 +225,7 @@ def load_recording(path: str | Path, fs: float | None = None,
             t = arr[:, 0]
             if t.size < 2 or np.any(np.diff(t) <= 0):
                 raise ValueError(f"{p}: time column must increase strictly")
-            fs = fs or float(1.0 / np.median(np.diff(t)))
+            fs = float(1.0 / np.median(np.diff(t)))  # the file's rate wins
             arr, header = arr[:, 1:], header[1:]
         names = header
         data = arr
@@ -237,8 +237,8 @@ def load_recording(path: str | Path, fs: float | None = None,
             if "data" not in z:
                 raise ValueError(f"{p}: NPZ needs an array 'data'")
             data = z["data"]
-            for key in ("sample_rate_hz", "fs"):
-                if key in z and not fs:
+            for key in ("fs", "sample_rate_hz"):  # the file's rate wins
+                if key in z:
                     fs = float(z[key])
             names = [str(v) for v in z["channel_names"]] if "channel_names" in z else list(channel_names or [])
             if "units" in z:
@@ -272,7 +272,7 @@ def save_recording(path: str | Path, data: np.ndarray, fs: float, channel_names:
     elif p.suffix.lower() == ".csv":
         t = np.arange(data.shape[0]) / fs
         np.savetxt(p, np.column_stack([t, data]), delimiter=",", header=",".join(["t", *channel_names]),
-                   comments="", fmt="%.9g")
+                   comments="", fmt="%.17g")
     else:
         raise ValueError(f"{p}: unsupported recording type (use .npz, .npy or .csv)")
 

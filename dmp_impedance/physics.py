@@ -228,12 +228,14 @@ class ArmSimulator:
         if pen_hi is not None:
             kw, cw = self.p.wall_stiffness, self.p.wall_damping
             pen = pen_hi | pen_lo
+            into = (pen_hi & (self.qd > 0.0)) | (pen_lo & (self.qd < 0.0))   # damping never pulls
             self._K[pen] += kw
-            self._C[pen] += cw
+            self._C[into] += cw
             self._Kw[pen_hi] = kw * self._hi[pen_hi]
             self._Kw[pen_lo] = kw * self._lo[pen_lo]
         self._update_armature()
-        self._gain_key = (mode, None if pen_hi is None else (pen_hi.tobytes(), pen_lo.tobytes()))
+        self._gain_key = (mode, None if pen_hi is None else
+                          (pen_hi.tobytes(), pen_lo.tobytes(), (self.qd > 0.0).tobytes()))
 
     def _update_armature(self) -> None:
         dt = self.dt
@@ -270,7 +272,7 @@ class ArmSimulator:
             if self._sat.any():
                 pen_hi, pen_lo = self._pen_hi, self._pen_lo
                 self.wall_hits += 1
-        key_walls = None if pen_hi is None else (pen_hi.tobytes(), pen_lo.tobytes())
+        key_walls = None if pen_hi is None else (pen_hi.tobytes(), pen_lo.tobytes(), (qd > 0.0).tobytes())
         if self._gain_key != (mode, key_walls):
             self._set_gains(mode, pen_hi, pen_lo)
         # --- controller reference
@@ -368,8 +370,11 @@ class ArmSimulator:
         if pen_hi is not None:
             kw, cw = self.p.wall_stiffness, self.p.wall_damping
             self.tau_wall.fill(0.0)
-            self.tau_wall[pen_hi] = kw * (self._hi[pen_hi] - q[pen_hi]) - cw * qd[pen_hi]
-            self.tau_wall[pen_lo] = kw * (self._lo[pen_lo] - q[pen_lo]) - cw * qd[pen_lo]
+            # reported push-only (a joint leaving within the step sees an O(dt) implicit residue)
+            self.tau_wall[pen_hi] = np.minimum(
+                kw * (self._hi[pen_hi] - q[pen_hi]) - cw * np.maximum(qd[pen_hi], 0.0), 0.0)
+            self.tau_wall[pen_lo] = np.maximum(
+                kw * (self._lo[pen_lo] - q[pen_lo]) - cw * np.minimum(qd[pen_lo], 0.0), 0.0)
         elif self._wall_nonzero:
             self.tau_wall.fill(0.0)
         self._wall_nonzero = pen_hi is not None

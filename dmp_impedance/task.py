@@ -319,29 +319,38 @@ def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_join
 
 def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None, *,
                            k_profile: np.ndarray | None = None, motion: ReferenceMotion | None = None,
+                           trajectory: tuple[np.ndarray, np.ndarray] | None = None,
                            arm: LeftArm | None = None, zeta: float = 0.7, hold: float = 2.0,
                            dt_ref: float = 0.01) -> dict[str, Any]:
     """Offline cut with a joint impedance in TORQUE mode on :class:`~dmp_impedance.physics.ArmSimulator`.
 
     ``tau = K (q_d - q) + D (qd_d - qd)`` every 1 ms with ``D = 2 zeta sqrt(K diag M(q_d))`` (gravity
     compensation by the robot), along :func:`reference_cut` of ``motion`` (default: the object's)
-    followed by ``hold`` s at the end. ``k_joint`` (7,) constant, or ``k_profile`` (N, 7) on the
-    reference grid. Returns the final task state, the time series (t, tip z, force z, depth) and
+    followed by ``hold`` s at the end, or along ``trajectory = (t, q)`` (uniform grid, any step
+    that is a multiple of 1 ms; ``hold`` is appended too). ``k_joint`` (7,) constant, or
+    ``k_profile`` (N, 7) on the reference grid (the last row is held). Returns the final task state, the time series (t, tip z, force z, depth) and
     the reference end posture.
     """
     from .physics import TORQUE_MODE, ArmSimulator  # noqa: PLC0415 - avoid a cycle at import
 
     arm = arm or LeftArm()
-    motion = motion or obj.motion
-    if motion is None:
-        raise ValueError(f"object {obj.name} has no reference_motion; pass motion=")
-    t_ref, q_ref = reference_cut(arm, motion, dt=dt_ref, hold=hold)
+    if trajectory is not None:
+        t_ref, q_ref = (np.asarray(a, dtype=float) for a in trajectory)
+        dt_ref = float(t_ref[1] - t_ref[0])
+        nh = int(round(hold / dt_ref))
+        t_ref = np.concatenate([t_ref, t_ref[-1] + dt_ref * np.arange(1, nh + 1)])
+        q_ref = np.vstack([q_ref, np.repeat(q_ref[-1:], nh, axis=0)])
+    else:
+        motion = motion or obj.motion
+        if motion is None:
+            raise ValueError(f"object {obj.name} has no reference_motion; pass motion= or trajectory=")
+        t_ref, q_ref = reference_cut(arm, motion, dt=dt_ref, hold=hold)
     qd_ref = np.gradient(q_ref, t_ref, axis=0)
     if k_profile is None:
         if k_joint is None:
             raise ValueError("give k_joint or k_profile")
         k_profile = np.broadcast_to(np.asarray(k_joint, dtype=float), (len(t_ref), 7))
-    elif len(k_profile) != len(t_ref):
+    elif len(k_profile) < len(t_ref):
         k_profile = np.vstack([k_profile, np.repeat(k_profile[-1:], len(t_ref) - len(k_profile), axis=0)])
     task = CuttingTask(obj, arm)
     sim = ArmSimulator(arm, q0=q_ref[0], contact=task)

@@ -352,6 +352,23 @@ def test_reads_rosbags_written_bags_v8_and_v9(tmp_path, msgs):
         assert [m.data for m in B.read_messages(info.files[0])] == [m[4] for m in msgs]  # bare
 
 
+def test_reads_file_compressed_bag(tmp_path, msgs):
+    """rosbag2 --compression-mode file: <name>_0.mcap.zstd listed in metadata.yaml."""
+    import zstandard
+
+    path = _humble_bag(tmp_path / "fz", msgs, 5)
+    raw = (path / "fz_0.mcap").read_bytes()
+    (path / "fz_0.mcap.zstd").write_bytes(zstandard.ZstdCompressor().compress(raw))
+    (path / "fz_0.mcap").unlink()
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())
+    m = meta["rosbag2_bagfile_information"]
+    m["relative_file_paths"] = ["fz_0.mcap.zstd"]
+    m["compression_format"], m["compression_mode"] = "zstd", "FILE"
+    (path / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    assert [x.data for x in B.read_messages(path)] == [x[4] for x in msgs]
+    assert B.bag_info(path).message_count == len(msgs)
+
+
 def test_bare_mcap_and_directory_without_metadata(demo_bag, msgs, tmp_path):
     bare = tmp_path / "bare.mcap"
     shutil.copy(demo_bag / "demo_0.mcap", bare)

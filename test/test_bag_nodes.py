@@ -425,3 +425,31 @@ def test_help_lists_parameters():
         out = subprocess.run([executable(exe), "--help"], capture_output=True, text=True,
                              timeout=30)
         assert out.returncode == 0 and key in out.stdout and "parameters:" in out.stdout
+
+
+def test_config_files_load(procs, tmp_path, listener):
+    from dmp_impedance.resources import config_path
+
+    got, spin_until = listener
+    rec = procs.recorder(tmp_path / "cfg", "max_duration:=1.0", name="rec_cfg")
+    rec2 = procs.start("rec_cfg2", [executable("bag_recorder"), "--ros-args", "--params-file",
+                                    str(config_path("bag_recorder.yaml")), "-p",
+                                    f"output:={tmp_path / 'cfg2'}", "-p", "max_duration:=1.0"])
+    assert wait_exit(rec, 30.0) == 0 and wait_exit(rec2, 30.0) == 0, rec2.log.read_text()
+    bag = _small_bag(tmp_path / "small")
+    player = procs.start("player_cfg", [
+        executable("bag_player"), "--ros-args", "--params-file", str(config_path("bag_player.yaml")),
+        "-p", f"bag:={bag}", "-p", "rate:=5.0", "-p", "wait_for_subscribers:=1"])
+    spin_until(lambda: player.poll() is not None, 30.0)
+    assert player.wait(10) == 0, player.log.read_text()
+    assert got["/a"] == got["/c"] == [float(i) for i in range(100)]
+
+
+def test_reading_needs_no_rclpy(tmp_path):
+    bag = _small_bag(tmp_path / "small")
+    code = ("import sys; from dmp_impedance import bag; "
+            f"n = sum(1 for _ in bag.read_messages({str(bag)!r})); "
+            "info = bag.bag_info(" + repr(str(bag)) + "); "
+            "print(n, info.message_count, 'rclpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["200", "200", "False"], out.stderr

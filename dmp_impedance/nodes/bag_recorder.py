@@ -27,6 +27,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import ParameterType
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
@@ -81,13 +82,16 @@ class BagRecorder(ParamNode):
               unit="B", read_only=True),
         Param("flush_period", 1.0, "close the chunk in progress at least this often (bounds "
               "what a crash can lose); 0 = only when full", min=0.0, max=3600.0, unit="s"),
-        Param("qos_depth", 1000, "KEEP_LAST depth of the recording subscriptions", min=1,
+        Param("qos_depth", 10000, "KEEP_LAST depth of the recording subscriptions", min=1,
               max=100000, read_only=True),
         Param("overwrite", False, "replace an existing bag at output", read_only=True),
         Param("max_duration", 0.0, "stop and finalize after this long (0 = until "
               "SIGINT/SIGTERM)", min=0.0, unit="s", read_only=True),
-        Param("max_drain", 256, "messages taken per subscription wake-up (batching)", min=1,
+        Param("max_drain", 1000, "messages taken per subscription wake-up (batching)", min=1,
               max=100000, read_only=True),
+        Param("batch_period", 0.002, "pause between executor wake-ups so that messages are "
+              "taken in batches (lower CPU at high rates; must stay well below "
+              "qos_depth / message rate)", min=0.0, max=0.1, unit="s", read_only=True),
     ]
 
     def __init__(self) -> None:
@@ -112,6 +116,25 @@ class BagRecorder(ParamNode):
             self._stop_timer = self.create_timer(p["max_duration"], self._stop)
         self.get_logger().info(f"recording to {self.output} (topics {p['topics']})")
         self._discover()
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        """Run-time changes: new patterns apply at the next discovery (topics already being
+        recorded stay recorded); periods apply at once."""
+        if "exclude" in changed:
+            self._exclude = re.compile(changed["exclude"]) if changed["exclude"] else None
+        if {"topics", "exclude", "include_hidden"} & changed.keys():
+            self._skipped.clear()
+        if "discovery_period" in changed:
+            self._discovery_timer.cancel()
+            self.destroy_timer(self._discovery_timer)
+            self._discovery_timer = self.create_timer(changed["discovery_period"], self._discover)
+        if "flush_period" in changed:
+            if self._flush_timer is not None:
+                self._flush_timer.cancel()
+                self.destroy_timer(self._flush_timer)
+                self._flush_timer = None
+            if changed["flush_period"] > 0:
+                self._flush_timer = self.create_timer(changed["flush_period"], self.writer.flush)
 
     # -- discovery -------------------------------------------------------------------
     def _wanted(self, topic: str) -> bool:
@@ -179,7 +202,7 @@ class BagRecorder(ParamNode):
             f"{qos.durability.name.lower()}, depth {qos.depth})")
 
     def _make_callback(self, cid: int, cls: type) -> Any:
-        write = self.writer.write_id
+        write = self.writer.add_message  # (channel, log_ns, data, publish_ns)
         drain = int(self.params["max_drain"])
         sim = self._sim_time
         clock = self.get_clock()
@@ -233,8 +256,22 @@ class BagRecorder(ParamNode):
             print(f"[bag_recorder] {line}", file=sys.stderr, flush=True)
 
 
+def _spin(node: BagRecorder) -> None:
+    """Executor loop with a short pause after each wake-up: callbacks drain their queues."""
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    pause = float(node.params["batch_period"])
+    try:
+        while node.context.ok():
+            executor.spin_once(timeout_sec=0.1)
+            if pause > 0:
+                time.sleep(pause)
+    finally:
+        executor.remove_node(node)
+
+
 def main() -> None:
-    sys.exit(run_node(BagRecorder))
+    sys.exit(run_node(BagRecorder, spin=_spin))
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -180,6 +181,8 @@ class Param:
 
 def _value(p: Parameter) -> Any:
     v = p.value
+    if v is None:  # NOT_SET (e.g. an empty list sent through the parameter service)
+        return []
     if isinstance(v, (list, tuple)) or hasattr(v, "tolist"):
         return list(v)
     return v
@@ -204,10 +207,15 @@ class ParamNode(Node):
         self._last_log: dict[str, float] = {}
         try:
             for spec in self.PARAMS:
-                self.declare_parameter(spec.name, spec.default, spec.descriptor())
+                if isinstance(spec.default, (list, tuple)) and not spec.default:
+                    # rclpy cannot infer an array type from []: declare the type without a value
+                    # (a parameter file's `name: []` is likewise an unset override)
+                    self.declare_parameter(spec.name, Parameter.Type(spec.ptype), spec.descriptor())
+                else:
+                    self.declare_parameter(spec.name, spec.default, spec.descriptor())
         except Exception as exc:  # rclpy raises several exception types for bad overrides
             raise ParameterError(str(exc)) from None
-        self.params: dict[str, Any] = {n: _value(self.get_parameter(n)) for n in self._specs}
+        self.params: dict[str, Any] = {n: self._current(n) for n in self._specs}
         for name, value in self.params.items():
             reason = self._specs[name].validate(value)
             if reason:
@@ -217,6 +225,12 @@ class ParamNode(Node):
             raise ParameterError(reason)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
+
+    def _current(self, name: str) -> Any:
+        try:
+            return _value(self.get_parameter(name))
+        except ParameterUninitializedException:
+            return list(self._specs[name].default)
 
     # -- hooks -----------------------------------------------------------------------
     def check_parameters(self, params: dict[str, Any]) -> str | None:

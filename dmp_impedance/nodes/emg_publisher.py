@@ -100,6 +100,8 @@ class EmgPublisher(ParamNode):
         Param("max_burst_chunks", 50, "late chunks sent at once after a stall; older ones are skipped",
               min=1, max=100000),
         Param("frame_id", "emg", "header.frame_id of the chunks"),
+        Param("wait_for_subscribers", 0, "start streaming only once this many /emg/raw subscribers matched "
+              "(0 = start at once)", min=0, max=100),
     ]
 
     def __init__(self) -> None:
@@ -109,8 +111,8 @@ class EmgPublisher(ParamNode):
         self.info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_RAW + "/info", LATCHED_QOS)
         self.info_pub.publish(self.info.to_msg(self.NODE_NAME))
         self.sent_chunks = 0
-        self.pacer = Pacer(self.fs, self.params["chunk_size"], self.get_clock().now().nanoseconds,
-                           self.params["max_burst_chunks"])
+        self.pacer: Pacer | None = None
+        self._start_if_ready()
         period = self.params["chunk_size"] / self.fs
         self.timer = self.create_timer(min(period, 0.05), self._on_timer)
         self._skipped_logged = 0
@@ -168,7 +170,15 @@ class EmgPublisher(ParamNode):
                                source=self.source_kind)
 
     # ------------------------------------------------------------------ streaming
+    def _start_if_ready(self) -> bool:
+        if self.pacer is None and self.pub.get_subscription_count() >= self.params["wait_for_subscribers"]:
+            self.pacer = Pacer(self.fs, self.params["chunk_size"], self.get_clock().now().nanoseconds,
+                               self.params["max_burst_chunks"])
+        return self.pacer is not None
+
     def _on_timer(self) -> None:
+        if not self._start_if_ready():
+            return
         now = self.get_clock().now().nanoseconds
         chunk = self.params["chunk_size"]
         for k in self.pacer.due(now):

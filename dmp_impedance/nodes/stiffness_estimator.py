@@ -147,6 +147,8 @@ class StiffnessEstimatorNode(ParamNode):
         self._p_msg = joint_state(["p"], np.zeros(1), 0)
         self._k_msg = joint_state(self.mapping.joint_names, self.k, 0)
         self._names_for: StiffnessEstimator | None = None
+        self._last_out_ns = -1
+        self.skipped_outputs = 0
         if self.params["sample_rate_hz"] > 0 and _csv_names(self.params["channel_names"]):
             self._configure(StreamInfo(self.params["sample_rate_hz"], _csv_names(self.params["channel_names"]),
                                        self.params["pairs"], source="parameters"))
@@ -297,6 +299,12 @@ class StiffnessEstimatorNode(ParamNode):
             self._publish_status(force=True)
 
     def _publish_values(self, ns: int, p: float, groups: np.ndarray, k: np.ndarray) -> None:
+        if ns <= self._last_out_ns:
+            # only right after a STALE period (stale outputs are stamped with the wall clock, data
+            # outputs with their sample time): keep the output stamps strictly increasing
+            self.skipped_outputs += 1
+            return
+        self._last_out_ns = ns
         est = self.est
         if est is not None and est is not self._names_for:
             self._names_for = est
@@ -356,6 +364,7 @@ class StiffnessEstimatorNode(ParamNode):
                         "gap_resets", "restarts", "nonfinite_samples", "saturated_chunks", "flat_events",
                         "state_resets", "stale_ticks", "rate_mismatch"):
                 values[key] = est.counts.get(key, 0)
+        values["skipped_outputs"] = self.skipped_outputs
         for key, n in sorted(self.rejections.items()):
             values[f"rejected_{key}"] = n
         if self._proc_us:

@@ -1,0 +1,320 @@
+"""Benchmark of the bag writer and of the bag_recorder node (issue 3, item 6).
+
+1. Write speed: the same pre-serialized messages (7-joint JointState at 1 kHz interleaved with
+   20x4 EMG chunks at 100 Hz, clean CDR) written by :class:`dmp_impedance.bag.BagWriter` and by
+   ``rosbags``' Writer (MCAP storage, v9), uncompressed and zstd; median of ``--repeat`` runs.
+2. Recorder throughput: a plain rclpy publisher process (RELIABLE, KEEP_LAST 1000) sends
+   JointState at a given rate plus EMG chunks at 100 Hz to a ``bag_recorder`` process for
+   ``--step-duration`` seconds per rate; a rate passes when every message published (and
+   acknowledged) is in the bag. The highest passing rate is then run once for ``--sustain``
+   seconds. Recorder CPU time is read from /proc.
+
+Usage: ``python benchmarks/bag_bench.py [--rates 2000,5000,8000] [--sustain 60] [--out FILE]``.
+Writes a markdown report (default ``benchmarks/BAG_RESULTS.md``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import random
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+VENV_BIN = Path(sys.executable).parent
+
+PUBLISHER = r'''
+import argparse, json, sys, time
+import numpy as np
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, JointState
+ap = argparse.ArgumentParser()
+ap.add_argument("--js-rate", type=float, default=1000.0)
+ap.add_argument("--emg-rate", type=float, default=100.0)
+ap.add_argument("--duration", type=float, default=10.0)
+a = ap.parse_args()
+rclpy.init()
+node = rclpy.create_node("bench_publisher")
+qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+pubs = {"js": node.create_publisher(JointState, "/robot/joint_states", qos),
+        "emg": node.create_publisher(Image, "/emg/raw", qos)}
+deadline = time.monotonic() + 30
+while any(p.get_subscription_count() < 1 for p in pubs.values()):
+    if time.monotonic() > deadline:
+        print(json.dumps({"error": "no subscriber"})); sys.exit(3)
+    time.sleep(0.01)
+time.sleep(0.3)
+names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
+js = JointState(name=names, position=[0.0] * 7, velocity=[0.0] * 7, effort=[0.0] * 7)
+img = Image(height=20, width=4, encoding="64FC1", step=32, data=np.zeros((20, 4)).tobytes())
+counts = {"js": 0, "emg": 0}
+period = {"js": 1.0 / a.js_rate, "emg": 1.0 / a.emg_rate}
+t0 = time.monotonic(); nxt = {"js": t0, "emg": t0}; end = t0 + a.duration
+late = 0.0
+while True:
+    k = min(nxt, key=nxt.get); t = nxt[k]
+    if t >= end:
+        break
+    now = time.monotonic()
+    if t > now:
+        time.sleep(t - now)
+    else:
+        late = max(late, now - t)
+    if k == "js":
+        js.position[0] = float(counts["js"]); pubs["js"].publish(js)
+    else:
+        pubs["emg"].publish(img)
+    counts[k] += 1
+    nxt[k] = t0 + counts[k] * period[k]
+elapsed = time.monotonic() - t0
+acked = all(p.wait_for_all_acked(Duration(seconds=20.0)) for p in pubs.values())
+print(json.dumps({"counts": counts, "acked": acked, "elapsed": elapsed, "max_late": late}))
+'''
+
+
+def _messages(n: int) -> list[tuple[str, str, int, int, bytes]]:
+    from sensor_msgs.msg import Image, JointState
+
+    from dmp_impedance.bag import encode
+
+    names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
+    t0 = time.time_ns()
+    rng = np.random.default_rng(0)
+    out = []
+    i = 0
+    while len(out) < n:
+        js = JointState(name=names, position=rng.standard_normal(7).tolist(),
+                        velocity=rng.standard_normal(7).tolist(),
+                        effort=rng.standard_normal(7).tolist())
+        js.header.stamp.sec, js.header.stamp.nanosec = divmod(t0 + i * 1_000_000, 10**9)
+        out.append(("/robot/joint_states", "sensor_msgs/msg/JointState", t0 + i * 1_000_000,
+                    t0 + i * 1_000_000, encode(js)))
+        if i % 10 == 0 and len(out) < n:
+            img = Image(height=20, width=4, encoding="64FC1", step=32,
+                        data=rng.standard_normal((20, 4)).tobytes())
+            out.append(("/emg/raw", "sensor_msgs/msg/Image", t0 + i * 1_000_000 + 1,
+                        t0 + i * 1_000_000 + 1, encode(img)))
+        i += 1
+    return out
+
+
+def bench_write(n: int, repeat: int) -> list[dict]:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+    from rosbags.rosbag2 import Writer as RosbagsWriter
+    from rosbags.typesys import Stores, get_typestore
+
+    from dmp_impedance.bag import BagWriter, OfferedQos
+
+    msgs = _messages(n)
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    tmp = Path(tempfile.mkdtemp(prefix="bagbench_"))
+    results = []
+
+    def ours(compression: str) -> tuple[float, int]:
+        path = tmp / f"ours_{compression}"
+        t = time.perf_counter()
+        with BagWriter(path, compression=compression) as w:
+            ids = {}
+            for topic, type_name, *_ in msgs[:2]:
+                ids[topic] = w.add_topic(topic, type_name, qos_profiles=[OfferedQos()])
+            write = w.write_id
+            for topic, _t, log, pub, data in msgs:
+                write(ids[topic], log, data, pub)
+        dt = time.perf_counter() - t
+        size = sum(p.stat().st_size for p in path.iterdir())
+        shutil.rmtree(path)
+        return dt, size
+
+    def theirs(compression: str) -> tuple[float, int]:
+        path = tmp / f"rosbags_{compression}"
+        t = time.perf_counter()
+        w = RosbagsWriter(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compression == "zstd":
+            w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        with w:
+            conns = {}
+            for topic, type_name, *_ in msgs[:2]:
+                conns[topic] = w.add_connection(topic, type_name, typestore=ts)
+            write = w.write
+            for topic, _t, log, _pub, data in msgs:
+                write(conns[topic], log, data)
+        dt = time.perf_counter() - t
+        size = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        shutil.rmtree(path)
+        return dt, size
+
+    for name, fn, comp in (("dmp_impedance BagWriter", ours, "none"),
+                           ("rosbags Writer (mcap, v9)", theirs, "none"),
+                           ("dmp_impedance BagWriter", ours, "zstd"),
+                           ("rosbags Writer (mcap, v9)", theirs, "zstd")):
+        runs = [fn(comp) for _ in range(repeat)]
+        dt = statistics.median(r[0] for r in runs)
+        results.append({"writer": name, "compression": comp, "seconds": dt,
+                        "rate": n / dt, "size": runs[0][1], "runs": [r[0] for r in runs]})
+        print(f"  write {name:28s} {comp:5s} {dt:.3f} s  {n / dt:,.0f} msg/s", flush=True)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return results
+
+
+def _cpu_seconds(pid: int) -> float:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    out = workdir / f"rec_{int(js_rate)}_{int(duration)}"
+    script = workdir / "pub.py"
+    script.write_text(PUBLISHER)
+    with open(workdir / "recorder.log", "ab") as log:
+        rec = subprocess.Popen([str(VENV_BIN / "bag_recorder"), "--ros-args", "-p",
+                                f"output:={out}", "-p",
+                                "topics:=[/robot/joint_states, /emg/raw]"],
+                               env=env, stdout=log, stderr=subprocess.STDOUT,
+                               start_new_session=True)
+    try:
+        pub = subprocess.run([sys.executable, str(script), "--js-rate", str(js_rate),
+                              "--emg-rate", "100", "--duration", str(duration)],
+                             env=env, capture_output=True, text=True, timeout=duration + 120)
+        cpu = _cpu_seconds(rec.pid)
+        rec.send_signal(signal.SIGINT)
+        rec.wait(60)
+    finally:
+        if rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGKILL)
+            rec.wait()
+    line = [x for x in pub.stdout.splitlines() if x.startswith("{")]
+    res = json.loads(line[-1]) if line else {"error": pub.stderr[-500:]}
+    from dmp_impedance.bag import bag_info
+
+    info = bag_info(out)
+    counts = {t.name: t.message_count for t in info.topics}
+    sent = res.get("counts", {})
+    recorded = {"js": counts.get("/robot/joint_states", 0), "emg": counts.get("/emg/raw", 0)}
+    total = sum(sent.values()) if sent else 0
+    elapsed = res.get("elapsed", duration)
+    shutil.rmtree(out, ignore_errors=True)
+    return {"js_rate": js_rate, "duration": duration, "sent": sent, "recorded": recorded,
+            "acked": res.get("acked"), "zero_loss": bool(sent) and recorded == sent,
+            "aggregate_rate": total / elapsed if elapsed else 0.0, "elapsed": elapsed,
+            "max_late": res.get("max_late"), "recorder_cpu_s": cpu,
+            "recorder_cpu_pct": 100.0 * cpu / elapsed if elapsed else float("nan"),
+            "error": res.get("error")}
+
+
+def machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    vers = {}
+    for pkg in ("mcap", "rosbags", "zstandard", "ros-jazzy-rclpy"):
+        try:
+            vers[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            vers[pkg] = "?"
+    return {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpu": cpu,
+            "cores": os.cpu_count(), "kernel": platform.release(),
+            "python": platform.python_version(), "versions": vers,
+            "load": os.getloadavg()}
+
+
+def report(m: dict, writes: list[dict], steps: list[dict], sustained: dict | None,
+           n: int) -> str:
+    lines = ["# bag benchmark results (issue 3, item 6)", "",
+             f"Generated by `benchmarks/bag_bench.py` on {m['date']}.", "",
+             f"Machine: {m['cpu']}, {m['cores']} cores, Linux {m['kernel']}, Python {m['python']}; "
+             + ", ".join(f"{k} {v}" for k, v in m["versions"].items())
+             + f". Load average at start: {m['load'][0]:.2f} / {m['load'][1]:.2f} / "
+             f"{m['load'][2]:.2f} (other test sessions shared the machine).", "",
+             f"## Write speed: {n:,} pre-serialized messages (JointState 1 kHz + EMG chunk 100 Hz)",
+             "", "| writer | chunk compression | median time (s) | msg/s | file size (MB) | runs (s) |",
+             "|---|---|---|---|---|---|"]
+    for r in writes:
+        lines.append(f"| {r['writer']} | {r['compression']} | {r['seconds']:.3f} | "
+                     f"{r['rate']:,.0f} | {r['size'] / 1e6:.2f} | "
+                     + ", ".join(f"{x:.3f}" for x in r["runs"]) + " |")
+    lines += ["", "## Recorder: zero-loss throughput (bag_recorder process, RELIABLE, depth 1000)",
+              "", "JointState at the given rate plus 100 Hz EMG chunks from one rclpy publisher "
+              "process; pass = every published message is in the bag.", "",
+              "| JointState rate (Hz) | duration (s) | aggregate sent (msg/s) | sent js/emg | "
+              "recorded js/emg | zero loss | recorder CPU (%) | publisher max lateness (ms) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for s in steps + ([sustained] if sustained else []):
+        sent = s["sent"]
+        lines.append(
+            f"| {s['js_rate']:.0f} | {s['duration']:.0f} | {s['aggregate_rate']:,.0f} | "
+            f"{sent.get('js', 0)}/{sent.get('emg', 0)} | {s['recorded']['js']}/{s['recorded']['emg']} | "
+            f"{'yes' if s['zero_loss'] else 'NO'} | {s['recorder_cpu_pct']:.0f} | "
+            f"{1000 * (s['max_late'] or 0):.1f} |")
+    if sustained:
+        lines += ["", f"**Sustained {sustained['duration']:.0f} s run:** "
+                  f"{sustained['aggregate_rate']:,.0f} msg/s aggregate, "
+                  f"{'zero loss' if sustained['zero_loss'] else 'LOSS'} "
+                  f"({sum(sustained['recorded'].values())} of {sum(sustained['sent'].values())} "
+                  "messages recorded)."]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    sys.path.insert(0, str(ROOT))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=100_000, help="messages for the write benchmark")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--rates", default="2000,5000,8000,12000",
+                    help="JointState rates [Hz] to try (ascending)")
+    ap.add_argument("--step-duration", type=float, default=10.0)
+    ap.add_argument("--sustain", type=float, default=60.0, help="0 = skip the sustained run")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "BAG_RESULTS.md"))
+    args = ap.parse_args()
+    m = machine()
+    print(f"machine: {m}", flush=True)
+    writes = bench_write(args.n, args.repeat)
+    workdir = Path(tempfile.mkdtemp(prefix="bagbench_rec_"))
+    domain = random.randrange(200, 230)
+    steps = []
+    best = None
+    for rate in [float(r) for r in args.rates.split(",") if r]:
+        s = run_recorder(rate, args.step_duration, workdir, domain)
+        steps.append(s)
+        print(f"  recorder {rate:.0f} Hz: {s}", flush=True)
+        if s["zero_loss"]:
+            best = rate
+        else:
+            break
+    sustained = None
+    if best is not None and args.sustain > 0:
+        sustained = run_recorder(best, args.sustain, workdir, domain)
+        print(f"  sustained: {sustained}", flush=True)
+    text = report(m, writes, steps, sustained, args.n)
+    Path(args.out).write_text(text)
+    print(text)
+    shutil.rmtree(workdir, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

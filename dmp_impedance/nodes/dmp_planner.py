@@ -1,0 +1,299 @@
+"""``dmp_planner``: learns the trajectory + stiffness DMP and streams the generalised plan.
+
+Model source (one of): ``model_path`` (a model YAML written by ``dmp-impedance train`` or by
+this node) or ``demo_bag`` (learned at start-up with :mod:`dmp_impedance.training`; saved to
+``model_out`` when set).
+
+Goal (parameters; from ``--params-file config/goals/*.yaml`` or at run time through the
+parameter services): ``joint_goal`` (rad, 7 or empty = demonstrated), ``stiffness_goal``
+(indicator or per-joint, empty = demonstrated), ``tau`` (s, 0 = demonstrated). Each change is
+validated (length, finite, joint limits, stiffness bounds, tau >= 0); a rejected change keeps
+the previous goal. During execution accepted changes are applied smoothly (filtered goal/tau).
+
+Execution: ``~/start`` (std_srvs/Trigger) resets the DMP at the measured joint state and
+streams, at ``setpoint_rate``, ``/dmp/setpoint`` (trajectory_msgs/JointTrajectory, one point:
+q_d, qd_d, qdd_d) and ``/dmp/stiffness`` (JointState: per-joint stiffness in ``position``
+[N m/rad], its rate in ``velocity``) with identical stamps, plus ``/dmp/stiffness_indicator``
+and ``/dmp/progress``. Phase stopping: with the tracking error ``e = |q_d - q|_2`` from
+``/robot/joint_states``, the DMP receives ``max(0, e - phase_stop_threshold)`` and slows the
+shared phase by ``tau_eff = tau (1 + phase_stop_gain * that)``. After the phase has run out the
+final setpoint keeps being streamed (status DONE) until ``~/stop``.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterType
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from dmp_impedance import topics
+from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
+from dmp_impedance.dmp import ImpedanceDMP
+from dmp_impedance.goals import goal_problem
+from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
+from dmp_impedance.training import demonstration_from_bag, train
+
+DOUBLES = ParameterType.PARAMETER_DOUBLE_ARRAY
+
+
+def _path_check(value: str) -> str | None:
+    if value and ("\x00" in value or len(value) > 4096):
+        return "is not a valid path"
+    return None
+
+
+class DmpPlanner(ParamNode):
+    NODE_NAME = "dmp_planner"
+    DESCRIPTION = __doc__ or ""
+    PARAMS = (
+        Param("model_path", "", "learned model YAML to load ('' = learn from demo_bag)", read_only=True,
+              check=_path_check),
+        Param("demo_bag", "", "demonstration bag to learn from at start-up", read_only=True, check=_path_check),
+        Param("model_out", "", "where to save the model learned from demo_bag ('' = do not save)",
+              read_only=True, check=_path_check),
+        Param("stiffness_topic", topics.STIFFNESS_INDICATOR, "stiffness stream in demo_bag", read_only=True),
+        Param("n_basis", 50, "basis functions per dimension when learning", min=2, max=1000, read_only=True),
+        Param("mapping_file", "", "indicator -> stiffness mapping ('' = config/stiffness_mapping.yaml)",
+              read_only=True, check=_path_check),
+        Param("goal_label", "", "free text naming the goal (reported in /dmp/status)"),
+        Param("joint_goal", [], "joint goal, 7 values (left_s0..left_w2); [] = demonstrated", type=DOUBLES,
+              unit="rad"),
+        Param("stiffness_goal", [], "stiffness goal: 1 indicator value or one per joint; [] = demonstrated",
+              type=DOUBLES),
+        Param("tau", 0.0, "movement duration; 0 = demonstrated", min=0.0, max=3600.0, unit="s"),
+        Param("setpoint_rate", 200.0, "setpoint stream rate", min=1.0, max=2000.0, unit="Hz", read_only=True),
+        Param("phase_stop_threshold", 0.2, "tracking error below which the phase runs freely",
+              min=0.0, max=10.0, unit="rad"),
+        Param("phase_stop_gain", 10.0, "phase slow-down per rad of excess tracking error", min=0.0, max=1e4,
+              unit="1/rad"),
+        Param("state_timeout", 0.5, "joint states older than this block ~/start and phase stopping",
+              min=0.01, max=60.0, unit="s"),
+        Param("autostart", False, "start executing as soon as a joint state arrives", read_only=True),
+    )
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.skill = self._load_skill()
+        reason = self._goal_problem(self.params)
+        if reason:
+            raise ParameterError(reason)
+        mapping = load_mapping(self.params["mapping_file"] or None)
+        self.mapping = mapping_for_joints(mapping, self.skill.joint_names)
+        self.indicator_model = self.skill.n_stiffness == 1
+        n = self.skill.n_joints
+        self.q_meas: np.ndarray | None = None
+        self.q_meas_time = -math.inf
+        self.running = False
+        self.state = "IDLE"
+        self.tracking_error = 0.0
+        self._names = list(self.skill.joint_names)
+        self.pub_setpoint = self.create_publisher(JointTrajectory, topics.PLAN_SETPOINT, STREAM_QOS)
+        self.pub_stiffness = self.create_publisher(JointState, topics.PLAN_STIFFNESS, STREAM_QOS)
+        self.pub_indicator = self.create_publisher(JointState, topics.PLAN_STIFFNESS_INDICATOR, STREAM_QOS)
+        self.pub_progress = self.create_publisher(JointState, topics.PLAN_PROGRESS, STREAM_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, topics.PLAN_STATUS, LATCHED_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, STREAM_QOS)
+        self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/stop", self._on_stop)
+        self.period = 1.0 / self.params["setpoint_rate"]
+        self.timer = self.create_timer(self.period, self._on_timer)
+        self._last_tick: float | None = None
+        self._K_prev: np.ndarray | None = None
+        # preallocated messages
+        self._sp = JointTrajectory(joint_names=self._names, points=[JointTrajectoryPoint()])
+        self._k = JointState(name=self._names)
+        self._p = JointState(name=["stiffness_indicator"])
+        self._prog = JointState(name=["phase", "progress", "tracking_error", "time"])
+        self._publish_status()
+        self.get_logger().info(
+            f"skill: {n} joints + {self.skill.n_stiffness} stiffness, tau {self.skill.tau:.2f} s; "
+            f"goal '{self.params['goal_label']}' stiffness {self.params['stiffness_goal'] or 'demonstrated'}")
+
+    # ------------------------------------------------------------------ model
+    def _load_skill(self) -> ImpedanceDMP:
+        model, bag = self.params["model_path"], self.params["demo_bag"]
+        if bool(model) == bool(bag):
+            raise ParameterError("set exactly one of model_path or demo_bag")
+        try:
+            if model:
+                return ImpedanceDMP.load(model)
+            demo = demonstration_from_bag(bag, stiffness_topic=self.params["stiffness_topic"])
+            skill = train(demo, n_basis=self.params["n_basis"])
+            self.get_logger().info(f"learned from {bag}: {len(demo.t)} samples, {demo.t[-1]:.2f} s "
+                                   f"(bag window {demo.trimmed[0]:.2f}..{demo.trimmed[1]:.2f} s)")
+            if self.params["model_out"]:
+                Path(self.params["model_out"]).parent.mkdir(parents=True, exist_ok=True)
+                skill.save(self.params["model_out"])
+                self.get_logger().info(f"saved model to {self.params['model_out']}")
+            return skill
+        except (ValueError, OSError) as exc:
+            raise ParameterError(str(exc)) from None
+        except Exception as exc:  # BagError and friends: one clear line
+            raise ParameterError(f"{type(exc).__name__}: {exc}") from None
+
+    def _goal_problem(self, params: dict[str, Any]) -> str | None:
+        skill = getattr(self, "skill", None)
+        if skill is None:
+            return None
+        return goal_problem(skill, params["joint_goal"], params["stiffness_goal"], params["tau"],
+                            (POSITION_LOWER, POSITION_UPPER) if skill.n_joints == 7 else None)
+
+    def check_parameters(self, params: dict[str, Any]) -> str | None:
+        return self._goal_problem(params)
+
+    def _goal_kwargs(self) -> dict[str, Any]:
+        p = self.params
+        return {"q_goal": np.asarray(p["joint_goal"]) if p["joint_goal"] else None,
+                "k_goal": np.asarray(p["stiffness_goal"]) if p["stiffness_goal"] else None}
+
+    def _tau(self) -> float:
+        return self.params["tau"] if self.params["tau"] > 0 else float(self.skill.tau)
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        self.skill.dmp.phase_stop_gain = float(self.params["phase_stop_gain"])
+        if self.running and ({"joint_goal", "stiffness_goal"} & changed.keys()):
+            g = self._goal_kwargs()
+            self.skill.set_goal(g["q_goal"] if g["q_goal"] is not None else self.skill.q_goal,
+                                g["k_goal"] if g["k_goal"] is not None else self.skill.k_goal)
+        if self.running and "tau" in changed:
+            self.skill.set_tau(self._tau())
+        self.get_logger().info(f"goal updated: {changed}")
+        self._publish_status()
+
+    # ------------------------------------------------------------------ inputs
+    def _on_joint_states(self, msg: JointState) -> None:
+        try:
+            idx = [msg.name.index(n) for n in self._names]
+        except ValueError:
+            return  # a partial state without our joints
+        if len(msg.position) != len(msg.name):
+            self.reject("joint_states", "position length differs from name length")
+            return
+        q = np.asarray(msg.position, dtype=float)[idx]
+        if not np.isfinite(q).all():
+            self.reject("joint_states", "non-finite joint positions")
+            return
+        self.q_meas = q
+        self.q_meas_time = self._now()
+        if self.params["autostart"] and self.state == "IDLE":
+            self._start()
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _state_fresh(self) -> bool:
+        return self.q_meas is not None and self._now() - self.q_meas_time <= self.params["state_timeout"]
+
+    # ------------------------------------------------------------------ services
+    def _start(self) -> tuple[bool, str]:
+        if not self._state_fresh():
+            return False, "no fresh /robot/joint_states: cannot start from the measured state"
+        g = self._goal_kwargs()
+        self.skill.dmp.phase_stop_gain = float(self.params["phase_stop_gain"])
+        self.skill.reset(q0=self.q_meas, q_goal=g["q_goal"], k_goal=g["k_goal"], tau=self._tau())
+        self.running = True
+        self.state = "RUNNING"
+        self.t_start = self._now()
+        self._last_tick = None
+        self._K_prev = None
+        self._publish_status()
+        self.get_logger().info(f"started: goal '{self.params['goal_label']}', tau {self._tau():.2f} s")
+        return True, "started"
+
+    def _on_start(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success, resp.message = self._start()
+        return resp
+
+    def _on_stop(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        was = self.state
+        self.running = False
+        self.state = "STOPPED" if was in ("RUNNING", "DONE") else self.state
+        self._publish_status()
+        resp.success, resp.message = True, f"stopped (was {was})"
+        return resp
+
+    # ------------------------------------------------------------------ streaming
+    def _on_timer(self) -> None:
+        if not self.running:
+            return
+        now_msg = self.get_clock().now()
+        now = now_msg.nanoseconds * 1e-9
+        dt = self.period if self._last_tick is None else now - self._last_tick
+        if dt <= 0.0:
+            return  # clock did not advance (sim time paused)
+        dt = min(dt, 10.0 * self.period)  # a stalled executor must not jump the plan
+        self._last_tick = now
+        excess = 0.0
+        if self._state_fresh() and self.q_meas is not None:
+            sp_q = self._sp.points[0].positions
+            if len(sp_q):
+                self.tracking_error = float(np.linalg.norm(np.asarray(sp_q) - self.q_meas))
+                excess = max(0.0, self.tracking_error - self.params["phase_stop_threshold"])
+        out = self.skill.step(dt, excess)
+        if not (np.isfinite(out.q).all() and np.isfinite(out.qd).all() and np.isfinite(out.k).all()):
+            self.running = False
+            self.state = "FAULT"
+            self._publish_status("non-finite plan output; stopped streaming")
+            return
+        # per-joint stiffness through the shared mapping (indicator model) or clamped (per joint)
+        K = self.mapping.stiffness_scalar(float(out.k[0])) if self.indicator_model else self.mapping.clamp(out.k)
+        kd = np.zeros_like(K) if self._K_prev is None else (K - self._K_prev) / dt
+        self._K_prev = K
+        stamp = now_msg.to_msg()
+        sp = self._sp
+        sp.header.stamp = stamp
+        pt = sp.points[0]
+        pt.positions = out.q.tolist()
+        pt.velocities = out.qd.tolist()
+        pt.accelerations = out.qdd.tolist()
+        elapsed = now - self.t_start
+        pt.time_from_start = Duration(sec=int(elapsed), nanosec=int((elapsed % 1.0) * 1e9))
+        self.pub_setpoint.publish(sp)
+        self._k.header.stamp = stamp
+        self._k.position = [float(v) for v in K]
+        self._k.velocity = [float(v) for v in kd]
+        self.pub_stiffness.publish(self._k)
+        if self.indicator_model:
+            self._p.header.stamp = stamp
+            self._p.position = [float(out.k[0])]
+            self._p.velocity = [float(out.kd[0])]
+            self.pub_indicator.publish(self._p)
+        alpha = self.skill.dmp.alpha_s
+        progress = min(1.0, -math.log(max(out.s, 1e-300)) / alpha)
+        self._prog.header.stamp = stamp
+        self._prog.position = [float(out.s), progress, self.tracking_error, elapsed]
+        self.pub_progress.publish(self._prog)
+        if progress >= 1.0 and self.state == "RUNNING":
+            self.state = "DONE"
+            self._publish_status()
+            self.get_logger().info(f"plan finished after {elapsed:.2f} s; holding the final setpoint")
+
+    def _publish_status(self, message: str = "") -> None:
+        levels = {"IDLE": DiagnosticStatus.OK, "RUNNING": DiagnosticStatus.OK, "DONE": DiagnosticStatus.OK,
+                  "STOPPED": DiagnosticStatus.OK, "FAULT": DiagnosticStatus.ERROR}
+        st = DiagnosticStatus(level=levels.get(self.state, DiagnosticStatus.WARN), name="dmp_planner",
+                              message=message or self.state, hardware_id="dmp_planner")
+        p = self.params
+        st.values = [KeyValue(key="state", value=self.state),
+                     KeyValue(key="goal_label", value=str(p["goal_label"])),
+                     KeyValue(key="stiffness_goal", value=str(list(p["stiffness_goal"]))),
+                     KeyValue(key="joint_goal", value=str(list(p["joint_goal"]))),
+                     KeyValue(key="tau", value=f"{self._tau():.6g}")]
+        self.pub_status.publish(st)
+
+
+def main(argv: list[str] | None = None) -> None:
+    sys.exit(run_node(DmpPlanner, argv))
+
+
+if __name__ == "__main__":
+    main()

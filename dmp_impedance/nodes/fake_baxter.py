@@ -1,0 +1,531 @@
+"""``fake_baxter``: simulated Baxter with left-arm rigid-body dynamics behind Baxter's topics.
+
+Physics (:mod:`dmp_impedance.physics`) runs in its own thread at a fixed 1 kHz step, paced
+against the wall clock times ``real_time_factor``; the optional cutting task
+(:mod:`dmp_impedance.task`) runs inside that loop. Every outgoing stamp is simulation time
+(``epoch + steps * dt``, epoch = wall clock at start), also published on ``/clock`` so nodes
+started with ``use_sim_time:=true`` follow the simulation at any real-time factor.
+
+Interface (Baxter's names; common_interfaces types, see the README table):
+``/robot/joint_states`` (17 alphabetical names as the real robot, effort = motor torque),
+``/robot/limb/left/joint_command`` (JointState: exactly one of position/velocity/effort),
+``joint_command_timeout``, ``set_speed_ratio``, ``suppress_gravity_compensation``,
+``endpoint_state/{pose,twist,wrench}``, ``gravity_compensation_torques``,
+``/robot/set_super_enable|reset|stop``, ``/robot/state``, ``/task/state``, ``/task/info``.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Empty, Float64, UInt16
+from std_srvs.srv import Trigger
+
+from dmp_impedance import topics
+from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
+from dmp_impedance.nodes.common import (
+    COMMAND_QOS,
+    LATCHED_QOS,
+    STREAM_QOS,
+    Param,
+    ParamNode,
+    run_node,
+)
+from dmp_impedance.physics import (
+    MODE_NAMES,
+    POSITION_MODE,
+    TORQUE_MODE,
+    VELOCITY_MODE,
+    ArmSimulator,
+    PhysicsParams,
+)
+from dmp_impedance.task import STATE_FIELDS, CuttingObject, CuttingTask
+
+#: the 17 names of the real robot's /robot/joint_states, alphabetical
+ALL_JOINTS = tuple(sorted(("head_nod", "head_pan", "torso_t0") + topics.LEFT_JOINT_NAMES + topics.RIGHT_JOINT_NAMES))
+_RIGHT_NEUTRAL = dict(zip(topics.RIGHT_JOINT_NAMES, (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)))
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+
+
+def _check_object(value: str) -> str | None:
+    if not value:
+        return None
+    try:
+        CuttingObject.load(value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+class FakeBaxter(ParamNode):
+    NODE_NAME = "fake_baxter"
+    DESCRIPTION = """Simulated Baxter (left arm): rigid-body dynamics (Pinocchio) at a fixed 1 kHz step with
+Baxter's joint controller modes (position with speed ratio, velocity, torque), command timeout,
+gravity compensation while enabled, torque clipping, joint-limit walls, and an optional cutting
+task whose contact force acts on the arm. Publishes /clock (sim time) for use_sim_time nodes."""
+    PARAMS = (
+        Param("real_time_factor", 1.0, "simulation speed relative to the wall clock", min=0.01, max=100.0),
+        Param("joint_state_rate_hz", 100.0, "rate of /robot/joint_states, endpoint_state, gravity torques and "
+              "/task/state (sim time; rounded to a whole number of 1 ms steps)", min=1.0, max=1000.0, unit="Hz"),
+        Param("state_rate_hz", 10.0, "rate of /robot/state (also sent on every change)", min=0.1, max=100.0,
+              unit="Hz"),
+        Param("publish_clock", True, "publish rosgraph_msgs/Clock on /clock"),
+        Param("clock_period", 0.001, "sim-time period of /clock messages", min=0.001, max=1.0, unit="s"),
+        Param("command_timeout", 0.2, "velocity/torque command timeout -> hold position (<= 0 disables); "
+              "also set by /robot/limb/left/joint_command_timeout", min=0.0, max=60.0, unit="s"),
+        Param("speed_ratio", 0.3, "position-mode speed as a fraction of the velocity limits; also set by "
+              "/robot/limb/left/set_speed_ratio", min=0.0, max=1.0),
+        Param("suppress_timeout", 0.2, "gravity compensation returns this long after the last suppress message",
+              min=0.0, max=10.0, unit="s"),
+        Param("start_enabled", True, "start enabled (the real robot starts disabled: set false to mimic it)"),
+        Param("initial_positions", [float(x) for x in NEUTRAL], "initial left-arm joint angles (s0..w2)",
+              length=7, unit="rad"),
+        Param("gripper", "electric", "end effector model (endpoint left_gripper)", choices=("electric", "none"),
+              read_only=True),
+        Param("armature", 0.01, "reflected rotor inertia per joint", min=0.0, max=1.0, unit="kg m^2",
+              read_only=True),
+        Param("damping", [float(x) for x in URDF_DAMPING], "joint viscous damping (URDF 0.7), implicit",
+              length=7, min=0.0, max=100.0, unit="N m s/rad", read_only=True),
+        Param("position_kp", [1500.0, 1500.0, 1000.0, 1000.0, 300.0, 300.0, 200.0],
+              "joint controller stiffness in position/velocity mode", length=7, min=0.0, max=1e5,
+              unit="N m/rad", read_only=True),
+        Param("position_kd", [120.0, 120.0, 50.0, 50.0, 8.0, 8.0, 3.0],
+              "joint controller damping in position/velocity mode", length=7, min=0.0, max=1e4,
+              unit="N m s/rad", read_only=True),
+        Param("wall_stiffness", 5000.0, "joint-limit wall stiffness", min=0.0, max=1e6, unit="N m/rad",
+              read_only=True),
+        Param("wall_damping", 20.0, "joint-limit wall damping", min=0.0, max=1e4, unit="N m s/rad",
+              read_only=True),
+        Param("task_object", "", "cutting object: '' (no task), a name in config/objects/ (demo_object, "
+              "hard_object) or a YAML path; changing it at run time puts a fresh block", check=_check_object),
+        Param("stall_time", 0.5, "task: 'stalled' after this long in contact without progress", min=0.01,
+              max=60.0, unit="s"),
+        Param("max_lag", 0.1, "if the physics falls this far behind the wall clock it skips ahead "
+              "(counted as overruns)", min=0.005, max=10.0, unit="s"),
+    )
+
+    def __init__(self) -> None:
+        super().__init__()
+        p = self.params
+        self.arm = LeftArm(p["gripper"], p["armature"])
+        phys = PhysicsParams(damping=np.array(p["damping"]), kp=np.array(p["position_kp"]),
+                             kd=np.array(p["position_kd"]), wall_stiffness=p["wall_stiffness"],
+                             wall_damping=p["wall_damping"], command_timeout=p["command_timeout"],
+                             suppress_timeout=p["suppress_timeout"], speed_ratio=p["speed_ratio"])
+        self.q0 = np.array(p["initial_positions"], dtype=float)
+        self.sim = ArmSimulator(self.arm, phys, q0=self.q0)
+        self.sim.set_enabled(bool(p["start_enabled"]))
+        self.lock = threading.Lock()
+        self.task: CuttingTask | None = None
+        self._load_task(p["task_object"])
+        self.stopped = False
+        self.error = False
+        self.epoch_ns = time.time_ns()
+        self._index = {n: i for i, n in enumerate(topics.LEFT_JOINT_NAMES)}
+        self.commands_accepted = 0
+        self.overruns = 0
+        self.rtf_measured = 0.0
+        self._state_dirty = True
+        self._n_timeouts = 0
+        self._js_wall = np.zeros(1000)      # wall times of the last joint_states publications
+        self._js_count = 0
+        self._t_timeout = math.nan
+        # publishers
+        self.pub_js = self.create_publisher(JointState, topics.JOINT_STATES, STREAM_QOS)
+        self.pub_pose = self.create_publisher(PoseStamped, topics.LEFT_ENDPOINT_POSE, STREAM_QOS)
+        self.pub_twist = self.create_publisher(TwistStamped, topics.LEFT_ENDPOINT_TWIST, STREAM_QOS)
+        self.pub_wrench = self.create_publisher(WrenchStamped, topics.LEFT_ENDPOINT_WRENCH, STREAM_QOS)
+        self.pub_grav = self.create_publisher(JointState, topics.LEFT_GRAVITY_TORQUES, STREAM_QOS)
+        self.pub_state = self.create_publisher(DiagnosticStatus, topics.ROBOT_STATE, LATCHED_QOS)
+        self.pub_enabled = self.create_publisher(Bool, topics.ROBOT_STATE_ENABLED, LATCHED_QOS)
+        self.pub_task = self.create_publisher(JointState, topics.TASK_STATE, STREAM_QOS)
+        self.pub_task_info = self.create_publisher(DiagnosticStatus, topics.TASK_INFO, LATCHED_QOS)
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        # subscriptions (latched-style inputs accept volatile and transient-local publishers)
+        self.create_subscription(JointState, topics.LEFT_JOINT_COMMAND, self._on_command, COMMAND_QOS)
+        self._sub_both(Float64, topics.LEFT_COMMAND_TIMEOUT, self._on_timeout)
+        self._sub_both(Float64, topics.LEFT_SPEED_RATIO, self._on_speed_ratio)
+        self._sub_both(Bool, topics.SET_SUPER_ENABLE, self._on_enable)
+        self._sub_both(UInt16, topics.JOINT_STATE_RATE, self._on_rate)
+        self.create_subscription(Empty, topics.LEFT_SUPPRESS_GRAVITY, self._on_suppress, COMMAND_QOS)
+        self.create_subscription(Empty, topics.LEFT_SUPPRESS_CUFF, lambda _m: None, COMMAND_QOS)
+        self.create_subscription(Empty, topics.SET_SUPER_RESET, self._on_reset_robot, VOLATILE_QOS)
+        self.create_subscription(Empty, topics.SET_SUPER_STOP, self._on_stop, VOLATILE_QOS)
+        self.create_service(Trigger, topics.SIM_RESET, self._srv_sim_reset)
+        self.create_service(Trigger, topics.TASK_RESET, self._srv_task_reset)
+        # preallocated messages
+        self._js = JointState()
+        self._js.name = list(ALL_JOINTS)
+        self._js.header.frame_id = ""
+        self._all_pos = np.zeros(len(ALL_JOINTS))
+        self._all_vel = np.zeros(len(ALL_JOINTS))
+        self._all_eff = np.zeros(len(ALL_JOINTS))
+        for n, v in _RIGHT_NEUTRAL.items():
+            self._all_pos[ALL_JOINTS.index(n)] = v
+        self._left_idx = np.array([ALL_JOINTS.index(n) for n in topics.LEFT_JOINT_NAMES])
+        self._grav = JointState()
+        self._grav.name = list(topics.LEFT_JOINT_NAMES)
+        self._grav.header.frame_id = topics.BASE_FRAME
+        self._task_msg = JointState()
+        self._task_msg.name = list(STATE_FIELDS)
+        self._task_msg.header.frame_id = topics.BASE_FRAME
+        self._pose, self._twist, self._wrench = PoseStamped(), TwistStamped(), WrenchStamped()
+        for m in (self._pose, self._twist, self._wrench):
+            m.header.frame_id = topics.BASE_FRAME
+        self._clock = Clock()
+        self._pub_arm = self.arm.copy()
+        self._set_rates()
+        self._publish_enabled()
+        self._publish_task_info()
+        self._running = True
+        self._resync = True
+        self._thread = threading.Thread(target=self._loop, name="physics", daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f"fake_baxter: left arm {self.arm.total_mass:.2f} kg, 1 kHz physics, rtf {p['real_time_factor']}, "
+            f"{'enabled' if self.sim.enabled else 'disabled'}, task: {p['task_object'] or 'none'}")
+
+    # ------------------------------------------------------------------ helpers
+    def _sub_both(self, msg_type: Any, topic: str, cb: Any) -> None:
+        self.create_subscription(msg_type, topic, cb, LATCHED_QOS)
+        self.create_subscription(msg_type, topic, cb, VOLATILE_QOS)
+
+    def _set_rates(self) -> None:
+        dt = self.sim.dt
+        self._pub_every = max(1, int(round(1.0 / (self.params["joint_state_rate_hz"] * dt))))
+        self._state_every = max(1, int(round(1.0 / (self.params["state_rate_hz"] * dt))))
+        self._clock_every = max(1, int(round(self.params["clock_period"] / dt)))
+
+    def _load_task(self, name: str) -> None:
+        if not name:
+            self.task = None
+        else:
+            self.task = CuttingTask(CuttingObject.load(name), self.arm, stall_time=self.params["stall_time"])
+        with self.lock:
+            self.sim.contact = self.task
+
+    def _stamp(self, steps: int) -> Time:
+        ns = self.epoch_ns + steps * 1_000_000
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def sim_time_s(self) -> float:
+        return self.sim.t
+
+    # ------------------------------------------------------------------ inputs
+    def _on_command(self, msg: JointState) -> None:
+        names = list(msg.name)
+        filled = [(mode, vals) for mode, vals in ((POSITION_MODE, msg.position), (VELOCITY_MODE, msg.velocity),
+                                                   (TORQUE_MODE, msg.effort)) if len(vals) > 0]
+        if not self.sim.enabled or self.stopped:
+            self.reject("disabled", "joint command while the robot is disabled (publish true on "
+                        f"{topics.SET_SUPER_ENABLE})")
+            return
+        if not names:
+            self.reject("no_names", "joint command without joint names")
+            return
+        if len(filled) != 1:
+            self.reject("mode", f"joint command must fill exactly one of position/velocity/effort, got {len(filled)}")
+            return
+        mode, vals = filled[0]
+        if len(vals) != len(names):
+            self.reject("length", f"{MODE_NAMES[mode]} has {len(vals)} values for {len(names)} names")
+            return
+        idx = [self._index.get(n, -1) for n in names]
+        if -1 in idx:
+            bad = [n for n, i in zip(names, idx) if i < 0]
+            self.reject("unknown_joint", f"unknown joint name(s) {bad}; expected a subset of {list(self._index)}")
+            return
+        if len(set(idx)) != len(idx):
+            self.reject("duplicate_joint", "joint command names a joint twice")
+            return
+        values = np.asarray(vals, dtype=float)
+        if not np.isfinite(values).all():
+            self.reject("non_finite", f"{MODE_NAMES[mode]} command contains NaN/inf")
+            return
+        full = np.zeros(7)
+        mask = np.zeros(7, dtype=bool)
+        full[idx] = values
+        mask[idx] = True
+        with self.lock:
+            prev = self.sim.mode
+            self.sim.command(mode, full, mask)
+        self.commands_accepted += 1
+        if prev != mode:
+            self._state_dirty = True
+
+    def _on_timeout(self, msg: Float64) -> None:
+        v = float(msg.data)
+        if not math.isfinite(v):
+            self.reject("timeout", f"joint_command_timeout must be finite, got {v}")
+            return
+        with self.lock:
+            self.sim.command_timeout = max(0.0, v)
+
+    def _on_speed_ratio(self, msg: Float64) -> None:
+        v = float(msg.data)
+        if not math.isfinite(v):
+            self.reject("speed_ratio", f"speed ratio must be finite, got {v}")
+            return
+        with self.lock:
+            self.sim.speed_ratio = min(1.0, max(0.0, v))
+
+    def _on_suppress(self, _msg: Empty) -> None:
+        with self.lock:
+            self.sim.suppress_gravity()
+
+    def _on_enable(self, msg: Bool) -> None:
+        want = bool(msg.data)
+        if want and self.stopped:
+            self.reject("enable_stopped", "enable ignored while stopped (publish on /robot/set_super_reset)")
+            return
+        with self.lock:
+            changed = want != self.sim.enabled
+            self.sim.set_enabled(want)
+        if changed:
+            self.get_logger().info("robot " + ("enabled" if want else "disabled"))
+            self._state_dirty = True
+            self._publish_enabled()
+
+    def _on_reset_robot(self, _msg: Empty) -> None:
+        with self.lock:
+            self.stopped = False
+            self.error = False
+            self.sim.set_enabled(False)
+        self._state_dirty = True
+        self._publish_enabled()
+
+    def _on_stop(self, _msg: Empty) -> None:
+        with self.lock:
+            self.stopped = True
+            self.sim.set_enabled(False)
+        self.get_logger().warning("robot stopped (software e-stop)")
+        self._state_dirty = True
+        self._publish_enabled()
+
+    def _on_rate(self, msg: UInt16) -> None:
+        if msg.data <= 0:
+            self.reject("rate", "joint_state_publish_rate must be > 0")
+            return
+        self.params["joint_state_rate_hz"] = float(min(1000, msg.data))
+        self._set_rates()
+
+    def _srv_sim_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        with self.lock:
+            self.sim.reset(self.q0)
+            if self.task is not None:
+                self.task.reset()
+        resp.success, resp.message = True, "arm at initial_positions, at rest, position mode; fresh block"
+        self._state_dirty = True
+        return resp
+
+    def _srv_task_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        if self.task is None:
+            resp.success, resp.message = False, "no task loaded (parameter task_object)"
+            return resp
+        with self.lock:
+            self.task.reset()
+        resp.success, resp.message = True, f"fresh {self.task.obj.name}"
+        return resp
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        with self.lock:
+            if "command_timeout" in changed:
+                self.sim.command_timeout = float(changed["command_timeout"])
+            if "speed_ratio" in changed:
+                self.sim.speed_ratio = float(changed["speed_ratio"])
+            if "suppress_timeout" in changed:
+                self.sim.p.suppress_timeout = float(changed["suppress_timeout"])
+            if "initial_positions" in changed:
+                self.q0 = np.array(changed["initial_positions"], dtype=float)
+            if "stall_time" in changed and self.task is not None:
+                self.task.stall_time = float(changed["stall_time"])
+        if "task_object" in changed:
+            self._load_task(changed["task_object"])
+            self._publish_task_info()
+        self._set_rates()
+        if "real_time_factor" in changed:
+            self._resync = True
+
+    # ------------------------------------------------------------------ physics thread
+    def _loop(self) -> None:
+        """Pace ``sim.step`` against the wall clock; publish on sim-time multiples."""
+        self._resync = True
+        t0 = n0 = 0
+        period = 0.0
+        rtf_t, rtf_n = time.monotonic(), self.sim.steps
+        while self._running:
+            if self._resync:
+                period = self.sim.dt / float(self.params["real_time_factor"])
+                t0, n0 = time.monotonic(), self.sim.steps
+                self._resync = False
+            now = time.monotonic()
+            due = n0 + int((now - t0) / period)
+            lag = (due - self.sim.steps) * period
+            if lag > self.params["max_lag"]:
+                self.overruns += 1
+                t0, n0 = now, self.sim.steps
+                due = n0
+            while self.sim.steps < due and self._running:
+                with self.lock:
+                    self.sim._step()  # noqa: SLF001 - one step at a time so publications keep their sim stamp
+                    n = self.sim.steps
+                    pub = n % self._pub_every == 0
+                    if pub:
+                        snap = self._snapshot()
+                if pub:
+                    self._publish(n, snap)
+                if self.params["publish_clock"] and n % self._clock_every == 0:
+                    ns = self.epoch_ns + n * 1_000_000
+                    c = self._clock.clock
+                    c.sec, c.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+                    self.pub_clock.publish(self._clock)
+                if self.sim.timeouts != self._n_timeouts:
+                    self._n_timeouts = self.sim.timeouts
+                    self._t_timeout = self.sim.t
+                    self._state_dirty = True
+                if n % self._state_every == 0 or self._state_dirty:
+                    self._state_dirty = False
+                    self._publish_state(n)
+            if now - rtf_t >= 1.0:
+                self.rtf_measured = (self.sim.steps - rtf_n) * self.sim.dt / (now - rtf_t)
+                rtf_t, rtf_n = now, self.sim.steps
+            wake = t0 + (self.sim.steps + 1 - n0) * period
+            delay = wake - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+    def _snapshot(self) -> tuple[np.ndarray, ...]:
+        s = self.sim
+        task = self.task
+        tstate = np.array([task.state()[k] for k in STATE_FIELDS]) if task is not None else None
+        force = task.force.copy() if task is not None else np.zeros(3)
+        return (s.q.copy(), s.qd.copy(), s.tau_motor.copy(), s.tau_gravity.copy(), force, tstate)
+
+    def _publish(self, n: int, snap: tuple[np.ndarray, ...]) -> None:
+        q, qd, tau, grav, force, tstate = snap
+        stamp = self._stamp(n)
+        li = self._left_idx
+        self._all_pos[li] = q
+        self._all_vel[li] = qd
+        self._all_eff[li] = tau
+        js = self._js
+        js.header.stamp = stamp
+        js.position = self._all_pos.tolist()
+        js.velocity = self._all_vel.tolist()
+        js.effort = self._all_eff.tolist()
+        self.pub_js.publish(js)
+        self._js_wall[self._js_count % len(self._js_wall)] = time.monotonic()
+        self._js_count += 1
+        arm = self._pub_arm
+        T = arm.fk(q)
+        quat = pin.Quaternion(T[:3, :3])
+        pose = self._pose
+        pose.header.stamp = stamp
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(x) for x in T[:3, 3])
+        pose.pose.orientation.x, pose.pose.orientation.y = float(quat.x), float(quat.y)
+        pose.pose.orientation.z, pose.pose.orientation.w = float(quat.z), float(quat.w)
+        self.pub_pose.publish(pose)
+        twist = arm.jacobian(q) @ qd
+        tw = self._twist
+        tw.header.stamp = stamp
+        tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = (float(x) for x in twist[:3])
+        tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = (float(x) for x in twist[3:])
+        self.pub_twist.publish(tw)
+        wr = self._wrench
+        wr.header.stamp = stamp
+        wr.wrench.force.x, wr.wrench.force.y, wr.wrench.force.z = (float(x) for x in force)
+        self.pub_wrench.publish(wr)
+        g = self._grav
+        g.header.stamp = stamp
+        g.position = q.tolist()
+        g.velocity = qd.tolist()
+        g.effort = grav.tolist()
+        self.pub_grav.publish(g)
+        if tstate is not None:
+            tm = self._task_msg
+            tm.header.stamp = stamp
+            tm.position = tstate.tolist()
+            self.pub_task.publish(tm)
+
+    def _publish_state(self, n: int) -> None:
+        s = self.sim
+        enabled = s.enabled
+        st = DiagnosticStatus()
+        st.name = "robot"
+        st.hardware_id = "fake_baxter"
+        st.level = DiagnosticStatus.WARN if self.stopped else DiagnosticStatus.OK
+        st.message = "stopped" if self.stopped else ("enabled" if enabled else "disabled")
+        vals = {
+            "ready": enabled, "enabled": enabled, "stopped": self.stopped, "error": self.error,
+            "estop_button": 0, "estop_source": 4 if self.stopped else 0,
+            "mode": MODE_NAMES[s.mode], "gravity_compensation": "suppressed" if s.gravity_suppressed else "on",
+            "command_timeout_s": s.command_timeout, "speed_ratio": s.speed_ratio,
+            "last_command_sim_time_s": round(s.t_last_cmd, 6),
+            "last_timeout_sim_time_s": round(self._t_timeout, 6),
+            "command_timeouts": s.timeouts, "commands_accepted": self.commands_accepted,
+            "commands_rejected": sum(self.rejections.values()),
+            "rejected_by_reason": ",".join(f"{k}:{v}" for k, v in sorted(self.rejections.items())),
+            "sim_time_s": round(s.t, 6), "real_time_factor": self.params["real_time_factor"],
+            "real_time_factor_measured": round(self.rtf_measured, 3), "overruns": self.overruns,
+            "joint_states_jitter_p99_ms": round(self.joint_states_jitter_p99() * 1e3, 3),
+            "effort_saturations": s.saturations, "joint_limit_steps": s.wall_hits,
+        }
+        st.values = [KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
+                     for k, v in vals.items()]
+        self.pub_state.publish(st)
+
+    def joint_states_jitter_p99(self) -> float:
+        """p99 of |wall period - nominal period| of the last <= 1000 joint_states publications [s]."""
+        n = min(self._js_count, len(self._js_wall))
+        if n < 3:
+            return math.nan
+        i = self._js_count % len(self._js_wall)
+        w = np.roll(self._js_wall, -i)[-n:] if n == len(self._js_wall) else self._js_wall[:n]
+        nominal = self._pub_every * self.sim.dt / float(self.params["real_time_factor"])
+        return float(np.percentile(np.abs(np.diff(w) - nominal), 99))
+
+    def _publish_enabled(self) -> None:
+        self.pub_enabled.publish(Bool(data=bool(self.sim.enabled)))
+
+    def _publish_task_info(self) -> None:
+        st = DiagnosticStatus(name="task", hardware_id="fake_baxter")
+        if self.task is None:
+            st.message = "none"
+        else:
+            o = self.task.obj
+            st.message = o.name
+            vals = {"object": o.name, "source": o.source, "description": o.description,
+                    "center_xy": ",".join(str(v) for v in o.block.center_xy),
+                    "size_xy": ",".join(str(v) for v in o.block.size_xy),
+                    "bottom_z": o.block.bottom_z, "top_z": o.block.top_z, "thickness": o.block.thickness,
+                    **{f"material.{k}": v for k, v in vars(o.material).items()},
+                    "state_fields": ",".join(STATE_FIELDS)}
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
+        self.pub_task_info.publish(st)
+
+    def close(self) -> None:
+        self._running = False
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+
+def main() -> None:
+    sys.exit(run_node(FakeBaxter))
+
+
+if __name__ == "__main__":
+    main()

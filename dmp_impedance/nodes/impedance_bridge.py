@@ -1,0 +1,278 @@
+"""``impedance_bridge``: joint impedance law -> Baxter torque-mode commands.
+
+At ``control_rate`` (default 1 kHz, as Baxter's torque examples) it computes, from the latest
+``/robot/joint_states`` and setpoint, ``tau = K (q_d - q) + D (qd_d - qd)`` (see
+:mod:`dmp_impedance.impedance`: stiffness clamped to the mapping's ``[k_min, k_max]`` and
+rate-limited, ``D = 2 zeta sqrt(K M_jj)``, torque clamped to the effort limits) and publishes it
+on ``/robot/limb/left/joint_command`` as a JointState with only ``effort`` filled (TORQUE mode).
+
+Inputs: ``/dmp/setpoint`` (trajectory_msgs/JointTrajectory, first point's positions and
+velocities) and, in ``mode: plan``, ``/dmp/stiffness`` (JointState, stiffness per joint in
+``position``) paired by stamp; in ``mode: tele`` (tele-impedance) the live ``/stiffness/joint``
+of ``stiffness_estimator`` replaces the plan's stiffness. Setpoints outside the joint limits are
+clamped to them (counted); non-finite, wrongly sized or unknown-joint messages are rejected
+with a throttled log line and counted.
+
+Watchdogs (documented behaviour):
+* before the first setpoint: no command (the robot keeps its own position hold);
+* setpoint (or stiffness) older than ``setpoint_timeout``: hold the position measured at that
+  moment with zero velocity, stiffness ramping to the mapping's ``k_safe``;
+* joint states older than ``state_timeout``: stop commanding; Baxter (and ``fake_baxter``) falls
+  back to holding position after its own command timeout (0.2 s).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from dmp_impedance import topics
+from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
+from dmp_impedance.impedance import JointImpedanceLaw
+from dmp_impedance.nodes.common import COMMAND_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
+from rcl_interfaces.msg import ParameterType
+
+
+class ImpedanceBridge(ParamNode):
+    NODE_NAME = "impedance_bridge"
+    DESCRIPTION = __doc__ or ""
+    PARAMS = (
+        Param("control_rate", 1000.0, "torque command rate", min=10.0, max=5000.0, unit="Hz", read_only=True),
+        Param("mode", "plan", "stiffness source: plan (/dmp/stiffness) or tele (/stiffness/joint)",
+              choices=("plan", "tele")),
+        Param("damping_ratio", 0.7, "zeta in D = 2 zeta sqrt(K M_jj)", min=0.0, max=5.0),
+        Param("damping", [], "fixed per-joint damping (7 values) instead of damping_ratio; [] = ratio",
+              type=ParameterType.PARAMETER_DOUBLE_ARRAY, min=0.0, max=1000.0, unit="N m s/rad",
+              check=lambda v: None if len(v) in (0, 7) else "needs 0 or 7 values"),
+        Param("setpoint_timeout", 0.1, "setpoint/stiffness age that triggers position hold", min=0.001,
+              max=10.0, unit="s"),
+        Param("state_timeout", 0.05, "joint-state age after which commanding stops", min=0.001, max=10.0,
+              unit="s"),
+        Param("max_extrapolation", 0.02, "setpoint advanced along qd_d by at most this", min=0.0, max=0.5,
+              unit="s"),
+        Param("effort_scale", 1.0, "torque limit as a fraction of Baxter's effort limits", min=0.01, max=1.0),
+        Param("mapping_file", "", "indicator -> stiffness mapping ('' = config/stiffness_mapping.yaml)",
+              read_only=True),
+    )
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.names = list(JOINT_NAMES)
+        try:
+            self.mapping = mapping_for_joints(load_mapping(self.params["mapping_file"] or None), self.names)
+        except (OSError, ValueError) as exc:
+            raise ParameterError(str(exc)) from None
+        self.arm = LeftArm()
+        self.law = self._make_law()
+        n = len(self.names)
+        self.q = np.zeros(n)
+        self.qd = np.zeros(n)
+        self.t_state = -math.inf
+        self._state_index: tuple[tuple[str, ...], list[int]] | None = None
+        self.q_d = np.zeros(n)
+        self.qd_d = np.zeros(n)
+        self.t_sp_stamp = 0.0
+        self.t_sp_rx = -math.inf
+        self.k_cmd = self.mapping.k_safe.copy()
+        self.t_k_rx = -math.inf
+        self.k_stamp = None
+        self.have_setpoint = False
+        self.holding = False
+        self.q_hold = np.zeros(n)
+        self.zero = np.zeros(n)
+        self.commands_sent = 0
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, STREAM_QOS)
+        self.create_subscription(JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, STREAM_QOS)
+        self.create_subscription(JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, STREAM_QOS)
+        self.create_subscription(JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, STREAM_QOS)
+        self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+        self.dt = 1.0 / self.params["control_rate"]
+        self._cmd = JointState(name=self.names)
+        self._was_stale = False
+        self.loop_overruns = 0
+        # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
+        # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
+        # and a torque held that long destabilises the damping term. Subscriptions stay on the
+        # executor; the shared state is plain numpy arrays replaced under a lock.
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._control_loop, name="impedance_control", daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f"mode {self.params['mode']}, {self.params['control_rate']:.0f} Hz, K in "
+            f"[{self.mapping.k_min.min():.1f}, {self.mapping.k_max.max():.1f}] N m/rad")
+
+    def _make_law(self) -> JointImpedanceLaw:
+        p = self.params
+        return JointImpedanceLaw(
+            self.mapping, EFFORT_LIMIT * p["effort_scale"], damping_ratio=p["damping_ratio"],
+            damping=np.asarray(p["damping"]) if p["damping"] else None,
+            inertia_diag=lambda q: np.diag(self.arm.mass_matrix(q)),
+            max_extrapolation=p["max_extrapolation"])
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        if {"damping_ratio", "damping", "effort_scale", "max_extrapolation"} & changed.keys():
+            with self._lock:
+                k = self.law.K.copy()
+                self.law = self._make_law()
+                self.law.reset(k)
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ------------------------------------------------------------------ inputs
+    def _indices(self, names: Any, key: str) -> list[int] | None:
+        try:
+            return [list(names).index(n) for n in self.names]
+        except ValueError:
+            missing = [n for n in self.names if n not in names]
+            self.reject(key, f"message lacks joints {missing}")
+            return None
+
+    def _on_state(self, msg: JointState) -> None:
+        names = tuple(msg.name)
+        if self._state_index is None or self._state_index[0] != names:
+            idx = self._indices(names, "joint_states")
+            if idx is None:
+                return
+            self._state_index = (names, idx)
+        idx = self._state_index[1]
+        if len(msg.position) != len(names) or len(msg.velocity) != len(names):
+            self.reject("joint_states", "position/velocity lengths differ from name length")
+            return
+        q = np.asarray(msg.position)[idx]
+        qd = np.asarray(msg.velocity)[idx]
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            self.reject("joint_states", "non-finite joint state")
+            return
+        now = self._now()
+        with self._lock:
+            self.q[:] = q
+            self.qd[:] = qd
+            self.t_state = now
+
+    def _on_setpoint(self, msg: JointTrajectory) -> None:
+        if not msg.points:
+            self.reject("setpoint", "trajectory without points")
+            return
+        idx = self._indices(msg.joint_names, "setpoint")
+        if idx is None:
+            return
+        pt = msg.points[0]
+        n = len(msg.joint_names)
+        if len(pt.positions) != n or len(pt.velocities) not in (0, n):
+            self.reject("setpoint", f"positions/velocities must have {n} values")
+            return
+        q = np.asarray(pt.positions)[idx]
+        qd = np.asarray(pt.velocities)[idx] if len(pt.velocities) else np.zeros(len(idx))
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+            self.reject("setpoint", "non-finite setpoint")
+            return
+        if np.any(q < POSITION_LOWER) or np.any(q > POSITION_UPPER):
+            self.reject("setpoint_limits", "setpoint outside the joint limits: clamped")
+            np.clip(q, POSITION_LOWER, POSITION_UPPER, out=q)
+        now = self._now()
+        with self._lock:
+            self.q_d[:] = q
+            self.qd_d[:] = qd
+            self.t_sp_stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            self.t_sp_rx = now
+            self.have_setpoint = True
+        if self.holding:
+            self.holding = False
+            self.get_logger().info("setpoint stream back: tracking the plan again")
+
+    def _stiffness(self, msg: JointState, key: str) -> None:
+        idx = self._indices(msg.name, key)
+        if idx is None:
+            return
+        if len(msg.position) != len(msg.name):
+            self.reject(key, "stiffness values must match the names")
+            return
+        k = np.asarray(msg.position)[idx]
+        if not np.isfinite(k).all():
+            self.reject(key, "non-finite stiffness")
+            return
+        now = self._now()
+        with self._lock:
+            self.k_cmd[:] = k  # clamped and rate-limited by the law
+            self.t_k_rx = now
+
+    def _on_plan_stiffness(self, msg: JointState) -> None:
+        if self.params["mode"] == "plan":
+            self._stiffness(msg, "plan_stiffness")
+
+    def _on_tele_stiffness(self, msg: JointState) -> None:
+        if self.params["mode"] == "tele":
+            self._stiffness(msg, "tele_stiffness")
+
+    # ------------------------------------------------------------------ control loop
+    def _control_loop(self) -> None:
+        period = self.dt
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += period
+            try:
+                with self._lock:
+                    self._on_timer()
+            except Exception as exc:  # never let the loop die silently: log and keep the watchdogs
+                self.reject("control_loop", f"{type(exc).__name__}: {exc}")
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -10 * period:
+                self.loop_overruns += 1
+                next_t = time.monotonic()  # fell far behind: re-anchor instead of bursting
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
+        self.get_logger().info(f"sent {self.commands_sent} torque commands; loop overruns "
+                               f"{self.loop_overruns}; rejected inputs: {rejected}")
+
+    def _on_timer(self) -> None:
+        now = self._now()
+        if now - self.t_state > self.params["state_timeout"]:
+            if not self._was_stale and self.have_setpoint:
+                self.get_logger().warning("joint states stale: not commanding (robot holds position)")
+            self._was_stale = True
+            return
+        self._was_stale = False
+        if not self.have_setpoint:
+            return
+        timeout = self.params["setpoint_timeout"]
+        stale = now - self.t_sp_rx > timeout or now - self.t_k_rx > timeout
+        if stale:
+            if not self.holding:
+                self.holding = True
+                self.q_hold[:] = self.q
+                self.get_logger().warning("setpoint/stiffness stale: holding position with safe stiffness")
+            tau = self.law.torque(self.q, self.qd, self.q_hold, self.zero, self.mapping.k_safe, self.dt)
+        else:
+            tau = self.law.torque(self.q, self.qd, self.q_d, self.qd_d, self.k_cmd, self.dt,
+                                  lead=now - self.t_sp_stamp)
+        if tau is None:
+            self.reject("torque", "non-finite input to the impedance law: not commanding")
+            return
+        cmd = self._cmd
+        cmd.header.stamp = self.get_clock().now().to_msg()
+        cmd.effort = tau.tolist()
+        self.pub.publish(cmd)
+        self.commands_sent += 1
+
+
+def main(argv: list[str] | None = None) -> None:
+    sys.exit(run_node(ImpedanceBridge, argv))
+
+
+if __name__ == "__main__":
+    main()

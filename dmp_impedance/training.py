@@ -1,0 +1,161 @@
+r"""From a recorded demonstration bag to a learned :class:`~dmp_impedance.dmp.ImpedanceDMP`.
+
+No rclpy import: messages are read with :func:`dmp_impedance.bag.read_messages` and decoded with
+the pure-Python ``rosbags`` CDR deserializer.
+
+Steps (all documented thresholds are arguments of :func:`demonstration_from_bag`):
+
+1. Joint positions of the arm's joints (by name) from ``/robot/joint_states``
+   (``sensor_msgs/JointState``) and the stiffness stream of ``stiffness_estimator`` (the
+   indicator ``/stiffness/indicator`` or per-joint ``/stiffness/joint``, ``JointState`` named
+   vectors, values in ``position``), each on its **header stamp** (source time).
+2. One time grid at ``rate_hz`` (default: the joint-state rate) over the overlap of both
+   streams; joints are interpolated linearly, stiffness linearly (stamps pair exactly when the
+   streams share a clock).
+3. Zero-phase low-pass (Butterworth, ``smooth_hz``, ``filtfilt``; offline, so no lag) of both
+   signals before differentiation.
+4. Idle start and end trimmed by motion detection: the joint speed ``|qd|_2`` must exceed
+   ``speed_threshold`` (default 0.02 rad/s); ``margin_s`` (default 0.3 s) of rest is kept on
+   both sides so that the demonstration starts and ends at rest, as a DMP expects.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import scipy.signal
+
+from dmp_impedance import topics
+from dmp_impedance.bag import BagError, read_messages
+from dmp_impedance.dmp import ImpedanceDMP
+
+SPEED_THRESHOLD = 0.02   # rad/s, motion detection on |qd|_2
+MARGIN_S = 0.3           # s of rest kept before and after the motion
+SMOOTH_HZ = 8.0          # Hz, zero-phase low-pass before fitting
+
+
+@dataclass
+class Demonstration:
+    """A time-aligned demonstration: ``t`` (N,) s from 0, ``q`` (N, n_joints) rad,
+    ``k`` (N, n_stiffness) stiffness, and where it came from."""
+
+    t: np.ndarray
+    q: np.ndarray
+    k: np.ndarray
+    joint_names: list[str]
+    stiffness_names: list[str]
+    source: str = ""
+    trimmed: tuple[float, float] = (0.0, 0.0)   # [s] start/end of the kept window in bag time
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _named_series(path: str | Path, topic: str, names: Sequence[str] | None
+                  ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Stamps (M,) [s] and values (M, len(names)) of a JointState named-vector topic."""
+    ts = _typestore()
+    stamps, rows = [], []
+    order: list[int] | None = None
+    chosen: list[str] = list(names) if names else []
+    for _, type_name, _, data in read_messages(path, [topic]):
+        if type_name != "sensor_msgs/msg/JointState":
+            raise BagError(f"{path}: topic {topic} has type {type_name}, expected sensor_msgs/msg/JointState")
+        msg = ts.deserialize_cdr(data, type_name)
+        msg_names = list(msg.name)
+        if not chosen:
+            chosen = msg_names
+        try:
+            order = [msg_names.index(n) for n in chosen]
+        except ValueError:
+            continue  # a message without our joints (e.g. another limb's state): skip
+        pos = np.asarray(msg.position, dtype=float)
+        if len(pos) != len(msg_names):
+            continue
+        values = pos[order]
+        if not np.all(np.isfinite(values)):
+            continue
+        stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+        rows.append(values)
+    if not rows:
+        raise ValueError(f"{path}: no usable {topic} messages with {chosen or 'any'} names")
+    t = np.asarray(stamps)
+    v = np.asarray(rows)
+    order_idx = np.argsort(t, kind="stable")
+    t, v = t[order_idx], v[order_idx]
+    keep = np.concatenate([[True], np.diff(t) > 0])   # drop duplicate stamps
+    return t[keep], v[keep], chosen
+
+
+def lowpass(t: np.ndarray, x: np.ndarray, cutoff_hz: float) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth low-pass along axis 0 (uniform grid ``t``)."""
+    fs = 1.0 / float(np.median(np.diff(t)))
+    if cutoff_hz <= 0 or cutoff_hz >= 0.5 * fs or len(t) < 16:
+        return x
+    sos = scipy.signal.butter(2, cutoff_hz, fs=fs, output="sos")
+    return scipy.signal.sosfiltfilt(sos, x, axis=0)
+
+
+def motion_window(t: np.ndarray, q: np.ndarray, speed_threshold: float = SPEED_THRESHOLD,
+                  margin_s: float = MARGIN_S) -> slice:
+    """Indices of the motion (``|qd|_2 > speed_threshold``) plus ``margin_s`` on both sides."""
+    speed = np.linalg.norm(np.gradient(q, t, axis=0), axis=1)
+    moving = np.flatnonzero(speed > speed_threshold)
+    if moving.size == 0:
+        raise ValueError(f"no motion above {speed_threshold} rad/s in the demonstration")
+    t0 = t[moving[0]] - margin_s
+    t1 = t[moving[-1]] + margin_s
+    i0 = int(np.searchsorted(t, t0, side="left"))
+    i1 = int(np.searchsorted(t, t1, side="right"))
+    return slice(max(i0, 0), min(i1, len(t)))
+
+
+def demonstration_from_bag(
+    path: str | Path,
+    *,
+    joint_names: Sequence[str] = topics.LEFT_JOINT_NAMES,
+    joint_topic: str = topics.JOINT_STATES,
+    stiffness_topic: str = topics.STIFFNESS_INDICATOR,
+    rate_hz: float | None = None,
+    speed_threshold: float = SPEED_THRESHOLD,
+    margin_s: float = MARGIN_S,
+    smooth_hz: float = SMOOTH_HZ,
+) -> Demonstration:
+    """Read, align, smooth and trim a demonstration bag (see the module docstring)."""
+    tq, q, names = _named_series(path, joint_topic, list(joint_names))
+    tk, k, knames = _named_series(path, stiffness_topic, None)
+    start, end = max(tq[0], tk[0]), min(tq[-1], tk[-1])
+    if end - start <= 0:
+        raise ValueError(f"{path}: {joint_topic} and {stiffness_topic} do not overlap in time")
+    if rate_hz is None:
+        rate_hz = 1.0 / float(np.median(np.diff(tq)))
+    n = int(np.floor((end - start) * rate_hz)) + 1
+    t = start + np.arange(n) / rate_hz
+    qg = np.column_stack([np.interp(t, tq, q[:, j]) for j in range(q.shape[1])])
+    kg = np.column_stack([np.interp(t, tk, k[:, j]) for j in range(k.shape[1])])
+    qg = lowpass(t, qg, smooth_hz)
+    kg = lowpass(t, kg, smooth_hz)
+    win = motion_window(t, qg, speed_threshold, margin_s)
+    tt = t[win]
+    return Demonstration(tt - tt[0], qg[win], kg[win], names, knames, str(path),
+                         (float(tt[0]), float(tt[-1])))
+
+
+def train(demo: Demonstration, *, n_basis: int = 50, k_min: float | Sequence[float] | None = None,
+          k_max: float | Sequence[float] | None = None, **options) -> ImpedanceDMP:
+    """Fit an :class:`ImpedanceDMP` (joints + stiffness on one phase) to ``demo``."""
+    n_k = demo.k.shape[1]
+    if k_min is None and n_k == 1:
+        k_min = 1e-3
+    if k_max is None and n_k == 1:
+        k_max = 1.0
+    skill = ImpedanceDMP(demo.q.shape[1], n_k, n_basis, k_min=k_min, k_max=k_max,
+                         joint_names=demo.joint_names, stiffness_names=demo.stiffness_names,
+                         **options)
+    k = np.clip(demo.k, skill.k_min, skill.k_max)
+    return skill.fit(demo.t, demo.q, k)

@@ -1,0 +1,264 @@
+"""Node tests over real DDS: emg_publisher -> stiffness_estimator, and bad input into the estimator."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import executable, start_process
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from sensor_msgs.msg import Image, JointState  # noqa: E402
+
+from dmp_impedance.emg import Calibration  # noqa: E402
+from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg  # noqa: E402
+from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS  # noqa: E402
+from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns  # noqa: E402
+from dmp_impedance.stiffness_map import load_mapping  # noqa: E402
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.returncode
+
+
+class Collector:
+    """Test-side rclpy node recording everything the EMG pipeline publishes."""
+
+    def __init__(self) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("emg_test_collector", context=self.ctx)
+        self.raw: list[Image] = []
+        self.env: list[Image] = []
+        self.p: list[JointState] = []
+        self.k: list[JointState] = []
+        self.status: list[DiagnosticStatus] = []
+        self.info: list[DiagnosticStatus] = []
+        n = self.node
+        n.create_subscription(Image, "/emg/raw", self.raw.append, STREAM_QOS)
+        n.create_subscription(Image, "/emg/envelope", self.env.append, STREAM_QOS)
+        n.create_subscription(JointState, "/stiffness/indicator", self.p.append, STREAM_QOS)
+        n.create_subscription(JointState, "/stiffness/joint", self.k.append, STREAM_QOS)
+        n.create_subscription(DiagnosticStatus, "/stiffness/status", self.status.append, LATCHED_QOS)
+        n.create_subscription(DiagnosticStatus, "/emg/raw/info", self.info.append, LATCHED_QOS)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(n)
+
+    def spin_until(self, cond, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+            if cond():
+                return True
+        return False
+
+    def spin_for(self, seconds: float) -> None:
+        self.spin_until(lambda: False, seconds)
+
+    def last_status(self) -> dict[str, str]:
+        return {v.key: v.value for v in self.status[-1].values} if self.status else {}
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def collector(ros_env):
+    c = Collector()
+    yield c
+    c.close()
+
+
+def _check_k(mapping, msgs):
+    for m in msgs:
+        k = np.array(m.position)
+        assert list(m.name) == list(mapping.joint_names)
+        assert np.all(np.isfinite(k)) and np.all(k >= mapping.k_min - 1e-9) and np.all(k <= mapping.k_max + 1e-9)
+
+
+def test_publisher_to_estimator_over_dds(ros_env, collector, tmp_path):
+    mapping = load_mapping()
+    pub = start_process([executable("emg_publisher"), "--ros-args", "-p", "seed:=3",
+                         "-p", "profile_times:=[0.0, 1.5, 2.0, 30.0]", "-p", "profile_levels:=[0.05, 0.05, 0.9, 0.9]",
+                         "-p", "profile_loop:=false"], ros_env, tmp_path / "pub.log")
+    est = start_process([executable("stiffness_estimator")], ros_env, tmp_path / "est.log")
+    try:
+        c = collector
+        ok = c.spin_until(lambda: len(c.p) > 30 and c.p[-1].position[0] > 0.7 and c.last_status().get("state") == "OK",
+                          60.0)
+        c.spin_for(0.3)
+        assert ok, (tmp_path / "est.log").read_text()[-2000:]
+        assert pub.poll() is None and est.poll() is None
+        info = StreamInfo.from_msg(c.info[-1])
+        assert info.sample_rate_hz == 2000.0 and info.pairs == "0-1,2-3" and info.units == "mV"
+        assert info.channel_names == ["biceps", "triceps", "forearm_flexor", "forearm_extensor"]
+        # raw chunks: 20 x 4 float64, stamps exactly one chunk apart (reliable QoS, no gaps)
+        stamps = np.array([stamp_ns(m.header.stamp) for m in c.raw])
+        assert all(m.height == 20 and m.width == 4 and m.encoding == "64FC1" for m in c.raw)
+        assert np.all(np.diff(stamps) == 10_000_000)
+        # envelope chunks carry the raw chunk's stamp and layout
+        env_stamps = {stamp_ns(m.header.stamp) for m in c.env}
+        assert len(env_stamps & set(stamps.tolist())) >= len(c.env) - 5 and c.env[-1].height == 20
+        # indicator and stiffness: stamped, increasing, in bounds, named
+        data_p = [m for m in c.p if len(m.position) == 3]
+        assert data_p and list(data_p[-1].name) == ["p", "biceps+triceps", "forearm_flexor+forearm_extensor"]
+        ps = np.array([m.position[0] for m in c.p])
+        assert np.all((ps >= 0) & (ps <= 1))
+        _check_k(mapping, c.k)
+        ks = [stamp_ns(m.header.stamp) for m in c.k]
+        assert all(b > a for a, b in zip(ks, ks[1:]))
+        assert np.array(c.k[-1].position)[0] > mapping.k_min[0] + 0.5 * (mapping.k_max[0] - mapping.k_min[0])
+        # the stiffness of the last sample of a raw chunk is stamped with that sample's time
+        last_raw = set((stamps + 19 * 500_000).tolist())
+        assert len(last_raw & set(ks)) >= 30
+        st = c.last_status()
+        assert st["calibrated"] == "false" and int(st["chunks"]) >= 30 and float(st["proc_us_p50"]) > 0
+        assert c.status[-1].level == DiagnosticStatus.OK
+    finally:
+        assert stop(est) == 0
+        stop(pub)
+
+
+def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
+    mapping = load_mapping()
+    names = ["a", "b", "c", "d"]
+    calib = Calibration(names, rest=np.full(4, 0.0075), mvc=np.full(4, 0.78), rest_std=np.full(4, 0.01),
+                        sample_rate_hz=2000.0)
+    calib.save(tmp_path / "calib.yaml")
+    est = start_process([executable("stiffness_estimator"), "--ros-args", "-p", "sample_rate_hz:=2000.0",
+                         "-p", "channel_names:=a,b,c,d", "-p", f"calibration_file:={tmp_path / 'calib.yaml'}"],
+                        ros_env, tmp_path / "est.log")
+    c = collector
+    raw_pub = c.node.create_publisher(Image, "/emg/raw", STREAM_QOS)
+    gen = SyntheticEmg(2000.0, 4, ActivationProfile([0.0], [0.8]), seed=5)
+    t0 = time.time_ns()
+    k_idx = [0]
+
+    def send(n_chunks: int, mutate=None, stamp_shift: int = 0) -> None:
+        for _ in range(n_chunks):
+            x = gen.generate(20)
+            msg = chunk_to_image(x, t0 + k_idx[0] * 10_000_000 + stamp_shift)
+            if mutate:
+                msg = mutate(msg, x)
+            raw_pub.publish(msg)
+            k_idx[0] += 1
+            c.spin_for(0.01)
+
+    try:
+        assert c.spin_until(lambda: raw_pub.get_subscription_count() > 0 and c.status, 30.0)
+        send(120)
+        assert c.spin_until(lambda: c.last_status().get("state") == "OK", 5.0), c.last_status()
+        assert c.last_status()["calibrated"] == "true"
+
+        def wrong_width(msg, x):
+            return chunk_to_image(x[:, :3], stamp_ns(msg.header.stamp))
+
+        def wrong_encoding(msg, x):
+            msg.encoding = "32FC1"
+            return msg
+
+        def truncated(msg, x):
+            msg.data = bytes(msg.data)[:-8]
+            return msg
+
+        def all_nan(msg, x):
+            return chunk_to_image(np.full_like(x, np.nan), stamp_ns(msg.header.stamp))
+
+        send(3, wrong_width)
+        send(2, wrong_encoding)
+        send(2, truncated)
+        send(30)
+        k_idx[0] -= 1
+        send(1)  # duplicate stamp of the previous chunk
+        send(30, all_nan)
+        send(30)
+        c.spin_for(0.3)
+        st = c.last_status()
+        assert int(st["rejected_layout"]) == 7, st
+        assert int(st["duplicates"]) == 1 and int(st["nonfinite_samples"]) == 30 * 80, st
+        _check_k(mapping, c.k)
+        assert np.all(np.isfinite([m.position[0] for m in c.p]))
+        # stale: no data -> STALE, K ramps down to k_safe
+        k_live = np.array(c.k[-1].position)
+        assert c.spin_until(lambda: c.last_status().get("state") == "STALE", 5.0)
+        c.spin_for(1.5)
+        k_stale = np.array(c.k[-1].position)
+        assert np.all(k_stale < k_live) and np.all(k_stale >= mapping.k_safe)
+        assert c.status[-1].level == DiagnosticStatus.STALE
+        # resume after the gap: reset + warm-up, then OK again
+        n_status = len(c.status)
+        k_idx[0] += 200
+        send(100)
+        c.spin_for(0.3)
+        states = [{v.key: v.value for v in s.values}["state"] for s in c.status[n_status:]]
+        assert "WARMUP" in states
+        after = states[states.index("WARMUP"):]
+        assert any(s in ("OK", "DEGRADED") for s in after), states
+        assert after[-1] == "STALE"  # the test stopped sending again
+        assert int(c.last_status()["gap_resets"]) >= 1
+        _check_k(mapping, c.k)
+        assert est.poll() is None
+    finally:
+        assert stop(est) == 0
+
+
+def test_help_and_bad_parameters(ros_env, tmp_path):
+    (tmp_path / "m.yaml").write_text("version: 1\njoint_names: [a]\nk_min: [2.0]\nk_max: [1.0]\n")
+    cases = [  # (args, exit code, text expected in the output)
+        (["emg_publisher", "--help"], 0, "parameters:"),
+        (["stiffness_estimator", "--help"], 0, "parameters:"),
+        (["emg_publisher", "--ros-args", "-p", "chunk_size:=0"], 2, "chunk_size"),
+        (["stiffness_estimator", "--ros-args", "-p", f"mapping_file:={tmp_path / 'm.yaml'}"], 2, "k_max"),
+        (["emg_publisher", "--ros-args", "-p", "source:=file", "-p", f"file_path:={tmp_path / 'missing.npz'}"],
+         2, "missing.npz"),
+    ]
+    procs = [subprocess.Popen([executable(a[0]), *a[1:]], env=ros_env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for a, _, _ in cases]
+    try:
+        for proc, (args, code, text) in zip(procs, cases):
+            out, err = proc.communicate(timeout=90)
+            assert proc.returncode == code, (args, err)
+            assert text in (out if code == 0 else err) and "Traceback" not in err, (args, err)
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
+
+
+def test_file_source_replay(ros_env, collector, tmp_path):
+    from dmp_impedance.emg_source import save_recording
+
+    x = np.random.default_rng(0).standard_normal((1000, 2))
+    save_recording(tmp_path / "rec.npz", x, 1000.0, ["flexor", "extensor"])
+    pub = start_process([executable("emg_publisher"), "--ros-args", "-p", "source:=file",
+                         "-p", f"file_path:={tmp_path / 'rec.npz'}", "-p", "chunk_size:=50",
+                         "-p", "file_loop:=false", "-p", "wait_for_subscribers:=1"], ros_env, tmp_path / "pub.log")
+    try:
+        c = collector
+        assert c.spin_until(lambda: sum(m.height for m in c.raw) >= 1000, 30.0)
+        c.spin_for(0.3)
+        info = StreamInfo.from_msg(c.info[-1])
+        assert info.sample_rate_hz == 1000.0 and info.channel_names == ["flexor", "extensor"]
+        got = np.vstack([np.frombuffer(bytes(m.data), "<f8").reshape(m.height, m.width) for m in c.raw])
+        np.testing.assert_array_equal(got, x[: got.shape[0]])
+        assert got.shape[0] == 1000  # whole file, then it stops (file_loop false)
+    finally:
+        stop(pub)

@@ -1,0 +1,131 @@
+"""Unit tests (no ROS processes): the joint impedance law and learning from a demonstration bag."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dmp_impedance.bag import BagWriter, encode
+from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, LeftArm
+from dmp_impedance.demonstration import CutDemonstration
+from dmp_impedance.goals import goal_problem, load_goal_file
+from dmp_impedance.impedance import JointImpedanceLaw
+from dmp_impedance.resources import config_path
+from dmp_impedance.stiffness_map import load_mapping
+from dmp_impedance.training import demonstration_from_bag, motion_window, train
+
+
+@pytest.fixture(scope="module")
+def arm() -> LeftArm:
+    return LeftArm()
+
+
+def make_law(arm: LeftArm, **kw) -> JointImpedanceLaw:
+    return JointImpedanceLaw(load_mapping(), EFFORT_LIMIT, inertia_diag=lambda q: np.diag(arm.mass_matrix(q)), **kw)
+
+
+def test_law_is_pd_with_rate_limited_clamped_stiffness(arm: LeftArm) -> None:
+    law = make_law(arm, damping_ratio=0.7)
+    m = law.mapping
+    q = np.zeros(7); qd = np.full(7, 0.1); q_d = np.full(7, 0.01); qd_d = np.zeros(7)
+    law.reset(m.k_min)
+    tau = law.torque(q, qd, q_d, qd_d, m.k_max * 10, dt=1e-3).copy()
+    # one step of the rate limit from k_min toward (clamped) k_max
+    K = np.minimum(m.k_min + m.max_rate * 1e-3, m.k_max)
+    np.testing.assert_allclose(law.K, K)
+    M = np.diag(arm.mass_matrix(q))
+    D = 2 * 0.7 * np.sqrt(K * M)
+    np.testing.assert_allclose(tau, K * (q_d - q) + D * (qd_d - qd), rtol=1e-12)
+    for _ in range(5000):
+        law.torque(q, qd, q_d, qd_d, m.k_max * 10, dt=1e-3)
+    np.testing.assert_allclose(law.K, m.k_max)       # clamped to the mapping's bounds
+
+
+def test_law_torque_limits_and_non_finite_inputs(arm: LeftArm) -> None:
+    law = make_law(arm)
+    law.reset(law.mapping.k_max)
+    big = law.torque(np.zeros(7), np.zeros(7), np.full(7, 1e6), np.full(7, 1e6), law.mapping.k_max, 1e-3)
+    np.testing.assert_allclose(np.abs(big), EFFORT_LIMIT)
+    for bad in (np.nan, np.inf, -np.inf):
+        v = np.zeros(7); v[3] = bad
+        assert law.torque(v, np.zeros(7), np.zeros(7), np.zeros(7), law.mapping.k_max, 1e-3) is None
+        assert law.torque(np.zeros(7), np.zeros(7), np.zeros(7), np.zeros(7), v, 1e-3) is None
+    # extrapolation of the setpoint along qd_d is bounded
+    law2 = make_law(arm, damping=np.zeros(7), max_extrapolation=0.02)
+    law2.reset(law2.mapping.k_min)
+    tau = law2.torque(np.zeros(7), np.zeros(7), np.zeros(7), np.ones(7), law2.mapping.k_min, 1e-3, lead=5.0)
+    np.testing.assert_allclose(tau, law2.mapping.k_min * 0.02)
+
+
+def write_demo_bag(path, t, q, p, t0: float = 100.0, idle: float = 1.5) -> None:
+    """A demonstration bag as the recorder writes it: 100 Hz joint states (all of Baxter's
+    joints, sorted names) and the estimator's 100 Hz indicator, with idle time around the motion."""
+    import builtin_interfaces.msg
+    from sensor_msgs.msg import JointState
+
+    names = sorted(list(JOINT_NAMES) + ["head_pan", "right_s0", "right_s1"])
+    idx = [names.index(n) for n in JOINT_NAMES]
+    tt = np.arange(-idle, t[-1] + idle, 0.01)
+    qq = np.column_stack([np.interp(tt, t, q[:, j]) for j in range(7)])
+    pp = np.interp(tt, t, p[:, 0])
+    with BagWriter(path) as w:
+        w.add_topic("/robot/joint_states", "sensor_msgs/msg/JointState")
+        w.add_topic("/stiffness/indicator", "sensor_msgs/msg/JointState")
+        for i, ti in enumerate(tt):
+            stamp = builtin_interfaces.msg.Time(sec=int(t0 + ti), nanosec=int(((t0 + ti) % 1) * 1e9))
+            pos = np.zeros(len(names)); pos[idx] = qq[i]
+            js = JointState(name=names, position=pos.tolist(), velocity=[0.0] * len(names),
+                            effort=[0.0] * len(names))
+            js.header.stamp = stamp
+            ns = int((t0 + ti) * 1e9)
+            w.write("/robot/joint_states", ns + 1000, encode(js), publish_time_ns=ns)
+            ind = JointState(name=["stiffness_indicator"], position=[float(pp[i])])
+            ind.header.stamp = stamp
+            w.write("/stiffness/indicator", ns + 2000, encode(ind), publish_time_ns=ns)
+
+
+def test_training_from_bag_aligns_trims_and_reproduces(tmp_path, arm: LeftArm) -> None:
+    demo = CutDemonstration()
+    t, q, p = demo.sample(100.0, arm)
+    write_demo_bag(tmp_path / "demo", t, q, p)
+    d = demonstration_from_bag(tmp_path / "demo")
+    assert d.joint_names == list(JOINT_NAMES) and d.stiffness_names == ["stiffness_indicator"]
+    # idle (1.5 s + t_rest each side) trimmed to the motion above 0.02 rad/s, +- 0.3 s of rest:
+    # the min-jerk tails below the threshold go too, so the demo starts and ends nearly at rest
+    motion = demo.duration - 2 * demo.t_rest
+    assert 0.6 * motion < d.t[-1] < motion + 2 * 0.3
+    speed = np.linalg.norm(np.gradient(d.q, d.t, axis=0), axis=1)
+    assert speed[0] < 0.02 and speed[-1] < 0.02 and speed.max() > 0.1
+    skill = train(d)
+    plan = skill.rollout(dt=0.01)
+    n = min(len(plan.t), len(d.t))
+    assert np.sqrt(np.mean((plan.q[:n] - d.q[:n]) ** 2)) < 2e-3
+    assert np.sqrt(np.mean((plan.k[:n] - d.k[:n]) ** 2)) < 2e-3
+    assert abs(plan.k[-1, 0] - 0.65) < 0.01
+    # trimmed window is consistent with the bag's time axis
+    assert 100.0 - 1.5 <= d.trimmed[0] < d.trimmed[1] <= 100.0 + t[-1] + 1.5
+
+
+def test_motion_window_rejects_a_still_demonstration() -> None:
+    t = np.linspace(0, 5, 501)
+    with pytest.raises(ValueError, match="no motion"):
+        motion_window(t, np.zeros((501, 7)))
+
+
+def test_goal_files_in_config_are_valid_for_the_default_skill(arm: LeftArm) -> None:
+    from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
+
+    t, q, p = CutDemonstration().sample(100.0, arm)
+    from dmp_impedance.dmp import ImpedanceDMP
+
+    skill = ImpedanceDMP(7, 1, 50).fit(t, q, p)
+    labels = []
+    for name in ("cut_demo.yaml", "cut_firm.yaml", "cut_hard.yaml"):
+        g = load_goal_file(config_path("goals", name))
+        assert goal_problem(skill, g.joint_goal, g.stiffness_goal, g.tau, (POSITION_LOWER, POSITION_UPPER)) is None
+        labels.append(g.stiffness_goal[0])
+    assert labels == [0.65, 0.8, 0.9]
+    assert "7 values" in goal_problem(skill, [0.1] * 3, [], 0.0)
+    assert "outside the joint limits" in goal_problem(skill, [5.0] * 7, [], 0.0, (POSITION_LOWER, POSITION_UPPER))
+    assert "stiffness bounds" in goal_problem(skill, [], [1.5], 0.0)
+    assert "finite" in goal_problem(skill, [], [float("nan")], 0.0)
+    assert "tau" in goal_problem(skill, [], [], -1.0)
