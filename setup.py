@@ -15,6 +15,7 @@ CONSOLE_SCRIPTS = [
     "dmp-impedance = dmp_impedance.cli:main",
     "dmp_planner = dmp_impedance.nodes.dmp_planner:main",
     "impedance_bridge = dmp_impedance.nodes.impedance_bridge:main",
+    "teleop_demonstrator = dmp_impedance.nodes.teleop_demonstrator:main",
     "emg_publisher = dmp_impedance.nodes.emg_publisher:main",
     "stiffness_estimator = dmp_impedance.nodes.stiffness_estimator:main",
     "bag_recorder = dmp_impedance.nodes.bag_recorder:main",

@@ -50,6 +50,8 @@ from typing import Any, Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
+import scipy.linalg  # noqa: E402
+import scipy.signal  # noqa: E402
 
 try:
     from threadpoolctl import threadpool_info, threadpool_limits
@@ -69,6 +71,7 @@ N_J = 7
 N_K = 7
 GOAL_SHIFT = 0.2    # new goal = demo goal + 0.2 * demo range (per dimension)
 K_MIN, K_MAX = 10.0, 1000.0   # bounds given to ImpedanceDMP (N m/rad)
+DEMO_STATS: dict[str, float] = {}
 
 # Targets of issue 2
 TARGET_LEARN_SPEEDUP = 5.0
@@ -108,8 +111,8 @@ def make_demo() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 class Candidate:
     """One library configuration. Callables return what they compute so nothing is optimised away.
 
-    ``rollout()`` returns (t (N,), Y (N, 14)) with Y = [q rad | k N m/rad] at t = 0, dt, ..., tau.
-    ``final_for_goal(goal14)`` returns Y at t = tau for a new goal. ``step_run(n)`` resets the
+    ``rollout()`` returns (t (N,), Y (N, 14)) with Y = [q rad | k N m/rad] at t = 0, dt, ..., tau;
+    ``final_for_goal(goal14)`` the same for a new goal. ``step_run(n)`` resets the
     online execution and advances it n times by dt, returning the (n+1, 14) trajectory only
     when ``record`` is set (otherwise nothing is stored, the timed loop does just the steps).
     """
@@ -140,7 +143,8 @@ def ours_dmp(t, Y, formulation: str = "pastor") -> Candidate:
         return tr.t, tr.y
 
     def final_for_goal(g):
-        return dmp.rollout(goal=g, dt=DT).y[-1].copy()
+        tr = dmp.rollout(goal=g, dt=DT)
+        return tr.t, tr.y
 
     state = {}
 
@@ -169,7 +173,7 @@ def ours_impedance(t, q, k) -> Candidate:
 
     def final_for_goal(g):
         p = skill.rollout(q_goal=g[:N_J], k_goal=g[N_J:], dt=DT)
-        return np.concatenate([p.q[-1], p.k[-1]])
+        return p.t, np.hstack([p.q, p.k])
 
     state = {}
 
@@ -216,8 +220,7 @@ def mp_dmp(t, Y, step_function: str, smooth_scaling: bool) -> Candidate:
             T, Yr = d.open_loop(step_function=step_function)
         finally:
             d.configure(goal_y=demo_goal["g"].copy())
-        i = int(np.argmin(np.abs(T - DURATION)))
-        return Yr[i].copy()
+        return T, Yr
 
     state = {}
 
@@ -262,7 +265,8 @@ def pydmps_dmp(t, Y) -> Candidate:
             y_track, _, _ = d.rollout()
         finally:
             d.goal = demo_goal["g"].copy()
-        return y_track[-1].copy()                  # state at timesteps * dt = tau
+        Yr = np.vstack([d.y0[None, :], y_track])   # last row: state at timesteps * dt = tau
+        return np.arange(Yr.shape[0]) * DT, Yr
 
     state = {}
 
@@ -371,8 +375,20 @@ def accuracy(c: Candidate, t: np.ndarray, Y: np.ndarray) -> None:
     c.results["maxerr_k"] = float(np.abs(err[:, N_J:]).max())
     rng = np.ptp(Y, axis=0)
     g_new = Y[-1] + GOAL_SHIFT * rng
-    final = c.final_for_goal(g_new)
+    Tg, Yg = c.final_for_goal(g_new)
+    i_tau = int(np.argmin(np.abs(np.asarray(Tg) - DURATION)))
+    if abs(Tg[i_tau] - DURATION) > 1e-9:
+        raise RuntimeError(f"{c.name}: no sample at t = tau")
+    final = Yg[i_tau]
     rel = np.abs(final - g_new) / rng
+    # start transient for the new goal: peak |d2y/dt2| over the first 0.5 s (second differences
+    # of the positions, the same for every library) relative to the demo's peak |d2y/dt2|
+    acc_new = np.abs(np.diff(Yg[: int(round(0.5 / DT)) + 2], 2, axis=0)) / DT**2
+    acc_demo = np.abs(np.diff(Y, 2, axis=0)).max(axis=0) / DT**2
+    for key, window in (("jump", 0.01), ("start_acc", 0.5)):
+        rel_acc = acc_new[: int(round(window / DT))].max(axis=0) / acc_demo
+        c.results[f"{key}_q"] = float(rel_acc[:N_J].max())
+        c.results[f"{key}_k"] = float(rel_acc[N_J:].max())
     c.results["goal_err_q"] = float(rel[:N_J].max())
     c.results["goal_err_k"] = float(rel[N_J:].max())
     c.results["goal_err_k_abs"] = float(np.abs(final - g_new)[N_J:].max())
@@ -458,7 +474,6 @@ def profile_ours(t, q, k, Y) -> str:
     tr_t = np.arange(n) * DT
     s_r = np.exp(-dmp.alpha_s * tr_t / tau)
     Fr = dmp._forcing(s_r, dmp.goal, dmp.y0)
-    import scipy.signal
     from dmp_impedance.dmp import _matrix_power_sequence
     Kg, Dg = dmp._gain_groups[0]
     a_ = np.array([1.0, -1.9, 0.9])
@@ -515,7 +530,7 @@ def profile_ours(t, q, k, Y) -> str:
     pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(10)
     lines = [ln for ln in s.getvalue().splitlines() if ln.strip()]
     first = next((i for i, ln in enumerate(lines) if ln.lstrip().startswith("ncalls")), 0)
-    text = "\n".join(ln.replace(str(HERE.parent) + "/", "").replace(sys.prefix + "/", "<venv>/")
+    text = "\n".join(ln.replace(sys.prefix + "/", "<venv>/").replace(str(HERE.parent) + "/", "")
                      for ln in lines[first:])
     w("#### cProfile of 10 000 ImpedanceDMP.step calls (sorted by own time; profiler overhead "
       "inflates absolute values)\n\n```\n" + text + "\n```\n\n")
@@ -629,8 +644,8 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
 
     w("## Results (medians)\n")
     w("| candidate | learn ms | spread | rollout ms | spread | step us (p99) | RMSE q rad | "
-      "RMSE k N m/rad | goal err q (rel) | goal err k (rel) | step vs rollout |")
-    w("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+      "RMSE k N m/rad | goal err q (rel) | goal err k (rel) | acc jump q / k | start acc q / k | step vs rollout |")
+    w("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for c in cands:
         r = c.results
         st = r.get("step_us")
@@ -638,7 +653,9 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
         w(f"| {c.name} | {fmt_ms(median(r.get('learn', [])))} | {spread(r.get('learn', []))} | "
           f"{fmt_ms(median(r.get('rollout', [])))} | {spread(r.get('rollout', []))} | {st_s} | "
           f"{fmt_e(r['rmse_q'])} | {fmt_e(r['rmse_k'])} | {fmt_e(r['goal_err_q'])} | "
-          f"{fmt_e(r['goal_err_k'])} | {fmt_e(r.get('step_vs_rollout', float('nan')))} |")
+          f"{fmt_e(r['goal_err_k'])} | {r['jump_q']:.3f} / {r['jump_k']:.3f} | "
+          f"{r['start_acc_q']:.2f} / {r['start_acc_k']:.2f} | "
+          f"{fmt_e(r.get('step_vs_rollout', float('nan')))} |")
     w("")
     w("Repetitions per candidate (learn / rollout / step): " + "; ".join(
         f"{c.name}: {len(c.results.get('learn', []))}/{len(c.results.get('rollout', []))}/"
@@ -652,6 +669,14 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
           f"{fmt_ms(min(r.get('rollout', [math.nan])))} | "
           f"{(min(lo) / n_steps * 1e6 if lo else math.nan):.1f} |")
     w("")
+    w("`acc jump` / `start acc` = for the new goal, peak |d2y/dt2| in the first 10 ms / the first "
+      "0.5 s, divided by the demonstration's peak |d2y/dt2| (max over joints / stiffness dims; "
+      "second differences of the positions, the same for every library). The demonstration "
+      f"itself gives {DEMO_STATS['jump_q']:.3f} / {DEMO_STATS['jump_k']:.3f} and "
+      f"{DEMO_STATS['start_acc_q']:.2f} / {DEMO_STATS['start_acc_k']:.2f}. A large `acc jump` is "
+      "the step in acceleration that a goal change causes at t = 0 in the absolute-forcing form; "
+      "ours ramps the goal shift in through the s^3 gate instead (no jump, a larger early "
+      "acceleration than with the s gate of mp's smooth_scaling, in exchange for reaching the goal).\n")
     w("`step vs rollout` = max |online step trajectory - open-loop rollout| over the 10 s "
       "(same library, same units: rad / N m/rad).\n")
 
@@ -726,8 +751,11 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
 # ============================================================================ main
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--reps", type=int, default=15, help="repetitions of fast calls (>= 9)")
-    ap.add_argument("--reps-slow", type=int, default=7, help="repetitions of calls > 0.5 s (>= 5)")
+    ap.add_argument("--reps", type=int, default=21, help="repetitions of fast calls (>= 9)")
+    ap.add_argument("--reps-slow", type=int, default=9, help="repetitions of calls > 0.5 s (>= 5)")
+    ap.add_argument("--wait-idle", type=float, default=0.0, metavar="SECONDS",
+                    help="wait up to SECONDS for the 1-min load average to drop below --idle-load")
+    ap.add_argument("--idle-load", type=float, default=0.8, help="load average that counts as idle")
     ap.add_argument("--out", type=Path, default=HERE / "RESULTS.md", help="report file")
     ap.add_argument("--quick", action="store_true", help="3 repetitions, python rk4 skipped, no report file")
     ap.add_argument("--no-python-rk4", action="store_true",
@@ -738,11 +766,22 @@ def main(argv: list[str] | None = None) -> int:
     elif args.reps < 9 or args.reps_slow < 5:
         ap.error("use --reps >= 9 and --reps-slow >= 5 (or --quick for a smoke run)")
 
+    if args.wait_idle > 0:
+        t_end = time.monotonic() + args.wait_idle
+        while os.getloadavg()[0] >= args.idle_load and time.monotonic() < t_end:
+            print(f"[dmp_bench] waiting for an idle machine (load {os.getloadavg()[0]:.2f})",
+                  file=sys.stderr)
+            time.sleep(15)
+    load_start = os.getloadavg()
     wall0 = time.perf_counter()
     limiter = threadpool_limits(1) if threadpool_limits is not None else None
     t, q, k = make_demo()
     Y = np.hstack([q, k])
     n_steps = len(t) - 1
+    acc = np.abs(np.diff(Y, 2, axis=0)) / DT**2
+    for key, window in (("jump", 0.01), ("start_acc", 0.5)):
+        own = acc[: int(round(window / DT))].max(axis=0) / acc.max(axis=0)
+        DEMO_STATS.update({f"{key}_q": float(own[:N_J].max()), f"{key}_k": float(own[N_J:].max())})
 
     cands = [ours_dmp(t, Y), ours_impedance(t, q, k), ours_dmp(t, Y, "ijspeert")]
     try:
@@ -782,6 +821,10 @@ def main(argv: list[str] | None = None) -> int:
     print("[dmp_bench] profile ...", file=sys.stderr)
     profile_text = profile_ours(t, q, k, Y)
     info = machine_info()
+    load_end = os.getloadavg()
+    info["load average (1/5/15 min) at start / end"] = (
+        " ".join(f"{x:.2f}" for x in load_start) + " / " + " ".join(f"{x:.2f}" for x in load_end)
+        + " (2 cores)")
     if limiter is not None:
         limiter.unregister() if hasattr(limiter, "unregister") else None
     report = build_report(cands, info, args, n_steps, profile_text, time.perf_counter() - wall0)

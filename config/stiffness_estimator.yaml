@@ -13,10 +13,10 @@ stiffness_estimator:
     weights: ''
     # calibration YAML from `dmp-impedance calibrate` (empty: defaults, warned)
     calibration_file: ''
-    # rest envelope level used without calibration [units] range [0.0, inf]
-    default_rest_level: 0.0075
-    # maximal co-contraction envelope level used without calibration [units] range [1e-12, inf]
-    default_mvc_level: 0.78
+    # rest envelope level used without calibration (the synthetic emg_publisher's level at activation 0) [units] range [0.0, inf]
+    default_rest_level: 0.0078
+    # maximal co-contraction envelope level used without calibration (the synthetic level at activation 1, so that p equals the synthetic activation) [units] range [1e-12, inf]
+    default_mvc_level: 0.77
     # indicator -> stiffness mapping (empty: config/stiffness_mapping.yaml)
     mapping_file: ''
     # band-pass low edge (high-pass only when fs < 1 kHz) [Hz] range [0.1, inf]

@@ -1305,18 +1305,39 @@ def read_decoded(path: str | os.PathLike[str], topics: Iterable[str] | None = No
 
 
 def encode(msg: Any) -> bytes:
-    """Clean CDR bytes of an rclpy message (as a raw subscription would receive them).
+    """CDR bytes of an rclpy message that every bag reader accepts.
 
-    ``rclpy.serialization.serialize_message`` may append up to 4 uninitialized bytes after
-    trailing empty 8-byte sequences; ``rosbags`` rejects such buffers. The buffer is cut back
-    to the canonical CDR length (found with the ``rosbags`` deserializer); the payload bytes
-    are unchanged.
+    ``rclpy.serialization.serialize_message`` over-sizes the buffer (junk bytes at the end)
+    when a message has empty sequences, e.g. ``JointState`` with ``effort=[]``; ``rosbags``
+    rejects such buffers. Messages with an empty sequence anywhere are therefore re-encoded
+    canonically by :func:`canonical_cdr` (slow path, ~50 us); all others are returned as
+    serialized (fast path: the bytes a publisher would send).
     """
     from rclpy.serialization import serialize_message  # noqa: PLC0415
 
     data = serialize_message(msg)
-    type_name = _rclpy_type_name(msg)
-    return canonical_cdr(type_name, data)
+    if not _has_empty_sequence(msg):
+        return data
+    return canonical_cdr(_rclpy_type_name(msg), data)
+
+
+def _has_empty_sequence(msg: Any) -> bool:
+    """True when any sequence field of an rclpy message (recursively) is empty."""
+    fields = msg.get_fields_and_field_types()
+    for name, typ in fields.items():
+        value = getattr(msg, name)
+        if hasattr(value, "get_fields_and_field_types"):
+            if _has_empty_sequence(value):
+                return True
+        elif typ.startswith("sequence<"):
+            if len(value) == 0:
+                return True
+            if "/" in typ and any(_has_empty_sequence(v) for v in value):
+                return True
+        elif "/" in typ and "[" in typ:  # fixed array of messages
+            if any(_has_empty_sequence(v) for v in value):
+                return True
+    return False
 
 
 def _rclpy_type_name(msg: Any) -> str:
@@ -1325,21 +1346,20 @@ def _rclpy_type_name(msg: Any) -> str:
 
 
 def canonical_cdr(type_name: str, data: bytes) -> bytes:
-    """``data`` cut to the canonical CDR length of its message (drops trailing junk)."""
+    """Canonical CDR of the message in ``data``: trailing junk dropped, padding bytes zeroed.
+
+    The message is decoded with the ``rosbags`` Jazzy type store (after cutting up to 8
+    trailing bytes if needed) and encoded again, which gives deterministic bytes identical to
+    what ``rosbags`` and ``mcap_ros2`` write. Field values are unchanged.
+    """
     ts = msgdefs._typestore()
     full = msgdefs.normalize_type_name(type_name)
-    try:
-        obj = ts.deserialize_cdr(data, full)
-        return data
-    except Exception:  # noqa: BLE001 - size mismatch: try the shorter buffers
-        pass
-    for cut in range(1, min(len(data), 8) + 1):
+    for cut in range(0, min(len(data), 8) + 1):
         try:
-            obj = ts.deserialize_cdr(data[:-cut], full)
-        except Exception:  # noqa: BLE001
+            obj = ts.deserialize_cdr(data[:len(data) - cut], full)
+        except Exception:  # noqa: BLE001 - size mismatch: try a shorter buffer
             continue
-        size = len(ts.serialize_cdr(obj, full))
-        return data[:size]
+        return bytes(ts.serialize_cdr(obj, full))
     raise BagError(f"CDR buffer of {len(data)} bytes is not a valid {full}")
 
 

@@ -597,7 +597,6 @@ class StiffnessEstimator:
         self._flat_thr = np.maximum(h.flat_ratio * self.rest_std, h.flat_min_std)
         self._ring_len = max(int(round(h.flat_window_s * self.fs)), 2)
         self._ptp_len = min(max(int(round(h.flat_ptp_s * self.fs)), 2), self._ring_len)
-        self._ptp_offsets = np.arange(self._ptp_len)
         self.counts: Counter[str] = Counter()
         self.k = mapping.k_safe.copy()
         self.p = 0.0
@@ -716,9 +715,7 @@ class StiffnessEstimator:
         # ---- flat line (electrode off): rolling std and peak-to-peak on the sanitised raw signal
         self._push_ring(xt)
         if self._ring_fill >= self._ptp_len:
-            flat = np.zeros(self.n_channels, bool)
-            recent = self._ring[:, (self._ring_pos - 1 - self._ptp_offsets) % self._ring_len]
-            flat |= recent.max(axis=1) == recent.min(axis=1)
+            flat = self._recent_flat()
             self._since_std += n
             if self._ring_fill >= self._ring_len and self._since_std >= self._ptp_len:
                 self._since_std = 0
@@ -792,10 +789,24 @@ class StiffnessEstimator:
             self._ring[:, :] = xt[:, -L:]
             self._ring_pos = 0
         else:
-            idx = (self._ring_pos + np.arange(n)) % L
-            self._ring[:, idx] = xt
-            self._ring_pos = (self._ring_pos + n) % L
+            pos = self._ring_pos
+            first = min(n, L - pos)
+            self._ring[:, pos:pos + first] = xt[:, :first]
+            if first < n:
+                self._ring[:, : n - first] = xt[:, first:]
+            self._ring_pos = (pos + n) % L
         self._ring_fill = min(self._ring_fill + n, L)
+
+    def _recent_flat(self) -> np.ndarray:
+        """Channels whose last ``flat_ptp_s`` of samples are all equal (peak-to-peak 0)."""
+        m, pos = self._ptp_len, self._ring_pos
+        if pos >= m:
+            recent = self._ring[:, pos - m:pos]
+            return recent.max(axis=1) == recent.min(axis=1)
+        a, b = self._ring[:, : pos], self._ring[:, self._ring_len - (m - pos):]
+        hi = b.max(axis=1) if a.shape[1] == 0 else np.maximum(a.max(axis=1), b.max(axis=1))
+        lo = b.min(axis=1) if a.shape[1] == 0 else np.minimum(a.min(axis=1), b.min(axis=1))
+        return hi == lo
 
     def stale(self, dt_s: float, silent_s: float) -> EstimatorOutput:
         """No data for ``silent_s`` s: ramp K towards ``k_safe`` over ``dt_s``; status STALE."""

@@ -27,7 +27,7 @@ stiffness along z (:func:`quasi_static_cut`).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 

@@ -28,6 +28,8 @@ HEAD_JOINT_NAMES = ("head_pan",)
 # --- internal streams ------------------------------------------------------------------
 EMG_RAW = "/emg/raw"
 EMG_ENVELOPE = "/emg/envelope"
+EMG_RAW_INFO = EMG_RAW + "/info"            # latched stream info (rate, channel names, pairs, units)
+EMG_ENVELOPE_INFO = EMG_ENVELOPE + "/info"
 STIFFNESS_INDICATOR = "/stiffness/indicator"
 STIFFNESS_JOINT = "/stiffness/joint"
 STIFFNESS_DIAGNOSTICS = "/stiffness/status"

@@ -12,8 +12,9 @@ Steps (all documented thresholds are arguments of :func:`demonstration_from_bag`
 2. One time grid at ``rate_hz`` (default: the joint-state rate) over the overlap of both
    streams; joints are interpolated linearly, stiffness linearly (stamps pair exactly when the
    streams share a clock).
-3. Zero-phase low-pass (Butterworth, ``smooth_hz``, ``filtfilt``; offline, so no lag) of both
-   signals before differentiation.
+3. Zero-phase low-pass (Butterworth, ``filtfilt``; offline, so no lag) before differentiation:
+   joints at ``smooth_hz`` (8 Hz), stiffness at ``stiffness_smooth_hz`` (1 Hz: the sEMG
+   envelope's residual fluctuation, ~5 % at 2 Hz envelope bandwidth, is not part of the skill).
 4. Idle start and end trimmed by motion detection: the joint speed ``|qd|_2`` must exceed
    ``speed_threshold`` (default 0.02 rad/s); ``margin_s`` (default 0.3 s) of rest is kept on
    both sides so that the demonstration starts and ends at rest, as a DMP expects.
@@ -33,7 +34,8 @@ from dmp_impedance.dmp import ImpedanceDMP
 
 SPEED_THRESHOLD = 0.02   # rad/s, motion detection on |qd|_2
 MARGIN_S = 0.3           # s of rest kept before and after the motion
-SMOOTH_HZ = 8.0          # Hz, zero-phase low-pass before fitting
+SMOOTH_HZ = 8.0          # Hz, zero-phase low-pass of the joints before fitting
+STIFFNESS_SMOOTH_HZ = 1.0  # Hz, zero-phase low-pass of the stiffness (sEMG envelope fluctuations)
 
 
 @dataclass
@@ -125,6 +127,7 @@ def demonstration_from_bag(
     speed_threshold: float = SPEED_THRESHOLD,
     margin_s: float = MARGIN_S,
     smooth_hz: float = SMOOTH_HZ,
+    stiffness_smooth_hz: float = STIFFNESS_SMOOTH_HZ,
 ) -> Demonstration:
     """Read, align, smooth and trim a demonstration bag (see the module docstring)."""
     tq, q, names = _named_series(path, joint_topic, list(joint_names))
@@ -139,7 +142,7 @@ def demonstration_from_bag(
     qg = np.column_stack([np.interp(t, tq, q[:, j]) for j in range(q.shape[1])])
     kg = np.column_stack([np.interp(t, tk, k[:, j]) for j in range(k.shape[1])])
     qg = lowpass(t, qg, smooth_hz)
-    kg = lowpass(t, kg, smooth_hz)
+    kg = lowpass(t, kg, stiffness_smooth_hz)
     win = motion_window(t, qg, speed_threshold, margin_s)
     tt = t[win]
     return Demonstration(tt - tt[0], qg[win], kg[win], names, knames, str(path),

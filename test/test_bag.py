@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
+from mcap.records import Footer, Message
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer as McapWriter
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
@@ -134,7 +136,8 @@ def test_encode_trims_rclpy_padding_and_rosbags_accepts():
     js = JointState(name=["a", "b"], position=[1.0, 2.0], velocity=[0.0, 0.0])
     raw = serialize_message(js)
     clean = B.encode(js)
-    assert len(raw) > len(clean) and raw[:len(clean)] == clean
+    assert len(raw) == len(clean) + 4  # trailing junk after the empty effort[]
+    assert clean == B.encode(js) == bytes(TS.serialize_cdr(TS.deserialize_cdr(clean, JS), JS))
     with pytest.raises(Exception):
         TS.deserialize_cdr(raw, JS)
     back = TS.deserialize_cdr(clean, JS)
@@ -142,6 +145,12 @@ def test_encode_trims_rclpy_padding_and_rosbags_accepts():
     assert deserialize_message(clean, JointState) == js
     full = Float64(data=3.5)
     assert B.encode(full) == serialize_message(full)
+    for m in (Float64MultiArray(), JointState(position=[1.0], velocity=[], effort=[2.0]),
+              WrenchStamped(), DiagnosticStatus(), Image(data=b"")):
+        data = B.encode(m)  # every reader accepts it and it decodes to the same message
+        ty = B._rclpy_type_name(m)
+        TS.deserialize_cdr(data, ty)
+        assert deserialize_message(data, type(m)) == m
 
 
 # --------------------------------------------------------------------------- writer/readers
@@ -167,6 +176,10 @@ def test_bag_layout_and_mcap_records(demo_bag, msgs):
         meta = [m for m in r.iter_metadata() if m.name == "rosbag2"]
     assert got == [(t, log, pub, data) for t, _, log, pub, data, _ in msgs]
     assert len(meta) == 1
+    with open(demo_bag / "demo_0.mcap", "rb") as f:  # linear pass, every CRC checked
+        records = list(StreamReader(f, validate_crcs=True).records)
+    assert sum(isinstance(r, Message) for r in records) == len(msgs)
+    assert isinstance(records[-1], Footer) and records[-1].summary_crc != 0
     embedded = yaml.safe_load(meta[0].metadata["serialized_metadata"])
     assert B.validate_metadata({"rosbag2_bagfile_information": embedded}) == []
 

@@ -427,7 +427,7 @@ def test_wrong_layout_raises_and_counts(mapping):
 BOUNDED = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, database=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.integers(1, 40), st.integers(-3, 3), st.sampled_from(["noise", "const", "wild"]),
                           BOUNDED), min_size=1, max_size=25),
        st.integers(0, 2**31 - 1))
@@ -458,7 +458,7 @@ def test_property_any_input_keeps_p_and_k_bounded(seq, seed):
     assert est.filter.state_finite()
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, database=None, derandomize=True)
 @given(st.lists(st.lists(BOUNDED, min_size=3, max_size=3), min_size=1, max_size=60), st.integers(1, 7))
 def test_property_filter_output_finite(rows, split):
     x = np.array(rows, dtype=float)

@@ -4,7 +4,6 @@ from __future__ import annotations
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -262,3 +261,19 @@ def test_file_source_replay(ros_env, collector, tmp_path):
         assert got.shape[0] == 1000  # whole file, then it stops (file_loop false)
     finally:
         stop(pub)
+
+
+def test_parameter_files_match_declarations():
+    import yaml
+
+    from dmp_impedance.nodes.emg_publisher import EmgPublisher
+    from dmp_impedance.nodes.stiffness_estimator import StiffnessEstimatorNode
+    from dmp_impedance.resources import share_dir
+
+    for cls in (EmgPublisher, StiffnessEstimatorNode):
+        doc = yaml.safe_load((share_dir() / "config" / f"{cls.NODE_NAME}.yaml").read_text())
+        params = doc[cls.NODE_NAME]["ros__parameters"]
+        assert set(params) == {p.name for p in cls.PARAMS}
+        for p in cls.PARAMS:
+            assert params[p.name] == p.default, p.name
+            assert p.validate(params[p.name]) is None

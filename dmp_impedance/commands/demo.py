@@ -1,9 +1,12 @@
-"""``dmp-impedance demo``: the main job.
+"""``dmp-impedance demo``: the paper's experiment end to end, over real ROS 2 processes.
 
-Offline stage (this module): learn the built-in cutting demonstration (joint trajectory + the
-tutor's stiffness indicator) as one ImpedanceDMP, generalise the stiffness goal to the goal
-files (``config/goals/cut_*.yaml``: 0.65 demonstrated, 0.8, 0.9), and write the model, the
-plans (CSV), a summary and a figure of the stiffness profiles and the planned knife height.
+Demonstration (teleoperated cut + sEMG co-contraction) recorded to an MCAP bag -> DMP training
+from that bag -> generalisation of the stiffness goal to the goal files (default
+config/goals/cut_{demo,firm,hard}.yaml: 0.65 demonstrated, 0.8, 0.9) -> execution of each in
+torque mode on a new, harder object -> summary table, summary.json, figures, model and bags in
+--out. Every node runs as its own process on an isolated ROS domain.
+
+--offline skips ROS: it learns the built-in demonstration arrays directly and only plans.
 """
 from __future__ import annotations
 
@@ -29,6 +32,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="output directory (default: ./dmp_impedance_demo)")
     p.add_argument("--params", type=Path, action="append", default=None, metavar="FILE",
                    help="goal parameter file (repeatable; default: config/goals/cut_{demo,firm,hard}.yaml)")
+    p.add_argument("--object", default="hard_object",
+                   help="object of the trials: a name in config/objects/ or a YAML file (hard_object)")
+    p.add_argument("--demo-object", default="demo_object", help="object of the demonstration (demo_object)")
+    p.add_argument("--duration", type=float, default=9.0,
+                   help="length of the demonstration incl. 1 s rest before and after the motion [s] (9)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID for all nodes (default: a free-ish id from the process id)")
+    p.add_argument("--offline", action="store_true", help="no ROS: learn the built-in arrays and plan only")
     p.set_defaults(func=run)
 
 
@@ -41,6 +52,62 @@ def goal_files(args: argparse.Namespace) -> list[Path]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.offline:
+        return run_offline(args)
+    return run_experiment(args)
+
+
+def run_experiment(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    from dmp_impedance.experiment import Experiment, ExperimentConfig
+    from dmp_impedance.supervisor import ChildDied
+
+    files = goal_files(args)
+    for f in files:
+        load_goal_file(f)  # fail early on a bad goal file
+    if not (3.0 <= args.duration <= 120):
+        raise CliError("--duration must be in [3, 120] s")
+    console = Console(stderr=False)
+    cfg = ExperimentConfig(out=args.out, goal_files=files, demo_object=args.demo_object,
+                           trial_object=args.object, demo_duration=args.duration, domain_id=args.domain_id)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), console=console, transient=True) as progress:
+        tasks: dict[str, int] = {}
+
+        def on_progress(phase: str, done: float, total: float) -> None:
+            if phase not in tasks:
+                tasks[phase] = progress.add_task(phase, total=total)
+            progress.update(tasks[phase], completed=done)
+
+        exp = Experiment(cfg, report=lambda m: progress.console.print(f"[demo] {m}"), progress=on_progress)
+        progress.console.print(f"[demo] ROS domain {exp.domain}; output in {cfg.out}")
+        try:
+            summary = exp.run()
+        except ChildDied as exc:
+            raise CliError(f"a node died: {exc}") from None
+        except KeyboardInterrupt:
+            console.print("[demo] interrupted: every node stopped, bags finalised")
+            return 130
+        except (RuntimeError, FileNotFoundError) as exc:
+            raise CliError(f"{exc} (logs in {cfg.out / 'logs'})") from None
+    table = Table(title=f"Cutting {summary['trial_object']} with generalised stiffness")
+    for col in ("goal file", "goal p", "outcome", "final depth", "peak |Fz|", "duration"):
+        table.add_column(col)
+    for r in summary["trials"]:
+        table.add_row(r["goal_file"], f"{r['goal_stiffness_indicator']:.2f}",
+                      "cut through" if r["success"] else "stalled",
+                      f"{1e3 * r['final_depth_m']:.1f} / {1e3 * r['thickness_m']:.0f} mm",
+                      f"{r['peak_force_z_n']:.2f} N", f"{r['duration_s']:.1f} s")
+    console.print(table)
+    console.print(f"[demo] {summary['wall_time_s']:.0f} s; wrote {cfg.out}/summary.json, "
+                  f"{summary['figure']}, model.yaml, bags/, logs/, params/")
+    return 0
+
+
+def run_offline(args: argparse.Namespace) -> int:
     from dmp_impedance.baxter import LeftArm, POSITION_LOWER, POSITION_UPPER
     from dmp_impedance.demonstration import CutDemonstration
     from dmp_impedance.dmp import ImpedanceDMP

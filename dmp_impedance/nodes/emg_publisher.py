@@ -108,7 +108,7 @@ class EmgPublisher(ParamNode):
         super().__init__()
         self._build_source()
         self.pub = self.create_publisher(Image, topics.EMG_RAW, STREAM_QOS)
-        self.info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_RAW + "/info", LATCHED_QOS)
+        self.info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_RAW_INFO, LATCHED_QOS)
         self.info_pub.publish(self.info.to_msg(self.NODE_NAME))
         self.sent_chunks = 0
         self.pacer: Pacer | None = None

@@ -23,9 +23,11 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -156,7 +158,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.pub_task_info = self.create_publisher(DiagnosticStatus, topics.TASK_INFO, LATCHED_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         # subscriptions (latched-style inputs accept volatile and transient-local publishers)
-        self.create_subscription(JointState, topics.LEFT_JOINT_COMMAND, self._on_command, COMMAND_QOS)
+        # The (up to 1 kHz) command stream is not handled by an executor: its subscription lives on
+        # a hidden node that is never spun, and the physics thread takes the newest message before
+        # every step (~1.3 us per empty poll), so a command acts on the very next 1 ms step and
+        # costs no executor wake-up.
+        self.command_node = rclpy.create_node("_fake_baxter_command", context=self.context,
+                                              start_parameter_services=False, enable_rosout=False)
+        self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
+                                                              self._on_command, COMMAND_QOS)
         self._sub_both(Float64, topics.LEFT_COMMAND_TIMEOUT, self._on_timeout)
         self._sub_both(Float64, topics.LEFT_SPEED_RATIO, self._on_speed_ratio)
         self._sub_both(Bool, topics.SET_SUPER_ENABLE, self._on_enable)
@@ -193,6 +202,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._publish_task_info()
         self._running = True
         self._resync = True
+        self._clock_listeners = True
         self._thread = threading.Thread(target=self._loop, name="physics", daemon=True)
         self._thread.start()
         self.get_logger().info(
@@ -380,6 +390,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                 t0, n0 = now, self.sim.steps
                 due = n0
             while self.sim.steps < due and self._running:
+                self._poll_commands()
                 with self.lock:
                     self.sim._step()  # noqa: SLF001 - one step at a time so publications keep their sim stamp
                     n = self.sim.steps
@@ -388,7 +399,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                         snap = self._snapshot()
                 if pub:
                     self._publish(n, snap)
-                if self.params["publish_clock"] and n % self._clock_every == 0:
+                if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
+                    self._clock_listeners = self.pub_clock.get_subscription_count() > 0
+                if self.params["publish_clock"] and self._clock_listeners and n % self._clock_every == 0:
                     ns = self.epoch_ns + n * 1_000_000
                     c = self._clock.clock
                     c.sec, c.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
@@ -407,6 +420,16 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             delay = wake - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+
+    def _poll_commands(self) -> None:
+        """Take every pending joint command (newest last) and apply it."""
+        handle = self._cmd_sub.handle
+        while True:
+            with handle:
+                taken = handle.take_message(JointState, False)
+            if taken is None:
+                return
+            self._on_command(taken[0])
 
     def _snapshot(self) -> tuple[np.ndarray, ...]:
         s = self.sim
@@ -521,10 +544,22 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._running = False
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        self.command_node.destroy_node()
+
+
+def _spin(node: FakeBaxter) -> None:
+    """Main node's executor in the main thread; physics (and the command polling) in its own."""
+    sys.setswitchinterval(1e-3)   # the physics thread waits at most ~1 ms for the GIL
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    finally:
+        executor.shutdown()
 
 
 def main() -> None:
-    sys.exit(run_node(FakeBaxter))
+    sys.exit(run_node(FakeBaxter, spin=_spin))
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ class ImpedanceBridge(ParamNode):
               check=lambda v: None if len(v) in (0, 7) else "needs 0 or 7 values"),
         Param("setpoint_timeout", 0.1, "setpoint/stiffness age that triggers position hold", min=0.001,
               max=10.0, unit="s"),
-        Param("state_timeout", 0.05, "joint-state age after which commanding stops", min=0.001, max=10.0,
+        Param("state_timeout", 0.1, "joint-state age after which commanding stops", min=0.001, max=10.0,
               unit="s"),
         Param("max_extrapolation", 0.02, "setpoint advanced along qd_d by at most this", min=0.0, max=0.5,
               unit="s"),
@@ -103,6 +103,7 @@ class ImpedanceBridge(ParamNode):
         # executor; the shared state is plain numpy arrays replaced under a lock.
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        sys.setswitchinterval(5e-4)  # let the control thread take the GIL within 0.5 ms (default 5 ms)
         self._thread = threading.Thread(target=self._control_loop, name="impedance_control", daemon=True)
         self._thread.start()
         self.get_logger().info(
@@ -133,7 +134,7 @@ class ImpedanceBridge(ParamNode):
             return [list(names).index(n) for n in self.names]
         except ValueError:
             missing = [n for n in self.names if n not in names]
-            self.reject(key, f"message lacks joints {missing}")
+            self.reject(f"{key}_names", f"message lacks joints {missing}")
             return None
 
     def _on_state(self, msg: JointState) -> None:
@@ -168,7 +169,7 @@ class ImpedanceBridge(ParamNode):
         pt = msg.points[0]
         n = len(msg.joint_names)
         if len(pt.positions) != n or len(pt.velocities) not in (0, n):
-            self.reject("setpoint", f"positions/velocities must have {n} values")
+            self.reject("setpoint_size", f"positions/velocities must have {n} values")
             return
         q = np.asarray(pt.positions)[idx]
         qd = np.asarray(pt.velocities)[idx] if len(pt.velocities) else np.zeros(len(idx))
@@ -236,8 +237,9 @@ class ImpedanceBridge(ParamNode):
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
-        self.get_logger().info(f"sent {self.commands_sent} torque commands; loop overruns "
-                               f"{self.loop_overruns}; rejected inputs: {rejected}")
+        # print, not the rclpy logger: the context is already shut down when close() runs
+        print(f"[impedance_bridge] sent {self.commands_sent} torque commands; loop overruns "
+              f"{self.loop_overruns}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
 
     def _on_timer(self) -> None:
         now = self._now()

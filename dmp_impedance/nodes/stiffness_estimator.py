@@ -88,9 +88,10 @@ class StiffnessEstimatorNode(ParamNode):
               choices=("mean", "min")),
         Param("weights", "", "weight of each group in p, comma separated (empty: equal)", check=_check_weights),
         Param("calibration_file", "", "calibration YAML from `dmp-impedance calibrate` (empty: defaults, warned)"),
-        Param("default_rest_level", 0.0075, "rest envelope level used without calibration", min=0.0, unit="units"),
-        Param("default_mvc_level", 0.78, "maximal co-contraction envelope level used without calibration",
-              min=1e-12, unit="units"),
+        Param("default_rest_level", 0.0078, "rest envelope level used without calibration (the synthetic "
+              "emg_publisher's level at activation 0)", min=0.0, unit="units"),
+        Param("default_mvc_level", 0.77, "maximal co-contraction envelope level used without calibration (the "
+              "synthetic level at activation 1, so that p equals the synthetic activation)", min=1e-12, unit="units"),
         Param("mapping_file", "", "indicator -> stiffness mapping (empty: config/stiffness_mapping.yaml)"),
         Param("band_low_hz", 20.0, "band-pass low edge (high-pass only when fs < 1 kHz)", min=0.1, unit="Hz"),
         Param("band_high_hz", 450.0, "band-pass high edge", min=1.0, unit="Hz"),
@@ -130,7 +131,7 @@ class StiffnessEstimatorNode(ParamNode):
         self.calibration: Calibration | None = None
         self._load_calibration()
         self.env_pub = self.create_publisher(Image, topics.EMG_ENVELOPE, STREAM_QOS)
-        self.env_info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_ENVELOPE + "/info", LATCHED_QOS)
+        self.env_info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_ENVELOPE_INFO, LATCHED_QOS)
         self.p_pub = self.create_publisher(JointState, topics.STIFFNESS_INDICATOR, STREAM_QOS)
         self.k_pub = self.create_publisher(JointState, topics.STIFFNESS_JOINT, STREAM_QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, topics.STIFFNESS_DIAGNOSTICS, LATCHED_QOS)
@@ -152,7 +153,7 @@ class StiffnessEstimatorNode(ParamNode):
         if self.params["sample_rate_hz"] > 0 and _csv_names(self.params["channel_names"]):
             self._configure(StreamInfo(self.params["sample_rate_hz"], _csv_names(self.params["channel_names"]),
                                        self.params["pairs"], source="parameters"))
-        self.create_subscription(DiagnosticStatus, topics.EMG_RAW + "/info", self._on_info, LATCHED_QOS)
+        self.create_subscription(DiagnosticStatus, topics.EMG_RAW_INFO, self._on_info, LATCHED_QOS)
         self.create_subscription(Image, topics.EMG_RAW, self._on_raw, STREAM_QOS)
         self.create_timer(0.01, self._on_timer)
         self._publish_status(force=True)

@@ -1,0 +1,181 @@
+"""Benchmark of the fake Baxter: physics-only real-time factor, and the running node.
+
+    .venv/bin/python benchmarks/baxter_bench.py [--seconds 20] [--out benchmarks/BAXTER_RESULTS.md]
+
+1. physics only (no ROS): mean time per 1 ms step of ArmSimulator in position mode, torque mode,
+   and torque mode with the knife cutting the hard object -> real-time factor = 1 ms / step time;
+2. the fake_baxter node at real_time_factor 1 on a private DDS domain, idle and with a 1 kHz
+   torque-command stream (what impedance_bridge sends): joint_states period jitter p99
+   (measured inside the node at publication, reported on /robot/state) and the receiver-side
+   period jitter, and the node's CPU use (utime + stime from /proc over the window).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from dmp_impedance.baxter import LeftArm  # noqa: E402
+from dmp_impedance.physics import POSITION_MODE, TORQUE_MODE, ArmSimulator  # noqa: E402
+from dmp_impedance.task import CuttingObject, CuttingTask, reference_cut  # noqa: E402
+
+
+def physics_only(n: int = 20000) -> dict[str, float]:
+    arm = LeftArm()
+    out = {}
+    sim = ArmSimulator(arm)
+    sim.command(POSITION_MODE, sim.q + 0.2)
+    t0 = time.perf_counter()
+    sim.step(n)
+    out["position mode"] = (time.perf_counter() - t0) / n
+    sim = ArmSimulator(arm)
+    sim.command_timeout = 0.0
+    sim.command(TORQUE_MODE, np.full(7, 0.01))
+    t0 = time.perf_counter()
+    sim.step(n)
+    out["torque mode"] = (time.perf_counter() - t0) / n
+    hard = CuttingObject.load("hard_object")
+    _, q = reference_cut(arm, hard.motion)
+    task = CuttingTask(hard, arm)
+    task.front_z = hard.block.top_z + 0.2            # tip always inside the (virtual) block
+    task._fc = 1e9                                   # noqa: SLF001 - elastic contact every step
+    sim = ArmSimulator(arm, q0=q[-1], contact=task)
+    sim.command_timeout = 0.0
+    sim.command(TORQUE_MODE, np.zeros(7))
+    t0 = time.perf_counter()
+    sim.step(n)
+    out["torque mode + knife in contact"] = (time.perf_counter() - t0) / n
+    return out
+
+
+def cpu_seconds(pid: int) -> float:
+    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def node_run(seconds: float, commands: bool) -> dict[str, float]:
+    import rclpy  # noqa: PLC0415
+    from diagnostic_msgs.msg import DiagnosticStatus  # noqa: PLC0415
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    from sensor_msgs.msg import JointState  # noqa: PLC0415
+
+    from dmp_impedance import topics  # noqa: PLC0415
+    from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS  # noqa: PLC0415
+
+    domain = str(random.randrange(200, 232))
+    env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    os.environ.update(ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    exe = str(Path(sys.executable).parent / "fake_baxter")
+    proc = subprocess.Popen([exe, "--ros-args", "-p", "command_timeout:=0.5"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("baxter_bench", context=ctx)
+    recv: list[float] = []
+    state: dict[str, str] = {}
+    node.create_subscription(JointState, topics.JOINT_STATES, lambda m: recv.append(time.monotonic()), STREAM_QOS)
+    node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE,
+                             lambda m: state.update({kv.key: kv.value for kv in m.values}), LATCHED_QOS)
+    pub = node.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    stop = threading.Event()
+
+    def command_stream() -> None:
+        msg = JointState(name=list(topics.LEFT_JOINT_NAMES), effort=[0.0] * 7)
+        nxt = time.monotonic()
+        while not stop.is_set():
+            pub.publish(msg)
+            nxt += 0.001
+            d = nxt - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+    try:
+        end = time.monotonic() + 20
+        while len(recv) < 50 and time.monotonic() < end:
+            time.sleep(0.05)
+        cmd_thread = threading.Thread(target=command_stream, daemon=True)
+        if commands:
+            cmd_thread.start()
+        time.sleep(2.0)
+        c0, w0, i0 = cpu_seconds(proc.pid), time.monotonic(), len(recv)
+        acc0 = int(state.get("commands_accepted", "0"))
+        time.sleep(seconds)
+        c1, w1 = cpu_seconds(proc.pid), time.monotonic()
+        r = np.diff(np.array(recv[i0:]))
+        return {
+            "cpu_percent_of_one_core": 100.0 * (c1 - c0) / (w1 - w0),
+            "node_jitter_p99_ms": float(state.get("joint_states_jitter_p99_ms", "nan")),
+            "recv_period_p50_ms": 1e3 * float(np.median(r)),
+            "recv_jitter_p99_ms": 1e3 * float(np.percentile(np.abs(r - 0.01), 99)),
+            "rtf_measured": float(state.get("real_time_factor_measured", "nan")),
+            "overruns": float(state.get("overruns", "nan")),
+            "commands_per_s": (int(state.get("commands_accepted", "0")) - acc0) / (w1 - w0),
+        }
+    finally:
+        stop.set()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=20.0, help="measurement window per node run [s]")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "BAXTER_RESULTS.md"))
+    args = ap.parse_args()
+    phys = physics_only()
+    idle = node_run(args.seconds, commands=False)
+    busy = node_run(args.seconds, commands=True)
+    load = os.getloadavg()
+    lines = [
+        "# fake_baxter benchmark results", "",
+        f"- date: {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC",
+        f"- machine: {platform.node()}, {platform.platform()}, {os.cpu_count()} CPUs, "
+        f"{platform.processor() or platform.machine()}, Python {platform.python_version()}",
+        f"- load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+        "(other sessions share the machine: node figures are upper bounds)",
+        f"- command: `.venv/bin/python benchmarks/baxter_bench.py --seconds {args.seconds:g}`", "",
+        "## Physics only (ArmSimulator, dt = 1 ms, one thread)", "",
+        "| case | time per step (us) | real-time factor |", "|---|---|---|",
+    ]
+    for k, v in phys.items():
+        lines.append(f"| {k} | {v * 1e6:.1f} | {1e-3 / v:.0f}x |")
+    lines += ["", "Target: >= 30x real time.", "",
+              "## fake_baxter node at real_time_factor 1 (joint_states 100 Hz, /clock every 1 ms)", "",
+              "| run | CPU (% of one core) | jitter p99 in node (ms) | jitter p99 at receiver (ms) | "
+              "receive period p50 (ms) | measured RTF | overruns | commands/s |",
+              "|---|---|---|---|---|---|---|---|"]
+    for name, r in (("idle", idle), ("1 kHz torque commands", busy)):
+        lines.append(f"| {name} | {r['cpu_percent_of_one_core']:.1f} | {r['node_jitter_p99_ms']:.2f} | "
+                     f"{r['recv_jitter_p99_ms']:.2f} | {r['recv_period_p50_ms']:.2f} | {r['rtf_measured']:.3f} | "
+                     f"{r['overruns']:.0f} | {r['commands_per_s']:.0f} |")
+    lines += ["", "Targets: joint_states period jitter p99 <= 2 ms, CPU <= 25 % of one core at 1x.",
+              "Jitter in node = |wall period between publications - 10 ms|, last 1000 publications.", ""]
+    Path(args.out).write_text("\n".join(lines))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,413 @@
+"""The paper's experiment end to end over real ROS 2 processes (the main job's engine).
+
+1. Demonstration: ``fake_baxter`` with the demonstration object, ``teleop_demonstrator`` driving
+   it in position mode through the cut, ``emg_publisher`` streaming sEMG whose co-contraction
+   follows the tutor's indicator profile, ``stiffness_estimator`` turning it into ``p``, and
+   ``bag_recorder`` writing everything to ``bags/demonstration``.
+2. Training from that bag (:mod:`dmp_impedance.training`): ``model.yaml``.
+3. Generalisation + execution, one trial per goal file: ``fake_baxter`` with the new object,
+   ``dmp_planner`` (model + goal file) -> ``impedance_bridge`` -> torque mode, each trial
+   recorded to ``bags/trial_<goal>``.
+4. Outcome from the trial bags: success, final depth, peak z force, duration.
+
+Every node is its own process (:class:`dmp_impedance.supervisor.Supervisor`) on one isolated
+ROS domain; this process joins the domain with a small rclpy node to call services and to
+follow the trial.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from dmp_impedance import topics
+from dmp_impedance.goals import Goal, load_goal_file
+from dmp_impedance.resources import config_path
+from dmp_impedance.supervisor import Supervisor
+
+DEMO_TOPICS = [topics.JOINT_STATES, topics.EMG_RAW, f"{topics.EMG_RAW}/info", topics.EMG_ENVELOPE,
+               topics.STIFFNESS_INDICATOR, topics.STIFFNESS_JOINT, topics.STIFFNESS_DIAGNOSTICS,
+               topics.TASK_STATE, topics.LEFT_JOINT_COMMAND, topics.LEFT_ENDPOINT_POSE,
+               topics.LEFT_ENDPOINT_WRENCH]
+TRIAL_TOPICS = [topics.JOINT_STATES, topics.TASK_STATE, topics.LEFT_JOINT_COMMAND, topics.LEFT_ENDPOINT_POSE,
+                topics.LEFT_ENDPOINT_WRENCH, topics.PLAN_SETPOINT, topics.PLAN_STIFFNESS,
+                topics.PLAN_STIFFNESS_INDICATOR, topics.PLAN_PROGRESS, topics.PLAN_STATUS]
+
+
+@dataclass
+class ExperimentConfig:
+    """What to run. Objects are names in ``config/objects/`` or YAML paths."""
+
+    out: Path
+    goal_files: list[Path]
+    demo_object: str = "demo_object"
+    trial_object: str = "hard_object"
+    demo_duration: float = 9.0          # s, including t_rest before and after the motion
+    demo_rest: float = 1.0              # s of rest before/after the motion (the envelope settles)
+    settle: float = 1.5
+    seed: int = 1
+    domain_id: int | None = None
+    exe_dir: Path | None = None          # where the console scripts are (default: next to python)
+
+
+@dataclass
+class TrialResult:
+    goal_file: str
+    label: str
+    goal_stiffness_indicator: float
+    success: bool
+    final_depth_m: float
+    thickness_m: float
+    peak_force_z_n: float
+    duration_s: float
+    bag: str
+    series: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+def _exe(cfg: ExperimentConfig, name: str) -> str:
+    base = cfg.exe_dir or Path(os.sys.executable).parent
+    path = Path(base) / name
+    if not path.exists():
+        found = shutil.which(name)
+        if found is None:
+            raise FileNotFoundError(f"executable {name} not found in {base} or on PATH")
+        return found
+    return str(path)
+
+
+def ros_environment(domain_id: int | None) -> dict[str, str]:
+    """The environment of every child: one isolated domain, discovery limited to this host."""
+    env = dict(os.environ)
+    if domain_id is None:
+        domain_id = int(env.get("DMP_IMPEDANCE_DOMAIN_ID", 0)) or 100 + os.getpid() % 100
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+# =========================================================================== ROS side helper
+class Observer:
+    """This process's rclpy node on the experiment's domain."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import Image, JointState
+
+        from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("dmp_impedance_demo", context=self.context)
+        self.ex = SingleThreadedExecutor(context=self.context)
+        self.ex.add_node(self.node)
+        self.last: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+
+        def keep(name: str) -> Callable[[Any], None]:
+            def cb(msg: Any) -> None:
+                self.last[name] = msg
+                self.counts[name] = self.counts.get(name, 0) + 1
+            return cb
+
+        self.node.create_subscription(JointState, topics.JOINT_STATES, keep("joint_states"), STREAM_QOS)
+        self.node.create_subscription(JointState, topics.TASK_STATE, keep("task"), STREAM_QOS)
+        self.node.create_subscription(DiagnosticStatus, topics.PLAN_STATUS, keep("plan_status"), LATCHED_QOS)
+        self.node.create_subscription(JointState, topics.PLAN_PROGRESS, keep("progress"), STREAM_QOS)
+        self.node.create_subscription(JointState, topics.STIFFNESS_INDICATOR, keep("indicator"), STREAM_QOS)
+        self.node.create_subscription(Image, topics.EMG_RAW, keep("emg"), STREAM_QOS)
+
+    def reset(self) -> None:
+        self.last.clear()
+        self.counts.clear()
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float, sup: Supervisor,
+                   tick: Callable[[], None] | None = None) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.05)
+            if cond():
+                return True
+            sup.check()
+            if tick is not None:
+                tick()
+        return False
+
+    def trigger(self, service: str, timeout: float = 15.0) -> tuple[bool, str]:
+        from std_srvs.srv import Trigger
+
+        cli = self.node.create_client(Trigger, service)
+        try:
+            if not cli.wait_for_service(timeout_sec=timeout):
+                return False, f"service {service} not available"
+            fut = cli.call_async(Trigger.Request())
+            self.ex.spin_until_future_complete(fut, timeout_sec=timeout)
+            if not fut.done() or fut.result() is None:
+                return False, f"{service} did not answer"
+            return bool(fut.result().success), str(fut.result().message)
+        finally:
+            self.node.destroy_client(cli)
+
+    def task_value(self, key: str) -> float:
+        msg = self.last.get("task")
+        if msg is None or key not in msg.name:
+            return math.nan
+        return float(msg.position[list(msg.name).index(key)])
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+# =========================================================================== bag analysis
+def _series(bag: Path, topic: str, names: Sequence[str] | None = None
+            ) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """(stamps [s], names, values (M, n)) of a JointState named-vector topic in a bag; the
+    columns are ``names`` (default: those of the first message), looked up by name."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from dmp_impedance.bag import read_messages
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    t, rows = [], []
+    names = list(names) if names else []
+    for _, type_name, _, data in read_messages(bag, [topic]):
+        m = ts.deserialize_cdr(data, type_name)
+        msg_names = list(m.name)
+        if not names:
+            names = msg_names
+        if len(m.position) != len(msg_names) or not set(names) <= set(msg_names):
+            continue
+        t.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+        rows.append(np.asarray(m.position, dtype=float)[[msg_names.index(n) for n in names]])
+    if not rows:
+        return np.zeros(0), names, np.zeros((0, len(names)))
+    return np.asarray(t), names, np.vstack(rows)
+
+
+def analyse_trial(bag: Path, goal: Goal, goal_file: Path, t_start: float) -> TrialResult:
+    tt, names, task = _series(bag, topics.TASK_STATE)
+    if len(tt) == 0:
+        raise RuntimeError(f"trial bag {bag} holds no {topics.TASK_STATE} messages")
+    col = {n: i for i, n in enumerate(names)}
+    tp, _, p = _series(bag, topics.PLAN_STIFFNESS_INDICATOR)
+    t0 = tp[0] if len(tp) else t_start
+    success = bool(task[-1, col["success"]] > 0.5)
+    force = task[:, col["force_z"]]
+    series = {
+        "t_task": (tt - t0).tolist(), "tip_z": task[:, col["tip_z"]].tolist(), "force_z": force.tolist(),
+        "depth": task[:, col["depth"]].tolist(), "t_plan": (tp - t0).tolist(),
+        "indicator": p[:, 0].tolist() if len(tp) else [],
+    }
+    return TrialResult(
+        goal_file=goal_file.name, label=goal.label,
+        goal_stiffness_indicator=float(goal.stiffness_goal[0]) if goal.stiffness_goal else math.nan,
+        success=success, final_depth_m=float(task[-1, col["depth"]]),
+        thickness_m=float(task[-1, col["thickness"]]),
+        peak_force_z_n=float(np.max(np.abs(force))) if len(force) else 0.0,
+        duration_s=float(tt[-1] - t0), bag=str(bag.name), series=series)
+
+
+# =========================================================================== the run
+class Experiment:
+    def __init__(self, cfg: ExperimentConfig, report: Callable[[str], None] = print,
+                 progress: Callable[[str, float, float], None] | None = None) -> None:
+        self.cfg = cfg
+        self.report = report
+        self.progress = progress or (lambda phase, done, total: None)
+        self.env = ros_environment(cfg.domain_id)
+        self.domain = int(self.env["ROS_DOMAIN_ID"])
+        self.out = cfg.out
+        self.bags = self.out / "bags"
+        self.logs = self.out / "logs"
+        self.sup: Supervisor | None = None
+        self.obs: Observer | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _object_path(self, name: str) -> str:
+        p = Path(name)
+        if p.suffix in (".yaml", ".yml"):
+            if not p.is_file():
+                raise FileNotFoundError(f"object file not found: {p}")
+            return str(p.resolve())
+        path = config_path("objects", f"{name}.yaml")
+        if not path.is_file():
+            raise FileNotFoundError(f"unknown object '{name}' (no {path})")
+        return str(path)
+
+    def _fresh_bag(self, name: str) -> Path:
+        path = self.bags / name
+        if path.exists():
+            shutil.rmtree(path)
+        return path
+
+    def _recorder(self, sup: Supervisor, bag: Path, topic_list: Sequence[str], name: str) -> None:
+        sup.start(name, [_exe(self.cfg, "bag_recorder"), "--ros-args", "-p", f"output:={bag}",
+                         "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2"])
+
+    # ------------------------------------------------------------------ phases
+    def demonstrate(self, sup: Supervisor, obs: Observer) -> Path:
+        from dmp_impedance.baxter import LeftArm
+        from dmp_impedance.demonstration import CutDemonstration
+
+        cfg = self.cfg
+        demo = CutDemonstration(duration=cfg.demo_duration, t_rest=cfg.demo_rest)
+        q_start = demo.joint_trajectory(np.array([0.0]), LeftArm())[0]
+        # the tutor's co-contraction: the sEMG activation follows the indicator profile
+        profile = self.out / "activation_profile.csv"
+        t = np.linspace(0.0, demo.duration + 3.0, 400)
+        np.savetxt(profile, np.column_stack([t, demo.indicator(t)]), delimiter=",", header="t,level",
+                   comments="", fmt="%.6f")
+        bag = self._fresh_bag("demonstration")
+        self._recorder(sup, bag, DEMO_TOPICS, "demo_bag_recorder")
+        sup.start("demo_fake_baxter", [_exe(cfg, "fake_baxter"), "--ros-args",
+                                       "-p", f"task_object:={self._object_path(cfg.demo_object)}",
+                                       "-p", f"initial_positions:={q_start.tolist()}"])
+        sup.start("demo_stiffness_estimator", [_exe(cfg, "stiffness_estimator")])
+        teleop = sup.start("demo_teleop", [_exe(cfg, "teleop_demonstrator"), "--ros-args",
+                                           "-p", f"duration:={demo.duration}", "-p", f"t_rest:={demo.t_rest}"],
+                           expect_exit=True)
+        obs.reset()
+        if not obs.spin_until(lambda: obs.counts.get("joint_states", 0) > 10, 60.0, sup):
+            raise RuntimeError("fake_baxter publishes no joint states")
+        obs.spin_until(lambda: False, 1.5, sup)   # let the recorder discover every publisher
+        # the stream (and with it the teleoperated motion) starts once the estimator, the
+        # teleoperation stand-in, the recorder and this observer all subscribe: one time origin
+        sup.start("demo_emg_publisher", [_exe(cfg, "emg_publisher"), "--ros-args",
+                                         "-p", f"profile_file:={profile}", "-p", "profile_loop:=false",
+                                         "-p", f"seed:={cfg.seed}", "-p", "wait_for_subscribers:=4"])
+        t0 = time.monotonic()
+        total = demo.duration + 1.0
+        done = obs.spin_until(lambda: teleop.proc.poll() is not None, total + 60.0, sup,
+                              tick=lambda: self.progress("demonstration", min(time.monotonic() - t0, total), total))
+        if not done or teleop.proc.returncode != 0:
+            raise RuntimeError(f"the demonstration did not finish:\n{teleop.tail()}")
+        obs.spin_until(lambda: False, 0.5, sup)
+        depth, ok = obs.task_value("depth"), obs.task_value("success")
+        self.report(f"demonstration recorded: cut depth {1e3 * depth:.1f} mm on {cfg.demo_object} "
+                    f"({'cut through' if ok > 0.5 else 'not cut through'}), final indicator "
+                    f"{self._last_indicator(obs):.3f}")
+        sup.stop_all()
+        return bag
+
+    @staticmethod
+    def _last_indicator(obs: Observer) -> float:
+        m = obs.last.get("indicator")
+        return float(m.position[0]) if m is not None and len(m.position) else math.nan
+
+    def train(self, bag: Path) -> Path:
+        from dmp_impedance.training import demonstration_from_bag, train
+
+        demo = demonstration_from_bag(bag)
+        skill = train(demo)
+        model = self.out / "model.yaml"
+        skill.save(model)
+        self.report(f"trained from {bag.name}: {len(demo.t)} samples, {demo.t[-1]:.2f} s after trimming, "
+                    f"terminal indicator {float(demo.k[-1, 0]):.3f}; model -> {model.name}")
+        return model
+
+    def trial(self, sup: Supervisor, obs: Observer, model: Path, goal_file: Path) -> TrialResult:
+        import yaml
+
+        cfg = self.cfg
+        goal = load_goal_file(goal_file)
+        q0 = yaml.safe_load(model.read_text())["demo_start"]["q"]
+        bag = self._fresh_bag(f"trial_{goal_file.stem}")
+        tag = goal_file.stem
+        self._recorder(sup, bag, TRIAL_TOPICS, f"{tag}_bag_recorder")
+        sup.start(f"{tag}_fake_baxter", [_exe(cfg, "fake_baxter"), "--ros-args",
+                                        "-p", f"task_object:={self._object_path(cfg.trial_object)}",
+                                        "-p", f"initial_positions:={q0}"])
+        sup.start(f"{tag}_impedance_bridge", [_exe(cfg, "impedance_bridge")])
+        sup.start(f"{tag}_dmp_planner", [_exe(cfg, "dmp_planner"), "--ros-args", "-p", f"model_path:={model}",
+                                        "--params-file", str(goal_file)])
+        obs.reset()
+        ready = obs.spin_until(lambda: obs.counts.get("joint_states", 0) > 10 and "plan_status" in obs.last,
+                               60.0, sup)
+        if not ready:
+            raise RuntimeError("trial nodes did not come up (no joint states or planner status)")
+        obs.spin_until(lambda: False, 1.0, sup)   # recorder discovery
+        deadline = time.monotonic() + 15.0
+        while True:  # the planner may not have matched /robot/joint_states yet: retry
+            ok, msg = obs.trigger("/dmp_planner/start")
+            if ok or time.monotonic() > deadline or "joint_states" not in msg:
+                break
+            obs.spin_until(lambda: False, 0.3, sup)
+        if not ok:
+            raise RuntimeError(f"dmp_planner refused to start: {msg}")
+        t0 = time.monotonic()
+        tau = goal.tau if goal.tau > 0 else float(yaml.safe_load(model.read_text())["tau"])
+        total = tau + cfg.settle
+
+        def finished() -> bool:
+            st = obs.last.get("plan_status")
+            return st is not None and st.message == "DONE"
+
+        obs.spin_until(finished, tau * 3 + 30.0, sup,
+                       tick=lambda: self.progress(goal.label or goal_file.stem,
+                                                  min(time.monotonic() - t0, total), total))
+        obs.spin_until(lambda: False, cfg.settle, sup,
+                       tick=lambda: self.progress(goal.label or goal_file.stem,
+                                                  min(time.monotonic() - t0, total), total))
+        sup.stop_all()
+        result = analyse_trial(bag, goal, goal_file, t_start=0.0)
+        z = np.asarray(result.series["tip_z"])
+        if len(z) == 0 or np.ptp(z) < 0.01:
+            raise RuntimeError(f"trial {goal_file.name}: the arm did not move (knife height range "
+                               f"{np.ptp(z) if len(z) else 0:.4f} m); see the {tag}_* logs")
+        self.report(f"trial {goal.label}: {'CUT THROUGH' if result.success else 'stalled'} at "
+                    f"{1e3 * result.final_depth_m:.1f} / {1e3 * result.thickness_m:.0f} mm, "
+                    f"peak |Fz| {result.peak_force_z_n:.2f} N")
+        return result
+
+    # ------------------------------------------------------------------ all of it
+    def run(self) -> dict[str, Any]:
+        from dmp_impedance.plots import Trace, plot_fig5
+
+        cfg = self.cfg
+        for d in (self.out, self.out / "params", self.bags, self.logs):
+            d.mkdir(parents=True, exist_ok=True)
+        for f in cfg.goal_files:
+            shutil.copy2(f, self.out / "params" / f.name)
+        for name in (cfg.demo_object, cfg.trial_object):
+            shutil.copy2(self._object_path(name), self.out / "params" / Path(self._object_path(name)).name)
+        shutil.copy2(config_path("stiffness_mapping.yaml"), self.out / "params" / "stiffness_mapping.yaml")
+        t_begin = time.monotonic()
+        self.obs = Observer(self.domain)
+        results: list[TrialResult] = []
+        try:
+            with Supervisor(self.logs, self.env) as sup:
+                self.sup = sup
+                bag = self.demonstrate(sup, self.obs)
+                model = self.train(bag)
+                for f in cfg.goal_files:
+                    results.append(self.trial(sup, self.obs, model, f))
+        finally:
+            self.obs.close()
+        traces = [Trace(r.label, np.asarray(r.series["t_plan"]), np.asarray(r.series["indicator"]),
+                        z=np.asarray(r.series["tip_z"]), fz=np.asarray(r.series["force_z"]),
+                        depth=np.asarray(r.series["depth"]), t_signals=np.asarray(r.series["t_task"]))
+                  for r in results]
+        fig = plot_fig5(traces, self.out / "fig5_generalisation.png",
+                        title=f"Generalised stiffness on {cfg.trial_object}: indicator, knife z, z force, depth")
+        summary = {
+            "experiment": "demonstration -> training -> stiffness generalisation -> execution",
+            "demo_object": cfg.demo_object, "trial_object": cfg.trial_object,
+            "ros_domain_id": self.domain, "model": "model.yaml", "figure": fig.name,
+            "demonstration_bag": "bags/demonstration", "wall_time_s": round(time.monotonic() - t_begin, 1),
+            "trials": [{k: v for k, v in asdict(r).items() if k != "series"} for r in results],
+        }
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary

@@ -1,0 +1,105 @@
+"""``teleop_demonstrator``: the human tutor's hand on the master device, as a node.
+
+Stands in for the teleoperation interface of the paper's demonstration: it drives the (fake)
+Baxter left arm in POSITION mode (``/robot/limb/left/joint_command``, JointState with only
+``position`` filled) along the demonstrated vertical cut of
+:class:`dmp_impedance.demonstration.CutDemonstration` (inverse kinematics of a straight line,
+minimum-jerk timing), at ``rate`` Hz. It sets the position-mode speed ratio to
+``speed_ratio`` first. With ``start_topic`` set (default ``/emg/raw``) it starts on the first
+message there, so the motion and the synthetic sEMG activation profile share one time origin.
+When the motion is over it keeps commanding the final pose for ``hold`` s and exits (code 0).
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Float64
+
+from dmp_impedance import topics
+from dmp_impedance.baxter import JOINT_NAMES, LeftArm
+from dmp_impedance.demonstration import CutDemonstration
+from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, Param, ParameterError, ParamNode, run_node
+
+_D = CutDemonstration()
+
+
+class TeleopDemonstrator(ParamNode):
+    NODE_NAME = "teleop_demonstrator"
+    DESCRIPTION = __doc__ or ""
+    PARAMS = (
+        Param("x", _D.x, "knife line x in the base frame", min=-2.0, max=2.0, unit="m", read_only=True),
+        Param("y", _D.y, "knife line y in the base frame", min=-2.0, max=2.0, unit="m", read_only=True),
+        Param("z_start", _D.z_start, "knife tip height at the start", min=-1.0, max=2.0, unit="m", read_only=True),
+        Param("z_end", _D.z_end, "knife tip height at the end", min=-1.0, max=2.0, unit="m", read_only=True),
+        Param("duration", _D.duration, "length of the demonstration", min=0.5, max=600.0, unit="s", read_only=True),
+        Param("t_rest", _D.t_rest, "rest before and after the motion", min=0.0, max=60.0, unit="s", read_only=True),
+        Param("rate", 100.0, "position command rate", min=1.0, max=1000.0, unit="Hz", read_only=True),
+        Param("speed_ratio", 1.0, "position-mode speed ratio sent before the motion", min=0.0, max=1.0,
+              read_only=True),
+        Param("start_topic", topics.EMG_RAW, "start on the first message of this sensor_msgs/Image topic "
+              "('' = start at once)", read_only=True),
+        Param("hold", 0.5, "keep commanding the final pose this long, then exit", min=0.0, max=60.0, unit="s",
+              read_only=True),
+    )
+
+    def __init__(self) -> None:
+        super().__init__()
+        p = self.params
+        self.demo = CutDemonstration(x=p["x"], y=p["y"], z_start=p["z_start"], z_end=p["z_end"],
+                                     duration=p["duration"], t_rest=p["t_rest"])
+        if 2 * self.demo.t_rest >= self.demo.duration:
+            raise ParameterError("t_rest must be less than half of duration")
+        try:
+            self.t = np.arange(0.0, self.demo.duration + 1e-9, 1.0 / p["rate"])
+            self.q = self.demo.joint_trajectory(self.t, LeftArm())
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
+        self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+        self.pub_ratio = self.create_publisher(Float64, topics.LEFT_SPEED_RATIO, LATCHED_QOS)
+        self.pub_ratio.publish(Float64(data=float(p["speed_ratio"])))
+        self.t0: float | None = None
+        self.done = False
+        if p["start_topic"]:
+            self.sub = self.create_subscription(Image, p["start_topic"], self._on_start_msg, qos_profile_sensor_data)
+        else:
+            self.t0 = self._now()
+        self.create_timer(1.0 / p["rate"], self._on_timer)
+        self.get_logger().info(f"demonstration: {self.demo.duration:.1f} s cut at x={self.demo.x}, "
+                               f"y={self.demo.y}, z {self.demo.z_start} -> {self.demo.z_end} m")
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_start_msg(self, _msg: Image) -> None:
+        if self.t0 is None:
+            self.t0 = self._now()
+            self.get_logger().info(f"first message on {self.params['start_topic']}: demonstration starts")
+
+    def _on_timer(self) -> None:
+        if self.t0 is None:
+            self._send(self.q[0])   # hold the start pose until the start signal
+            return
+        elapsed = self._now() - self.t0
+        i = min(int(elapsed * self.params["rate"]), len(self.t) - 1)
+        self._send(self.q[i])
+        if elapsed > self.demo.duration + self.params["hold"] and not self.done:
+            self.done = True
+            self.get_logger().info("demonstration finished")
+            raise SystemExit(0)
+
+    def _send(self, q: np.ndarray) -> None:
+        self.pub.publish(JointState(name=list(JOINT_NAMES), position=[float(v) for v in q]))
+
+
+def main(argv: list[str] | None = None) -> None:
+    try:
+        sys.exit(run_node(TeleopDemonstrator, argv))
+    except SystemExit as exc:
+        sys.exit(exc.code)
+
+
+if __name__ == "__main__":
+    main()

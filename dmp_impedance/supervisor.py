@@ -1,0 +1,114 @@
+"""Child-process supervision for multi-node runs (the demo's stand-in for ``ros2 launch``).
+
+No ROS imports. Each node runs as its own process (its own session, so a terminal's Ctrl-C
+reaches only the supervisor, which then stops the children in order). Logs go to one file per
+child. A child that exits while it should be running raises :class:`ChildDied` with the tail of
+its log; :meth:`Supervisor.stop_all` sends SIGINT (nodes finalise, e.g. the bag recorder closes
+its bag), then SIGTERM, then SIGKILL, and always reaps every child.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+
+class ChildDied(RuntimeError):
+    """A supervised process exited unexpectedly; the message carries the end of its log."""
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log: Path
+    expect_exit: bool = False
+    _fh: object = field(default=None, repr=False)
+
+    def tail(self, n_bytes: int = 3000) -> str:
+        try:
+            data = self.log.read_bytes()
+        except OSError:
+            return ""
+        return data[-n_bytes:].decode(errors="replace")
+
+
+class Supervisor:
+    """Start, watch and stop named child processes with per-child log files."""
+
+    def __init__(self, log_dir: Path, env: dict[str, str] | None = None) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = dict(os.environ if env is None else env)
+        self.children: list[Child] = []
+
+    def start(self, name: str, argv: Sequence[str], *, expect_exit: bool = False) -> Child:
+        log = self.log_dir / f"{name}.log"
+        fh = open(log, "ab")  # noqa: SIM115 - closed in _reap
+        proc = subprocess.Popen(list(argv), stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=self.env, start_new_session=True)
+        child = Child(name, proc, log, expect_exit, fh)
+        self.children.append(child)
+        return child
+
+    def check(self) -> None:
+        """Raise :class:`ChildDied` if a child that should be running has exited."""
+        for c in self.children:
+            code = c.proc.poll()
+            if code is not None and not c.expect_exit:
+                raise ChildDied(f"{c.name} exited with code {code}; its log ({c.log}) ends with:\n{c.tail()}")
+
+    def wait_exit(self, child: Child, timeout: float, poll: float = 0.1) -> int:
+        """Wait for an expected exit of ``child`` while watching the others."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            code = child.proc.poll()
+            if code is not None:
+                if code != 0:
+                    raise ChildDied(f"{child.name} failed with code {code}:\n{child.tail()}")
+                return code
+            self.check()
+            time.sleep(poll)
+        raise ChildDied(f"{child.name} did not finish within {timeout:.0f} s:\n{child.tail()}")
+
+    def stop(self, child: Child, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if child.proc.poll() is not None:
+                break
+            try:
+                child.proc.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                child.proc.wait(timeout=wait)
+            except subprocess.TimeoutExpired:
+                continue
+        code = child.proc.wait()
+        self._reap(child)
+        return code
+
+    def stop_all(self, timeout: float = 10.0) -> dict[str, int]:
+        """Stop every child, latest started first (recorders are started first: stopped last)."""
+        codes = {}
+        for child in reversed(self.children):
+            codes[child.name] = self.stop(child, timeout)
+        self.children.clear()
+        return codes
+
+    @staticmethod
+    def _reap(child: Child) -> None:
+        fh = child._fh
+        if fh is not None:
+            fh.close()  # type: ignore[attr-defined]
+            child._fh = None
+
+    def __enter__(self) -> "Supervisor":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_all()

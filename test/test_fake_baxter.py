@@ -1,0 +1,310 @@
+"""fake_baxter over real DDS: Baxter's topics, modes, timeout, gravity comp, enable, validation."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Empty, Float64
+from std_srvs.srv import Trigger
+
+from conftest import _next_domain, executable, start_process
+from dmp_impedance import topics
+from dmp_impedance.baxter import LeftArm
+from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
+
+LEFT = list(topics.LEFT_JOINT_NAMES)
+
+
+def stamp_s(msg: Any) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+class Probe(Node):
+    """Test-side node: records what fake_baxter publishes, sends commands."""
+
+    def __init__(self) -> None:
+        super().__init__("fake_baxter_probe")
+        self.lock = threading.Lock()
+        self.js: list[JointState] = []
+        self.pose: list[PoseStamped] = []
+        self.twist: list[TwistStamped] = []
+        self.wrench: list[WrenchStamped] = []
+        self.grav: list[JointState] = []
+        self.task: list[JointState] = []
+        self.clock: list[float] = []
+        self.state: dict[str, str] = {}
+        for typ, topic, store in ((JointState, topics.JOINT_STATES, self.js), (PoseStamped, topics.LEFT_ENDPOINT_POSE, self.pose),
+                                  (TwistStamped, topics.LEFT_ENDPOINT_TWIST, self.twist),
+                                  (WrenchStamped, topics.LEFT_ENDPOINT_WRENCH, self.wrench),
+                                  (JointState, topics.LEFT_GRAVITY_TORQUES, self.grav), (JointState, topics.TASK_STATE, self.task)):
+            self.create_subscription(typ, topic, lambda m, s=store: self._add(s, m), STREAM_QOS)
+        self.create_subscription(DiagnosticStatus, topics.ROBOT_STATE, self._on_state, LATCHED_QOS)
+        self.create_subscription(Clock, topics.CLOCK, lambda m: self.clock.append(m.clock.sec + m.clock.nanosec * 1e-9),
+                                 10)
+        self.cmd = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+        self.enable = self.create_publisher(Bool, topics.SET_SUPER_ENABLE, LATCHED_QOS)
+        self.suppress = self.create_publisher(Empty, topics.LEFT_SUPPRESS_GRAVITY, COMMAND_QOS)
+        self.timeout = self.create_publisher(Float64, topics.LEFT_COMMAND_TIMEOUT, LATCHED_QOS)
+        self.reset = self.create_client(Trigger, topics.SIM_RESET)
+
+    def _add(self, store: list, msg: Any) -> None:
+        with self.lock:
+            store.append(msg)
+            if len(store) > 3000:
+                del store[:1000]
+
+    def _on_state(self, msg: DiagnosticStatus) -> None:
+        with self.lock:
+            self.state = {kv.key: kv.value for kv in msg.values}
+
+    def latest_left(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        with self.lock:
+            m = self.js[-1]
+        idx = [list(m.name).index(n) for n in LEFT]
+        return (stamp_s(m), np.array(m.position)[idx], np.array(m.velocity)[idx], np.array(m.effort)[idx])
+
+    def send(self, names: list[str], position=(), velocity=(), effort=()) -> None:
+        m = JointState(name=names)
+        m.position, m.velocity, m.effort = list(position), list(velocity), list(effort)
+        self.cmd.publish(m)
+
+    def wait(self, cond: Callable[[], bool], timeout: float = 10.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            time.sleep(0.01)
+        return False
+
+    def rejected(self, reason: str) -> int:
+        with self.lock:
+            text = self.state.get("rejected_by_reason", "")
+        for part in text.split(","):
+            if part.startswith(reason + ":"):
+                return int(part.split(":")[1])
+        return 0
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+@pytest.fixture(scope="module")
+def robot(tmp_path_factory: pytest.TempPathFactory):
+    """One fake_baxter (1x real time) + one probe node on a private domain for the module."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(_next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    os.environ.update({k: env[k] for k in saved})
+    log = tmp_path_factory.mktemp("fake_baxter") / "fake_baxter.log"
+    proc = start_process([executable("fake_baxter"), "--ros-args", "-p", "command_timeout:=0.2"], env, log)
+    rclpy.init()
+    probe = Probe()
+    ex = SingleThreadedExecutor()
+    ex.add_node(probe)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    try:
+        assert probe.wait(lambda: len(probe.js) > 5 and probe.state.get("enabled") == "true", 20), log.read_text()
+        yield probe, log
+    finally:
+        stop(proc)
+        ex.shutdown()
+        probe.destroy_node()
+        rclpy.try_shutdown()
+        th.join(timeout=2)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def reset_arm(probe: Probe) -> None:
+    assert probe.reset.wait_for_service(5.0)
+    fut = probe.reset.call_async(Trigger.Request())
+    assert probe.wait(fut.done, 5.0) and fut.result().success
+
+
+def test_streams_names_rates_and_shared_stamps(robot) -> None:
+    probe, _ = robot
+    n0 = len(probe.js)
+    assert probe.wait(lambda: len(probe.js) >= n0 + 50, 5)
+    with probe.lock:
+        js = list(probe.js[-40:])
+        poses = {stamp_s(m): m for m in probe.pose}
+        twists = {stamp_s(m) for m in probe.twist}
+        wrenches = {stamp_s(m) for m in probe.wrench}
+        gravs = {stamp_s(m): m for m in probe.grav}
+    m = js[-1]
+    assert list(m.name) == sorted(m.name) and len(m.name) == 17          # the real robot's list
+    assert set(LEFT) <= set(m.name)
+    periods = np.diff([stamp_s(x) for x in js])
+    np.testing.assert_allclose(periods, 0.01, atol=1e-6)                 # 100 Hz in sim time, exact
+    s = stamp_s(js[-10])
+    assert s in poses and s in twists and s in wrenches and s in gravs   # one stamp per state
+    assert poses[s].header.frame_id == topics.BASE_FRAME
+    # pose = model FK, gravity torques = model g(q)
+    idx = [list(js[-10].name).index(n) for n in LEFT]
+    q = np.array(js[-10].position)[idx]
+    arm = LeftArm()
+    np.testing.assert_allclose([poses[s].pose.position.x, poses[s].pose.position.y, poses[s].pose.position.z],
+                               arm.fk(q)[:3, 3], atol=1e-9)
+    np.testing.assert_allclose(gravs[s].effort, arm.gravity(q), atol=1e-6)
+    assert list(gravs[s].name) == LEFT
+
+
+def test_torque_mode_timeout_falls_back_to_position_hold(robot) -> None:
+    probe, _ = robot
+    reset_arm(probe)
+    tau = [0.0] * 7
+    tau[4] = 0.3                                       # w0 accelerates under +0.3 N m
+    for _ in range(30):
+        probe.send(LEFT, effort=tau)
+        time.sleep(0.01)
+    assert probe.wait(lambda: probe.state.get("mode") == "torque", 2)
+    n_to = int(probe.state.get("command_timeouts", "0"))
+    assert probe.wait(lambda: int(probe.state.get("command_timeouts", "0")) > n_to, 3)
+    assert probe.wait(lambda: probe.state.get("mode") == "position", 2)
+    t_last = float(probe.state["last_command_sim_time_s"])
+    t_to = float(probe.state["last_timeout_sim_time_s"])
+    assert 0.2 - 1.5e-3 <= t_to - t_last <= 0.2 + 0.01  # 0.2 s (+ one 1 ms step, + <= one 10 ms period)
+    # holding: after the fallback the joint comes to rest where it was
+    time.sleep(0.5)
+    _, q1, v1, _ = probe.latest_left()
+    time.sleep(0.3)
+    _, q2, v2, _ = probe.latest_left()
+    assert np.abs(v2).max() < 0.01 and np.abs(q2 - q1).max() < 0.005
+
+
+def test_gravity_suppression_lapses_after_0_2_s(robot) -> None:
+    probe, _ = robot
+    reset_arm(probe)
+    _, q0, _, _ = probe.latest_left()
+    t_end = time.monotonic() + 0.6
+    while time.monotonic() < t_end:                   # torque mode, zero torque, gravity suppressed
+        probe.suppress.publish(Empty())
+        probe.send(LEFT, effort=[0.0] * 7)
+        time.sleep(0.02)
+    with probe.lock:
+        g_supp = np.array(probe.grav[-1].effort)
+        state = dict(probe.state)
+    _, q1, _, _ = probe.latest_left()
+    assert state["gravity_compensation"] == "suppressed"
+    assert not g_supp.any()                           # gravity torques all zero while suppressed
+    assert q1[1] - q0[1] > 0.02                       # s1 fell (positive s1 = down)
+    t_stop = time.monotonic()
+    assert probe.wait(lambda: probe.state.get("gravity_compensation") == "on", 2)
+    assert probe.wait(lambda: np.abs(np.array(probe.grav[-1].effort)).max() > 1.0, 1)
+    assert time.monotonic() - t_stop > 0.15           # it lapsed, it was not switched off at once
+    reset_arm(probe)
+
+
+def test_position_and_velocity_modes(robot) -> None:
+    probe, _ = robot
+    reset_arm(probe)
+    _, q0, _, _ = probe.latest_left()
+    probe.send(["left_w1", "left_e1"], position=[q0[5] + 0.2, q0[3] - 0.1])   # any subset, any order
+    target = q0.copy()
+    target[5] += 0.2
+    target[3] -= 0.1
+    assert probe.wait(lambda: np.abs(probe.latest_left()[1] - target).max() < 2e-3, 5), probe.latest_left()
+    vel = [0.0] * 7
+    vel[4] = 0.4
+    speeds = []
+    for _ in range(40):
+        probe.send(LEFT, velocity=vel)
+        time.sleep(0.01)
+        speeds.append(probe.latest_left()[2][4])
+    assert np.median(speeds[-15:]) == pytest.approx(0.4, abs=0.03)
+    reset_arm(probe)
+
+
+def test_invalid_commands_rejected_counted_and_ignored(robot) -> None:
+    probe, log = robot
+    reset_arm(probe)
+    time.sleep(0.2)
+    _, q0, _, _ = probe.latest_left()
+    before = {r: probe.rejected(r) for r in ("unknown_joint", "non_finite", "mode", "length", "disabled")}
+    bad = ((["left_s0", "right_s0"], dict(position=[0.1, 0.1])), (["left_s0"], dict(position=[math.nan])),
+           (["left_s0"], dict(velocity=[math.inf])), (["left_s0"], dict(position=[0.1], effort=[1.0])),
+           (["left_s0", "left_s1"], dict(position=[0.1])))
+    for names, fields in bad:      # COMMAND_QOS keeps only the newest command: space them out
+        probe.send(names, **fields)
+        time.sleep(0.05)
+    for reason, extra in (("unknown_joint", 1), ("non_finite", 2), ("mode", 1), ("length", 1)):
+        assert probe.wait(lambda r=reason, e=extra: probe.rejected(r) >= before[r] + e, 3), (reason, probe.state)
+    time.sleep(0.3)
+    _, q1, _, _ = probe.latest_left()
+    assert np.abs(q1 - q0).max() < 1e-4 and probe.state["mode"] == "position"   # last safe behaviour kept
+    # while disabled: frozen, commands rejected
+    probe.enable.publish(Bool(data=False))
+    assert probe.wait(lambda: probe.state.get("enabled") == "false", 3)
+    probe.send(LEFT, effort=[5.0] * 7)
+    assert probe.wait(lambda: probe.rejected("disabled") >= before["disabled"] + 1, 3)
+    _, qd, vd, effd = probe.latest_left()
+    assert not vd.any() and not effd.any()
+    probe.enable.publish(Bool(data=True))
+    assert probe.wait(lambda: probe.state.get("enabled") == "true", 3)
+    time.sleep(0.3)
+    _, q2, _, _ = probe.latest_left()
+    assert np.abs(q2 - qd).max() < 1e-4                 # enabled again: holds where it was
+    assert "rejected (" in log.read_text()              # reasons are logged (throttled)
+
+
+def test_clock_and_task_state_faster_than_real_time(tmp_path: Path) -> None:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(_next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = start_process([executable("fake_baxter"), "--ros-args", "-p", "real_time_factor:=4.0",
+                          "-p", "task_object:=hard_object", "-p", "clock_period:=0.01"], env, tmp_path / "fb.log")
+    ctx = rclpy.Context()
+    saved = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    try:
+        rclpy.init(context=ctx)
+        node = rclpy.create_node("clock_probe", context=ctx)
+        clock: list[float] = []
+        task: list[JointState] = []
+        node.create_subscription(Clock, topics.CLOCK, lambda m: clock.append(m.clock.sec + m.clock.nanosec * 1e-9), 10)
+        node.create_subscription(JointState, topics.TASK_STATE, task.append, STREAM_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        end = time.monotonic() + 20
+        while time.monotonic() < end and len(clock) < 20:
+            ex.spin_once(timeout_sec=0.05)
+        w0, c0 = time.monotonic(), clock[-1]
+        while time.monotonic() < w0 + 1.5:
+            ex.spin_once(timeout_sec=0.05)
+        rate = (clock[-1] - c0) / (time.monotonic() - w0)
+        assert rate > 1.5                         # sim time runs faster than the wall clock (rtf 4)
+        assert np.all(np.diff(clock) > 0)
+        assert task and list(task[-1].name)[:3] == ["depth", "progress", "success"]
+        assert task[-1].position[2] == 0.0        # the arm at neutral does not touch the block
+        ex.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        if saved is not None:
+            os.environ["ROS_DOMAIN_ID"] = saved
+        stop(proc)

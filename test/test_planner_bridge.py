@@ -1,0 +1,219 @@
+"""dmp_planner -> impedance_bridge -> fake_baxter over real DDS: the learned skill executed in
+torque mode, goal validation at run time, bad input on the setpoint stream, and watchdogs."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import executable, start_process
+
+LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory) -> Path:
+    from dmp_impedance.baxter import LeftArm
+    from dmp_impedance.demonstration import CutDemonstration
+    from dmp_impedance.dmp import ImpedanceDMP
+
+    t, q, p = CutDemonstration(duration=4.0, t_rest=0.3).sample(200.0, LeftArm())
+    path = tmp_path_factory.mktemp("model") / "model.yaml"
+    ImpedanceDMP(7, 1, 30, joint_names=LEFT).fit(t, q, p).save(path)
+    return path
+
+
+class Probe:
+    """In-process rclpy node on the test's domain: subscriptions, service and parameter clients."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        from dmp_impedance.nodes.common import STREAM_QOS
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node("probe", context=self.context)
+        self.ex = SingleThreadedExecutor(context=self.context)
+        self.ex.add_node(self.node)
+        self.states: list[tuple[float, np.ndarray]] = []
+        self.commands: list[np.ndarray] = []
+        self.setpoints: list[np.ndarray] = []
+        self.stiffness: list[np.ndarray] = []
+        self.node.create_subscription(JointState, "/robot/joint_states", self._on_state, STREAM_QOS)
+        self.node.create_subscription(JointState, "/robot/limb/left/joint_command",
+                                      lambda m: self.commands.append(np.array(m.effort)), 100)
+        self.node.create_subscription(JointTrajectory, "/dmp/setpoint",
+                                      lambda m: self.setpoints.append(np.array(m.points[0].positions)), STREAM_QOS)
+        self.node.create_subscription(JointState, "/dmp/stiffness",
+                                      lambda m: self.stiffness.append(np.array(m.position)), STREAM_QOS)
+
+    def _on_state(self, m) -> None:
+        names = list(m.name)
+        self.states.append((time.monotonic(), np.array([m.position[names.index(j)] for j in LEFT])))
+
+    def spin(self, seconds: float, until=None) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.02)
+            if until is not None and until():
+                return
+
+    def call(self, srv_type, name: str, request, timeout: float = 20.0):
+        cli = self.node.create_client(srv_type, name)
+        assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+        fut = cli.call_async(request)
+        self.ex.spin_until_future_complete(fut, timeout_sec=timeout)
+        assert fut.done(), f"{name} did not answer"
+        return fut.result()
+
+    def set_params(self, node: str, **values):
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        return self.call(SetParameters, f"/{node}/set_parameters", req).results
+
+    def get_params(self, node: str, *names: str) -> list:
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        res = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=list(names)))
+        return [parameter_value_to_python(v) for v in res.values]
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+def stop(procs: list[subprocess.Popen]) -> list[int]:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    codes = []
+    for p in procs:
+        try:
+            codes.append(p.wait(timeout=15))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            codes.append(p.wait())
+    return codes
+
+
+def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path, model_file) -> None:
+    import yaml
+    from std_srvs.srv import Trigger
+
+    from dmp_impedance.baxter import EFFORT_LIMIT
+    from dmp_impedance.stiffness_map import load_mapping
+
+    doc = yaml.safe_load(model_file.read_text())
+    q0, q_goal = doc["demo_start"]["q"], np.array(doc["demo_goal"]["q"])
+    procs = [
+        start_process([executable("fake_baxter"), "--ros-args", "-p", f"initial_positions:={q0}"],
+                      ros_env, tmp_path / "fake_baxter.log"),
+        start_process([executable("impedance_bridge")], ros_env, tmp_path / "bridge.log"),
+        start_process([executable("dmp_planner"), "--ros-args", "-p", f"model_path:={model_file}",
+                       "--params-file", str(Path(__file__).parent.parent / "config" / "goals" / "cut_hard.yaml")],
+                      ros_env, tmp_path / "planner.log"),
+    ]
+    probe = Probe(int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        probe.spin(20.0, until=lambda: len(probe.states) > 20)
+        # the goal file was applied; bad run-time goals are rejected with a reason, goal kept
+        assert probe.get_params("dmp_planner", "stiffness_goal", "goal_label") == [[0.9], "p=0.9"]
+        for bad, word in [({"stiffness_goal": [1.5]}, "bounds"), ({"stiffness_goal": [0.5, 0.5]}, "value"),
+                          ({"joint_goal": [0.0] * 6}, "7 values"), ({"joint_goal": [9.0] * 7}, "limits"),
+                          ({"tau": -1.0}, "tau"), ({"stiffness_goal": [float("nan")]}, "finite")]:
+            res = probe.set_params("dmp_planner", **bad)
+            assert not res[0].successful and word in res[0].reason, (bad, res[0].reason)
+        assert probe.get_params("dmp_planner", "stiffness_goal") == [[0.9]]
+        assert probe.set_params("dmp_planner", tau=5.0)[0].successful
+        res = probe.call(Trigger, "/dmp_planner/start", Trigger.Request())
+        assert res.success, res.message
+        probe.spin(7.5)
+        for p in procs:
+            assert p.poll() is None, f"a node died: see {tmp_path}"
+        # the arm followed the plan to the demonstrated joint goal
+        q_end = probe.states[-1][1]
+        assert np.max(np.abs(q_end - q_goal)) < 0.08, q_end - q_goal
+        errs = [np.max(np.abs(sp - probe.states[-1][1])) for sp in probe.setpoints[-5:]]
+        assert max(errs) < 0.08
+        # torque mode: finite, within effort limits; stiffness = mapping(0.9) at the end
+        C = np.array(probe.commands)
+        assert len(C) > 100 and np.all(np.isfinite(C)) and np.all(np.abs(C) <= EFFORT_LIMIT + 1e-9)
+        np.testing.assert_allclose(probe.stiffness[-1], load_mapping().stiffness_scalar(0.9), rtol=1e-3)
+        # watchdog: the planner stops -> the bridge holds the current position (commands go on)
+        assert probe.call(Trigger, "/dmp_planner/stop", Trigger.Request()).success
+        n_before = len(probe.commands)
+        probe.spin(1.5)
+        assert len(probe.commands) > n_before + 100
+        drift = np.max(np.abs(probe.states[-1][1] - q_end))
+        assert drift < 0.05, drift
+    finally:
+        probe.close()
+        codes = stop(procs)
+    assert codes == [0, 0, 0], [(tmp_path / f).read_text()[-2000:] for f in ("fake_baxter.log", "bridge.log", "planner.log")]
+    assert "holding position with safe stiffness" in (tmp_path / "bridge.log").read_text()
+
+
+def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) -> None:
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Header
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from dmp_impedance.baxter import EFFORT_LIMIT, NEUTRAL
+    from dmp_impedance.nodes.common import STREAM_QOS
+
+    procs = [
+        start_process([executable("fake_baxter")], ros_env, tmp_path / "fake_baxter.log"),
+        start_process([executable("impedance_bridge"), "--ros-args", "-p", "setpoint_timeout:=0.3"],
+                      ros_env, tmp_path / "bridge.log"),
+    ]
+    probe = Probe(int(ros_env["ROS_DOMAIN_ID"]))
+    sp_pub = probe.node.create_publisher(JointTrajectory, "/dmp/setpoint", STREAM_QOS)
+    k_pub = probe.node.create_publisher(JointState, "/dmp/stiffness", STREAM_QOS)
+    try:
+        probe.spin(20.0, until=lambda: len(probe.states) > 20)
+        probe.spin(1.0)
+        assert probe.commands == []          # no setpoint yet -> no command
+        good = NEUTRAL + 0.05
+        cases = [
+            (LEFT, [float("nan")] + list(good[1:])),      # NaN
+            (LEFT, [float("inf")] * 7),                    # inf
+            (LEFT, list(good[:5])),                        # wrong length
+            (["left_s0", "bogus"] + LEFT[2:], list(good)),  # unknown joint
+            (LEFT, [1e9] * 7),                             # far outside the limits: clamped
+        ]
+        for names, pos in cases * 3:
+            hdr = Header(stamp=probe.node.get_clock().now().to_msg())
+            sp_pub.publish(JointTrajectory(header=hdr, joint_names=names,
+                                           points=[JointTrajectoryPoint(positions=pos)]))
+            k_pub.publish(JointState(header=hdr, name=LEFT, position=[float("nan")] * 7))
+            probe.spin(0.05)
+        for _ in range(100):
+            hdr = Header(stamp=probe.node.get_clock().now().to_msg())
+            sp_pub.publish(JointTrajectory(header=hdr, joint_names=LEFT,
+                                           points=[JointTrajectoryPoint(positions=list(good), velocities=[0.0] * 7)]))
+            k_pub.publish(JointState(header=hdr, name=LEFT, position=[1e6] * 7))   # clamped to k_max
+            probe.spin(0.05)
+        probe.spin(1.0)
+        assert probe.commands, "the bridge never commanded"
+        C = np.array(probe.commands)
+        assert np.all(np.isfinite(C)) and np.all(np.abs(C) <= EFFORT_LIMIT + 1e-9)
+        assert np.max(np.abs(probe.states[-1][1] - good)) < 0.1
+    finally:
+        probe.close()
+        codes = stop(procs)
+    log = (tmp_path / "bridge.log").read_text()
+    assert codes == [0, 0], log[-2000:]
+    assert "non-finite setpoint" in log and "lacks joints" in log and "clamped" in log
