@@ -151,6 +151,12 @@ def test_encode_trims_rclpy_padding_and_rosbags_accepts():
         ty = B._rclpy_type_name(m)
         TS.deserialize_cdr(data, ty)
         assert deserialize_message(data, type(m)) == m
+    for mask in range(16):  # every empty/non-empty combination of JointState's sequences
+        f = [bool(mask & (1 << k)) for k in range(4)]
+        m = JointState(name=["a"] * f[0], position=[1.0] * f[1], velocity=[2.0] * f[2],
+                       effort=[3.0] * f[3])
+        TS.deserialize_cdr(B.encode(m), JS)
+        assert deserialize_message(B.encode(m), JointState) == m
 
 
 # --------------------------------------------------------------------------- writer/readers

@@ -26,6 +26,7 @@ from conftest import _next_domain, executable, start_process
 from dmp_impedance import topics
 from dmp_impedance.baxter import LeftArm
 from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
+from dmp_impedance.task import CuttingObject, reference_cut
 
 LEFT = list(topics.LEFT_JOINT_NAMES)
 
@@ -242,36 +243,118 @@ def test_position_and_velocity_modes(robot) -> None:
     reset_arm(probe)
 
 
-def test_invalid_commands_rejected_counted_and_ignored(robot) -> None:
+BAD_COMMANDS = {
+    "unknown_joint": (["left_s0", "right_s0"], dict(position=[0.1, 0.1])),
+    "non_finite": (["left_s0"], dict(position=[math.nan])),
+    "mode": (["left_s0"], dict(position=[0.1], effort=[1.0])),
+    "length": (["left_s0", "left_s1"], dict(position=[0.1])),
+    "duplicate_joint": (["left_s0", "left_s0"], dict(effort=[0.1, 0.2])),
+    "no_names": ([], dict(effort=[])),
+}
+
+
+@pytest.mark.parametrize("reason", sorted(BAD_COMMANDS))
+def test_invalid_command_rejected_counted_and_ignored(robot, reason: str) -> None:
     probe, log = robot
-    reset_arm(probe)
-    time.sleep(0.2)
+    time.sleep(0.1)
     _, q0, _, _ = probe.latest_left()
-    before = {r: probe.rejected(r) for r in ("unknown_joint", "non_finite", "mode", "length", "disabled")}
-    bad = ((["left_s0", "right_s0"], dict(position=[0.1, 0.1])), (["left_s0"], dict(position=[math.nan])),
-           (["left_s0"], dict(velocity=[math.inf])), (["left_s0"], dict(position=[0.1], effort=[1.0])),
-           (["left_s0", "left_s1"], dict(position=[0.1])))
-    for names, fields in bad:      # COMMAND_QOS keeps only the newest command: space them out
-        probe.send(names, **fields)
-        time.sleep(0.05)
-    for reason, extra in (("unknown_joint", 1), ("non_finite", 2), ("mode", 1), ("length", 1)):
-        assert probe.wait(lambda r=reason, e=extra: probe.rejected(r) >= before[r] + e, 3), (reason, probe.state)
-    time.sleep(0.3)
+    mode0 = probe.state["mode"]
+    before = probe.rejected(reason)
+    names, fields = BAD_COMMANDS[reason]
+    probe.send(names, **fields)
+    assert probe.wait(lambda: probe.rejected(reason) >= before + 1, 3), probe.state
+    time.sleep(0.2)
     _, q1, _, _ = probe.latest_left()
-    assert np.abs(q1 - q0).max() < 1e-4 and probe.state["mode"] == "position"   # last safe behaviour kept
-    # while disabled: frozen, commands rejected
+    assert np.abs(q1 - q0).max() < 1e-4 and probe.state["mode"] == mode0   # last safe behaviour kept
+    assert f"rejected ({reason}" in log.read_text()                        # the reason is logged
+
+
+def test_inf_velocity_rejected(robot) -> None:
+    probe, _ = robot
+    before = probe.rejected("non_finite")
+    probe.send(["left_w0"], velocity=[math.inf])
+    assert probe.wait(lambda: probe.rejected("non_finite") >= before + 1, 3)
+
+
+def test_disable_freezes_rejects_commands_and_enable_holds(robot) -> None:
+    probe, _ = robot
+    reset_arm(probe)
+    before = probe.rejected("disabled")
     probe.enable.publish(Bool(data=False))
     assert probe.wait(lambda: probe.state.get("enabled") == "false", 3)
     probe.send(LEFT, effort=[5.0] * 7)
-    assert probe.wait(lambda: probe.rejected("disabled") >= before["disabled"] + 1, 3)
+    assert probe.wait(lambda: probe.rejected("disabled") >= before + 1, 3)
+    time.sleep(0.3)
     _, qd, vd, effd = probe.latest_left()
-    assert not vd.any() and not effd.any()
+    assert not vd.any() and not effd.any()              # frozen, no torque applied
+    with probe.lock:
+        assert not np.array(probe.grav[-1].effort).any()   # no gravity compensation while disabled
     probe.enable.publish(Bool(data=True))
-    assert probe.wait(lambda: probe.state.get("enabled") == "true", 3)
+    assert probe.wait(lambda: probe.state.get("enabled") == "true" and probe.state.get("mode") == "position", 3)
     time.sleep(0.3)
     _, q2, _, _ = probe.latest_left()
     assert np.abs(q2 - qd).max() < 1e-4                 # enabled again: holds where it was
-    assert "rejected (" in log.read_text()              # reasons are logged (throttled)
+
+
+def test_bad_parameter_is_one_error_line_exit_2() -> None:
+    r = subprocess.run([executable("fake_baxter"), "--ros-args", "-p", "real_time_factor:=-1.0"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2
+    assert "real_time_factor" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_position_mode_cut_contact_wrench_and_task_state(tmp_path: Path) -> None:
+    """The stiff position controller cuts the demo object; the contact force shows up in
+    endpoint_state/wrench with the same stamp and value as /task/state force_z."""
+    arm = LeftArm()
+    obj = CuttingObject.load("demo_object")
+    _, q = reference_cut(arm, obj.motion)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(_next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = start_process([executable("fake_baxter"), "--ros-args", "-p", "real_time_factor:=3.0",
+                          "-p", "task_object:=demo_object", "-p", f"initial_positions:={q[0].tolist()}",
+                          "-p", "speed_ratio:=0.1"], env, tmp_path / "fb.log")
+    ctx = rclpy.Context()
+    saved = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    try:
+        rclpy.init(context=ctx)
+        node = rclpy.create_node("cut_probe", context=ctx)
+        task: list[JointState] = []
+        wrench: dict[float, float] = {}
+        node.create_subscription(JointState, topics.TASK_STATE, task.append, STREAM_QOS)
+        node.create_subscription(WrenchStamped, topics.LEFT_ENDPOINT_WRENCH,
+                                 lambda m: wrench.__setitem__(stamp_s(m), m.wrench.force.z), STREAM_QOS)
+        pub = node.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        end = time.monotonic() + 20
+        while time.monotonic() < end and len(task) < 10:
+            ex.spin_once(timeout_sec=0.05)
+        pub.publish(JointState(name=LEFT, position=q[-1].tolist()))
+        end = time.monotonic() + 40
+        while time.monotonic() < end and not (task and task[-1].position[2] > 0.5):
+            ex.spin_once(timeout_sec=0.05)
+        for _ in range(10):
+            ex.spin_once(timeout_sec=0.02)
+        names = list(task[-1].name)
+        col = {n: i for i, n in enumerate(names)}
+        assert task[-1].position[col["success"]] == 1.0
+        assert task[-1].position[col["depth"]] == pytest.approx(obj.block.thickness)
+        forces = [(stamp_s(m), m.position[col["force_z"]]) for m in task]
+        touching = [(s, f) for s, f in forces if f > 0.0]
+        assert touching, "the knife never touched the block"
+        peak = max(f for _, f in touching)
+        m = obj.material
+        assert peak >= m.fracture_force                  # it had to exceed the fracture force to cut
+        matched = [(f, wrench[s]) for s, f in touching if s in wrench]
+        assert matched and all(abs(f - w) < 1e-9 for f, w in matched)
+        ex.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        if saved is not None:
+            os.environ["ROS_DOMAIN_ID"] = saved
+        stop(proc)
 
 
 def test_clock_and_task_state_faster_than_real_time(tmp_path: Path) -> None:

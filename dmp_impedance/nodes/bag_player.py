@@ -102,6 +102,9 @@ class BagPlayer(ParamNode):
             self.info: BagInfo = bag_info(p["bag"])
         except BagError as exc:
             raise ParameterError(str(exc)) from None
+        if p["start_offset"] * 1e9 > self.info.duration_ns:
+            raise ParameterError(f"parameter 'start_offset' {p['start_offset']} s is beyond the "
+                                 f"end of the bag ({self.info.duration_ns / 1e9:.3f} s)")
         remap = parse_remap(p["remap"])
         self.selected: list[str] = []
         self.pubs: dict[str, Any] = {}
@@ -159,15 +162,16 @@ class BagPlayer(ParamNode):
         period_clock = int(1e9 / p["clock"]) if self.clock_pub is not None else 0
         first = self.info.start_ns + int(p["start_offset"] * 1e9)
         while self.context.ok():
-            wall0 = time.monotonic_ns()
-            next_clock = wall0
-            last_spin = wall0
-            if self.clock_pub is not None:
-                self._publish_clock(first)
-                next_clock += period_clock
+            wall0 = None
             for topic, _type, log_ns, data in read_messages(p["bag"], self.selected):
                 if log_ns < first:
                     continue
+                if wall0 is None:  # anchor the schedule once the first message is at hand
+                    wall0 = time.monotonic_ns() - int((log_ns - first) / rate)
+                    next_clock = last_spin = time.monotonic_ns()
+                    if self.clock_pub is not None:
+                        self._publish_clock(first + int((next_clock - wall0) * rate))
+                        next_clock += period_clock
                 target = wall0 + int((log_ns - first) / rate)
                 while True:
                     now = time.monotonic_ns()
@@ -187,7 +191,7 @@ class BagPlayer(ParamNode):
                     time.sleep(min(max(wake - now, 0) / 1e9, 0.05))
                 self.pubs[topic].publish(data if isinstance(data, bytes) else bytes(data))
                 self.published += 1
-            if not p["loop"]:
+            if not p["loop"] or wall0 is None:
                 break
         if not self.context.ok():
             return

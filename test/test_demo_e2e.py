@@ -1,0 +1,99 @@
+"""End to end: a shortened ``dmp-impedance demo`` (demonstration, training from the bag, two
+generalised trials on the hard object) over real ROS processes, and Ctrl-C during a run."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, executable
+
+GOALS = ROOT / "config" / "goals"
+
+
+def children_on_domain(domain: int) -> list[int]:
+    """PIDs of live processes (other than this one) whose environment has ROS_DOMAIN_ID=domain."""
+    needle = f"ROS_DOMAIN_ID={domain}".encode()
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            env = (d / "environ").read_bytes()
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        if needle in env.split(b"\0") and ") Z " not in stat:  # zombies are already dead
+            pids.append(int(d.name))
+    return pids
+
+
+def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> None:
+    from dmp_impedance.bag import bag_info, read_messages
+    from dmp_impedance.dmp import ImpedanceDMP
+
+    out = tmp_path / "demo"
+    domain = int(ros_env["ROS_DOMAIN_ID"])
+    res = subprocess.run([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain),
+                          "--params", str(GOALS / "cut_demo.yaml"), "--params", str(GOALS / "cut_hard.yaml")],
+                         env=ros_env, capture_output=True, text=True, timeout=400)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    trials = {t["goal_file"]: t for t in summary["trials"]}
+    # the paper's outcome: the demonstrated stiffness stalls on the harder object, 0.9 cuts it
+    assert trials["cut_demo.yaml"]["success"] is False
+    assert trials["cut_hard.yaml"]["success"] is True
+    assert trials["cut_hard.yaml"]["final_depth_m"] == pytest.approx(trials["cut_hard.yaml"]["thickness_m"])
+    assert trials["cut_demo.yaml"]["final_depth_m"] < trials["cut_demo.yaml"]["thickness_m"] - 1e-3
+    for t in trials.values():
+        assert set(t) >= {"goal_stiffness_indicator", "success", "final_depth_m", "peak_force_z_n", "duration_s"}
+        assert 0.5 < t["peak_force_z_n"] < 20.0 and t["duration_s"] > 3.0
+    assert "cut through" in res.stdout and "stalled" in res.stdout      # the summary table
+    # artifacts: bags readable, model loads, figure a non-empty PNG, parameter files copied
+    for bag in ("demonstration", "trial_cut_demo", "trial_cut_hard"):
+        info = bag_info(out / "bags" / bag)
+        assert info.message_count > 100
+        assert sum(1 for _ in read_messages(out / "bags" / bag)) == info.message_count
+    demo_topics = {t.name for t in bag_info(out / "bags" / "demonstration").topics}
+    assert {"/robot/joint_states", "/emg/raw", "/stiffness/indicator", "/task/state"} <= demo_topics
+    skill = ImpedanceDMP.load(out / "model.yaml")
+    assert skill.n_joints == 7 and skill.n_stiffness == 1
+    assert 0.55 < skill.k_goal[0] < 0.75          # demonstrated terminal indicator ~0.65
+    png = (out / summary["figure"]).read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+    assert {"cut_demo.yaml", "cut_hard.yaml", "stiffness_mapping.yaml", "hard_object.yaml"} <= \
+        {p.name for p in (out / "params").iterdir()}
+    assert children_on_domain(domain) == []
+
+
+def test_ctrl_c_stops_every_child_and_leaves_a_complete_bag(ros_env: dict, tmp_path: Path) -> None:
+    from dmp_impedance.bag import bag_info
+
+    out = tmp_path / "demo"
+    domain = int(ros_env["ROS_DOMAIN_ID"])
+    proc = subprocess.Popen([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain)],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        log = out / "logs" / "demo_emg_publisher.log"
+        while time.monotonic() < deadline and not log.exists():   # the demonstration is running
+            time.sleep(0.2)
+        assert log.exists(), "the demonstration never started"
+        time.sleep(3.0)
+        assert len(children_on_domain(domain)) >= 5
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, output[-3000:]
+    assert "interrupted" in output
+    assert children_on_domain(domain) == []
+    info = bag_info(out / "bags" / "demonstration")      # finalised: metadata + summary readable
+    assert info.message_count > 0
