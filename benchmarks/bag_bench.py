@@ -158,7 +158,30 @@ def bench_write(n: int, repeat: int) -> list[dict]:
         shutil.rmtree(path)
         return dt, size
 
-    for name, fn, comp in (("dmp_impedance BagWriter", ours, "none"),
+    def plain_mcap(compression: str) -> tuple[float, int]:
+        from mcap.writer import CompressionType, Writer  # noqa: PLC0415
+
+        path = tmp / f"mcap_{compression}.mcap"
+        t = time.perf_counter()
+        with open(path, "wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD if compression == "zstd"
+                       else CompressionType.NONE)
+            w.start(profile="ros2", library="bench")
+            ids = {}
+            for topic, type_name, *_ in msgs[:2]:
+                sid = w.register_schema(type_name, "ros2msg", b"")
+                ids[topic] = w.register_channel(topic, "cdr", sid, {})
+            add = w.add_message
+            for topic, _t, log, pub, data in msgs:
+                add(ids[topic], log_time=log, data=data, publish_time=pub)
+            w.finish()
+        dt = time.perf_counter() - t
+        size = path.stat().st_size
+        path.unlink()
+        return dt, size
+
+    for name, fn, comp in (("mcap Writer (reference)", plain_mcap, "none"),
+                           ("dmp_impedance BagWriter", ours, "none"),
                            ("rosbags Writer (mcap, v9)", theirs, "none"),
                            ("dmp_impedance BagWriter", ours, "zstd"),
                            ("rosbags Writer (mcap, v9)", theirs, "zstd")):

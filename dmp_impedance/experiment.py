@@ -205,6 +205,8 @@ def analyse_trial(bag: Path, goal: Goal, goal_file: Path, t_start: float) -> Tri
     tp, _, p = _series(bag, topics.PLAN_STIFFNESS_INDICATOR)
     t0 = tp[0] if len(tp) else t_start
     success = bool(task[-1, col["success"]] > 0.5)
+    keep = tt - t0 >= -1.0          # 1 s before the plan starts, for the figures
+    tt, task = tt[keep], task[keep]
     force = task[:, col["force_z"]]
     series = {
         "t_task": (tt - t0).tolist(), "tip_z": task[:, col["tip_z"]].tolist(), "force_z": force.tolist(),

@@ -528,6 +528,20 @@ def test_cli_bag_errors_are_one_line(bag_cli, tmp_path, capsys):
         assert err.count("\n") == 0 and "Traceback" not in err and "error:" in err
 
 
+def test_dmp_impedance_executable_bag_info(demo_bag, tmp_path):
+    import subprocess
+
+    from conftest import executable
+
+    ok = subprocess.run([executable("dmp-impedance"), "bag", "info", str(demo_bag)],
+                        capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0 and "Messages:          441" in ok.stdout, ok.stderr
+    bad = subprocess.run([executable("dmp-impedance"), "bag", "info", str(tmp_path / "nope")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and bad.stdout == ""
+    assert bad.stderr.strip().count("\n") == 0 and "nope: no such file" in bad.stderr
+
+
 def test_cli_bag_reindex(bag_cli, demo_bag, capsys):
     (demo_bag / "metadata.yaml").unlink()
     assert bag_cli(["bag", "reindex", str(demo_bag)]) == 0

@@ -330,12 +330,11 @@ def test_recorder_refuses_to_overwrite(procs, tmp_path):
 
 
 # --------------------------------------------------------------------------- playing
-def _small_bag(path: Path) -> Path:
-    """/a and /c std_msgs/Float64 (data = i) every 10 ms for 1 s, written without ROS."""
+def _small_bag(path: Path, t0: int = 1_797_000_000_000_000_000) -> Path:
+    """/a and /c std_msgs/Float64 (data = i) every 10 ms for 1 s from ``t0`` [ns], without ROS."""
     from rclpy.serialization import serialize_message
     from std_msgs.msg import Float64
 
-    t0 = 1_797_000_000_000_000_000
     with B.BagWriter(path) as w:
         for topic in ("/a", "/c"):
             w.add_topic(topic, "std_msgs/msg/Float64",
@@ -394,6 +393,21 @@ def test_player_remap_offset_selection_and_clock(procs, tmp_path, listener):
     t0 = 1_797_000_000_000_000_000
     assert len(clock) >= 1 and clock == sorted(clock)
     assert t0 + 500_000_000 <= clock[0] and clock[-1] <= t0 + 990_000_000 + 200_000_000
+
+
+def test_recorder_with_use_sim_time_follows_the_player_clock(procs, tmp_path):
+    t0 = 1_600_000_000_000_000_000  # 2020: far from the wall clock
+    bag = _small_bag(tmp_path / "small", t0)
+    out = tmp_path / "sim"
+    rec = procs.recorder(out, "topics:=[/a]", "use_sim_time:=true")
+    player = procs.start("player", [
+        executable("bag_player"), "--ros-args", "-p", f"bag:={bag}", "-p", "topics:=[/a]",
+        "-p", "clock:=100.0", "-p", "wait_for_subscribers:=1", "-p", "delay:=0.5"])
+    assert wait_exit(player, 30.0) == 0, player.log.read_text()
+    assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
+    logs = [m.log_time_ns for m in B.read_messages(out)]
+    assert len(logs) == 100
+    assert t0 - 1_000_000_000 <= logs[0] and logs[-1] <= t0 + 2_000_000_000  # bag time
 
 
 def test_player_loop_until_sigint(procs, tmp_path, listener):

@@ -100,8 +100,8 @@ def test_every_indicator_cuts_the_demonstration_object(demo) -> None:
 def test_outcome_changes_with_the_material_not_with_a_threshold(hard) -> None:
     """A softer material lets the 0.65 profile through; a tougher one stops the 0.9 profile."""
     mapping = load_mapping()
-    softer = dataclasses.replace(hard, material=dataclasses.replace(hard.material, fracture_force=0.3))
-    tougher = dataclasses.replace(hard, material=dataclasses.replace(hard.material, fracture_force=0.9))
+    softer = dataclasses.replace(hard, material=dataclasses.replace(hard.material, fracture_force=0.8))
+    tougher = dataclasses.replace(hard, material=dataclasses.replace(hard.material, fracture_force=2.0))
     assert simulate_impedance_cut(softer, mapping.stiffness(0.65), hold=0.5)["success"]
     assert not simulate_impedance_cut(tougher, mapping.stiffness(0.9), hold=0.5)["success"]
 

@@ -7,8 +7,8 @@ description: soft block used for the demonstration (cut by any indicator 0..1)
 block:
   center_xy: [0.65, 0.60]     # m, footprint centre (the knife line x = 0.65, y = 0.60)
   size_xy: [0.20, 0.20]       # m, footprint (the tip drifts a few cm outward under load)
-  bottom_z: -0.04             # m, the block rests on two supports; the cut line below is free
-  thickness: 0.04             # m  -> top at z = 0.0
+  bottom_z: -0.01             # m, the block rests on two supports; the cut line below is free
+  thickness: 0.04             # m  -> top at z = 0.03
 material:
   contact_stiffness: 1500.0   # N/m, elastic contact stiffness k_e
   fracture_force: 0.30        # N, F_c: force needed to advance the cut
@@ -16,7 +16,7 @@ material:
   viscosity: 3.0              # N s/m, b: viscous resistance to the tip velocity
 # The demonstrated cut (dmp_impedance.task.reference_cut): knife vertical, tip straight down
 # along z at xy, minimum-jerk from start_z to end_z in `duration` s. The hard object was tuned
-# for exactly this path (end 3 cm below the block bottom): demonstrate it, or retune.
+# for exactly this path (end 6 cm below the block bottom): demonstrate it, or retune.
 reference_motion:
   xy: [0.65, 0.60]            # m
   start_z: 0.10               # m

@@ -135,6 +135,20 @@ class BagPlayer(ParamNode):
         msg.clock.sec, msg.clock.nanosec = divmod(int(bag_ns), 1_000_000_000)
         self.clock_pub.publish(msg)
 
+    def _idle(self, executor: SingleThreadedExecutor, seconds: float) -> None:
+        """Serve callbacks for ``seconds``; /clock (if on) holds the bag's start time meanwhile,
+        so use_sim_time nodes have a valid time before the first message."""
+        first = self.info.start_ns + int(self.params["start_offset"] * 1e9)
+        end_at = time.monotonic() + seconds
+        while self.context.ok():
+            if self.clock_pub is not None:
+                self._publish_clock(first)
+            left = end_at - time.monotonic()
+            if left <= 0:
+                break
+            period = 1.0 / self.params["clock"] if self.clock_pub is not None else 0.05
+            executor.spin_once(timeout_sec=min(left, period, 0.05))
+
     def _wait_for_subscribers(self, executor: SingleThreadedExecutor) -> None:
         need = self.params["wait_for_subscribers"]
         if need <= 0:
@@ -142,9 +156,9 @@ class BagPlayer(ParamNode):
         deadline = time.monotonic() + self.params["wait_timeout"]
         while self.context.ok() and time.monotonic() < deadline:
             if all(pub.get_subscription_count() >= need for pub in self.pubs.values()):
-                time.sleep(0.2)  # matched: let the reliable handshake complete
+                self._idle(executor, 0.2)  # matched: let the reliable handshake complete
                 return
-            executor.spin_once(timeout_sec=0.02)
+            self._idle(executor, 0.02)
         missing = [t for t, pub in self.pubs.items() if pub.get_subscription_count() < need]
         if missing:
             self.get_logger().warning(f"playing without {need} subscriber(s) on {missing}")
@@ -154,9 +168,7 @@ class BagPlayer(ParamNode):
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self)
         p = self.params
-        end_at = time.monotonic() + p["delay"]
-        while self.context.ok() and time.monotonic() < end_at:
-            executor.spin_once(timeout_sec=min(0.05, max(0.0, end_at - time.monotonic())))
+        self._idle(executor, p["delay"])
         self._wait_for_subscribers(executor)
         rate = float(p["rate"])
         period_clock = int(1e9 / p["clock"]) if self.clock_pub is not None else 0

@@ -26,6 +26,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterType
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -109,13 +110,18 @@ class BagRecorder(ParamNode):
         self._skipped: set[str] = set()
         self._exclude = re.compile(p["exclude"]) if p["exclude"] else None
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
-        self._discovery_timer = self.create_timer(p["discovery_period"], self._discover)
-        self._flush_timer = (self.create_timer(p["flush_period"], self.writer.flush)
+        # housekeeping runs on the steady clock, also with use_sim_time (no /clock yet)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery_timer = self._timer(p["discovery_period"], self._discover)
+        self._flush_timer = (self._timer(p["flush_period"], self.writer.flush)
                              if p["flush_period"] > 0 else None)
         if p["max_duration"] > 0:
-            self._stop_timer = self.create_timer(p["max_duration"], self._stop)
+            self._stop_timer = self._timer(p["max_duration"], self._stop)
         self.get_logger().info(f"recording to {self.output} (topics {p['topics']})")
         self._discover()
+
+    def _timer(self, period_s: float, callback: Any) -> Any:
+        return self.create_timer(period_s, callback, clock=self._steady)
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         """Run-time changes: new patterns apply at the next discovery (topics already being
@@ -127,14 +133,14 @@ class BagRecorder(ParamNode):
         if "discovery_period" in changed:
             self._discovery_timer.cancel()
             self.destroy_timer(self._discovery_timer)
-            self._discovery_timer = self.create_timer(changed["discovery_period"], self._discover)
+            self._discovery_timer = self._timer(changed["discovery_period"], self._discover)
         if "flush_period" in changed:
             if self._flush_timer is not None:
                 self._flush_timer.cancel()
                 self.destroy_timer(self._flush_timer)
                 self._flush_timer = None
             if changed["flush_period"] > 0:
-                self._flush_timer = self.create_timer(changed["flush_period"], self.writer.flush)
+                self._flush_timer = self._timer(changed["flush_period"], self.writer.flush)
 
     # -- discovery -------------------------------------------------------------------
     def _wanted(self, topic: str) -> bool:

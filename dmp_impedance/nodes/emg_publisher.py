@@ -114,7 +114,8 @@ class EmgPublisher(ParamNode):
         self.pacer: Pacer | None = None
         self._start_if_ready()
         period = self.params["chunk_size"] / self.fs
-        self.timer = self.create_timer(min(period, 0.05), self._on_timer)
+        # wake at twice the chunk rate: a chunk leaves at most half a chunk after its last sample
+        self.timer = self.create_timer(min(period / 2.0, 0.025), self._on_timer)
         self._skipped_logged = 0
         self.get_logger().info(
             f"{self.source_kind} sEMG: {self.n_channels} ch {', '.join(self.names)} at {self.fs:g} Hz, "

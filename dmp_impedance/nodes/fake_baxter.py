@@ -116,6 +116,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "hard_object) or a YAML path; changing it at run time puts a fresh block", check=_check_object),
         Param("stall_time", 0.5, "task: 'stalled' after this long in contact without progress", min=0.01,
               max=60.0, unit="s"),
+        Param("steps_per_wake", 1, "physics steps per wake-up of the physics thread (1 = wake every "
+              "1 ms; 2 halves the wake-ups, commands then act up to 1 ms later)", min=1, max=20, read_only=True),
         Param("max_lag", 0.1, "if the physics falls this far behind the wall clock it skips ahead "
               "(counted as overruns)", min=0.005, max=10.0, unit="s"),
     )
@@ -203,6 +205,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._running = True
         self._resync = True
         self._clock_listeners = True
+        self._steps_per_wake = int(self.params["steps_per_wake"])
         self._thread = threading.Thread(target=self._loop, name="physics", daemon=True)
         self._thread.start()
         self.get_logger().info(
@@ -416,7 +419,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             if now - rtf_t >= 1.0:
                 self.rtf_measured = (self.sim.steps - rtf_n) * self.sim.dt / (now - rtf_t)
                 rtf_t, rtf_n = now, self.sim.steps
-            wake = t0 + (self.sim.steps + 1 - n0) * period
+            wake = t0 + (self.sim.steps + self._steps_per_wake - n0) * period
             delay = wake - time.monotonic()
             if delay > 0:
                 time.sleep(delay)

@@ -1,0 +1,13 @@
+# impedance_bridge defaults (tau = K (q_d - q) + D (qd_d - qd), Baxter torque mode).
+# Every parameter: docs/PARAMETERS.md or `impedance_bridge --help`.
+impedance_bridge:
+  ros__parameters:
+    control_rate: 1000.0    # Hz, wall clock
+    mode: plan              # plan: /dmp/stiffness; tele: live /stiffness/joint (tele-impedance)
+    damping_ratio: 0.7      # D = 2 zeta sqrt(K M_jj)
+    damping: []             # or 7 fixed values [N m s/rad]
+    setpoint_timeout: 0.1   # s: older setpoint -> hold position with the mapping's k_safe
+    state_timeout: 0.1      # s: older joint states -> stop commanding (robot holds position)
+    max_extrapolation: 0.02 # s
+    effort_scale: 1.0       # fraction of Baxter's effort limits
+    mapping_file: ""        # "" = config/stiffness_mapping.yaml
