@@ -155,66 +155,48 @@ class Basis:
 
 
 # ============================================================================ exact discretisation
+def _expm_spring_damper(K: float, D: float, h: Any) -> tuple[Any, Any, Any, Any]:
+    """Entries ``(p11, p12, p21, p22)`` of ``exp(A h)``, ``A = [[0, 1], [-K, -D]]``.
+
+    ``h`` (normalised time) is a float or an array. Closed form via Cayley-Hamilton:
+    ``exp(A h) = e^{-D h/2} (cosh(mu h) I + sinh(mu h)/mu (A + D/2 I))``, ``mu^2 = D^2/4 - K``
+    (cos/sin when under-damped, the series around ``mu = 0`` near critical damping).
+    """
+    xp = math if isinstance(h, float) else np
+    hmax = h if isinstance(h, float) else float(np.max(h, initial=0.0))
+    half = -0.5 * D                # eigenvalues: half +- mu
+    mu2 = 0.25 * D * D - K
+    if abs(mu2) * hmax * hmax < 1e-8:
+        x = mu2 * h * h
+        ch = 1.0 + 0.5 * x
+        sh = h * (1.0 + x / 6.0)
+    elif mu2 > 0.0:
+        mu = math.sqrt(mu2)
+        ch, sh = xp.cosh(mu * h), xp.sinh(mu * h) / mu
+    else:
+        mu = math.sqrt(-mu2)
+        ch, sh = xp.cos(mu * h), xp.sin(mu * h) / mu
+    e = xp.exp(half * h)
+    return e * (ch - half * sh), e * sh, -K * e * sh, e * (ch + sh * (-D - half))
+
+
 def _foh_coefficients(K: float, D: float, h: float) -> tuple[float, ...]:
     """Exact first-order-hold step of ``x' = A x + B u``, ``A = [[0,1],[-K,-D]]``, ``B = [0,1]``.
 
     ``h`` is the step in normalised time (dt / tau). Returns the 8 numbers
     ``(p11, p12, p21, p22, a0, a1, b0, b1)`` of
     ``y+ = p11 y + p12 v + a0 u_k + a1 u_{k+1}``, ``v+ = p21 y + p22 v + b0 u_k + b1 u_{k+1}``.
-    Scalar closed form (2x2 matrix exponential via the Cayley-Hamilton identity) so that it can
-    be recomputed every control cycle when tau changes.
+    Plain float arithmetic so that it can be recomputed every control cycle when tau changes.
     """
-    half = -0.5 * D                # eigenvalues: half +- mu, mu^2 = D^2/4 - K
-    mu2 = 0.25 * D * D - K
-    x = mu2 * h * h
-    if abs(x) < 1e-8:              # series of cosh(mu h) and sinh(mu h)/mu around mu = 0
-        ch = 1.0 + 0.5 * x
-        sh = h * (1.0 + x / 6.0)
-    elif mu2 > 0.0:
-        mu = math.sqrt(mu2)
-        ch, sh = math.cosh(mu * h), math.sinh(mu * h) / mu
-    else:
-        mu = math.sqrt(-mu2)
-        ch, sh = math.cos(mu * h), math.sin(mu * h) / mu
-    e = math.exp(half * h)
-    # Phi = e * (ch I + sh (A - half I))
-    p11 = e * (ch - half * sh)
-    p12 = e * sh
-    p21 = -K * e * sh
-    p22 = e * (ch + sh * (-D - half))
-    # A^-1 = [[-D/K, -1/K], [1, 0]];  P = A^-1 (Phi - I);  M0 = P B;  M1 = M0 - A^-1 (h Phi - P) B / h
-    q11, q12, q21, q22 = p11 - 1.0, p12, p21, p22 - 1.0
-    P11 = (-D * q11 - q21) / K
-    P12 = (-D * q12 - q22) / K
-    P21 = q11
-    P22 = q12
-    m0y, m0v = P12, P22
-    r1 = h * p12 - P12            # (h Phi - P) B
-    r2 = h * p22 - P22
-    iy = (-D * r1 - r2) / K       # A^-1 (h Phi - P) B
-    iv = r1
-    m1y = m0y - iy / h
-    m1v = m0v - iv / h
-    del P11, P21
+    p11, p12, p21, p22 = _expm_spring_damper(K, D, float(h))
+    # A^-1 = [[-D/K, -1/K], [1, 0]];  M0 = A^-1 (Phi - I) B;  M1 = M0 - A^-1 (h Phi - A^-1 (Phi - I)) B / h
+    m0y = (-D * p12 - (p22 - 1.0)) / K
+    m0v = p12
+    r1 = h * p12 - m0y            # (h Phi - A^-1 (Phi - I)) B
+    r2 = h * p22 - m0v
+    m1y = m0y - (-D * r1 - r2) / K / h
+    m1v = m0v - r1 / h
     return p11, p12, p21, p22, m0y - m1y, m1y, m0v - m1v, m1v
-
-
-def _matrix_power_sequence(K: float, D: float, hk: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Entries of ``exp(A * hk)`` for an array of normalised times ``hk`` (homogeneous response)."""
-    half = -0.5 * D
-    mu2 = 0.25 * D * D - K
-    if abs(mu2) * float(np.max(hk, initial=0.0)) ** 2 < 1e-8:
-        x = mu2 * hk * hk
-        ch = 1.0 + 0.5 * x
-        sh = hk * (1.0 + x / 6.0)
-    elif mu2 > 0.0:
-        mu = math.sqrt(mu2)
-        ch, sh = np.cosh(mu * hk), np.sinh(mu * hk) / mu
-    else:
-        mu = math.sqrt(-mu2)
-        ch, sh = np.cos(mu * hk), np.sin(mu * hk) / mu
-    e = np.exp(half * hk)
-    return e * (ch - half * sh), e * sh, -K * e * sh, e * (ch + sh * (-D - half))
 
 
 # ============================================================================ results
@@ -493,7 +475,7 @@ class DMP:
             Fg = F[:, dims]
             w0z = z0[dims] - a1 * Fg[0]
             w0v = v0[dims] - b1 * Fg[0]
-            e11, e12, e21, e22 = _matrix_power_sequence(Kg, Dg, hk)
+            e11, e12, e21, e22 = _expm_spring_damper(Kg, Dg, hk)
             # forced response with zero initial state, input delayed by one sample
             a = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
             # numerators of C (qI - Phi)^-1 Gh for C = [1, 0] and C = [0, 1]
