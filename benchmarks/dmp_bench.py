@@ -72,6 +72,7 @@ N_K = 7
 GOAL_SHIFT = 0.2    # new goal = demo goal + 0.2 * demo range (per dimension)
 K_MIN, K_MAX = 10.0, 1000.0   # bounds given to ImpedanceDMP (N m/rad)
 DEMO_STATS: dict[str, float] = {}
+NOTES_MARKER = "<!-- hand-written notes below this line are kept when dmp_bench.py rewrites the file -->"
 
 # Targets of issue 2
 TARGET_LEARN_SPEEDUP = 5.0
@@ -830,7 +831,12 @@ def main(argv: list[str] | None = None) -> int:
     report = build_report(cands, info, args, n_steps, profile_text, time.perf_counter() - wall0)
     print(report)
     if not args.quick:
-        args.out.write_text(report)
+        notes = ""
+        if args.out.exists():
+            old = args.out.read_text()
+            if NOTES_MARKER in old:
+                notes = old.split(NOTES_MARKER, 1)[1]
+        args.out.write_text(report + "\n" + NOTES_MARKER + (notes or "\n"))
         print(f"[dmp_bench] wrote {args.out}", file=sys.stderr)
     return 0
 

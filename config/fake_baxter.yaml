@@ -21,4 +21,5 @@ fake_baxter:
     wall_damping: 20.0             # N m s/rad
     task_object: ""                # "", demo_object, hard_object or a YAML path
     stall_time: 0.5                # s
+    steps_per_wake: 1              # physics steps per thread wake-up
     max_lag: 0.1                   # s

@@ -469,10 +469,15 @@ class FastMcapWriter:
     summary offsets, footer CRC) but a message costs one ``struct.pack`` and two appends.
     Schema, Channel and Metadata records go to the data section (outside chunks) at once, so
     a file cut short still has every definition in front of its messages.
+
+    With ``background=True`` compression and file writes run in a writer thread fed by a FIFO
+    queue (like rosbag2's double buffering): a slow disk (dirty-page throttling) or a slow
+    compression never stalls the thread that takes messages. An error in that thread is
+    raised by the next call.
     """
 
     def __init__(self, stream: Any, *, chunk_size: int = 1 << 20, compression: str = "zstd",
-                 profile: str = "ros2", library: str = LIBRARY) -> None:
+                 profile: str = "ros2", library: str = LIBRARY, background: bool = False) -> None:
         if compression == "zstd":
             import zstandard  # noqa: PLC0415
 
@@ -501,17 +506,93 @@ class FastMcapWriter:
         self._end = 0
         self._metadata_count = 0
         self._finished = False
+        self._error: BaseException | None = None
         stream.write(MCAP_MAGIC)
         rb = RecordBuilder()
         Header(profile=profile, library=library).write(rb)
         self._out.write(rb.end())
+        self._queue = None
+        self._thread = None
+        if background:
+            import queue  # noqa: PLC0415
+            import threading  # noqa: PLC0415
 
+            self._queue = queue.SimpleQueue()
+            self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+            self._thread.start()
+
+    # -- output (in the writer thread when background) ---------------------------------
+    def _emit(self, item: tuple) -> None:
+        if self._error is not None:
+            raise BagError(f"bag writer failed: {self._error}")
+        if self._queue is None:
+            self._process(item)
+        else:
+            self._queue.put(item)
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is not None:
+                continue  # drain after a failure
+            try:
+                self._process(item)
+            except BaseException as exc:  # noqa: BLE001 - reported by the next call
+                self._error = exc
+
+    def _process(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == "raw":
+            self._out.write(item[1])
+        elif kind == "meta":
+            _, name, rec = item
+            self._metadata_indexes.append(MetadataIndex(offset=self._out.tell(), length=len(rec),
+                                                        name=name))
+            self._out.write(rec)
+        else:
+            self._write_chunk(*item[1:])
+
+    def _write_chunk(self, raw: bytes, index: dict[int, list[int]], start_c: int,
+                     end_c: int) -> None:
+        compressed = self._compress(raw) if self._compress is not None else raw
+        index_parts = []
+        for cid in sorted(index):
+            idx = index[cid]
+            ts = idx[0::2]
+            n = len(ts)
+            if any(ts[i] > ts[i + 1] for i in range(n - 1)):  # rare: keep indexes sorted
+                pairs = sorted(zip(ts, idx[1::2]))
+                idx = [v for pair in pairs for v in pair]
+            index_parts.append((cid, _MSG_INDEX_HEADER.pack(7, 6 + 16 * n, cid, 16 * n)
+                                + struct.pack(f"<{2 * n}Q", *idx)))
+        rb = RecordBuilder()
+        Chunk(compression=self._compression, data=compressed, message_start_time=start_c,
+              message_end_time=end_c, uncompressed_crc=zlib.crc32(raw),
+              uncompressed_size=len(raw)).write(rb)
+        chunk_rec = rb.end()
+        chunk_start = self._out.tell()
+        pos = chunk_start + len(chunk_rec)
+        offsets: dict[int, int] = {}
+        for cid, rec in index_parts:
+            offsets[cid] = pos
+            pos += len(rec)
+        index_bytes = b"".join(rec for _, rec in index_parts)
+        self._out.write(chunk_rec + index_bytes)  # one write: a crash cuts at most the tail
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start_c, message_end_time=end_c, chunk_start_offset=chunk_start,
+            chunk_length=len(chunk_rec), message_index_offsets=offsets,
+            message_index_length=len(index_bytes), compression=self._compression,
+            compressed_size=len(compressed), uncompressed_size=len(raw)))
+
+    # -- records ---------------------------------------------------------------------------
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
         self._schemas.append(schema)
         rb = RecordBuilder()
         schema.write(rb)
-        self._out.write(rb.end())
+        self._emit(("raw", rb.end()))
         return schema.id
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
@@ -523,7 +604,7 @@ class FastMcapWriter:
         self._channel_counts[channel.id] = 0
         rb = RecordBuilder()
         channel.write(rb)
-        self._out.write(rb.end())
+        self._emit(("raw", rb.end()))
         return channel.id
 
     def add_message(self, channel_id: int, log_time: int, data: bytes,
@@ -544,10 +625,7 @@ class FastMcapWriter:
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         rb = RecordBuilder()
         Metadata(name=name, metadata=dict(data)).write(rb)
-        rec = rb.end()
-        self._metadata_indexes.append(MetadataIndex(offset=self._out.tell(), length=len(rec),
-                                                    name=name))
-        self._out.write(rec)
+        self._emit(("meta", name, rb.end()))
         self._metadata_count += 1
 
     @property
@@ -571,49 +649,23 @@ class FastMcapWriter:
         return start, end
 
     def flush(self) -> None:
-        """Write the chunk in progress (with its message indexes) to the stream."""
+        """Hand the chunk in progress (with its message indexes) to the output."""
         if not self._index:
             return
-        raw = bytes(self._chunk)
         start_c, end_c = None, 0
-        index_parts = []
-        offsets: dict[int, int] = {}
-        chunk_start = self._out.tell()
-        compressed = self._compress(raw) if self._compress is not None else raw
-        rb = RecordBuilder()
-        for cid in sorted(self._index):
-            idx = self._index[cid]
+        for cid, idx in self._index.items():
             ts = idx[0::2]
             lo, hi = min(ts), max(ts)
             start_c = lo if start_c is None or lo < start_c else start_c
             end_c = hi if hi > end_c else end_c
-            n = len(ts)
-            if any(ts[i] > ts[i + 1] for i in range(n - 1)):  # rare: keep indexes sorted
-                pairs = sorted(zip(ts, idx[1::2]))
-                idx = [v for pair in pairs for v in pair]
-            index_parts.append((cid, _MSG_INDEX_HEADER.pack(7, 6 + 16 * n, cid, 16 * n)
-                                + struct.pack(f"<{2 * n}Q", *idx)))
-            self._channel_counts[cid] += n
-            self._count += n
-        Chunk(compression=self._compression, data=compressed, message_start_time=start_c,
-              message_end_time=end_c, uncompressed_crc=zlib.crc32(raw),
-              uncompressed_size=len(raw)).write(rb)
-        chunk_rec = rb.end()
-        pos = chunk_start + len(chunk_rec)
-        for cid, rec in index_parts:
-            offsets[cid] = pos
-            pos += len(rec)
-        index_bytes = b"".join(rec for _, rec in index_parts)
-        self._out.write(chunk_rec + index_bytes)  # one write: a crash cuts at most the tail
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=start_c, message_end_time=end_c, chunk_start_offset=chunk_start,
-            chunk_length=len(chunk_rec), message_index_offsets=offsets,
-            message_index_length=len(index_bytes), compression=self._compression,
-            compressed_size=len(compressed), uncompressed_size=len(raw)))
+            self._channel_counts[cid] += len(ts)
+            self._count += len(ts)
         self._start = start_c if self._start is None or start_c < self._start else self._start
         self._end = end_c if end_c > self._end else self._end
+        raw, index = bytes(self._chunk), self._index
         self._chunk = bytearray()
         self._index = {}
+        self._emit(("chunk", raw, index, start_c, end_c))
 
     def finish(self) -> None:
         """Last chunk, DataEnd, summary section and footer."""
@@ -621,6 +673,11 @@ class FastMcapWriter:
             return
         self._finished = True
         self.flush()
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+        if self._error is not None:
+            raise BagError(f"bag writer failed: {self._error}")
         rb = RecordBuilder()
         DataEnd(data_section_crc=0).write(rb)
         self._out.write(rb.end())
@@ -706,11 +763,14 @@ class BagWriter:
     at :meth:`close`, and everything written survives a crash of the process. ``overwrite``
     replaces an existing bag (see :func:`prepare_bag_dir`). Schemas (``ros2msg``) and type
     hashes come from the installed interface files unless given to :meth:`add_topic`.
+    ``background``: compress and write chunks in a writer thread (the recorder uses this so
+    disk stalls never delay taking messages). Not thread-safe: call it from one thread.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, compression: str = "zstd",
                  chunk_size: int = 1 << 20, overwrite: bool = False, ros_distro: str = "jazzy",
-                 custom_data: dict[str, str] | None = None, library: str = LIBRARY) -> None:
+                 custom_data: dict[str, str] | None = None, library: str = LIBRARY,
+                 background: bool = False) -> None:
         if compression not in _COMPRESSION:
             raise BagError(f"unknown compression '{compression}' (zstd, lz4 or none)")
         if chunk_size < 1:
@@ -722,7 +782,8 @@ class BagWriter:
         self.custom_data = dict(custom_data or {})
         self._stream = _UnbufferedFile(self.file_path)
         self._mcap = FastMcapWriter(self._stream, chunk_size=int(chunk_size),
-                                    compression=compression, profile="ros2", library=library)
+                                    compression=compression, profile="ros2", library=library,
+                                    background=background)
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, int] = {}
         self._info: dict[int, TopicInfo] = {}

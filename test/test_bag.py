@@ -4,19 +4,16 @@ Independent judges: the ``rosbags`` Reader + Jazzy type store and the ``mcap`` P
 """
 from __future__ import annotations
 
-import io
-import os
 import re
 import shutil
 import sqlite3
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
-from mcap.records import Footer, Message
+from mcap.records import Footer, Message, Metadata, MetadataIndex
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer as McapWriter
 from rclpy.serialization import deserialize_message, serialize_message
@@ -264,6 +261,18 @@ def test_other_compressions_and_small_chunks(tmp_path, msgs, compression):
     assert {c.compression for c in s.chunk_indexes} == {"" if compression == "none" else "lz4"}
     with RosbagsReader(path) as r:
         assert sum(1 for c, _, d in r.messages() if TS.deserialize_cdr(d, c.msgtype)) == len(msgs)
+
+
+def test_background_writer_thread_gives_the_same_bag(tmp_path, msgs):
+    fg = _write(tmp_path / "fg", msgs, chunk_size=4096)
+    bg = _write(tmp_path / "bg", msgs, chunk_size=4096, background=True)
+    def records(path):
+        with open(path, "rb") as f:
+            return [r for r in StreamReader(f, validate_crcs=True).records
+                    if not isinstance(r, (Footer, Metadata, MetadataIndex))]
+
+    a, b = records(fg / "fg_0.mcap"), records(bg / "bg_0.mcap")
+    assert a == b and sum(isinstance(r, Message) for r in b) == len(msgs)
 
 
 def test_writer_refuses_to_overwrite(tmp_path, msgs):

@@ -13,6 +13,7 @@ from typing import Any, Callable
 import numpy as np
 import pytest
 import rclpy
+import rclpy.parameter
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
@@ -120,7 +121,9 @@ def robot(tmp_path_factory: pytest.TempPathFactory):
     saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
     os.environ.update({k: env[k] for k in saved})
     log = tmp_path_factory.mktemp("fake_baxter") / "fake_baxter.log"
-    proc = start_process([executable("fake_baxter"), "--ros-args", "-p", "command_timeout:=0.2"], env, log)
+    params = Path(__file__).resolve().parent.parent / "config" / "fake_baxter.yaml"   # the shipped defaults
+    proc = start_process([executable("fake_baxter"), "--ros-args", "--params-file", str(params),
+                          "-p", "command_timeout:=0.2"], env, log)
     rclpy.init()
     probe = Probe()
     ex = SingleThreadedExecutor()
@@ -366,7 +369,8 @@ def test_clock_and_task_state_faster_than_real_time(tmp_path: Path) -> None:
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     try:
         rclpy.init(context=ctx)
-        node = rclpy.create_node("clock_probe", context=ctx)
+        node = rclpy.create_node("clock_probe", context=ctx,
+                                 parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)])
         clock: list[float] = []
         task: list[JointState] = []
         node.create_subscription(Clock, topics.CLOCK, lambda m: clock.append(m.clock.sec + m.clock.nanosec * 1e-9), 10)
@@ -381,6 +385,8 @@ def test_clock_and_task_state_faster_than_real_time(tmp_path: Path) -> None:
             ex.spin_once(timeout_sec=0.05)
         rate = (clock[-1] - c0) / (time.monotonic() - w0)
         assert rate > 1.5                         # sim time runs faster than the wall clock (rtf 4)
+        now = node.get_clock().now().nanoseconds * 1e-9
+        assert abs(now - clock[-1]) < 0.2         # a use_sim_time node follows the simulation
         assert np.all(np.diff(clock) > 0)
         assert task and list(task[-1].name)[:3] == ["depth", "progress", "success"]
         assert task[-1].position[2] == 0.0        # the arm at neutral does not touch the block

@@ -140,7 +140,10 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         assert probe.set_params("dmp_planner", tau=5.0)[0].successful
         res = probe.call(Trigger, "/dmp_planner/start", Trigger.Request())
         assert res.success, res.message
-        probe.spin(7.5)
+        probe.spin(2.0)
+        n_switch = len(probe.stiffness)
+        assert probe.set_params("dmp_planner", stiffness_goal=[0.8])[0].successful   # mid-run
+        probe.spin(5.5)
         for p in procs:
             assert p.poll() is None, f"a node died: see {tmp_path}"
         # the arm followed the plan to the demonstrated joint goal
@@ -151,7 +154,13 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         # torque mode: finite, within effort limits; stiffness = mapping(0.9) at the end
         C = np.array(probe.commands)
         assert len(C) > 100 and np.all(np.isfinite(C)) and np.all(np.abs(C) <= EFFORT_LIMIT + 1e-9)
-        np.testing.assert_allclose(probe.stiffness[-1], load_mapping().stiffness_scalar(0.9), rtol=1e-3)
+        # the mid-run goal change is reached smoothly: no jump in the stiffness stream
+        mapping = load_mapping()
+        np.testing.assert_allclose(probe.stiffness[-1], mapping.stiffness_scalar(0.8), rtol=1e-3)
+        K = np.array(probe.stiffness)
+        jump = np.abs(mapping.stiffness_scalar(0.9) - mapping.stiffness_scalar(0.8)).max()
+        steps = np.abs(np.diff(K[n_switch - 5:], axis=0)).max()
+        assert steps < 0.15 * jump, (steps, jump)
         # watchdog: the planner stops -> the bridge holds the current position (commands go on)
         assert probe.call(Trigger, "/dmp_planner/stop", Trigger.Request()).success
         n_before = len(probe.commands)
@@ -164,6 +173,44 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         codes = stop(procs)
     assert codes == [0, 0, 0], [(tmp_path / f).read_text()[-2000:] for f in ("fake_baxter.log", "bridge.log", "planner.log")]
     assert "holding position with safe stiffness" in (tmp_path / "bridge.log").read_text()
+
+
+def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -> None:
+    """Bridge alone with synthetic joint states: tau = K (q_d - q) with the live /stiffness/joint."""
+    from std_msgs.msg import Header
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from dmp_impedance.nodes.common import STREAM_QOS
+    from dmp_impedance.stiffness_map import load_mapping
+
+    mapping = load_mapping()
+    bridge = start_process([executable("impedance_bridge"), "--ros-args", "-p", "mode:=tele",
+                            "-p", "damping:=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]"], ros_env, tmp_path / "bridge.log")
+    probe = Probe(int(ros_env["ROS_DOMAIN_ID"]))
+    js = probe.node.create_publisher(JointState, "/robot/joint_states", STREAM_QOS)
+    sp = probe.node.create_publisher(JointTrajectory, "/dmp/setpoint", STREAM_QOS)
+    tele = probe.node.create_publisher(JointState, "/stiffness/joint", STREAM_QOS)
+    plan_k = probe.node.create_publisher(JointState, "/dmp/stiffness", STREAM_QOS)
+    q = np.array([0.1, -0.5, 0.2, 0.9, 0.0, 1.0, 0.0])
+    dq = np.array([0.1, -0.1, 0.05, -0.05, 0.02, -0.02, 0.01])
+    k_live = mapping.k_min + 0.7 * (mapping.k_max - mapping.k_min)
+    try:
+        t_end = time.monotonic() + 6.0
+        while time.monotonic() < t_end:
+            hdr = Header(stamp=probe.node.get_clock().now().to_msg())
+            js.publish(JointState(header=hdr, name=LEFT, position=q.tolist(), velocity=[0.0] * 7, effort=[0.0] * 7))
+            sp.publish(JointTrajectory(header=hdr, joint_names=LEFT, points=[
+                JointTrajectoryPoint(positions=(q + dq).tolist(), velocities=[0.0] * 7)]))
+            tele.publish(JointState(header=hdr, name=LEFT, position=k_live.tolist()))
+            plan_k.publish(JointState(header=hdr, name=LEFT, position=mapping.k_max.tolist()))  # ignored
+            probe.spin(0.01)
+        assert len(probe.commands) > 50, (tmp_path / "bridge.log").read_text()
+        np.testing.assert_allclose(probe.commands[-1], k_live * dq, rtol=1e-9, atol=1e-12)
+    finally:
+        probe.close()
+        codes = stop([bridge])
+    assert codes == [0]
 
 
 def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) -> None:

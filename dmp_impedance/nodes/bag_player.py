@@ -17,7 +17,6 @@ import sys
 import time
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import ParameterType
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor

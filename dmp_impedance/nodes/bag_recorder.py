@@ -101,7 +101,7 @@ class BagRecorder(ParamNode):
         out = p["output"] or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
         try:
             self.writer = BagWriter(out, compression=p["compression"], chunk_size=p["chunk_size"],
-                                    overwrite=p["overwrite"])
+                                    overwrite=p["overwrite"], background=True)
         except BagError as exc:
             raise ParameterError(str(exc)) from None
         self.output = Path(out)

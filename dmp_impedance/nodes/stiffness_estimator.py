@@ -149,6 +149,7 @@ class StiffnessEstimatorNode(ParamNode):
         self._k_msg = joint_state(self.mapping.joint_names, self.k, 0)
         self._names_for: StiffnessEstimator | None = None
         self._last_out_ns = -1
+        self._env_msg = Image(encoding="64FC1", is_bigendian=0)
         self.skipped_outputs = 0
         if self.params["sample_rate_hz"] > 0 and _csv_names(self.params["channel_names"]):
             self._configure(StreamInfo(self.params["sample_rate_hz"], _csv_names(self.params["channel_names"]),
@@ -289,12 +290,13 @@ class StiffnessEstimatorNode(ParamNode):
             self.reject("sequence", "duplicate or out-of-order chunk dropped")
             return
         self.k, self.p = out.k, out.p
+        self._publish_values(out.stamp_ns, out.p, out.group_indices, out.k)  # K first: lowest latency
         if self.params["publish_envelope"]:
-            env = Image(header=msg.header, height=msg.height, width=msg.width, encoding=msg.encoding,
-                        is_bigendian=0, step=msg.step)
+            env = self._env_msg
+            env.header = msg.header
+            env.height, env.width, env.step = msg.height, msg.width, msg.step
             env.data = np.ascontiguousarray(out.envelope, dtype="<f8").tobytes()
             self.env_pub.publish(env)
-        self._publish_values(out.stamp_ns, out.p, out.group_indices, out.k)
         self._proc_us.append((time.perf_counter() - t0) * 1e6)
         if out.level != self._last_level:
             self._publish_status(force=True)
@@ -311,13 +313,13 @@ class StiffnessEstimatorNode(ParamNode):
             self._names_for = est
             self._p_msg.name = ["p"] + ["+".join(est.channel_names[i] for i in g) for g in est.groups]
         stamp = time_msg(ns)
-        self._p_msg.header.stamp = stamp
-        self._p_msg.position = [float(p)] + groups.tolist() if len(self._p_msg.name) == 1 + len(groups) else [float(p)]
-        self.p_pub.publish(self._p_msg)
         self._k_msg.header.stamp = stamp
         self._k_msg.name = list(self.mapping.joint_names)
         self._k_msg.position = k.tolist()
         self.k_pub.publish(self._k_msg)
+        self._p_msg.header.stamp = stamp
+        self._p_msg.position = [float(p)] + groups.tolist() if len(self._p_msg.name) == 1 + len(groups) else [float(p)]
+        self.p_pub.publish(self._p_msg)
 
     def _on_timer(self) -> None:
         now = time.monotonic()
