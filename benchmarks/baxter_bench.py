@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/baxter_bench.py [--seconds 20] [--out benchmarks/BAXTER_RESULTS.md]
 
 1. physics only (no ROS): mean time per 1 ms step of ArmSimulator in position mode, torque mode,
-   and torque mode with the knife cutting the hard object -> real-time factor = 1 ms / step time;
+   and torque mode with the knife in contact (best of 7 runs, the machine is shared) ->
+   real-time factor = 1 ms / step time;
 2. the fake_baxter node at real_time_factor 1 on a private DDS domain, idle and with a 1 kHz
    torque-command stream (what impedance_bridge sends): joint_states period jitter p99
    (measured inside the node at publication, reported on /robot/state) and the receiver-side
@@ -33,20 +34,27 @@ from dmp_impedance.physics import POSITION_MODE, TORQUE_MODE, ArmSimulator  # no
 from dmp_impedance.task import CuttingObject, CuttingTask, reference_cut  # noqa: E402
 
 
-def physics_only(n: int = 20000) -> dict[str, float]:
+def _best(sim: ArmSimulator, n: int, repeats: int) -> float:
+    """Best (least disturbed) mean time per step over ``repeats`` runs of ``n`` steps [s]."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim.step(n)
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def physics_only(n: int = 4000, repeats: int = 7) -> dict[str, float]:
     arm = LeftArm()
     out = {}
     sim = ArmSimulator(arm)
-    sim.command(POSITION_MODE, sim.q + 0.2)
-    t0 = time.perf_counter()
-    sim.step(n)
-    out["position mode"] = (time.perf_counter() - t0) / n
+    sim.speed_ratio = 0.01
+    sim.command(POSITION_MODE, sim.q + 1.0)        # reference keeps moving for the whole run
+    out["position mode"] = _best(sim, n, repeats)
     sim = ArmSimulator(arm)
     sim.command_timeout = 0.0
     sim.command(TORQUE_MODE, np.full(7, 0.01))
-    t0 = time.perf_counter()
-    sim.step(n)
-    out["torque mode"] = (time.perf_counter() - t0) / n
+    out["torque mode"] = _best(sim, n, repeats)
     hard = CuttingObject.load("hard_object")
     _, q = reference_cut(arm, hard.motion)
     task = CuttingTask(hard, arm)
@@ -55,9 +63,7 @@ def physics_only(n: int = 20000) -> dict[str, float]:
     sim = ArmSimulator(arm, q0=q[-1], contact=task)
     sim.command_timeout = 0.0
     sim.command(TORQUE_MODE, np.zeros(7))
-    t0 = time.perf_counter()
-    sim.step(n)
-    out["torque mode + knife in contact"] = (time.perf_counter() - t0) / n
+    out["torque mode + knife in contact"] = _best(sim, n, repeats)
     return out
 
 
@@ -66,7 +72,7 @@ def cpu_seconds(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def node_run(seconds: float, commands: bool) -> dict[str, float]:
+def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dict[str, float]:
     import rclpy  # noqa: PLC0415
     from diagnostic_msgs.msg import DiagnosticStatus  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
@@ -79,7 +85,7 @@ def node_run(seconds: float, commands: bool) -> dict[str, float]:
     env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     os.environ.update(ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     exe = str(Path(sys.executable).parent / "fake_baxter")
-    proc = subprocess.Popen([exe, "--ros-args", "-p", "command_timeout:=0.5"], env=env,
+    proc = subprocess.Popen([exe, "--ros-args", "-p", "command_timeout:=0.5", *extra], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -147,6 +153,7 @@ def main() -> int:
     phys = physics_only()
     idle = node_run(args.seconds, commands=False)
     busy = node_run(args.seconds, commands=True)
+    busy_rt = node_run(args.seconds, commands=True, extra=("-p", "realtime_priority:=50"))
     load = os.getloadavg()
     lines = [
         "# fake_baxter benchmark results", "",
@@ -156,7 +163,7 @@ def main() -> int:
         f"- load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
         "(other sessions share the machine: node figures are upper bounds)",
         f"- command: `.venv/bin/python benchmarks/baxter_bench.py --seconds {args.seconds:g}`", "",
-        "## Physics only (ArmSimulator, dt = 1 ms, one thread)", "",
+        "## Physics only (ArmSimulator, dt = 1 ms, one thread; best of 7 runs of 4000 steps)", "",
         "| case | time per step (us) | real-time factor |", "|---|---|---|",
     ]
     for k, v in phys.items():
@@ -166,7 +173,8 @@ def main() -> int:
               "| run | CPU (% of one core) | jitter p99 in node (ms) | jitter p99 at receiver (ms) | "
               "receive period p50 (ms) | measured RTF | overruns | commands/s |",
               "|---|---|---|---|---|---|---|---|"]
-    for name, r in (("idle", idle), ("1 kHz torque commands", busy)):
+    for name, r in (("idle", idle), ("1 kHz torque commands", busy),
+                    ("1 kHz torque commands, realtime_priority 50", busy_rt)):
         lines.append(f"| {name} | {r['cpu_percent_of_one_core']:.1f} | {r['node_jitter_p99_ms']:.2f} | "
                      f"{r['recv_jitter_p99_ms']:.2f} | {r['recv_period_p50_ms']:.2f} | {r['rtf_measured']:.3f} | "
                      f"{r['overruns']:.0f} | {r['commands_per_s']:.0f} |")

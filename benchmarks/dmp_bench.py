@@ -386,8 +386,10 @@ def accuracy(c: Candidate, t: np.ndarray, Y: np.ndarray) -> None:
     # of the positions, the same for every library) relative to the demo's peak |d2y/dt2|
     acc_new = np.abs(np.diff(Yg[: int(round(0.5 / DT)) + 2], 2, axis=0)) / DT**2
     acc_demo = np.abs(np.diff(Y, 2, axis=0)).max(axis=0) / DT**2
-    for key, window in (("jump", 0.01), ("start_acc", 0.5)):
-        rel_acc = acc_new[: int(round(window / DT))].max(axis=0) / acc_demo
+    acc_rep = np.abs(np.diff(Yr[: int(round(0.5 / DT)) + 2], 2, axis=0)) / DT**2
+    for key, acc_x, window in (("rjump", acc_rep, 0.01), ("jump", acc_new, 0.01),
+                               ("start_acc", acc_new, 0.5)):
+        rel_acc = acc_x[: int(round(window / DT))].max(axis=0) / acc_demo
         c.results[f"{key}_q"] = float(rel_acc[:N_J].max())
         c.results[f"{key}_k"] = float(rel_acc[N_J:].max())
     c.results["goal_err_q"] = float(rel[:N_J].max())
@@ -645,8 +647,8 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
 
     w("## Results (medians)\n")
     w("| candidate | learn ms | spread | rollout ms | spread | step us (p99) | RMSE q rad | "
-      "RMSE k N m/rad | goal err q (rel) | goal err k (rel) | acc jump q / k | start acc q / k | step vs rollout |")
-    w("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+      "RMSE k N m/rad | goal err q (rel) | goal err k (rel) | step vs rollout |")
+    w("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for c in cands:
         r = c.results
         st = r.get("step_us")
@@ -654,9 +656,7 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
         w(f"| {c.name} | {fmt_ms(median(r.get('learn', [])))} | {spread(r.get('learn', []))} | "
           f"{fmt_ms(median(r.get('rollout', [])))} | {spread(r.get('rollout', []))} | {st_s} | "
           f"{fmt_e(r['rmse_q'])} | {fmt_e(r['rmse_k'])} | {fmt_e(r['goal_err_q'])} | "
-          f"{fmt_e(r['goal_err_k'])} | {r['jump_q']:.3f} / {r['jump_k']:.3f} | "
-          f"{r['start_acc_q']:.2f} / {r['start_acc_k']:.2f} | "
-          f"{fmt_e(r.get('step_vs_rollout', float('nan')))} |")
+          f"{fmt_e(r['goal_err_k'])} | {fmt_e(r.get('step_vs_rollout', float('nan')))} |")
     w("")
     w("Repetitions per candidate (learn / rollout / step): " + "; ".join(
         f"{c.name}: {len(c.results.get('learn', []))}/{len(c.results.get('rollout', []))}/"
@@ -670,16 +670,22 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
           f"{fmt_ms(min(r.get('rollout', [math.nan])))} | "
           f"{(min(lo) / n_steps * 1e6 if lo else math.nan):.1f} |")
     w("")
-    w("`acc jump` / `start acc` = for the new goal, peak |d2y/dt2| in the first 10 ms / the first "
-      "0.5 s, divided by the demonstration's peak |d2y/dt2| (max over joints / stiffness dims; "
-      "second differences of the positions, the same for every library). The demonstration "
-      f"itself gives {DEMO_STATS['jump_q']:.3f} / {DEMO_STATS['jump_k']:.3f} and "
-      f"{DEMO_STATS['start_acc_q']:.2f} / {DEMO_STATS['start_acc_k']:.2f}. A large `acc jump` is "
-      "the step in acceleration that a goal change causes at t = 0 in the absolute-forcing form; "
-      "ours ramps the goal shift in through the s^3 gate instead (no jump, a larger early "
-      "acceleration than with the s gate of mp's smooth_scaling, in exchange for reaching the goal).\n")
     w("`step vs rollout` = max |online step trajectory - open-loop rollout| over the 10 s "
       "(same library, same units: rad / N m/rad).\n")
+    w("### Start transient\n")
+    w("Peak |d2y/dt2| over a window after t = 0, divided by the demonstration's peak |d2y/dt2| "
+      "(max over the joints / over the stiffness dims; second differences of the positions, the "
+      "same for every library). The demonstration starts at rest with zero acceleration: its own "
+      f"values are {DEMO_STATS['jump_q']:.3f} / {DEMO_STATS['jump_k']:.3f} (first 10 ms) and "
+      f"{DEMO_STATS['start_acc_q']:.2f} / {DEMO_STATS['start_acc_k']:.2f} (first 0.5 s). "
+      "Anything well above the 10 ms value is an acceleration step at t = 0.\n")
+    w("| candidate | reproduction, first 10 ms (q / k) | new goal, first 10 ms (q / k) | "
+      "new goal, first 0.5 s (q / k) |\n|---|---:|---:|---:|")
+    for c in cands:
+        r = c.results
+        w(f"| {c.name} | {r['rjump_q']:.3f} / {r['rjump_k']:.3f} | {r['jump_q']:.3f} / "
+          f"{r['jump_k']:.3f} | {r['start_acc_q']:.2f} / {r['start_acc_k']:.2f} |")
+    w("")
 
     w("## Ratios: anchor / ours (speed-up; > 1 means ours is faster)\n")
     for o in ours:

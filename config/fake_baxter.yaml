@@ -22,4 +22,5 @@ fake_baxter:
     task_object: ""                # "", demo_object, hard_object or a YAML path
     stall_time: 0.5                # s
     steps_per_wake: 1              # physics steps per thread wake-up
+    realtime_priority: 0           # 1..99: SCHED_FIFO physics thread (needs CAP_SYS_NICE)
     max_lag: 0.1                   # s

@@ -55,6 +55,9 @@ class ExperimentConfig:
     seed: int = 1
     domain_id: int | None = None
     exe_dir: Path | None = None          # where the console scripts are (default: next to python)
+    #: executable name -> command prefix, e.g. {"fake_baxter": ["ip", "netns", "exec", "robot"]}
+    #: (distributed runs, see benchmarks/distributed_demo.sh); default from $DMP_IMPEDANCE_NODE_PREFIX
+    node_prefix: dict[str, list[str]] = field(default_factory=lambda: node_prefix_from_env(os.environ))
 
 
 @dataclass
@@ -69,6 +72,33 @@ class TrialResult:
     duration_s: float
     bag: str
     series: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+def node_prefix_from_env(environ: Any) -> dict[str, list[str]]:
+    """Per-executable command prefixes from ``DMP_IMPEDANCE_NODE_PREFIX``.
+
+    Format: ``"name[,name...]=prefix command[;name...=prefix]"``, e.g.
+    ``"fake_baxter,impedance_bridge=ip netns exec robot"`` (the prefix is split like a shell
+    would); unset or empty = no prefix (every node is started directly, as before).
+    """
+    import shlex
+
+    out: dict[str, list[str]] = {}
+    for group in environ.get("DMP_IMPEDANCE_NODE_PREFIX", "").split(";"):
+        if not group.strip():
+            continue
+        names, sep, prefix = group.partition("=")
+        if not sep:
+            raise ValueError(f"DMP_IMPEDANCE_NODE_PREFIX: '{group}' is not 'names=prefix'")
+        for name in names.split(","):
+            if name.strip():
+                out[name.strip()] = shlex.split(prefix)
+    return out
+
+
+def _cmd(cfg: ExperimentConfig, name: str) -> list[str]:
+    """Start of the command line of executable ``name``: its prefix (if any) + its path."""
+    return [*cfg.node_prefix.get(name, []), _exe(cfg, name)]
 
 
 def _exe(cfg: ExperimentConfig, name: str) -> str:
@@ -256,7 +286,7 @@ class Experiment:
         return path
 
     def _recorder(self, sup: Supervisor, bag: Path, topic_list: Sequence[str], name: str) -> None:
-        sup.start(name, [_exe(self.cfg, "bag_recorder"), "--ros-args", "-p", f"output:={bag}",
+        sup.start(name, [*_cmd(self.cfg, "bag_recorder"), "--ros-args", "-p", f"output:={bag}",
                          "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2"])
 
     # ------------------------------------------------------------------ phases
@@ -274,11 +304,11 @@ class Experiment:
                    comments="", fmt="%.6f")
         bag = self._fresh_bag("demonstration")
         self._recorder(sup, bag, DEMO_TOPICS, "demo_bag_recorder")
-        sup.start("demo_fake_baxter", [_exe(cfg, "fake_baxter"), "--ros-args",
+        sup.start("demo_fake_baxter", [*_cmd(cfg, "fake_baxter"), "--ros-args",
                                        "-p", f"task_object:={self._object_path(cfg.demo_object)}",
                                        "-p", f"initial_positions:={q_start.tolist()}"])
-        sup.start("demo_stiffness_estimator", [_exe(cfg, "stiffness_estimator")])
-        teleop = sup.start("demo_teleop", [_exe(cfg, "teleop_demonstrator"), "--ros-args",
+        sup.start("demo_stiffness_estimator", [*_cmd(cfg, "stiffness_estimator")])
+        teleop = sup.start("demo_teleop", [*_cmd(cfg, "teleop_demonstrator"), "--ros-args",
                                            "-p", f"duration:={demo.duration}", "-p", f"t_rest:={demo.t_rest}"],
                            expect_exit=True)
         obs.reset()
@@ -287,7 +317,7 @@ class Experiment:
         obs.spin_until(lambda: False, 1.5, sup)   # let the recorder discover every publisher
         # the stream (and with it the teleoperated motion) starts once the estimator, the
         # teleoperation stand-in, the recorder and this observer all subscribe: one time origin
-        sup.start("demo_emg_publisher", [_exe(cfg, "emg_publisher"), "--ros-args",
+        sup.start("demo_emg_publisher", [*_cmd(cfg, "emg_publisher"), "--ros-args",
                                          "-p", f"profile_file:={profile}", "-p", "profile_loop:=false",
                                          "-p", f"seed:={cfg.seed}", "-p", "wait_for_subscribers:=4"])
         t0 = time.monotonic()
@@ -329,11 +359,11 @@ class Experiment:
         bag = self._fresh_bag(f"trial_{goal_file.stem}")
         tag = goal_file.stem
         self._recorder(sup, bag, TRIAL_TOPICS, f"{tag}_bag_recorder")
-        sup.start(f"{tag}_fake_baxter", [_exe(cfg, "fake_baxter"), "--ros-args",
+        sup.start(f"{tag}_fake_baxter", [*_cmd(cfg, "fake_baxter"), "--ros-args",
                                         "-p", f"task_object:={self._object_path(cfg.trial_object)}",
                                         "-p", f"initial_positions:={q0}"])
-        sup.start(f"{tag}_impedance_bridge", [_exe(cfg, "impedance_bridge")])
-        sup.start(f"{tag}_dmp_planner", [_exe(cfg, "dmp_planner"), "--ros-args", "-p", f"model_path:={model}",
+        sup.start(f"{tag}_impedance_bridge", [*_cmd(cfg, "impedance_bridge")])
+        sup.start(f"{tag}_dmp_planner", [*_cmd(cfg, "dmp_planner"), "--ros-args", "-p", f"model_path:={model}",
                                         "--params-file", str(goal_file)])
         obs.reset()
         ready = obs.spin_until(lambda: obs.counts.get("joint_states", 0) > 10 and "plan_status" in obs.last,

@@ -330,7 +330,28 @@ class ArmSimulator:
         else:
             self._Kr[:] = self._Kw
             self._Cw.fill(0.0)
+            if pen_hi is not None:
+                self._q_save[:] = q
+                self._qd_save[:] = qd
         self._implicit_step(tau)
+        if pen_hi is not None:
+            # one-sided walls: a joint that leaves its wall within the step must not be pulled
+            # back by the implicit spring evaluated outside it; redo the step without that wall
+            exited = (pen_hi & (q < self._hi)) | (pen_lo & (q > self._lo))
+            if exited.any():
+                kw, cw = self.p.wall_stiffness, self.p.wall_damping
+                into = (pen_hi & (self._qd_save > 0.0)) | (pen_lo & (self._qd_save < 0.0))
+                q[:] = self._q_save
+                qd[:] = self._qd_save
+                self._K[exited] -= kw
+                self._C[exited & into] -= cw
+                self._Kr[exited & pen_hi] -= kw * self._hi[exited & pen_hi]
+                self._Kr[exited & pen_lo] -= kw * self._lo[exited & pen_lo]
+                self._update_armature()
+                self._implicit_step(tau)
+                self._gain_key = None
+                pen_hi &= ~exited
+                pen_lo &= ~exited
         if mode != TORQUE_MODE:
             # controller torque actually applied (implicit: evaluated at the new state)
             ctrl = self.tau_ctrl
@@ -370,7 +391,6 @@ class ArmSimulator:
         if pen_hi is not None:
             kw, cw = self.p.wall_stiffness, self.p.wall_damping
             self.tau_wall.fill(0.0)
-            # reported push-only (a joint leaving within the step sees an O(dt) implicit residue)
             self.tau_wall[pen_hi] = np.minimum(
                 kw * (self._hi[pen_hi] - q[pen_hi]) - cw * np.maximum(qd[pen_hi], 0.0), 0.0)
             self.tau_wall[pen_lo] = np.maximum(

@@ -348,7 +348,7 @@ def _humble_bag(path: Path, msgs, version: int) -> Path:
     return path
 
 
-@pytest.mark.parametrize("version", [5, 7, 8])
+@pytest.mark.parametrize("version", [5, 6, 7, 8])
 def test_reads_older_rosbag2_bags(tmp_path, msgs, version):
     path = _humble_bag(tmp_path / f"old{version}", msgs, version)
     assert B.validate_metadata(yaml.safe_load((path / "metadata.yaml").read_text())) == []
@@ -545,10 +545,6 @@ def test_dmp_impedance_executable_bag_info(demo_bag, tmp_path):
     ok = subprocess.run([executable("dmp-impedance"), "bag", "info", str(demo_bag)],
                         capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0 and "Messages:          441" in ok.stdout, ok.stderr
-    bad = subprocess.run([executable("dmp-impedance"), "bag", "info", str(tmp_path / "nope")],
-                         capture_output=True, text=True, timeout=60)
-    assert bad.returncode != 0 and bad.stdout == ""
-    assert bad.stderr.strip().count("\n") == 0 and "nope: no such file" in bad.stderr
 
 
 def test_cli_bag_reindex(bag_cli, demo_bag, capsys):

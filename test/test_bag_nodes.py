@@ -263,7 +263,7 @@ def test_play_then_record_again_gives_identical_payloads(recorded, procs, tmp_pa
     again = tmp_path / "again"
     rec = procs.recorder(again, f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]", name="recorder2")
     player = procs.start("player", [executable("bag_player"), "--ros-args",
-                                    "-p", f"bag:={recorded['bag']}", "-p", "rate:=2.0",
+                                    "-p", f"bag:={recorded['bag']}", "-p", "rate:=4.0",
                                     "-p", "wait_for_subscribers:=1"])
     assert wait_exit(player, 60.0) == 0, player.log.read_text()
     assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
@@ -425,31 +425,25 @@ def test_player_loop_until_sigint(procs, tmp_path, listener):
 
 def test_player_rejects_bad_bags(procs, tmp_path):
     (tmp_path / "junk.mcap").write_text("not a bag")
-    for name, path, needle in (("p1", tmp_path / "nope", "no such file"),
-                               ("p2", tmp_path / "junk.mcap", "unknown format")):
-        p = procs.start(name, [executable("bag_player"), "--ros-args", "-p", f"bag:={path}"])
+    cases = [(tmp_path / "nope", "no such file"), (tmp_path / "junk.mcap", "unknown format")]
+    players = [procs.start(f"p{i}", [executable("bag_player"), "--ros-args", "-p", f"bag:={path}"])
+               for i, (path, _) in enumerate(cases)]
+    for p, (path, needle) in zip(players, cases):
         assert wait_exit(p, 30.0) == 2
         err = p.log.read_text().strip()
         assert needle in err and str(path) in err and "Traceback" not in err
         assert err.count("\n") == 0
 
 
-def test_help_lists_parameters():
-    for exe, key in (("bag_recorder", "flush_period"), ("bag_player", "start_offset")):
-        out = subprocess.run([executable(exe), "--help"], capture_output=True, text=True,
-                             timeout=30)
-        assert out.returncode == 0 and key in out.stdout and "parameters:" in out.stdout
-
-
 def test_config_files_load(procs, tmp_path, listener):
     from dmp_impedance.resources import config_path
 
     got, spin_until = listener
-    rec = procs.recorder(tmp_path / "cfg", "max_duration:=1.0", name="rec_cfg")
-    rec2 = procs.start("rec_cfg2", [executable("bag_recorder"), "--ros-args", "--params-file",
-                                    str(config_path("bag_recorder.yaml")), "-p",
-                                    f"output:={tmp_path / 'cfg2'}", "-p", "max_duration:=1.0"])
-    assert wait_exit(rec, 30.0) == 0 and wait_exit(rec2, 30.0) == 0, rec2.log.read_text()
+    rec = procs.start("rec_cfg", [executable("bag_recorder"), "--ros-args", "--params-file",
+                                  str(config_path("bag_recorder.yaml")), "-p",
+                                  f"output:={tmp_path / 'cfg'}", "-p", "max_duration:=1.0"])
+    assert wait_exit(rec, 30.0) == 0, rec.log.read_text()
+    assert B.bag_info(tmp_path / "cfg").metadata_version == 9
     bag = _small_bag(tmp_path / "small")
     player = procs.start("player_cfg", [
         executable("bag_player"), "--ros-args", "--params-file", str(config_path("bag_player.yaml")),

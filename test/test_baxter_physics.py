@@ -121,6 +121,7 @@ def test_joint_limit_is_a_stiff_one_sided_wall() -> None:
         sim.command(TORQUE_MODE, -0.1 * tau)
         sim.step()
         pushes.append(sim.tau_wall[5])
+        assert sim.tau_ext[5] == 0.0
     assert max(pushes) <= 0.0
     assert sim.q[5] < POSITION_UPPER[5]
     assert sim.tau_wall[5] == 0.0

@@ -16,6 +16,7 @@ Interface (Baxter's names; common_interfaces types, see the README table):
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -93,7 +94,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "/robot/limb/left/set_speed_ratio", min=0.0, max=1.0),
         Param("suppress_timeout", 0.2, "gravity compensation returns this long after the last suppress message",
               min=0.0, max=10.0, unit="s"),
-        Param("start_enabled", True, "start enabled (the real robot starts disabled: set false to mimic it)"),
+        Param("start_enabled", True, "start enabled (the real robot starts disabled: set false to mimic it)",
+              read_only=True),
         Param("initial_positions", [float(x) for x in NEUTRAL], "initial left-arm joint angles (s0..w2)",
               length=7, unit="rad"),
         Param("gripper", "electric", "end effector model (endpoint left_gripper)", choices=("electric", "none"),
@@ -118,6 +120,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               max=60.0, unit="s"),
         Param("steps_per_wake", 1, "physics steps per wake-up of the physics thread (1 = wake every "
               "1 ms; 2 halves the wake-ups, commands then act up to 1 ms later)", min=1, max=20, read_only=True),
+        Param("realtime_priority", 0, "SCHED_FIFO priority of the physics thread (1..99; 0 = normal "
+              "scheduling). Needs CAP_SYS_NICE (root or rtprio limits); on failure a warning, normal "
+              "scheduling", min=0, max=99, read_only=True),
         Param("max_lag", 0.1, "if the physics falls this far behind the wall clock it skips ahead "
               "(counted as overruns)", min=0.005, max=10.0, unit="s"),
     )
@@ -140,6 +145,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.error = False
         self.epoch_ns = time.time_ns()
         self._index = {n: i for i, n in enumerate(topics.LEFT_JOINT_NAMES)}
+        self._name_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}   # names -> (idx, mask)
+        self._cmd_full = np.zeros(7)
         self.commands_accepted = 0
         self.overruns = 0
         self.rtf_measured = 0.0
@@ -240,7 +247,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     # ------------------------------------------------------------------ inputs
     def _on_command(self, msg: JointState) -> None:
-        names = list(msg.name)
+        names = msg.name
         filled = [(mode, vals) for mode, vals in ((POSITION_MODE, msg.position), (VELOCITY_MODE, msg.velocity),
                                                    (TORQUE_MODE, msg.effort)) if len(vals) > 0]
         if not self.sim.enabled or self.stopped:
@@ -257,22 +264,29 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if len(vals) != len(names):
             self.reject("length", f"{MODE_NAMES[mode]} has {len(vals)} values for {len(names)} names")
             return
-        idx = [self._index.get(n, -1) for n in names]
-        if -1 in idx:
-            bad = [n for n, i in zip(names, idx) if i < 0]
-            self.reject("unknown_joint", f"unknown joint name(s) {bad}; expected a subset of {list(self._index)}")
-            return
-        if len(set(idx)) != len(idx):
-            self.reject("duplicate_joint", "joint command names a joint twice")
-            return
+        key = tuple(names)
+        cached = self._name_cache.get(key)
+        if cached is None:
+            idx = [self._index.get(n, -1) for n in names]
+            if -1 in idx:
+                bad = [n for n, i in zip(names, idx) if i < 0]
+                self.reject("unknown_joint", f"unknown joint name(s) {bad}; expected a subset of {list(self._index)}")
+                return
+            if len(set(idx)) != len(idx):
+                self.reject("duplicate_joint", "joint command names a joint twice")
+                return
+            mask = np.zeros(7, dtype=bool)
+            mask[idx] = True
+            cached = (np.array(idx), mask)
+            if len(self._name_cache) < 64:
+                self._name_cache[key] = cached
+        idx_arr, mask = cached
         values = np.asarray(vals, dtype=float)
         if not np.isfinite(values).all():
             self.reject("non_finite", f"{MODE_NAMES[mode]} command contains NaN/inf")
             return
-        full = np.zeros(7)
-        mask = np.zeros(7, dtype=bool)
-        full[idx] = values
-        mask[idx] = True
+        full = self._cmd_full
+        full[idx_arr] = values
         with self.lock:
             prev = self.sim.mode
             self.sim.command(mode, full, mask)
@@ -376,6 +390,13 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     # ------------------------------------------------------------------ physics thread
     def _loop(self) -> None:
         """Pace ``sim.step`` against the wall clock; publish on sim-time multiples."""
+        prio = int(self.params["realtime_priority"])
+        if prio > 0:
+            try:
+                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(prio))
+                self.get_logger().info(f"physics thread: SCHED_FIFO priority {prio}")
+            except (OSError, AttributeError) as exc:
+                self.get_logger().warning(f"realtime_priority {prio} not applied ({exc}); normal scheduling")
         self._resync = True
         t0 = n0 = 0
         period = 0.0

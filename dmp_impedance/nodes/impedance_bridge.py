@@ -60,6 +60,9 @@ class ImpedanceBridge(ParamNode):
         Param("effort_scale", 1.0, "torque limit as a fraction of Baxter's effort limits", min=0.01, max=1.0),
         Param("mapping_file", "", "indicator -> stiffness mapping ('' = config/stiffness_mapping.yaml)",
               read_only=True),
+        Param("command_stamp", "now", "header.stamp of torque commands: now (time of computation) or "
+              "input (stamp of the newest stiffness input used: end-to-end latency tracing)",
+              choices=("now", "input")),
     )
 
     def __init__(self) -> None:
@@ -186,9 +189,6 @@ class ImpedanceBridge(ParamNode):
             self.t_sp_stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             self.t_sp_rx = now
             self.have_setpoint = True
-        if self.holding:
-            self.holding = False
-            self.get_logger().info("setpoint stream back: tracking the plan again")
 
     def _stiffness(self, msg: JointState, key: str) -> None:
         idx = self._indices(msg.name, key)
@@ -205,6 +205,7 @@ class ImpedanceBridge(ParamNode):
         with self._lock:
             self.k_cmd[:] = k  # clamped and rate-limited by the law
             self.t_k_rx = now
+            self.k_stamp = msg.header.stamp
 
     def _on_plan_stiffness(self, msg: JointState) -> None:
         if self.params["mode"] == "plan":
@@ -260,13 +261,19 @@ class ImpedanceBridge(ParamNode):
                 self.get_logger().warning("setpoint/stiffness stale: holding position with safe stiffness")
             tau = self.law.torque(self.q, self.qd, self.q_hold, self.zero, self.mapping.k_safe, self.dt)
         else:
+            if self.holding:  # here, not in _on_setpoint: leave the hold only once BOTH streams are fresh
+                self.holding = False
+                self.get_logger().info("setpoint stream back: tracking the plan again")
             tau = self.law.torque(self.q, self.qd, self.q_d, self.qd_d, self.k_cmd, self.dt,
                                   lead=now - self.t_sp_stamp)
         if tau is None:
             self.reject("torque", "non-finite input to the impedance law: not commanding")
             return
         cmd = self._cmd
-        cmd.header.stamp = self.get_clock().now().to_msg()
+        if self.params["command_stamp"] == "input" and self.k_stamp is not None and not stale:
+            cmd.header.stamp = self.k_stamp
+        else:
+            cmd.header.stamp = self.get_clock().now().to_msg()
         cmd.effort = tau.tolist()
         self.pub.publish(cmd)
         self.commands_sent += 1

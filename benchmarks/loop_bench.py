@@ -1,0 +1,270 @@
+"""Closed-loop latency budget and soak of the running system (issue 8, items 1 and 5).
+
+Loop under test (every node its own process, real Fast DDS, isolated domain):
+
+    emg_publisher --/emg/raw--> stiffness_estimator --/stiffness/joint--> impedance_bridge (mode tele)
+        --/robot/limb/left/joint_command--> fake_baxter          (+ bag_recorder in --soak)
+
+Latency of one sEMG chunk: from the chunk's publication (middleware source timestamp of the
+/emg/raw sample) to the reception of the first torque command computed from the stiffness that
+chunk produced (middleware reception timestamp at a subscriber of the command topic, i.e. where
+fake_baxter receives it). The bridge runs with ``command_stamp:=input`` so each command carries
+the stamp of the stiffness sample it used, and the estimator stamps that sample with the
+chunk's last-sample time, which ties the command to its chunk. Stages reported:
+chunk -> stiffness published, stiffness -> command published, command -> received.
+
+Soak: the same loop plus bag_recorder for --soak seconds at real time: RSS of every node
+sampled every 10 s (slope by least squares over the second half, MB per 10 min), command and
+chunk rates per minute, and the recorder's message counts against what a reliable probe
+received.
+
+Run:  .venv/bin/python benchmarks/loop_bench.py --latency 300          (5 min)
+      .venv/bin/python benchmarks/loop_bench.py --soak 1800 --out /tmp/soak
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from dmp_impedance.supervisor import Supervisor  # noqa: E402
+
+BIN = Path(sys.executable).parent
+LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
+
+
+def rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def machine() -> str:
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, {platform.python_version()}, {platform.platform()}"
+
+
+class Probe:
+    def __init__(self, domain: int, fs: float, chunk: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import Image, JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        from dmp_impedance.nodes.common import COMMAND_QOS, STREAM_QOS
+
+        self.rclpy, self.deser = rclpy, deserialize_message
+        self.Image, self.JointState, self.JointTrajectory = Image, JointState, JointTrajectory
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("loop_probe", context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.lag_ns = int(round((chunk - 1) / fs * 1e9))    # stiffness stamp = chunk stamp + this
+        self.chunk_pub: dict[int, int] = {}                  # chunk stamp [ns] -> source ts
+        self.k_pub: dict[int, int] = {}                      # stiffness stamp -> source ts
+        self.seen_cmd: set[int] = set()
+        self.samples: list[tuple[int, int, int, int]] = []   # chunk pub, k pub, cmd pub, cmd recv
+        self.unmatched = 0
+        self.n_chunks = self.n_cmds = 0
+        self.per_minute: dict[int, list[int]] = {}
+        self.t0 = time.monotonic()
+        self.q = None
+        self.node.create_subscription(Image, "/emg/raw", self._on_chunk, STREAM_QOS, raw=True)
+        self.node.create_subscription(JointState, "/stiffness/joint", self._on_k, STREAM_QOS, raw=True)
+        self.node.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_cmd, COMMAND_QOS,
+                                      raw=True)
+        self.node.create_subscription(JointState, "/robot/joint_states", self._on_state, STREAM_QOS)
+        self.sp = self.node.create_publisher(JointTrajectory, "/dmp/setpoint", STREAM_QOS)
+
+    @staticmethod
+    def _ns(stamp) -> int:
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+    def _minute(self, key: int) -> None:
+        m = int((time.monotonic() - self.t0) // 60)
+        self.per_minute.setdefault(m, [0, 0])[key] += 1
+
+    def _on_chunk(self, data: bytes, info: dict) -> None:
+        msg = self.deser(data, self.Image)
+        self.chunk_pub[self._ns(msg.header.stamp)] = info["source_timestamp"]
+        self.n_chunks += 1
+        self._minute(0)
+
+    def _on_k(self, data: bytes, info: dict) -> None:
+        msg = self.deser(data, self.JointState)
+        self.k_pub[self._ns(msg.header.stamp)] = info["source_timestamp"]
+
+    def _on_cmd(self, data: bytes, info: dict) -> None:
+        msg = self.deser(data, self.JointState)
+        if not len(msg.effort):
+            return
+        self.n_cmds += 1
+        self._minute(1)
+        st = self._ns(msg.header.stamp)
+        if st in self.seen_cmd:
+            return
+        self.seen_cmd.add(st)
+        chunk = self.chunk_pub.pop(self._match(st - self.lag_ns), None)
+        kp = self.k_pub.pop(st, None)
+        if chunk is None or kp is None:
+            self.unmatched += 1
+            return
+        self.samples.append((chunk, kp, info["source_timestamp"], info["received_timestamp"]))
+
+    def _match(self, key: int) -> int:
+        if key in self.chunk_pub:
+            return key
+        for k in self.chunk_pub:           # rounding of the stamp arithmetic (< 1 us)
+            if abs(k - key) < 1000:
+                return k
+        return key
+
+    def _on_state(self, msg) -> None:
+        names = list(msg.name)
+        self.q = [msg.position[names.index(j)] for j in LEFT]
+
+    def publish_setpoint(self) -> None:
+        if self.q is None:
+            return
+        from std_msgs.msg import Header
+        from trajectory_msgs.msg import JointTrajectoryPoint
+
+        if not hasattr(self, "q_hold"):
+            self.q_hold = list(self.q)
+        self.sp.publish(self.JointTrajectory(header=Header(stamp=self.node.get_clock().now().to_msg()),
+                                             joint_names=LEFT,
+                                             points=[JointTrajectoryPoint(positions=self.q_hold, velocities=[0.0] * 7)]))
+
+    def spin_for(self, seconds: float, every=None, period: float = 0.02) -> None:
+        end = time.monotonic() + seconds
+        nxt = time.monotonic()
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.002)
+            if every is not None and time.monotonic() >= nxt:
+                nxt += period
+                every()
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.ctx)
+
+
+def run(args: argparse.Namespace) -> dict:
+    domain = 150 + os.getpid() % 40
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    duration = args.soak or args.latency
+    result: dict = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": machine(),
+                    "duration_s": duration, "mode": "soak" if args.soak else "latency"}
+    probe = Probe(domain, 2000.0, 20)
+    with Supervisor(out / "logs", env) as sup:
+        if args.soak:
+            sup.start("bag_recorder", [str(BIN / "bag_recorder"), "--ros-args", "-p", f"output:={out / 'soak_bag'}",
+                                       "-p", "topics:=['/emg/raw', '/stiffness/joint', '/robot/joint_states', "
+                                       "'/robot/limb/left/joint_command']", "-p", "overwrite:=true"])
+        sup.start("fake_baxter", [str(BIN / "fake_baxter")])
+        sup.start("stiffness_estimator", [str(BIN / "stiffness_estimator")])
+        sup.start("impedance_bridge", [str(BIN / "impedance_bridge"), "--ros-args", "-p", "mode:=tele",
+                                       "-p", "command_stamp:=input"])
+        probe.spin_for(4.0, probe.publish_setpoint)
+        emg = sup.start("emg_publisher", [str(BIN / "emg_publisher"), "--ros-args",
+                                          "-p", "profile_times:=[0.0, 2.0, 4.0, 6.0]",
+                                          "-p", "profile_levels:=[0.2, 0.8, 0.8, 0.2]"])
+        probe.spin_for(3.0, probe.publish_setpoint)     # warm-up (envelope filters, discovery)
+        probe.samples.clear()
+        probe.unmatched = 0
+        probe.t0 = time.monotonic()
+        probe.per_minute.clear()
+        pids = {c.name: c.proc.pid for c in sup.children}
+        rss: dict[str, list[tuple[float, float]]] = {n: [] for n in pids}
+        t_start = time.monotonic()
+        next_rss = t_start
+        while time.monotonic() - t_start < duration:
+            probe.spin_for(1.0, probe.publish_setpoint)
+            sup.check()
+            if time.monotonic() >= next_rss:
+                next_rss += 10.0
+                for n, pid in pids.items():
+                    rss[n].append((time.monotonic() - t_start, rss_mb(pid)))
+        counts_probe = {"/emg/raw": probe.n_chunks}
+        sup.stop(emg)
+        probe.spin_for(1.0, probe.publish_setpoint)
+        counts_probe["/emg/raw"] = probe.n_chunks
+    probe.spin_for(0.2)
+    probe.close()
+    s = np.array(probe.samples, dtype=np.int64)
+    if len(s):
+        total = (s[:, 3] - s[:, 0]) / 1e6
+        result["latency_ms"] = {
+            "n": int(len(s)), "unmatched": probe.unmatched,
+            "end_to_end": {"p50": float(np.percentile(total, 50)), "p99": float(np.percentile(total, 99)),
+                           "max": float(total.max())},
+            "chunk_to_stiffness": float(np.median((s[:, 1] - s[:, 0]) / 1e6)),
+            "stiffness_to_command": float(np.median((s[:, 2] - s[:, 1]) / 1e6)),
+            "command_transport": float(np.median((s[:, 3] - s[:, 2]) / 1e6)),
+        }
+    minutes = sorted(probe.per_minute)
+    result["rates_per_minute"] = {"chunks": [probe.per_minute[m][0] for m in minutes],
+                                  "commands": [probe.per_minute[m][1] for m in minutes]}
+    slopes = {}
+    for n, series in rss.items():
+        arr = np.array(series)
+        if len(arr) >= 4:
+            half = arr[len(arr) // 2:]
+            slope = np.polyfit(half[:, 0], half[:, 1], 1)[0] * 600.0   # MB per 10 min
+            slopes[n] = {"rss_start_mb": float(arr[0, 1]), "rss_end_mb": float(arr[-1, 1]),
+                         "slope_mb_per_10min": float(slope)}
+    result["rss"] = slopes
+    if args.soak:
+        from dmp_impedance.bag import bag_info
+
+        info = bag_info(out / "soak_bag")
+        rec = {t.name: t.message_count for t in info.topics}
+        result["recorder"] = {"recorded_emg_chunks": rec.get("/emg/raw", 0),
+                              "probe_emg_chunks": counts_probe["/emg/raw"],
+                              "lost": counts_probe["/emg/raw"] - rec.get("/emg/raw", 0)}
+    return result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--latency", type=float, default=300.0, help="latency run length [s] (300)")
+    ap.add_argument("--soak", type=float, default=0.0, help="soak run length [s] (0 = latency run only)")
+    ap.add_argument("--out", default="/tmp/loop_bench")
+    ap.add_argument("--json", default="", help="also write the result here")
+    args = ap.parse_args()
+    res = run(args)
+    text = json.dumps(res, indent=2)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,31 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS profile for dmp_impedance across hosts: UDPv4 only.
+
+  The built-in transports (UDPv4 + shared memory) are switched off and one UDPv4 transport is
+  declared instead, so that nodes on the same machine but in different network namespaces (or
+  containers) talk over the network path (here: a veth pair) instead of through /dev/shm.
+  Use it with:  export FASTRTPS_DEFAULT_PROFILES_FILE=/path/to/config/dds/udp_only.xml
+  (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET and the same ROS_DOMAIN_ID on every host).
+  Discovery: SPDP over multicast 239.255.0.1 (port 7400 + 250 * domain), user traffic over
+  unicast (7410 + 250 * domain + 2 * participant id, ...). Add <initialPeersList> locators (or
+  set ROS_STATIC_PEERS) where multicast is filtered.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>dmp_udpv4</transport_id>
+      <type>UDPv4</type>
+      <!-- 64 KiB datagrams at most; sEMG chunks and joint states are far below -->
+      <maxMessageSize>65500</maxMessageSize>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="dmp_impedance_udp_only" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>dmp_udpv4</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
