@@ -16,11 +16,11 @@ import shutil
 import time
 from pathlib import Path
 
-import numpy as np
-
 from dmp_impedance.cli import CliError
-from dmp_impedance.goals import Goal, goal_problem, load_goal_file
 from dmp_impedance.resources import config_path
+
+# numpy/scipy-heavy modules are imported inside the functions: `dmp-impedance --help` and the
+# other subcommands should not pay for them.
 
 DEFAULT_GOALS = ("cut_demo.yaml", "cut_firm.yaml", "cut_hard.yaml")
 
@@ -59,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
 def run_experiment(args: argparse.Namespace) -> int:
     from rich.console import Console
+
+    from dmp_impedance.goals import load_goal_file
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
@@ -108,7 +110,10 @@ def run_experiment(args: argparse.Namespace) -> int:
 
 
 def run_offline(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from dmp_impedance.baxter import LeftArm, POSITION_LOWER, POSITION_UPPER
+    from dmp_impedance.goals import Goal, goal_problem, load_goal_file
     from dmp_impedance.demonstration import CutDemonstration
     from dmp_impedance.dmp import ImpedanceDMP
     from dmp_impedance.plots import Trace, plot_fig5
