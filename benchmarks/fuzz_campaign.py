@@ -42,6 +42,7 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
@@ -420,6 +421,12 @@ def param_cases(gen: Gen, name: str, descriptor: Any, n_random: int) -> list[tup
     return cases
 
 
+def _empty_value(ptype: int) -> Any:
+    """An empty array of an array type (the value of a parameter declared without one)."""
+    from rcl_interfaces.msg import ParameterValue
+    return ParameterValue(type=ptype)
+
+
 # =========================================================================== statistics
 @dataclass
 class Stats:
@@ -641,6 +648,7 @@ class Harness:
         self.node = rclpy.create_node("fuzzer", context=self.ctx)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
+        self._clients: dict[str, Any] = {}
         vol = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
         latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -655,14 +663,33 @@ class Harness:
         self.effort_limit = np.asarray(EFFORT_LIMIT, float)
         m = load_mapping()
         self.k_lo, self.k_hi = m.k_min.min(), m.k_max.max()
-        mon = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE,
+        # the monitor: own context, node and executor in its own thread, so that the fuzzing never
+        # starves it (it must take ~1.6 k messages/s: every bridge command plus the other outputs)
+        mon = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-        self.node.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_command, mon)
-        self.node.create_subscription(JointState, "/robot/joint_states", self._on_joint_states, mon)
-        self.node.create_subscription(JointTrajectory, "/dmp/setpoint", self._on_setpoint, mon)
-        self.node.create_subscription(JointState, "/dmp/stiffness", lambda m: self._on_k(m, "/dmp/stiffness"), mon)
-        self.node.create_subscription(JointState, "/stiffness/joint", lambda m: self._on_k(m, "/stiffness/joint"),
-                                      mon)
+        self.mctx = rclpy.Context()
+        rclpy.init(context=self.mctx, domain_id=int(self.env["ROS_DOMAIN_ID"]))
+        self.mnode = rclpy.create_node("fuzz_monitor", context=self.mctx)
+        self.mnode.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_command, mon)
+        self.mnode.create_subscription(JointState, "/robot/joint_states", self._on_joint_states, mon)
+        self.mnode.create_subscription(JointTrajectory, "/dmp/setpoint", self._on_setpoint, mon)
+        self.mnode.create_subscription(JointState, "/dmp/stiffness", lambda m: self._on_k(m, "/dmp/stiffness"), mon)
+        self.mnode.create_subscription(JointState, "/stiffness/joint", lambda m: self._on_k(m, "/stiffness/joint"),
+                                       mon)
+        self.mex = SingleThreadedExecutor(context=self.mctx)
+        self.mex.add_node(self.mnode)
+        self._mon_stop = threading.Event()
+
+        def monitor_loop() -> None:
+            while not self._mon_stop.is_set():
+                try:
+                    self.mex.spin_once(timeout_sec=0.05)
+                except Exception as exc:  # noqa: BLE001 - a monitor failure is a finding, not a hang
+                    if not self._mon_stop.is_set():
+                        self.stats.violation(f"monitor error: {type(exc).__name__}: {exc}")
+
+        self._mon_thread = threading.Thread(target=monitor_loop, name="fuzz_monitor", daemon=True)
+        self._mon_thread.start()
         from diagnostic_msgs.msg import DiagnosticStatus
         self.est_status: dict[str, str] = {}
         self.plan_status: dict[str, str] = {}
@@ -673,6 +700,11 @@ class Harness:
 
     def close(self) -> None:
         if self.node is not None:
+            self._mon_stop.set()
+            self._mon_thread.join(timeout=5.0)
+            self.mex.shutdown()
+            self.mnode.destroy_node()
+            self.rclpy.try_shutdown(context=self.mctx)
             self.ex.shutdown()
             self.node.destroy_node()
             self.rclpy.try_shutdown(context=self.ctx)
@@ -710,11 +742,15 @@ class Harness:
             s.violation(f"bridge torque command with {eff.size} efforts")
             return
         if not np.isfinite(eff).all():
+            s.monitored["bridge_bad_commands"] += 1
             s.violation(f"NON-FINITE torque command {eff.tolist()}")
-        elif np.any(np.abs(eff) > self.effort_limit * (1 + 1e-9)):
+            return
+        if np.any(np.abs(eff) > self.effort_limit * (1 + 1e-9)):
+            s.monitored["bridge_bad_commands"] += 1
             s.violation(f"OUT-OF-LIMIT torque command {eff.tolist()}")
-        s.monitored["bridge_max_abs_effort_ratio"] = max(s.monitored["bridge_max_abs_effort_ratio"],
-                                                         int(1000 * float(np.max(np.abs(eff) / self.effort_limit))))
+            return
+        ratio = float(np.max(np.abs(eff) / self.effort_limit))   # finite here
+        s.monitored["bridge_max_effort_permille"] = max(s.monitored["bridge_max_effort_permille"], int(1000 * ratio))
 
     def _on_joint_states(self, m: Any) -> None:
         if self._ours(m.header.frame_id):
@@ -741,18 +777,22 @@ class Harness:
             self.stats.violation(f"{topic}: stiffness outside [{self.k_lo}, {self.k_hi}]: {k.tolist()}")
 
     # ------------------------------------------------------------------ services
-    def call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:
-        cli = self.node.create_client(srv_type, name)
-        try:
-            if not cli.wait_for_service(timeout_sec=timeout):
-                return None
-            fut = cli.call_async(request)
-            end = time.monotonic() + timeout
-            while not fut.done() and time.monotonic() < end:
+    def call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0,
+             pump: Callable[[], None] | None = None) -> Any:
+        """Service call; while waiting, ``pump`` (default: spin) keeps the executor going."""
+        cli = self._clients.get(name)
+        if cli is None:
+            cli = self._clients[name] = self.node.create_client(srv_type, name)
+        if not cli.wait_for_service(timeout_sec=min(timeout, 3.0)):
+            return None
+        fut = cli.call_async(request)
+        end = time.monotonic() + timeout
+        while not fut.done() and time.monotonic() < end:
+            if pump is not None:
+                pump()
+            else:
                 self.ex.spin_once(timeout_sec=0.01)
-            return fut.result() if fut.done() else None
-        finally:
-            self.node.destroy_client(cli)
+        return fut.result() if fut.done() else None
 
     def start_plan(self) -> bool:
         from std_srvs.srv import Trigger
@@ -777,6 +817,72 @@ class Harness:
             self.spin(0.5)
         if not self.spin(max(1.0, end - time.monotonic()), lambda: self.stats.monitored["bridge_commands"] > 50):
             raise RuntimeError(f"impedance_bridge is not commanding; logs in {self.work}")
+
+    # ------------------------------------------------------------------ regressions
+    def regressions(self) -> dict[str, bool]:
+        """The crashes and the NaN torque the fuzzing found (fixed), replayed deterministically."""
+        from rcl_interfaces.msg import Parameter as PMsg
+        from rcl_interfaces.msg import ParameterType as T
+        from rcl_interfaces.msg import ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        from sensor_msgs.msg import JointState
+
+        from dmp_impedance.nodes.emg_msgs import StreamInfo
+
+        def set_(node: str, name: str, value: ParameterValue) -> Any:
+            res = self.call(SetParameters, f"/{node}/set_parameters",
+                            SetParameters.Request(parameters=[PMsg(name=name, value=value)]))
+            return res.results[0] if res else None
+
+        def dbl(v: float) -> ParameterValue:
+            return ParameterValue(type=T.PARAMETER_DOUBLE, double_value=v)
+
+        def txt(v: str) -> ParameterValue:
+            return ParameterValue(type=T.PARAMETER_STRING, string_value=v)
+
+        out: dict[str, bool] = {}
+        # 1. fake_baxter: any accepted run-time parameter change crashed the node (its rosgraph Clock
+        #    message shadowed rclpy.Node._clock, used for the parameter event stamp)
+        r1, r2 = set_("fake_baxter", "speed_ratio", dbl(0.5)), set_("fake_baxter", "speed_ratio", dbl(0.3))
+        self.spin(0.5)
+        out["fake_baxter accepts a run-time parameter change"] = bool(
+            r1 and r1.successful and r2 and r2.successful) and "fake_baxter" not in self.dead_nodes()
+        # 2. fake_baxter: task_object that raises OSError (name too long) / YAML errors crashed it
+        rs = [set_("fake_baxter", "task_object", txt(v)) for v in
+              ("x" * 10000, self.files["bad_yaml"], self.files["evil_yaml"], self.files["noperm"],
+               self.files["binary"], self.files["dir"])]
+        self.spin(0.5)
+        out["fake_baxter rejects unloadable task_object with a reason"] = all(
+            r is not None and not r.successful and r.reason for r in rs) and "fake_baxter" not in self.dead_nodes()
+        # 3. stiffness_estimator: /emg/raw/info with an infinite or huge rate crashed it (OverflowError)
+        names = ["biceps", "triceps", "forearm_flexor", "forearm_extensor"]
+        for rate in (INF, 1e308, 1e9):
+            info = StreamInfo(rate, names, "0-1,2-3", "mV", 20, 0.0, FUZZ)
+            self.pubs["/emg/raw/info"].publish(info.to_msg("fuzz"))
+            self.spin(0.3)
+        self.spin(0.3)
+        faulted = self.est_status.get("state") == "FAULT"
+        self.pubs["/emg/raw/info"].publish(StreamInfo(2000.0, names, "0-1,2-3", "mV", 20, 0.0,
+                                                      "synthetic").to_msg("emg_publisher"))
+        self.spin(1.5, lambda: self.est_status.get("state") in ("OK", "WARMUP", "DEGRADED"))
+        out["stiffness_estimator survives an infinite/huge stream rate (FAULT, then recovers)"] = (
+            faulted and self.est_status.get("state") in ("OK", "WARMUP", "DEGRADED")
+            and "stiffness_estimator" not in self.dead_nodes())
+        # 4. impedance_bridge: huge finite joint states (q = -1e308, qd = +1e308) gave NaN torques
+        bad_before = self.stats.monitored["bridge_bad_commands"]
+        for _ in range(50):
+            m = JointState(name=list(LEFT), position=[-1e308] * 7, velocity=[1e308] * 7, effort=[0.0] * 7)
+            m.header.frame_id = FUZZ
+            self.pubs["/robot/joint_states"].publish(m)
+            self.spin(0.01)
+        self.spin(0.5)
+        out["impedance_bridge never commands NaN for huge finite joint states"] = (
+            self.stats.monitored["bridge_bad_commands"] == bad_before and "impedance_bridge" not in self.dead_nodes())
+        self.stats.recovery["regressions"] = out
+        for name, ok in out.items():
+            if not ok:
+                self.stats.violation(f"regression: {name}")
+        return out
 
     # ------------------------------------------------------------------ topic fuzz
     def publish_one(self) -> None:
@@ -807,28 +913,38 @@ class Harness:
                 continue
             names = sorted(names.result.names)
             desc = self.call(DescribeParameters, f"/{node}/describe_parameters", DescribeParameters.Request(names=names))
-            vals = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names))
-            if desc is None or vals is None:
-                self.stats.service_failures.append(f"{node}: describe/get_parameters did not answer")
+            if desc is None:
+                self.stats.service_failures.append(f"{node}: describe_parameters did not answer")
                 continue
-            for name, d, v in zip(names, desc.descriptors, vals.values):
-                out.append((node, name, param_cases(self.gen, name, d, n_random), v))
+            values = []
+            for name, d in zip(names, desc.descriptors):
+                # one by one: rclpy answers nothing at all when one of the names is declared without
+                # a value (the [] defaults); those are restored as an empty array of their type
+                got = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=[name]))
+                values.append(got.values[0] if got is not None and got.values else _empty_value(d.type))
+            for name, d, v in zip(names, desc.descriptors, values):
+                # read-only ones are fuzzed too (must be refused) but need no restoring
+                out.append((node, name, param_cases(self.gen, name, d, n_random), None if d.read_only else v))
         return out
 
-    def fuzz_param(self, node: str, name: str, cases: list[tuple[str, Any]], original: Any,
-                   dwell: float, pump: Callable[[], None]) -> None:
-        """Set every case (one request, results per case), let the last value act for ``dwell``
-        seconds (while ``pump`` keeps the topic fuzz going), then restore the original value."""
+    def fuzz_node(self, node: str, batches: list[tuple[str, list[tuple[str, Any]], Any]], dwell: float,
+                  pump: Callable[[], None]) -> None:
+        """Set every case of every parameter of ``node`` (one request; the service sets each entry
+        on its own and answers per entry), let the last values act together for ``dwell`` seconds
+        (while ``pump`` keeps the topic fuzz going), then restore the original values."""
         from rcl_interfaces.msg import Parameter as PMsg
         from rcl_interfaces.srv import SetParameters
-        key = f"{node}/{name}"
-        req = SetParameters.Request(parameters=[PMsg(name=name, value=v) for _, v in cases])
-        res = self.call(SetParameters, f"/{node}/set_parameters", req, timeout=15.0)
+        if node in self.dead_nodes():
+            return  # reported as a dead node; do not wait for its services
+        flat = [(name, label, v) for name, cases, _ in batches for label, v in cases]
+        req = SetParameters.Request(parameters=[PMsg(name=n, value=v) for n, _, v in flat])
+        res = self.call(SetParameters, f"/{node}/set_parameters", req, timeout=60.0, pump=pump)
         if res is None:
-            self.stats.service_failures.append(f"{key}: set_parameters did not answer "
+            self.stats.service_failures.append(f"{node}: set_parameters did not answer "
                                                f"(alive: {node not in self.dead_nodes()})")
             return
-        for (label, _), r in zip(cases, res.results):
+        for (name, label, _), r in zip(flat, res.results):
+            key = f"{node}/{name}"
             self.stats.param_tried[key] += 1
             if r.successful:
                 self.stats.param_accepted[key] += 1
@@ -842,23 +958,40 @@ class Harness:
         end = time.monotonic() + dwell
         while time.monotonic() < end:
             pump()
-        res = self.call(SetParameters, f"/{node}/set_parameters",
-                        SetParameters.Request(parameters=[PMsg(name=name, value=original)]), timeout=15.0)
-        if res is None or not res.results[0].successful:
-            self.stats.service_failures.append(f"{key}: restoring the original value failed "
-                                               f"({res.results[0].reason if res else 'no answer'})")
+        todo = [(name, original) for name, _, original in batches if original is not None]
+        for _attempt in range(3):   # cross-parameter rules may need another order
+            res = self.call(SetParameters, f"/{node}/set_parameters",
+                            SetParameters.Request(parameters=[PMsg(name=n, value=v) for n, v in todo]),
+                            timeout=30.0, pump=pump)
+            if res is None:
+                break
+            todo = [(n, v) for (n, v), r in zip(todo, res.results) if not r.successful]
+            if not todo:
+                return
+        self.stats.service_failures.append(f"{node}: restoring {[n for n, _ in todo]} failed "
+                                           f"({res.results[-1].reason if res else 'no answer'})")
 
     # ------------------------------------------------------------------ the campaign
     def run(self, duration: float, rate_hz: float = 400.0, n_random: int = 2, dwell: float = 0.1,
-            param_rounds: int = 1, progress: Callable[[str], None] | None = None) -> None:
+            param_rounds: int = 1, progress: Callable[[str], None] | None = None,
+            restore_period: float = 2.0) -> None:
         """Topic fuzz for ``duration`` s at ~``rate_hz`` messages/s, with ``param_rounds`` sweeps
         over every parameter interleaved; then recovery checks."""
         t_end = time.monotonic() + duration
         period = 1.0 / rate_hz
         state = {"next": time.monotonic()}
 
+        state["restore"] = time.monotonic() + restore_period
+
         def pump() -> None:
             now = time.monotonic()
+            if now >= state["restore"]:   # undo robot-level fuzz (stop, disable, 1 Hz states) now and then
+                state["restore"] = now + restore_period
+                state["enable"] = now + 0.1    # enable after the reset was surely handled
+                self._restore_inputs(enable=False)
+            if now >= state.get("enable", math.inf):
+                state["enable"] = math.inf
+                self._restore_inputs(reset=False)
             while state["next"] <= now:
                 self.publish_one()
                 if self.rng.random() < 0.01:
@@ -872,8 +1005,11 @@ class Harness:
         last_report = time.monotonic()
         while True:
             if rounds < param_rounds:
+                by_node: dict[str, list[tuple[str, list[tuple[str, Any]], Any]]] = defaultdict(list)
                 for node, name, cases, original in self.param_batches(n_random):
-                    self.fuzz_param(node, name, cases, original, dwell, pump)
+                    by_node[node].append((name, cases, original))
+                for node, batches in by_node.items():
+                    self.fuzz_node(node, batches, dwell, pump)
                     if progress and time.monotonic() - last_report > 10:
                         last_report = time.monotonic()
                         progress(self.progress_line())
@@ -886,8 +1022,6 @@ class Harness:
                     if progress and time.monotonic() - last_report > 10:
                         last_report = time.monotonic()
                         progress(self.progress_line())
-                    if self.rng.random() < 0.001:
-                        self._restore_robot()
         self.recover()
 
     def progress_line(self) -> str:
@@ -896,23 +1030,29 @@ class Harness:
                 f"bridge commands judged {s.monitored['bridge_commands']}, violations {len(s.violations)}, "
                 f"dead {self.dead_nodes()}")
 
-    def _restore_robot(self) -> None:
+    def _restore_inputs(self, reset: bool = True, enable: bool = True) -> None:
+        """Undo the fuzz of latched-style inputs: reset + enable the robot, default command timeout,
+        speed ratio and joint-state rate, the true sEMG stream info."""
         from std_msgs.msg import Bool, Empty, Float64, UInt16
-        self.pubs["/robot/set_super_reset"].publish(Empty())
-        self.spin(0.05)
-        self.pubs["/robot/set_super_enable"].publish(Bool(data=True))
-        self.pubs["/robot/limb/left/joint_command_timeout"].publish(Float64(data=0.2))
-        self.pubs["/robot/limb/left/set_speed_ratio"].publish(Float64(data=0.3))
-        self.pubs["/robot/joint_state_publish_rate"].publish(UInt16(data=100))
+
+        from dmp_impedance.nodes.emg_msgs import StreamInfo
+        if reset:
+            self.pubs["/robot/set_super_reset"].publish(Empty())
+            self.pubs["/robot/limb/left/joint_command_timeout"].publish(Float64(data=0.2))
+            self.pubs["/robot/limb/left/set_speed_ratio"].publish(Float64(data=0.3))
+            self.pubs["/robot/joint_state_publish_rate"].publish(UInt16(data=100))
+            info = StreamInfo(2000.0, ["biceps", "triceps", "forearm_flexor", "forearm_extensor"], "0-1,2-3",
+                              "mV", 20, 0.0, "synthetic")
+            self.pubs["/emg/raw/info"].publish(info.to_msg("emg_publisher"))
+        if enable:
+            self.pubs["/robot/set_super_enable"].publish(Bool(data=True))
 
     def recover(self) -> None:
         """Back to a sane input set: the system must recover (bridge commanding, estimator not FAULT)."""
-        from dmp_impedance.nodes.emg_msgs import StreamInfo
         self.spin(0.3)
-        self._restore_robot()
-        info = StreamInfo(2000.0, ["biceps", "triceps", "forearm_flexor", "forearm_extensor"], "0-1,2-3", "mV", 20,
-                          0.0, "synthetic")
-        self.pubs["/emg/raw/info"].publish(info.to_msg("emg_publisher"))
+        self._restore_inputs(enable=False)
+        self.spin(0.3)
+        self._restore_inputs(reset=False)
         self.spin(0.5)
         self.stats.recovery["planner_restarted"] = self.start_plan()
         self.bridge_cmds_after = time.monotonic() + 0.5
@@ -966,10 +1106,20 @@ class Harness:
             text = log.read_text(errors="replace")
             lines = [ln for ln in text.splitlines() if "rejected" in ln]
             s.rejection_lines[name] = len(lines)
-            if "Traceback" in text:
+            # rclpy's Future.__del__ at interpreter exit ("Exception ignored in") is not a node failure
+            ignored = text.count("Exception ignored in: <function Future.__del__")
+            s.monitored[f"{name}_ignored_exit_warnings"] += ignored
+            if text.count("Traceback") > ignored:
                 s.violation(f"{name}: traceback in its log")
+            if name == "impedance_bridge":
+                import re
+                m = re.search(r"sent (\d+) torque commands", text)
+                if m:
+                    s.monitored["bridge_commands_sent"] = int(m.group(1))
             if name in REJECTING_NODES and not lines:
                 s.violation(f"{name}: no 'rejected' line in its log although it was fed bad input")
+        for name in s.recovery.get("dead_nodes", []):
+            s.violation(f"{name} died during the fuzzing (see {self.logs[name]})")
         for name, rc in s.exit_codes.items():
             if rc != 0:
                 s.violation(f"{name} exit code {rc} after SIGINT")
@@ -1029,7 +1179,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         h.open()
         h.wait_ready()
-        print("nodes up, plan started; fuzzing", flush=True)
+        print("nodes up, plan started; regression cases:", h.regressions(), flush=True)
         h.run(a.duration, a.rate, a.random_values, a.dwell, a.param_rounds,
               progress=lambda s: print(f"[{time.time() - t0:6.0f} s] {s}", flush=True))
     finally:

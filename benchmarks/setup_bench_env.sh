@@ -7,7 +7,8 @@
 #                                  the "rk4-cython"/"euler-cython" step functions exist)
 #     pydmps==0.2                 (pure numpy wheel)
 #   plus pytransform3d (imported by movement_primitives.dmp) and threadpoolctl (BLAS pinning).
-# Idempotent: re-running only re-installs when the inputs change.
+# Idempotent: re-running re-installs only when requirements.txt, constraints.txt or this script
+# change (or when the anchors or dmp_impedance stop importing).
 # Usage: bash benchmarks/setup_bench_env.sh && benchmarks/.venv-bench/bin/python benchmarks/dmp_bench.py
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -46,7 +47,7 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 
 stamp="$venv/.bench-installed"
-want="$( (cat requirements.txt constraints.txt setup.py "$here/setup_bench_env.sh"; printf '%s\n' "${BENCH_PKGS[@]}") | sha256sum | cut -d' ' -f1)"
+want="$( (cat requirements.txt constraints.txt "$here/setup_bench_env.sh"; printf '%s\n' "${BENCH_PKGS[@]}") | sha256sum | cut -d' ' -f1)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] &&
   "$venv/bin/python" -c 'import movement_primitives.dmp_fast, pydmps, dmp_impedance.dmp' 2>/dev/null; then
   echo "[setup_bench_env] $venv is up to date" >&2

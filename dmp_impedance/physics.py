@@ -20,8 +20,10 @@ One :meth:`ArmSimulator.step` advances the arm by ``dt`` (1 ms = Baxter's realti
    dt < 2 I / c). Coriolis, gravity and contact forces are explicit.
 
 Joint-limit walls are one-sided spring-dampers (``wall_stiffness``, ``wall_damping``) acting only
-while a joint is past its limit. If the controller torque of a joint would exceed its effort
-limit, the step is recomputed with that joint's controller replaced by the saturated torque.
+while a joint is past its limit; their damping acts only while moving further in, and a joint
+that leaves its wall within a step has that step recomputed without the wall (so an implicit
+wall never pulls). If the controller torque of a joint would exceed its effort limit, the step
+is recomputed with that joint's controller replaced by the saturated torque.
 
 The hot loop allocates no arrays (preallocated buffers, in-place numpy, one ABA call). Times are
 simulation seconds: command timeout and gravity-compensation suppression lapse in sim time.

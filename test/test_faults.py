@@ -79,6 +79,7 @@ class Monitor:
         self.n_cmd_bad = 0              # non-finite, wrong size or beyond the effort limits
         self.max_abs_tau = np.zeros(7)
         self.t_cmd = 0.0                # monotonic receive time of the last command
+        self.cmd_stamp = 0.0            # header stamp of the last command [s, ROS time]
         self.n_states = 0
         self.t_state = 0.0
         self.q = np.zeros(7)
@@ -102,6 +103,7 @@ class Monitor:
     def _on_cmd(self, m: Any) -> None:
         self.n_cmd += 1
         self.t_cmd = time.monotonic()
+        self.cmd_stamp = max(self.cmd_stamp, m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
         if len(m.effort) == 0:
             return  # position/velocity command (not from the bridge)
         tau = np.asarray(m.effort, dtype=float)
@@ -255,6 +257,19 @@ def wait_log(stack: Stack, name: str, text: str, mon: Monitor, timeout: float, c
     return mon.spin(timeout, lambda: stack.log_text(name).count(text) >= count)
 
 
+def log_stamps(text: str, needle: str) -> list[float]:
+    """The ROS log stamps [s] of the lines that contain ``needle``."""
+    import re
+
+    out = []
+    for line in text.splitlines():
+        if needle in line:
+            m = re.search(r"\[(\d+\.\d+)\]", line)
+            if m:
+                out.append(float(m.group(1)))
+    return out
+
+
 def restarted_recorder_argv(argv: list[str], output: Path) -> list[str]:
     return [a if not a.startswith("output:=") else f"output:={output}" for a in argv]
 
@@ -342,7 +357,8 @@ def test_kill_estimator_bridge_holds_with_safe_stiffness_then_restart(faults) ->
     assert log.count(hold) == n_hold + 1 and log.count(back) == n_back, "hold flapped while stiffness stale"
     n_k = mon.n_k
     stack.start("stiffness_estimator")
-    assert mon.spin(60.0, lambda: mon.n_k > n_k + 50 and mon.estimator.get("state") in ("OK", "WARMUP"))
+    assert mon.spin(90.0, lambda: "estimating from" in stack.log_text("stiffness_estimator", all_starts=False)
+                    and mon.n_k > n_k + 50 and mon.estimator.get("state") == "OK"), mon.estimator
     assert wait_log(stack, "impedance_bridge", back, mon, 10.0, n_back + 1)
 
 
@@ -383,10 +399,11 @@ def test_kill_fake_baxter_bridge_stops_commanding_then_restart(faults) -> None:
     n_stale = stack.log_text("impedance_bridge").count(stale)
     stack.kill("fake_baxter")
     assert wait_log(stack, "impedance_bridge", stale, mon, 10.0, n_stale + 1)
-    mon.spin(0.5)
+    # the bridge's log stamp and the command stamps are the same (ROS) clock: no command after it
+    t_stale = log_stamps(stack.log_text("impedance_bridge"), stale)[n_stale]
     n = mon.n_cmd
-    mon.spin(1.0)
-    assert mon.n_cmd == n, "the bridge kept commanding without joint states"
+    mon.spin(1.5)
+    assert mon.cmd_stamp <= t_stale, f"commands stamped {mon.cmd_stamp - t_stale:.3f} s after the stale warning"
     n_states = mon.n_states
     stack.start("fake_baxter")
     assert mon.spin(60.0, lambda: mon.n_states > n_states + 20 and mon.robot.get("mode") == "torque"
@@ -411,7 +428,6 @@ def test_kill_recorder_bag_reindex_recovers(faults) -> None:
     stack.argv["bag_recorder"] = restarted_recorder_argv(stack.argv["bag_recorder"], tmp / "bag_2")
     stack.start("bag_recorder")
     assert wait_log(stack, "bag_recorder", "recording /robot/joint_states", mon, 60.0, 2)
-    mon.spin(1.0)
 
 
 def _limit_file_size(limit: int) -> Callable[[], None]:
@@ -427,8 +443,8 @@ def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -
     stack, mon, tmp = faults
     bag = tmp / "bag_full"
     stack.argv["recorder_full"] = restarted_recorder_argv(stack.argv["bag_recorder"], bag)
-    p = stack.start("recorder_full", preexec=_limit_file_size(400_000))
-    # /emg/raw is ~70 kB/s uncompressed: the 400 kB file limit is reached within seconds
+    p = stack.start("recorder_full", preexec=_limit_file_size(150_000))
+    # /emg/raw is ~70 kB/s uncompressed: the 150 kB file limit is reached within seconds
     mon.spin(90.0, lambda: p.poll() is not None)
     log = stack.log_text("recorder_full")
     assert p.poll() is not None, "the recorder kept running with a full disk"

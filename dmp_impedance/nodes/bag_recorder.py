@@ -252,7 +252,12 @@ class BagRecorder(ParamNode):
                 self.get_logger().debug(f"{topic}: final drain stopped ({exc})")
             self.destroy_subscription(sub)
         self._subs.clear()
-        self.writer.close()
+        try:
+            self.writer.close()
+        except BagError as exc:  # e.g. disk full: the summary cannot be written
+            print(f"[bag_recorder] bag {self.output} not finalized ({exc}); recover it with "
+                  f"`dmp-impedance bag reindex {self.output}`", file=sys.stderr, flush=True)
+            return
         counts = self.writer.counts()
         text = ", ".join(f"{t}: {n}" for t, n in sorted(counts.items())) or "no topics"
         line = f"bag {self.output} closed: {self.writer.message_count} messages ({text})"
@@ -272,6 +277,10 @@ def _spin(node: BagRecorder) -> None:
             executor.spin_once(timeout_sec=0.1)
             if pause > 0:
                 time.sleep(pause)
+    except BagError as exc:  # a write failed (disk full, I/O error): one clear line, exit code 1
+        print(f"[bag_recorder] error: recording to {node.output} stopped: {exc}; every finished chunk "
+              f"is kept (`dmp-impedance bag reindex {node.output}`)", file=sys.stderr, flush=True)
+        raise SystemExit(1) from None
     finally:
         executor.remove_node(node)
 

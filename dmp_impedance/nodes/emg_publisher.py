@@ -181,7 +181,7 @@ class EmgPublisher(ParamNode):
         if not self._start_if_ready():
             return
         now = self.get_clock().now().nanoseconds
-        chunk = self.params["chunk_size"]
+        chunk = self.pacer.chunk  # not params["chunk_size"]: the stamps use the start-up size (changes need a restart)
         for k in self.pacer.due(now):
             data = self.src.generate(chunk)
             if data.shape[0] == 0:

@@ -69,8 +69,8 @@ def _check_object(value: str) -> str | None:
         return None
     try:
         CuttingObject.load(value)
-    except ValueError as exc:
-        return str(exc)
+    except Exception as exc:  # noqa: BLE001 - OSError, YAML errors, ...: a reason, never a crash
+        return f"cannot load object '{value[:200]}': {type(exc).__name__}: {str(exc)[:300]}"
     return None
 
 
@@ -204,7 +204,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._pose, self._twist, self._wrench = PoseStamped(), TwistStamped(), WrenchStamped()
         for m in (self._pose, self._twist, self._wrench):
             m.header.frame_id = topics.BASE_FRAME
-        self._clock = Clock()
+        self._clock_msg = Clock()  # not self._clock: that is rclpy.Node's own clock (parameter events use it)
         self._pub_arm = self.arm.copy()
         self._set_rates()
         self._publish_enabled()
@@ -427,9 +427,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                     self._clock_listeners = self.pub_clock.get_subscription_count() > 0
                 if self.params["publish_clock"] and self._clock_listeners and n % self._clock_every == 0:
                     ns = self.epoch_ns + n * 1_000_000
-                    c = self._clock.clock
+                    c = self._clock_msg.clock
                     c.sec, c.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
-                    self.pub_clock.publish(self._clock)
+                    self.pub_clock.publish(self._clock_msg)
                 if self.sim.timeouts != self._n_timeouts:
                     self._n_timeouts = self.sim.timeouts
                     self._t_timeout = self.sim.t

@@ -156,6 +156,10 @@ class ImpedanceBridge(ParamNode):
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self.reject("joint_states", "non-finite joint state")
             return
+        # huge finite states would overflow K e + D ed to inf - inf = NaN: implausible -> rejected
+        if np.any(q < POSITION_LOWER - 1.0) or np.any(q > POSITION_UPPER + 1.0) or np.any(np.abs(qd) > 100.0):
+            self.reject("joint_states_range", "joint state > 1 rad beyond the joint limits or |qd| > 100 rad/s")
+            return
         now = self._now()
         with self._lock:
             self.q[:] = q
@@ -266,8 +270,8 @@ class ImpedanceBridge(ParamNode):
                 self.get_logger().info("setpoint stream back: tracking the plan again")
             tau = self.law.torque(self.q, self.qd, self.q_d, self.qd_d, self.k_cmd, self.dt,
                                   lead=now - self.t_sp_stamp)
-        if tau is None:
-            self.reject("torque", "non-finite input to the impedance law: not commanding")
+        if tau is None or not np.isfinite(tau).all():
+            self.reject("torque", "non-finite input to (or output of) the impedance law: not commanding")
             return
         cmd = self._cmd
         if self.params["command_stamp"] == "input" and self.k_stamp is not None and not stale:

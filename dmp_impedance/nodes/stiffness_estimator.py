@@ -216,11 +216,13 @@ class StiffnessEstimatorNode(ParamNode):
         full_scale = p["full_scale"] or info.full_scale
         health = HealthConfig(full_scale=full_scale, **{k: p[k] for k in HEALTH_PARAMS})
         try:
+            if not 0.0 < fs <= 100000.0:  # as the sample_rate_hz parameter; inf/huge rates overflow the filters
+                raise ValueError(f"sample rate {fs:g} Hz outside (0, 100000] Hz")
             est = StiffnessEstimator(fs, names, self.mapping, groups=pairs, weights=_csv_floats(p["weights"]) or None,
                                      method=p["method"], calibration=calib,
                                      default_rest=p["default_rest_level"], default_mvc=p["default_mvc_level"],
                                      filter_kwargs=filter_kwargs(p), health=health)
-        except ValueError as exc:
+        except (ValueError, ArithmeticError, MemoryError) as exc:  # a bad stream is a FAULT, never a crash
             self._set_fault(f"cannot configure for stream ({exc})")
             return
         est.k = self.k.copy()
