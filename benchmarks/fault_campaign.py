@@ -33,7 +33,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "test"))
-from test_faults import LEFT, Monitor, Stack, make_model, restarted_recorder_argv, stack_argv  # noqa: E402
+from test_faults import (  # noqa: E402
+    LEFT, Monitor, Stack, log_stamps, make_model, restarted_recorder_argv, stack_argv)
 
 HOLD = "setpoint/stiffness stale: holding position"
 BACK = "tracking the plan again"
@@ -130,9 +131,10 @@ class Link:
 
     def loss(self, percent: int) -> None:
         for ns, dev in self.ends:
-            rules = (f"table inet dmpfault {{ chain out {{ type filter hook output priority 0; "
-                     f"oifname \"{dev}\" meta l4proto udp numgen random mod 100 < {percent} drop; }} }}")
-            r = self._ns(ns, "nft", rules)
+            rules = (f"table inet dmpfault {{\n chain out {{\n  type filter hook output priority 0;\n"
+                     f"  oifname \"{dev}\" meta l4proto udp numgen random mod 100 < {percent} drop\n }}\n}}\n")
+            r = subprocess.run(["ip", "netns", "exec", ns, "nft", "-f", "-"], input=rules, capture_output=True,
+                               text=True)
             if r.returncode != 0:
                 raise RuntimeError(f"nft in {ns}: {r.stderr.strip()}")
 
@@ -194,8 +196,13 @@ class Campaign:
             raise RuntimeError("no torque-mode execution")
 
     # -- 1. node kills
+    def holding(self) -> bool:
+        """The bridge's last hold/resume log line is a hold (it is holding now)."""
+        log = self.bridge_log()
+        return log.rfind(HOLD) > log.rfind(BACK)
+
     def kill(self, name: str, expected: str, degraded: Callable[[], bool], recovered: Callable[[], bool],
-             after_restart: Callable[[], None] | None = None) -> None:
+             after_restart: Callable[[], None] | None = None, still: Callable[[], bool] | None = None) -> None:
         m = self.mon
         self.stack.kill(name)
         t_kill = time.monotonic()
@@ -203,6 +210,7 @@ class Campaign:
         ok_degraded = self.spin(15.0, degraded)
         t_degraded = time.monotonic() - t_kill
         self.spin(2.0)   # stay degraded a while
+        ok_degraded = ok_degraded and (still is None or still())   # still degraded after 2 s
         w = m.window()
         t_restart = time.monotonic()
         self.r0 = {"states": m.n_states, "cmd": m.n_cmd, "k": m.n_k}
@@ -230,13 +238,13 @@ class Campaign:
         self.kill("dmp_planner", "bridge holds the measured position with k_safe (setpoint stale > 0.1 s), "
                   "keeps commanding; restart + ~/start resumes tracking",
                   lambda: self.bridge_log().count(HOLD) > n_hold,
-                  lambda: m.plan_status == "RUNNING", after_restart=restart_plan)
+                  lambda: m.plan_status == "RUNNING", after_restart=restart_plan, still=self.holding)
         n_hold = self.bridge_log().count(HOLD)
         self.kill("stiffness_estimator", "bridge holds with k_safe (stiffness stale > 0.1 s); restart -> OK, "
                   "tracking again",
                   lambda: self.bridge_log().count(HOLD) > n_hold,
                   lambda: "estimating from" in st.log_text("stiffness_estimator", all_starts=False)
-                  and m.estimator.get("state") == "OK")
+                  and m.estimator.get("state") == "OK", still=self.holding)
         self.kill("emg_publisher", "estimator STALE, K ramps to k_safe and is still published; bridge keeps "
                   "tracking with it; restart -> gap reset, WARMUP, OK",
                   lambda: m.estimator.get("state") == "STALE" and np.allclose(m.k, k_safe, rtol=0.02, atol=0.05),
@@ -251,7 +259,9 @@ class Campaign:
                   "at its initial pose, torque commands resume",
                   lambda: self.bridge_log().count(STALE_STATES) > n_stale,
                   lambda: m.n_states > self.r0["states"] + 50 and m.robot.get("mode") == "torque"
-                  and m.n_cmd > self.r0["cmd"] + 300)
+                  and m.n_cmd > self.r0["cmd"] + 300,
+                  # no command stamped after the bridge's "joint states stale" line (same clock)
+                  still=lambda: m.cmd_stamp <= log_stamps(self.bridge_log(), STALE_STATES)[-1])
         # bag recorder: kill, reindex, restart into a new bag
         from dmp_impedance.bag import bag_info, read_messages
 
@@ -339,17 +349,25 @@ class Campaign:
         st.procs["rec_ref"].wait(timeout=30)
         log = st.log_text("rec_full")
         err_lines = [ln for ln in log.splitlines() if "error" in ln.lower() or "not finalized" in ln]
-        r = sh([str(Path(sys.executable).parent / "dmp-impedance"), "bag", "reindex", str(full)])
+        import shutil
+
+        cli = str(Path(sys.executable).parent / "dmp-impedance")
+        r0 = sh([cli, "bag", "reindex", str(full)])          # disk still full: must fail clearly
+        copy = self.out / "bag_full_copy"                    # "after freeing space": a copy elsewhere
+        shutil.rmtree(copy, ignore_errors=True)
+        shutil.copytree(full, copy, ignore=shutil.ignore_patterns("*.truncated"))
+        r = sh([cli, "bag", "reindex", str(copy)])
         res: dict[str, Any] = {"tmpfs": sh(["df", "-h", str(self.full_dir)]).stdout.strip().splitlines()[-1],
                                "recorder_exited": ended, "exit_code": p.returncode, "log_lines": err_lines,
-                               "traceback": "Traceback" in log, "reindex_rc": r.returncode,
-                               "reindex": (r.stdout + r.stderr).strip()}
+                               "traceback": "Traceback" in log,
+                               "reindex_in_place_on_full_disk": (r0.stdout + r0.stderr).strip(),
+                               "reindex_copy_rc": r.returncode, "reindex_copy": (r.stdout + r.stderr).strip()}
         if r.returncode == 0:
             ref_msgs = {(t, bytes(d)) for t, _ty, _ns, d in read_messages(ref)}
-            got = [(t, bytes(d)) for t, _ty, _ns, d in read_messages(full)]
+            got = [(t, bytes(d)) for t, _ty, _ns, d in read_messages(copy)]
             res.update(recovered_messages=len(got), reference_messages=len(ref_msgs),
                        recovered_identical_to_reference=sum(1 for g in got if g in ref_msgs),
-                       per_topic={t.name: t.message_count for t in bag_info(full).topics})
+                       per_topic={t.name: t.message_count for t in bag_info(copy).topics})
         self.results["full_disk"] = res
         print(f"[faults] full disk: {res}", flush=True)
 
@@ -416,11 +434,12 @@ def main() -> int:
         for ph in ("kills", "network", "full_disk"):
             if ph not in phases:
                 setattr(c, ph, lambda: None)
+    load0 = os.getloadavg()[0]
     res = c.run()
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
     res["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     res["machine"] = f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Linux {platform.release()}, load average " \
-                     f"{os.getloadavg()[0]:.1f} at the end"
+                     f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (other sessions' runs included)"
     (args.out / "fault_results.json").write_text(json.dumps(res, indent=2, default=str))
     text = markdown(res)
     (args.out / "fault_results.md").write_text(text)

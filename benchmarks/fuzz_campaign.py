@@ -310,7 +310,7 @@ class TopicSpec:
     type_name: str            # module.Class
     gen: str                  # Messages method
     weight: float             # relative share of the cases
-    latched: bool = False     # the subscriber is TRANSIENT_LOCAL only
+    latched: bool = False     # publish TRANSIENT_LOCAL (matches latched and volatile subscribers)
     subscribers: tuple[str, ...] = ()
 
 
@@ -327,11 +327,11 @@ TOPICS = (
     TopicSpec("/emg/raw", "sensor_msgs.msg.Image", "image", 8, False, ("stiffness_estimator",)),
     TopicSpec("/emg/raw/info", "diagnostic_msgs.msg.DiagnosticStatus", "info", 2, True,
               ("stiffness_estimator",)),
-    TopicSpec("/robot/limb/left/joint_command_timeout", "std_msgs.msg.Float64", "float64", 1, False,
+    TopicSpec("/robot/limb/left/joint_command_timeout", "std_msgs.msg.Float64", "float64", 1, True,
               ("fake_baxter",)),
-    TopicSpec("/robot/limb/left/set_speed_ratio", "std_msgs.msg.Float64", "float64", 1, False, ("fake_baxter",)),
-    TopicSpec("/robot/set_super_enable", "std_msgs.msg.Bool", "bool_", 0.5, False, ("fake_baxter",)),
-    TopicSpec("/robot/joint_state_publish_rate", "std_msgs.msg.UInt16", "uint16", 0.3, False, ("fake_baxter",)),
+    TopicSpec("/robot/limb/left/set_speed_ratio", "std_msgs.msg.Float64", "float64", 1, True, ("fake_baxter",)),
+    TopicSpec("/robot/set_super_enable", "std_msgs.msg.Bool", "bool_", 0.5, True, ("fake_baxter",)),
+    TopicSpec("/robot/joint_state_publish_rate", "std_msgs.msg.UInt16", "uint16", 0.3, True, ("fake_baxter",)),
     TopicSpec("/robot/limb/left/suppress_gravity_compensation", "std_msgs.msg.Empty", "empty", 0.5, False,
               ("fake_baxter",)),
     TopicSpec("/robot/limb/left/suppress_cuff_interaction", "std_msgs.msg.Empty", "empty", 0.3, False,
@@ -343,6 +343,10 @@ TOPICS = (
 #: sees two types and must not crash)
 CONFUSED = (("/robot/joint_states", "std_msgs.msg.String"), ("/emg/raw", "std_msgs.msg.Float64"),
             ("/dmp/setpoint", "sensor_msgs.msg.JointState"))
+
+
+def _noop(_msg: Any) -> None:
+    """Callback of subscriptions whose messages are taken directly (never by an executor)."""
 
 
 def _import(type_name: str) -> type:
@@ -437,6 +441,7 @@ class Stats:
     param_rejected: Counter = field(default_factory=Counter)
     param_no_reason: list = field(default_factory=list)            # rejections without a reason
     param_reasons: dict = field(default_factory=dict)              # "node/param" -> sample reasons
+    param_accepted_samples: dict = field(default_factory=dict)     # "node/param" -> accepted labels
     service_failures: list = field(default_factory=list)
     startup_cases: list = field(default_factory=list)              # (node, args, rc, first error line)
     monitored: Counter = field(default_factory=Counter)            # what the monitor judged
@@ -465,6 +470,7 @@ class Stats:
                             for k in sorted(self.param_tried)},
             "param_rejections_without_reason": self.param_no_reason,
             "param_reason_samples": self.param_reasons,
+            "param_accepted_samples": self.param_accepted_samples,
             "service_failures": self.service_failures,
             "startup_cases": self.startup_cases, "startup_cases_total": len(self.startup_cases),
             "monitored": dict(self.monitored), "violations": self.violations,
@@ -669,24 +675,38 @@ class Harness:
                          durability=DurabilityPolicy.VOLATILE)
         self.mctx = rclpy.Context()
         rclpy.init(context=self.mctx, domain_id=int(self.env["ROS_DOMAIN_ID"]))
-        self.mnode = rclpy.create_node("fuzz_monitor", context=self.mctx)
-        self.mnode.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_command, mon)
-        self.mnode.create_subscription(JointState, "/robot/joint_states", self._on_joint_states, mon)
-        self.mnode.create_subscription(JointTrajectory, "/dmp/setpoint", self._on_setpoint, mon)
-        self.mnode.create_subscription(JointState, "/dmp/stiffness", lambda m: self._on_k(m, "/dmp/stiffness"), mon)
-        self.mnode.create_subscription(JointState, "/stiffness/joint", lambda m: self._on_k(m, "/stiffness/joint"),
-                                       mon)
-        self.mex = SingleThreadedExecutor(context=self.mctx)
-        self.mex.add_node(self.mnode)
+        # The node is never spun: the thread takes the messages straight from the subscriptions'
+        # queues (~20 us each instead of an executor round per message), so it keeps up on a
+        # loaded machine; the DDS history (depth 10000) buffers between polls.
+        self.mnode = rclpy.create_node("fuzz_monitor", context=self.mctx, start_parameter_services=False)
+        subs = [
+            (self.mnode.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_command, mon),
+             self._on_command),
+            (self.mnode.create_subscription(JointState, "/robot/joint_states", self._on_joint_states, mon),
+             self._on_joint_states),
+            (self.mnode.create_subscription(JointTrajectory, "/dmp/setpoint", self._on_setpoint, mon),
+             self._on_setpoint),
+            (self.mnode.create_subscription(JointState, "/dmp/stiffness", _noop, mon),
+             lambda m: self._on_k(m, "/dmp/stiffness")),
+            (self.mnode.create_subscription(JointState, "/stiffness/joint", _noop, mon),
+             lambda m: self._on_k(m, "/stiffness/joint")),
+        ]
         self._mon_stop = threading.Event()
 
         def monitor_loop() -> None:
             while not self._mon_stop.is_set():
                 try:
-                    self.mex.spin_once(timeout_sec=0.05)
+                    for sub, cb in subs:
+                        for _ in range(20000):
+                            with sub.handle:
+                                got = sub.handle.take_message(sub.msg_type, False)
+                            if got is None:
+                                break
+                            cb(got[0])
                 except Exception as exc:  # noqa: BLE001 - a monitor failure is a finding, not a hang
                     if not self._mon_stop.is_set():
                         self.stats.violation(f"monitor error: {type(exc).__name__}: {exc}")
+                time.sleep(0.002)
 
         self._mon_thread = threading.Thread(target=monitor_loop, name="fuzz_monitor", daemon=True)
         self._mon_thread.start()
@@ -699,12 +719,13 @@ class Harness:
                                       lambda m: self.plan_status.update({v.key: v.value for v in m.values}), latched)
 
     def close(self) -> None:
-        if self.node is not None:
+        if getattr(self, "_mon_thread", None) is not None:
             self._mon_stop.set()
             self._mon_thread.join(timeout=5.0)
-            self.mex.shutdown()
             self.mnode.destroy_node()
             self.rclpy.try_shutdown(context=self.mctx)
+            self._mon_thread = None
+        if self.node is not None:
             self.ex.shutdown()
             self.node.destroy_node()
             self.rclpy.try_shutdown(context=self.ctx)
@@ -902,17 +923,18 @@ class Harness:
         self.stats.confused_cases[f"{topic} as {ty}"] += 1
 
     # ------------------------------------------------------------------ parameter fuzz
-    def param_batches(self, n_random: int) -> list[tuple[str, str, list[tuple[str, Any]], Any]]:
+    def param_batches(self, n_random: int, pump: Callable[[], None] | None = None
+                      ) -> list[tuple[str, str, list[tuple[str, Any]], Any]]:
         """[(node, param, cases, original ParameterValue)] for every parameter of every node."""
         from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters
         out = []
         for node in NODES:
-            names = self.call(ListParameters, f"/{node}/list_parameters", ListParameters.Request())
+            names = self.call(ListParameters, f"/{node}/list_parameters", ListParameters.Request(), pump=pump)
             if names is None:
                 self.stats.service_failures.append(f"{node}: list_parameters did not answer")
                 continue
             names = sorted(names.result.names)
-            desc = self.call(DescribeParameters, f"/{node}/describe_parameters", DescribeParameters.Request(names=names))
+            desc = self.call(DescribeParameters, f"/{node}/describe_parameters", DescribeParameters.Request(names=names), pump=pump)
             if desc is None:
                 self.stats.service_failures.append(f"{node}: describe_parameters did not answer")
                 continue
@@ -920,7 +942,7 @@ class Harness:
             for name, d in zip(names, desc.descriptors):
                 # one by one: rclpy answers nothing at all when one of the names is declared without
                 # a value (the [] defaults); those are restored as an empty array of their type
-                got = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=[name]))
+                got = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=[name]), pump=pump)
                 values.append(got.values[0] if got is not None and got.values else _empty_value(d.type))
             for name, d, v in zip(names, desc.descriptors, values):
                 # read-only ones are fuzzed too (must be refused) but need no restoring
@@ -948,6 +970,9 @@ class Harness:
             self.stats.param_tried[key] += 1
             if r.successful:
                 self.stats.param_accepted[key] += 1
+                acc = self.stats.param_accepted_samples.setdefault(key, [])
+                if len(acc) < 6:
+                    acc.append(label)
             else:
                 self.stats.param_rejected[key] += 1
                 if not r.reason.strip():
@@ -1006,7 +1031,7 @@ class Harness:
         while True:
             if rounds < param_rounds:
                 by_node: dict[str, list[tuple[str, list[tuple[str, Any]], Any]]] = defaultdict(list)
-                for node, name, cases, original in self.param_batches(n_random):
+                for node, name, cases, original in self.param_batches(n_random, pump):
                     by_node[node].append((name, cases, original))
                 for node, batches in by_node.items():
                     self.fuzz_node(node, batches, dwell, pump)
@@ -1152,6 +1177,64 @@ def machine() -> str:
     return f"{platform.node()}: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.platform()}"
 
 
+def render_report(summary: dict[str, Any], fixes: str = "") -> str:
+    """Markdown tables of a campaign summary (the measured part of ``FUZZ_RESULTS.md``)."""
+    s = summary
+    lines = [f"Run: `benchmarks/fuzz_campaign.py --seed {s['seed']} --duration {s['duration_s']:g} "
+             f"--rate {s['rate_hz']:g}` ({s.get('args', '')}), {s['wall_s']:.0f} s wall, {s['date']}.",
+             f"Machine: {s['machine']}.", ""]
+    m = s["monitored"]
+    lines += ["| total | cases |", "|---|---|",
+              f"| topic messages (random / extreme / malformed) | {s['topic_cases_total']} |",
+              f"| type-confusion messages (second type on a topic) | {sum(s['type_confusion_cases'].values())} |",
+              f"| parameter sets ({s['params_fuzzed']} parameters of {len(s['param_cases_per_node'])} nodes) | "
+              f"{s['param_cases_total']} |",
+              f"| start-up parameter sets (processes) | {s['startup_cases_total']} |",
+              f"| **all cases** | **{s['topic_cases_total'] + sum(s['type_confusion_cases'].values()) + s['param_cases_total'] + s['startup_cases_total']}** |",
+              "", "| monitor | count |", "|---|---|",
+              f"| bridge torque commands judged / sent by the bridge | {m.get('bridge_commands', 0)} / "
+              f"{m.get('bridge_commands_sent', '?')} |",
+              f"| NaN or out-of-limit torque commands | {m.get('bridge_bad_commands', 0)} |",
+              f"| largest \|tau\| / effort limit | {m.get('bridge_max_effort_permille', 0) / 1000:.3f} |",
+              f"| fake_baxter joint states judged (finite) | {m.get('robot_joint_states', 0)} |",
+              f"| planner setpoints / stiffness judged | {m.get('planner_setpoints', 0)} / {m.get('/dmp/stiffness', 0)} |",
+              f"| estimator joint stiffness judged (within mapping bounds) | {m.get('/stiffness/joint', 0)} |",
+              f"| violations | {len(s['violations'])} |", ""]
+    lines += ["| topic | subscriber(s) | messages |", "|---|---|---|"]
+    subs = {t.topic: ", ".join(t.subscribers) for t in TOPICS}
+    for topic, n in sorted(s["topic_cases"].items(), key=lambda kv: -kv[1]):
+        lines.append(f"| `{topic}` | {subs.get(topic, '')} | {n} |")
+    for k, n in sorted(s["type_confusion_cases"].items()):
+        lines.append(f"| `{k}` | (DDS does not deliver it; bag_recorder skips the topic) | {n} |")
+    lines += ["", "| node | parameters | sets tried | accepted | rejected (all with a reason) |", "|---|---|---|---|---|"]
+    nparams = Counter(k.split("/")[0] for k in s["param_cases"])
+    for node, c in s["param_cases_per_node"].items():
+        lines.append(f"| {node} | {nparams[node]} | {c['tried']} | {c['accepted']} | {c['rejected']} |")
+    lines += ["", "<details><summary>every parameter: tried / accepted / rejected</summary>", "",
+              "| parameter | tried | accepted | rejected | sample reason |", "|---|---|---|---|---|"]
+    for key, (t, a, r) in s["param_cases"].items():
+        reason = (s["param_reason_samples"].get(key) or [""])[-1].replace("|", "\\|").replace("\n", " ")[:110]
+        lines.append(f"| `{key}` | {t} | {a} | {r} | {reason} |")
+    lines += ["", "</details>", ""]
+    if s["startup_cases"]:
+        ok = sum(1 for c in s["startup_cases"] if c["ok"])
+        lines += [f"Start-up cases: {ok} of {len(s['startup_cases'])} exited with code 2 and one `error:` line, "
+                  "no traceback.", "", "<details><summary>start-up cases</summary>", "",
+                  "| node | arguments | exit | error line |", "|---|---|---|---|"]
+        for c in s["startup_cases"]:
+            err = c["error"].replace("|", "\\|").replace("\n", " ")[:150]
+            lines.append(f"| {c['node']} | `{c['args'][:80]}` | {c['rc']} | {err} |")
+        lines += ["", "</details>", ""]
+    rec = s["recovery"]
+    lines += [f"Recovery after the fuzzing: planner restarted {rec.get('planner_restarted')}, bridge commands "
+              f"after recovery {rec.get('bridge_commands_after_recovery')}, estimator {rec.get('estimator_state')}, "
+              f"dead nodes {rec.get('dead_nodes')}; exit codes after SIGINT {s['exit_codes']}; bag messages "
+              f"{rec.get('bag_messages')}.", ""]
+    if s["violations"]:
+        lines += ["Violations:", ""] + [f"* {v}" for v in s["violations"]] + [""]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=1)
@@ -1163,7 +1246,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-startup", action="store_true", help="skip the bad start-up parameter cases")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: 200 + seed % 30)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/fuzz_campaign"))
+    ap.add_argument("--report", type=Path, default=None,
+                    help="only render the markdown tables of an existing summary.json and exit")
     a = ap.parse_args(argv)
+    if a.report is not None:
+        print(render_report(json.loads(a.report.read_text())))
+        return 0
     sys.path.insert(0, str(ROOT / "test"))
     from conftest import executable, start_process  # noqa: PLC0415
 
@@ -1183,13 +1271,16 @@ def main(argv: list[str] | None = None) -> int:
         h.run(a.duration, a.rate, a.random_values, a.dwell, a.param_rounds,
               progress=lambda s: print(f"[{time.time() - t0:6.0f} s] {s}", flush=True))
     finally:
-        h.close()
-        h.stop_nodes()
+        try:
+            h.close()
+        finally:
+            h.stop_nodes()
     if not a.no_startup:
         print("start-up parameter cases", flush=True)
         h.run_startup_cases(startup_cases(h.model, h.files, a.out))
     h.final_checks()
     summary = {"seed": a.seed, "duration_s": a.duration, "rate_hz": a.rate, "wall_s": round(time.time() - t0, 1),
+               "args": f"--param-rounds {a.param_rounds} --random-values {a.random_values} --dwell {a.dwell:g}",
                "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": machine(),
                **h.stats.summary()}
     (a.out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))

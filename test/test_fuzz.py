@@ -48,11 +48,13 @@ def campaign(tmp_path_factory) -> fc.Harness:
         h.open()
         h.wait_ready()
         h.regressions()
-        # every parameter once (all bad values + 1 random valid), ~25 s of topic fuzz in total
-        h.run(duration=25.0, rate_hz=300.0, n_random=1, dwell=0.02, param_rounds=1)
+        # every parameter once (all bad values + 1 random valid) during >= 30 s of topic fuzz
+        h.run(duration=30.0, rate_hz=300.0, n_random=1, dwell=0.3, param_rounds=1)
     finally:
-        h.close()
-        h.stop_nodes()
+        try:
+            h.close()
+        finally:
+            h.stop_nodes()
     cases = []
     for node, arg in STARTUP_SUBSET:
         if node == "emg_publisher":

@@ -102,8 +102,8 @@ class BagRecorder(ParamNode):
         try:
             self.writer = BagWriter(out, compression=p["compression"], chunk_size=p["chunk_size"],
                                     overwrite=p["overwrite"], background=True)
-        except BagError as exc:
-            raise ParameterError(str(exc)) from None
+        except (BagError, OSError) as exc:  # e.g. output:=/proc/x, a read-only or full disk: one error line
+            raise ParameterError(f"output: {exc}") from None
         self.output = Path(out)
         self._subs: dict[str, Any] = {}
         self._offers: dict[str, list[OfferedQos]] = {}

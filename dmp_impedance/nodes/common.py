@@ -322,6 +322,11 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:  # noqa: BLE001
+        # SIGINT/SIGTERM shut the rclpy context down while a callback was publishing: that is
+        # a normal shutdown, not a crash. Anything else propagates.
+        if node is None or node.context.ok() or "context is invalid" not in str(exc):
+            raise
     finally:
         if node is not None:
             try:

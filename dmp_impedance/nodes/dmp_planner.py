@@ -86,8 +86,11 @@ class DmpPlanner(ParamNode):
         reason = self._goal_problem(self.params)
         if reason:
             raise ParameterError(reason)
-        mapping = load_mapping(self.params["mapping_file"] or None)
-        self.mapping = mapping_for_joints(mapping, self.skill.joint_names)
+        try:
+            self.mapping = mapping_for_joints(load_mapping(self.params["mapping_file"] or None),
+                                              self.skill.joint_names)
+        except (OSError, ValueError) as exc:  # one error line, exit code 2 (not a traceback)
+            raise ParameterError(f"mapping_file: {exc}") from None
         self.indicator_model = self.skill.n_stiffness == 1
         n = self.skill.n_joints
         self.q_meas: np.ndarray | None = None

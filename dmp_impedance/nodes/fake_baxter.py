@@ -213,7 +213,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._resync = True
         self._clock_listeners = True
         self._steps_per_wake = int(self.params["steps_per_wake"])
-        self._thread = threading.Thread(target=self._loop, name="physics", daemon=True)
+        self._thread = threading.Thread(target=self._loop_guarded, name="physics", daemon=True)
         self._thread.start()
         self.get_logger().info(
             f"fake_baxter: left arm {self.arm.total_mass:.2f} kg, 1 kHz physics, rtf {p['real_time_factor']}, "
@@ -388,6 +388,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             self._resync = True
 
     # ------------------------------------------------------------------ physics thread
+    def _loop_guarded(self) -> None:
+        """:meth:`_loop`; quiet when SIGINT/SIGTERM shut the context down under a publish."""
+        try:
+            self._loop()
+        except Exception:  # noqa: BLE001 - re-raised unless it is the shutdown race
+            if self._running and self.context.ok():
+                raise
+
     def _loop(self) -> None:
         """Pace ``sim.step`` against the wall clock; publish on sim-time multiples."""
         prio = int(self.params["realtime_priority"])

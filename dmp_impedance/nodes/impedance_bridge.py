@@ -223,12 +223,14 @@ class ImpedanceBridge(ParamNode):
     def _control_loop(self) -> None:
         period = self.dt
         next_t = time.monotonic()
-        while not self._stop.is_set():
+        while not self._stop.is_set() and self.context.ok():
             next_t += period
             try:
                 with self._lock:
                     self._on_timer()
             except Exception as exc:  # never let the loop die silently: log and keep the watchdogs
+                if not self.context.ok():
+                    break  # shutting down (SIGINT/SIGTERM): the context is gone
                 self.reject("control_loop", f"{type(exc).__name__}: {exc}")
             delay = next_t - time.monotonic()
             if delay > 0:

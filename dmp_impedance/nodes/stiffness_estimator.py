@@ -69,6 +69,19 @@ def _check_weights(text: str) -> str | None:
     return None
 
 
+def _check_file(loader: Any) -> Any:
+    """Param check: the file must load (a reason instead of an accepted bad path)."""
+    def check(path: str) -> str | None:
+        if not path:
+            return None
+        try:
+            loader(path)
+        except Exception as exc:  # noqa: BLE001 - any failure to load is a reason, never a crash
+            return f"cannot be loaded: {exc}"
+        return None
+    return check
+
+
 class StiffnessEstimatorNode(ParamNode):
     NODE_NAME = "stiffness_estimator"
     DESCRIPTION = (
@@ -87,12 +100,14 @@ class StiffnessEstimatorNode(ParamNode):
         Param("method", "mean", "co-contraction index of a group: mean of its activations or their min",
               choices=("mean", "min")),
         Param("weights", "", "weight of each group in p, comma separated (empty: equal)", check=_check_weights),
-        Param("calibration_file", "", "calibration YAML from `dmp-impedance calibrate` (empty: defaults, warned)"),
+        Param("calibration_file", "", "calibration YAML from `dmp-impedance calibrate` (empty: defaults, warned)",
+              check=_check_file(Calibration.load)),
         Param("default_rest_level", 0.0078, "rest envelope level used without calibration (the synthetic "
               "emg_publisher's level at activation 0)", min=0.0, unit="units"),
         Param("default_mvc_level", 0.77, "maximal co-contraction envelope level used without calibration (the "
               "synthetic level at activation 1, so that p equals the synthetic activation)", min=1e-12, unit="units"),
-        Param("mapping_file", "", "indicator -> stiffness mapping (empty: config/stiffness_mapping.yaml)"),
+        Param("mapping_file", "", "indicator -> stiffness mapping (empty: config/stiffness_mapping.yaml)",
+              check=_check_file(load_mapping)),
         Param("band_low_hz", 20.0, "band-pass low edge (high-pass only when fs < 1 kHz)", min=0.1, unit="Hz"),
         Param("band_high_hz", 450.0, "band-pass high edge", min=1.0, unit="Hz"),
         Param("bp_order", 4, "band-pass Butterworth order", min=1, max=8),
