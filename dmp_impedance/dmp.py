@@ -147,11 +147,39 @@ class Basis:
         h = 4.0 * math.log(1.0 / overlap) / d**2
         return cls(c, h)
 
+    @property
+    def exponent_matrix(self) -> np.ndarray:
+        """(3, n_basis) ``E`` with ``-h_i (s - c_i)^2 = [1, s, s^2] @ E[:, i]``: the basis
+        exponents for many phase values are one small matrix product."""
+        c, h = self.centres, self.widths
+        return np.stack([-h * c * c, 2.0 * h * c, -h])
+
+    def psi(self, s: np.ndarray) -> np.ndarray:
+        """Unnormalised basis values ``psi_i(s)`` (len(s), n_basis)."""
+        s = np.asarray(s, dtype=float)
+        powers = np.stack([np.ones_like(s), s, s * s], axis=1)
+        out = powers @ self.exponent_matrix
+        return np.exp(out, out=out)
+
     def features(self, s: np.ndarray) -> np.ndarray:
         """Design matrix (len(s), n_basis) for phase values ``s``."""
-        s = np.asarray(s, dtype=float)[:, None]
-        psi = np.exp(-self.widths * (s - self.centres) ** 2)
-        return psi * (s / np.maximum(psi.sum(axis=1, keepdims=True), 1e-300))
+        s = np.asarray(s, dtype=float)
+        psi = self.psi(s)
+        psi *= (s / np.maximum(psi.sum(axis=1), 1e-300))[:, None]
+        return psi
+
+    def weighted_sum(self, s: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """``features(s) @ W`` (len(s), W.shape[1]) without forming the normalised design
+        matrix: one product ``psi @ [W | 1]``, then a per-row scale ``s / sum(psi)``."""
+        s = np.asarray(s, dtype=float)
+        W1 = np.empty((W.shape[0], W.shape[1] + 1))
+        W1[:, :-1] = W
+        W1[:, -1] = 1.0
+        fw = self.psi(s) @ W1
+        scale = s / np.maximum(fw[:, -1], 1e-300)
+        out = fw[:, :-1]
+        out *= scale[:, None]
+        return out
 
 
 # ============================================================================ exact discretisation
@@ -360,8 +388,11 @@ class DMP:
         for (ti, Yi), y0, g in zip(demos, y0s, gs):
             tau = ti[-1] - ti[0]
             tt = ti - ti[0]
-            yd = np.gradient(Yi, tt, axis=0, edge_order=2)
-            ydd = np.gradient(yd, tt, axis=0, edge_order=2)
+            steps = np.diff(tt)
+            uniform = bool(np.all(np.abs(steps - steps[0]) <= 1e-9 * steps[0]))
+            spacing = steps[0] if uniform else tt  # the scalar-spacing path is ~2x faster
+            yd = np.gradient(Yi, spacing, axis=0, edge_order=2)
+            ydd = np.gradient(yd, spacing, axis=0, edge_order=2)
             s = np.exp(-self.alpha_s * tt / tau)
             F = tau * tau * ydd + self.D * tau * yd - self.K * (g - Yi)
             # Ijspeert: per-demo amplitude, so demos of different amplitude share one shape
@@ -379,10 +410,15 @@ class DMP:
         A = X.T @ X
         lam = self.regularization * np.trace(A) / self.n_basis
         A[np.diag_indices_from(A)] += lam
+        XtT = X.T @ T
         W = scipy.linalg.cho_solve(scipy.linalg.cho_factor(A, lower=True, check_finite=False),
-                                   X.T @ T, check_finite=False)
+                                   XtT, check_finite=False)
         self.weights = W
-        self.fit_rmse = np.sqrt(np.mean((X @ W - T) ** 2, axis=0))
+        # |X W - T|^2 per column from the normal-equation pieces: no second pass over X
+        G = A.copy()
+        G[np.diag_indices_from(G)] -= lam
+        sq = np.einsum("ij,ij->j", W, G @ W) - 2.0 * np.einsum("ij,ij->j", W, XtT) + np.einsum("ij,ij->j", T, T)
+        self.fit_rmse = np.sqrt(np.maximum(sq, 0.0) / X.shape[0])
         self.y0, self.goal, self.tau = y0m, gm, float(np.mean(taus))
         self.amplitude = amplitude
         self.guarded = guarded
@@ -428,8 +464,9 @@ class DMP:
     def _forcing(self, s: np.ndarray, goal: np.ndarray, y0: np.ndarray) -> np.ndarray:
         """Forcing F(s) for phase samples s (N,) -> (N, n_dims)."""
         a1, b0 = self._forcing_parts(goal, y0)
-        f = self.basis.features(s) @ self.weights
-        return a1 * f + b0 * self._gate(s)[:, None]
+        F = self.basis.weighted_sum(s, self.weights * a1)   # a1 folded into the weights
+        F += b0 * self._gate(s)[:, None]
+        return F
 
     # ------------------------------------------------------------------ rollout
     def rollout(
@@ -632,8 +669,7 @@ class _OnlineState:
         self.y, self.yd, self.ydd = self.R[0], self.R[2], self.R[3]
         self.tmp = np.empty(n)
         # exponent of psi_i(s) = -h_i (s - c_i)^2 written as [1, s, s^2] @ E  (one small matmul)
-        c, h = dmp.basis.centres, dmp.basis.widths
-        self.E = np.stack([-h * c * c, 2.0 * h * c, -h])
+        self.E = dmp.basis.exponent_matrix
         self.poly = np.ones(3)
         self.buf = np.empty(dmp.n_basis)
         self.fw = np.empty(n + 1)
@@ -964,24 +1000,25 @@ class ImpedanceDMP:
         out = self._out
         if out is None or out.state is not self.dmp._online:
             out = self._out = self._make_output()
-        raw, kd = out.k, out.kd
+        raw, k, kd, same = out.raw, out.k, out.kd, out.same
         if self.stiffness_encoding == "log":
             np.exp(out.ys, out=raw)
             np.multiply(raw, out.yds, out=kd)        # dk/dt = k d(ln k)/dt
         else:
             raw[:] = out.ys
             kd[:] = out.yds
-        if (raw < self.k_min).any() or (raw > self.k_max).any():
-            kd[(raw < self.k_min) | (raw > self.k_max)] = 0.0
-            np.clip(raw, self.k_min, self.k_max, out=raw)
+        np.clip(raw, self.k_min, self.k_max, out=k)
+        np.equal(k, raw, out=same)                  # clipped dimensions do not move
+        kd *= same
         out.s = out.state.s
         return out
 
     def _make_output(self) -> "StepOutput":
         st = self.dmp._online_state()
         jk, ks = self._jk, self._ks
-        return StepOutput(st.y[jk], st.yd[jk], st.ydd[jk], np.empty(self.n_stiffness),
-                          np.empty(self.n_stiffness), st.s, st, st.y[ks], st.yd[ks])
+        n = self.n_stiffness
+        return StepOutput(st.y[jk], st.yd[jk], st.ydd[jk], np.empty(n), np.empty(n), st.s, st,
+                          st.y[ks], st.yd[ks], np.empty(n), np.empty(n, dtype=bool))
 
     # ------------------------------------------------------------------ model file
     def save(self, path: str | Path) -> None:
@@ -1050,3 +1087,5 @@ class StepOutput:
     state: Any = None            # the online state these views belong to
     ys: np.ndarray | None = None     # encoded stiffness (view)
     yds: np.ndarray | None = None    # its rate (view)
+    raw: np.ndarray | None = None    # decoded stiffness before clipping (work buffer)
+    same: np.ndarray | None = None   # not-clipped mask (work buffer)
