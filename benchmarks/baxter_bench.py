@@ -148,7 +148,8 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window per node run [s]")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "BAXTER_RESULTS.md"))
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "BAXTER_RESULTS.md"),
+                    help="markdown file to (over)write with this run's tables")
     args = ap.parse_args()
     phys = physics_only()
     idle = node_run(args.seconds, commands=False)

@@ -477,7 +477,8 @@ def profile_ours(t, q, k, Y) -> str:
     tr_t = np.arange(n) * DT
     s_r = np.exp(-dmp.alpha_s * tr_t / tau)
     Fr = dmp._forcing(s_r, dmp.goal, dmp.y0)
-    from dmp_impedance.dmp import _matrix_power_sequence
+    import dmp_impedance.dmp as core
+    homog = getattr(core, "_expm_spring_damper", None) or getattr(core, "_matrix_power_sequence")
     Kg, Dg = dmp._gain_groups[0]
     a_ = np.array([1.0, -1.9, 0.9])
     b_ = np.array([0.0, 1e-3, 1e-3])
@@ -487,7 +488,7 @@ def profile_ours(t, q, k, Y) -> str:
         "_forcing (features + X @ W + goal gate)": lambda: dmp._forcing(s_r, dmp.goal, dmp.y0),
         "2 x scipy.signal.lfilter over (10001, 14)": lambda: (
             scipy.signal.lfilter(b_, a_, Fr, axis=0), scipy.signal.lfilter(b_, a_, Fr, axis=0)),
-        "homogeneous response exp(A t) sequences": lambda: _matrix_power_sequence(Kg, Dg, tr_t / tau),
+        "homogeneous response exp(A t) sequences": lambda: homog(Kg, Dg, tr_t / tau),
         "acceleration from the ODE: (K (g - Y) - D V + F) / tau^2 (same shapes)": lambda: (
             dmp.K * (dmp.goal - Fr) - dmp.D * Fr + Fr) / (tau * tau),
     }, reps=5, unit="ms")
@@ -826,7 +827,11 @@ def main(argv: list[str] | None = None) -> int:
             c.results["step_us"] = median(loops) / n_steps * 1e6
             c.results["step_p"] = step_percentiles(c, n_steps)
     print("[dmp_bench] profile ...", file=sys.stderr)
-    profile_text = profile_ours(t, q, k, Y)
+    try:
+        profile_text = profile_ours(t, q, k, Y)
+    except Exception as exc:  # noqa: BLE001 - the profile reads dmp.py internals that may change
+        profile_text = (f"Profile unavailable: {type(exc).__name__}: {exc} (the profile uses "
+                        "internals of dmp_impedance/dmp.py; update profile_ours()).\n")
     info = machine_info()
     load_end = os.getloadavg()
     info["load average (1/5/15 min) at start / end"] = (

@@ -132,7 +132,8 @@ class Link:
     def loss(self, percent: int) -> None:
         for ns, dev in self.ends:
             rules = (f"table inet dmpfault {{\n chain out {{\n  type filter hook output priority 0;\n"
-                     f"  oifname \"{dev}\" meta l4proto udp numgen random mod 100 < {percent} drop\n }}\n}}\n")
+                     f"  oifname \"{dev}\" meta l4proto udp "
+                     f"{f'numgen random mod 100 < {percent} ' if percent < 100 else ''}drop\n }}\n}}\n")
             r = subprocess.run(["ip", "netns", "exec", ns, "nft", "-f", "-"], input=rules, capture_output=True,
                                text=True)
             if r.returncode != 0:
@@ -363,10 +364,18 @@ class Campaign:
                                "reindex_in_place_on_full_disk": (r0.stdout + r0.stderr).strip(),
                                "reindex_copy_rc": r.returncode, "reindex_copy": (r.stdout + r.stderr).strip()}
         if r.returncode == 0:
-            ref_msgs = {(t, bytes(d)) for t, _ty, _ns, d in read_messages(ref)}
-            got = [(t, bytes(d)) for t, _ty, _ns, d in read_messages(copy)]
-            res.update(recovered_messages=len(got), reference_messages=len(ref_msgs),
-                       recovered_identical_to_reference=sum(1 for g in got if g in ref_msgs),
+            ref_msgs: dict[str, set[bytes]] = {}
+            span: dict[str, list[int]] = {}
+            for t, _ty, ns, d in read_messages(ref):
+                ref_msgs.setdefault(t, set()).add(bytes(d))
+                sp = span.setdefault(t, [ns, ns])
+                sp[0], sp[1] = min(sp[0], ns), max(sp[1], ns)
+            got = [(t, ns, bytes(d)) for t, _ty, ns, d in read_messages(copy)]
+            # the two recorders subscribe at slightly different times: compare where both recorded
+            both = [(t, d) for t, ns, d in got if t in span and span[t][0] <= ns <= span[t][1]]
+            res.update(recovered_messages=len(got), reference_messages=sum(map(len, ref_msgs.values())),
+                       recovered_in_reference_window=len(both),
+                       of_which_byte_identical_to_reference=sum(1 for t, d in both if d in ref_msgs[t]),
                        per_topic={t.name: t.message_count for t in bag_info(copy).topics})
         self.results["full_disk"] = res
         print(f"[faults] full disk: {res}", flush=True)
@@ -401,7 +410,8 @@ def markdown(res: dict[str, Any]) -> str:
                    f"{r['max_abs_qd']} | {'yes' if r['recovered'] else 'NO'} | {r['time_to_recover_s']} s |")
     out += ["", "### Network faults on the veth (both directions)", "",
             "| fault | bridge hold episodes / resumed | estimator states seen (status msgs) | estimator gap events "
-            "| command age at the learning host p50 / p99 / max [ms] | commands | bounded torque | recovered |",
+            "| torque-command age at the monitor p50 / p99 / max [ms] (*) | commands seen | bounded torque "
+            "| recovered |",
             "|---|---|---|---|---|---|---|---|"]
     for r in res["network"]:
         a = r["cmd_age_ms"]
@@ -410,6 +420,9 @@ def markdown(res: dict[str, Any]) -> str:
         out.append(f"| {r['fault']}{' (' + r['error'] + ')' if r['error'] else ''} | {r['bridge_hold_episodes']} / "
                    f"{r['bridge_resumed']} | {states} | {r['estimator_gap_events']} | {age} | {r['commands']} | "
                    f"{'yes' if r['bounded'] else 'NO'} | {'yes' if r['recovered'] else 'NO'} |")
+    out += ["", "(*) receive time at the campaign's Python monitor on the learning host minus the bridge's stamp: "
+            "includes the monitor's own queueing of the 1 kHz command stream, so it is an upper bound of the "
+            "robot -> learning-host delivery delay, not the network latency."]
     fd = res.get("full_disk") or {}
     out += ["", "### Full disk while recording", "", "```", json.dumps(fd, indent=2), "```"]
     return "\n".join(out) + "\n"

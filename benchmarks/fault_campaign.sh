@@ -9,6 +9,7 @@
 # tried and reported), and a full disk (a 1 MiB tmpfs mounted here) while recording.
 #
 # Usage (root): bash benchmarks/fault_campaign.sh [--out DIR] [--only kills,network,full_disk]
+#   DDS_PROFILE=file.xml overrides the Fast DDS profile (default config/dds/udp_only.xml).
 # iproute2 and nftables are installed with apt-get when missing. Everything made here (namespaces,
 # veth, tmpfs, processes) is removed on exit, also on failure or Ctrl-C.
 set -euo pipefail
@@ -74,7 +75,7 @@ mkdir -p "$FULL"
 mount -t tmpfs -o size=1m tmpfs "$FULL"
 
 export ROS_DOMAIN_ID=143 ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET PYTHONUNBUFFERED=1 MPLBACKEND=Agg
-export FASTRTPS_DEFAULT_PROFILES_FILE="$root/config/dds/udp_only.xml"
+export FASTRTPS_DEFAULT_PROFILES_FILE="${DDS_PROFILE:-$root/config/dds/udp_only.xml}"
 unset ROS_LOCALHOST_ONLY ROS_STATIC_PEERS
 rm -rf "$out"; mkdir -p "$out"
 ip netns exec "$NS_L" "$py" "$here/fault_campaign.py" --out "$out" --robot-ns "$NS_R" --learn-ns "$NS_L" \

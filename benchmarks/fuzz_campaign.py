@@ -237,7 +237,7 @@ class Messages:
         m.height, m.width = h, w
         m.step = 8 * w if r.random() < 0.8 else r.choice([0, 1, 7, 8 * w + 1, 2 ** 32 - 1])
         m.is_bigendian = r.choice([0, 0, 0, 1, 2, 255])
-        n = min(h * w, 400_000)
+        n = min(h * w, 50_000)   # the publisher keeps 50 of them: stay well below 1 GB
         kind = r.randrange(7)
         if kind == 0:
             arr = np.full(n, NAN)
@@ -899,6 +899,16 @@ class Harness:
         self.spin(0.5)
         out["impedance_bridge never commands NaN for huge finite joint states"] = (
             self.stats.monitored["bridge_bad_commands"] == bad_before and "impedance_bridge" not in self.dead_nodes())
+        # 5. stiffness_estimator: one valid chunk stamped in 2038 silenced /stiffness/joint for good
+        #    (the output stamps had to keep increasing)
+        from dmp_impedance.nodes.emg_msgs import chunk_to_image
+        self.pubs["/emg/raw"].publish(chunk_to_image(np.random.default_rng(0).normal(0, 0.1, (20, 4)),
+                                                     (2 ** 31 - 1) * 1_000_000_000, FUZZ))
+        self.spin(2.0)
+        k0 = self.stats.monitored["/stiffness/joint"]
+        self.spin(2.0)
+        out["stiffness_estimator keeps publishing K after a chunk stamped in the far future"] = (
+            self.stats.monitored["/stiffness/joint"] - k0 > 20 and "stiffness_estimator" not in self.dead_nodes())
         self.stats.recovery["regressions"] = out
         for name, ok in out.items():
             if not ok:
@@ -934,16 +944,21 @@ class Harness:
                 self.stats.service_failures.append(f"{node}: list_parameters did not answer")
                 continue
             names = sorted(names.result.names)
-            desc = self.call(DescribeParameters, f"/{node}/describe_parameters", DescribeParameters.Request(names=names), pump=pump)
+            desc = self.call(DescribeParameters, f"/{node}/describe_parameters",
+                             DescribeParameters.Request(names=names), pump=pump)
             if desc is None:
                 self.stats.service_failures.append(f"{node}: describe_parameters did not answer")
                 continue
-            values = []
-            for name, d in zip(names, desc.descriptors):
-                # one by one: rclpy answers nothing at all when one of the names is declared without
-                # a value (the [] defaults); those are restored as an empty array of their type
-                got = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=[name]), pump=pump)
-                values.append(got.values[0] if got is not None and got.values else _empty_value(d.type))
+            got = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names), pump=pump)
+            values = list(got.values) if got is not None else []
+            if len(values) != len(names):
+                # rclpy answers nothing at all when one of the names is declared without a value (the
+                # [] defaults): ask one by one; those are restored as an empty array of their type
+                values = []
+                for name, d in zip(names, desc.descriptors):
+                    got = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=[name]),
+                                    pump=pump)
+                    values.append(got.values[0] if got is not None and got.values else _empty_value(d.type))
             for name, d, v in zip(names, desc.descriptors, values):
                 # read-only ones are fuzzed too (must be refused) but need no restoring
                 out.append((node, name, param_cases(self.gen, name, d, n_random), None if d.read_only else v))
@@ -1195,7 +1210,7 @@ def render_report(summary: dict[str, Any], fixes: str = "") -> str:
               f"| bridge torque commands judged / sent by the bridge | {m.get('bridge_commands', 0)} / "
               f"{m.get('bridge_commands_sent', '?')} |",
               f"| NaN or out-of-limit torque commands | {m.get('bridge_bad_commands', 0)} |",
-              f"| largest \|tau\| / effort limit | {m.get('bridge_max_effort_permille', 0) / 1000:.3f} |",
+              f"| largest abs(tau) / effort limit | {m.get('bridge_max_effort_permille', 0) / 1000:.3f} |",
               f"| fake_baxter joint states judged (finite) | {m.get('robot_joint_states', 0)} |",
               f"| planner setpoints / stiffness judged | {m.get('planner_setpoints', 0)} / {m.get('/dmp/stiffness', 0)} |",
               f"| estimator joint stiffness judged (within mapping bounds) | {m.get('/stiffness/joint', 0)} |",

@@ -1265,25 +1265,36 @@ def _rewrite(path: Path, compression: str = "zstd", chunk_size: int = 1 << 20) -
     if header is None:
         raise BagError(f"{path}: no MCAP header; nothing to recover")
     backup = path.with_name(path.name + ".truncated")
+    # write the repaired file next to the original and swap only when it is complete: a failed
+    # rewrite (e.g. the disk is still full) leaves the original untouched for a later retry
+    tmp = path.with_name(path.name + ".reindex")
+    tmp.unlink(missing_ok=True)
+    stream = _UnbufferedFile(tmp)
+    try:
+        w = McapWriter(stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        w.start(profile=header.profile, library=header.library)
+        sid_map = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in schemas}
+        cid_map = {}
+        for c in channels:
+            cid_map[c.id] = w.register_channel(c.topic, c.message_encoding,
+                                               sid_map.get(c.schema_id, 0), dict(c.metadata))
+        n = 0
+        for m in sorted(messages, key=lambda m: m.log_time):
+            cid = cid_map.get(m.channel_id)
+            if cid is None:
+                continue
+            w.add_message(cid, log_time=m.log_time, data=m.data, publish_time=m.publish_time,
+                          sequence=m.sequence)
+            n += 1
+        w.finish()
+        stream.close()
+    except OSError as exc:
+        stream.close()
+        tmp.unlink(missing_ok=True)
+        raise BagError(f"{path}: cannot write the repaired file ({exc.strerror or exc}); the "
+                       f"original is unchanged, free space and run reindex again") from None
     os.replace(path, backup)
-    stream = _UnbufferedFile(path)
-    w = McapWriter(stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-    w.start(profile=header.profile, library=header.library)
-    sid_map = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in schemas}
-    cid_map = {}
-    for c in channels:
-        cid_map[c.id] = w.register_channel(c.topic, c.message_encoding,
-                                           sid_map.get(c.schema_id, 0), dict(c.metadata))
-    n = 0
-    for m in sorted(messages, key=lambda m: m.log_time):
-        cid = cid_map.get(m.channel_id)
-        if cid is None:
-            continue
-        w.add_message(cid, log_time=m.log_time, data=m.data, publish_time=m.publish_time,
-                      sequence=m.sequence)
-        n += 1
-    w.finish()
-    stream.close()
+    os.replace(tmp, path)
     return n
 
 

@@ -21,6 +21,9 @@ from conftest import executable, start_process
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 import fuzz_campaign as fc  # noqa: E402
 
+# ~55 s on an idle 2-core machine; the module fixture runs inside the first test's time budget
+pytestmark = pytest.mark.timeout(600)
+
 #: a subset of the campaign's start-up cases: every node, every kind of bad path
 STARTUP_SUBSET = (
     ("dmp_planner", "model_path:=/nonexistent/model.yaml"), ("dmp_planner", "model_path:={evil_yaml}"),
@@ -91,7 +94,7 @@ def test_no_node_died_and_every_torque_command_was_finite_and_in_limits(campaign
 
 def test_fixed_crashes_stay_fixed(campaign) -> None:
     reg = campaign.stats.recovery["regressions"]
-    assert len(reg) == 4 and all(reg.values()), reg
+    assert len(reg) == 5 and all(reg.values()), reg
 
 
 def test_bad_input_is_rejected_with_a_reason_and_logged(campaign) -> None:
@@ -116,3 +119,27 @@ def test_recovery_clean_shutdown_and_readable_bag(campaign) -> None:
     assert s.exit_codes == {n: 0 for n in fc.NODES}
     assert s.recovery["bag_messages"] > 1000
     assert s.violations == []
+
+
+# --------------------------------------------------------------------------- safety review (no ROS)
+def test_package_never_evaluates_file_or_parameter_content_as_code() -> None:
+    """Static check: YAML only through ``yaml.safe_load``, no eval/exec/pickle/shell in the package."""
+    import re
+
+    root = Path(__file__).resolve().parent.parent / "dmp_impedance"
+    banned = re.compile(r"\byaml\.(load|unsafe_load|full_load|load_all)\(|\beval\(|\bexec\(|\bpickle\b|\bmarshal\b"
+                        r"|shell=True|os\.system\(|allow_pickle=True|\b__import__\(")
+    hits = [f"{p.relative_to(root)}:{i}: {line.strip()}" for p in sorted(root.rglob("*.py"))
+            for i, line in enumerate(p.read_text().splitlines(), 1) if banned.search(line)]
+    assert hits == []
+
+
+def test_type_names_from_bags_never_import_arbitrary_modules() -> None:
+    from dmp_impedance.bag import BagError, message_class
+
+    for name in ("this/msg/X", "antigravity/msg/X", "os/path/X", "json/msg/X"):
+        already = name.split("/")[0] in sys.modules
+        with pytest.raises(BagError):
+            message_class(name)
+        assert already or name.split("/")[0] not in sys.modules, f"{name} was imported"
+    assert message_class("sensor_msgs/msg/JointState").__name__ == "JointState"

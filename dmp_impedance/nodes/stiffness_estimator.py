@@ -319,11 +319,13 @@ class StiffnessEstimatorNode(ParamNode):
             self._publish_status(force=True)
 
     def _publish_values(self, ns: int, p: float, groups: np.ndarray, k: np.ndarray) -> None:
-        if ns <= self._last_out_ns:
+        if ns <= self._last_out_ns and self._last_out_ns - ns < 1_000_000_000:
             # only right after a STALE period (stale outputs are stamped with the wall clock, data
             # outputs with their sample time): keep the output stamps strictly increasing
             self.skipped_outputs += 1
             return
+        # (a jump back by >= 1 s is a stream restart, e.g. after one chunk stamped in the far
+        # future: publishing goes on, otherwise K would stay silent until that stamp is reached)
         self._last_out_ns = ns
         est = self.est
         if est is not None and est is not self._names_for:
