@@ -266,6 +266,7 @@ class Experiment:
         self.logs = self.out / "logs"
         self.sup: Supervisor | None = None
         self.obs: Observer | None = None
+        self.tutor_terminal = 0.65
 
     # ------------------------------------------------------------------ helpers
     def _object_path(self, name: str) -> str:
@@ -296,6 +297,7 @@ class Experiment:
 
         cfg = self.cfg
         demo = CutDemonstration(duration=cfg.demo_duration, t_rest=cfg.demo_rest)
+        self.tutor_terminal = demo.p_goal
         q_start = demo.joint_trajectory(np.array([0.0]), LeftArm())[0]
         # the tutor's co-contraction: the sEMG activation follows the indicator profile
         profile = self.out / "activation_profile.csv"
@@ -346,8 +348,13 @@ class Experiment:
         skill = train(demo)
         model = self.out / "model.yaml"
         skill.save(model)
+        terminal = float(demo.k[-1, 0])
         self.report(f"trained from {bag.name}: {len(demo.t)} samples, {demo.t[-1]:.2f} s after trimming, "
-                    f"terminal indicator {float(demo.k[-1, 0]):.3f}; model -> {model.name}")
+                    f"terminal indicator {terminal:.3f}; model -> {model.name}")
+        if abs(terminal - self.tutor_terminal) > 0.1:
+            self.report(f"WARNING: the demonstrated terminal indicator {terminal:.2f} is far from the "
+                        f"tutor's {self.tutor_terminal:.2f} (sEMG stream or estimator starved? see "
+                        f"logs/demo_*.log); the trials generalise from what was recorded")
         return model
 
     def trial(self, sup: Supervisor, obs: Observer, model: Path, goal_file: Path) -> TrialResult:

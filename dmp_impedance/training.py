@@ -8,7 +8,9 @@ Steps (all documented thresholds are arguments of :func:`demonstration_from_bag`
 1. Joint positions of the arm's joints (by name) from ``/robot/joint_states``
    (``sensor_msgs/JointState``) and the stiffness stream of ``stiffness_estimator`` (the
    indicator ``/stiffness/indicator`` or per-joint ``/stiffness/joint``, ``JointState`` named
-   vectors, values in ``position``), each on its **header stamp** (source time).
+   vectors, values in ``position``), each on its **header stamp** (source time) — unless the
+   two sources' clocks disagree by more than 50 ms (median stamp-to-receive offset; e.g. a
+   simulator running behind the wall clock), then both on the recorder's receive time.
 2. One time grid at ``rate_hz`` (default: the joint-state rate) over the overlap of both
    streams; joints are interpolated linearly, stiffness linearly (stamps pair exactly when the
    streams share a clock).
@@ -35,6 +37,7 @@ from dmp_impedance.dmp import ImpedanceDMP
 SPEED_THRESHOLD = 0.02   # rad/s, motion detection on |qd|_2
 MARGIN_S = 0.3           # s of rest kept before and after the motion
 SMOOTH_HZ = 8.0          # Hz, zero-phase low-pass of the joints before fitting
+CLOCK_SKEW_LIMIT_S = 0.05  # s, larger stamp-clock disagreement -> align on receive times
 STIFFNESS_SMOOTH_HZ = 1.0  # Hz, zero-phase low-pass of the stiffness (sEMG envelope fluctuations)
 
 
@@ -59,13 +62,14 @@ def _typestore():
 
 
 def _named_series(path: str | Path, topic: str, names: Sequence[str] | None
-                  ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Stamps (M,) [s] and values (M, len(names)) of a JointState named-vector topic."""
+                  ) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+    """Stamps (M,) [s], values (M, len(names)), names and receive times (M,) [s] (the bag's
+    log_time) of a JointState named-vector topic."""
     ts = _typestore()
-    stamps, rows = [], []
+    stamps, rows, logs = [], [], []
     order: list[int] | None = None
     chosen: list[str] = list(names) if names else []
-    for _, type_name, _, data in read_messages(path, [topic]):
+    for _, type_name, log_ns, data in read_messages(path, [topic]):
         if type_name != "sensor_msgs/msg/JointState":
             raise BagError(f"{path}: topic {topic} has type {type_name}, expected sensor_msgs/msg/JointState")
         msg = ts.deserialize_cdr(data, type_name)
@@ -84,14 +88,21 @@ def _named_series(path: str | Path, topic: str, names: Sequence[str] | None
             continue
         stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
         rows.append(values)
+        logs.append(log_ns * 1e-9)
     if not rows:
         raise ValueError(f"{path}: no usable {topic} messages with {chosen or 'any'} names")
     t = np.asarray(stamps)
     v = np.asarray(rows)
+    lt = np.asarray(logs)
     order_idx = np.argsort(t, kind="stable")
-    t, v = t[order_idx], v[order_idx]
+    t, v, lt = t[order_idx], v[order_idx], lt[order_idx]
     keep = np.concatenate([[True], np.diff(t) > 0])   # drop duplicate stamps
-    return t[keep], v[keep], chosen
+    return t[keep], v[keep], chosen, lt[keep]
+
+
+def _monotonic(t: np.ndarray) -> np.ndarray:
+    """Receive times made strictly increasing (equal receive times are spread by 1 ns)."""
+    return np.maximum.accumulate(t) + np.arange(len(t)) * 1e-9
 
 
 def lowpass(t: np.ndarray, x: np.ndarray, cutoff_hz: float) -> np.ndarray:
@@ -130,8 +141,14 @@ def demonstration_from_bag(
     stiffness_smooth_hz: float = STIFFNESS_SMOOTH_HZ,
 ) -> Demonstration:
     """Read, align, smooth and trim a demonstration bag (see the module docstring)."""
-    tq, q, names = _named_series(path, joint_topic, list(joint_names))
-    tk, k, knames = _named_series(path, stiffness_topic, None)
+    tq, q, names, lq = _named_series(path, joint_topic, list(joint_names))
+    tk, k, knames, lk = _named_series(path, stiffness_topic, None)
+    # One time base. Header stamps pair exactly when both sources share a clock; a simulator
+    # that fell behind the wall clock (sim time) or a skewed host does not: then both streams
+    # are put on the recorder's receive clock instead (off by the transport latency, ~ms).
+    skew = float(np.median(lq - tq) - np.median(lk - tk))
+    if abs(skew) > CLOCK_SKEW_LIMIT_S:
+        tq, tk = _monotonic(lq), _monotonic(lk)
     start, end = max(tq[0], tk[0]), min(tq[-1], tk[-1])
     if end - start <= 0:
         raise ValueError(f"{path}: {joint_topic} and {stiffness_topic} do not overlap in time")

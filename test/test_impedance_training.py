@@ -56,7 +56,7 @@ def test_law_torque_limits_and_non_finite_inputs(arm: LeftArm) -> None:
     np.testing.assert_allclose(tau, law2.mapping.k_min * 0.02)
 
 
-def write_demo_bag(path, t, q, p, t0: float = 100.0, idle: float = 1.5) -> None:
+def write_demo_bag(path, t, q, p, t0: float = 100.0, idle: float = 1.5, joint_clock_lag: float = 0.0) -> None:
     """A demonstration bag as the recorder writes it: 100 Hz joint states (all of Baxter's
     joints, sorted names) and the estimator's 100 Hz indicator, with idle time around the motion."""
     import builtin_interfaces.msg
@@ -72,10 +72,11 @@ def write_demo_bag(path, t, q, p, t0: float = 100.0, idle: float = 1.5) -> None:
         w.add_topic("/stiffness/indicator", "sensor_msgs/msg/JointState")
         for i, ti in enumerate(tt):
             stamp = builtin_interfaces.msg.Time(sec=int(t0 + ti), nanosec=int(((t0 + ti) % 1) * 1e9))
+            tj = t0 + ti - joint_clock_lag          # a simulator whose clock fell behind
             pos = np.zeros(len(names)); pos[idx] = qq[i]
             js = JointState(name=names, position=pos.tolist(), velocity=[0.0] * len(names),
                             effort=[0.0] * len(names))
-            js.header.stamp = stamp
+            js.header.stamp = builtin_interfaces.msg.Time(sec=int(tj), nanosec=int((tj % 1) * 1e9))
             ns = int((t0 + ti) * 1e9)
             w.write("/robot/joint_states", ns + 1000, encode(js), publish_time_ns=ns)
             ind = JointState(name=["stiffness_indicator"], position=[float(pp[i])])
@@ -103,6 +104,20 @@ def test_training_from_bag_aligns_trims_and_reproduces(tmp_path, arm: LeftArm) -
     assert abs(plan.k[-1, 0] - 0.65) < 0.01
     # trimmed window is consistent with the bag's time axis
     assert 100.0 - 1.5 <= d.trimmed[0] < d.trimmed[1] <= 100.0 + t[-1] + 1.5
+
+
+def test_training_realigns_streams_whose_clocks_disagree(tmp_path, arm: LeftArm) -> None:
+    """Joint-state stamps 3 s behind (sim time lagging): pairing falls back to receive times."""
+    demo = CutDemonstration()
+    t, q, p = demo.sample(100.0, arm)
+    write_demo_bag(tmp_path / "ok", t, q, p)
+    write_demo_bag(tmp_path / "lag", t, q, p, joint_clock_lag=3.0)
+    a = demonstration_from_bag(tmp_path / "ok")
+    b = demonstration_from_bag(tmp_path / "lag")
+    assert abs(a.t[-1] - b.t[-1]) < 0.05
+    n = min(len(a.t), len(b.t))
+    assert np.max(np.abs(a.k[:n] - b.k[:n])) < 0.02      # the indicator stays with its motion
+    assert abs(b.k[-1, 0] - 0.65) < 0.01 and abs(b.k[0, 0] - a.k[0, 0]) < 0.01
 
 
 def test_motion_window_rejects_a_still_demonstration() -> None:

@@ -14,14 +14,13 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64
 
 from dmp_impedance import topics
 from dmp_impedance.baxter import JOINT_NAMES, LeftArm
 from dmp_impedance.demonstration import CutDemonstration
-from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
 
 _D = CutDemonstration()
 
@@ -63,7 +62,7 @@ class TeleopDemonstrator(ParamNode):
         self.t0: float | None = None
         self.done = False
         if p["start_topic"]:
-            self.sub = self.create_subscription(Image, p["start_topic"], self._on_start_msg, qos_profile_sensor_data)
+            self.sub = self.create_subscription(Image, p["start_topic"], self._on_start_msg, STREAM_QOS)
         else:
             self.t0 = self._now()
         self.create_timer(1.0 / p["rate"], self._on_timer)
@@ -73,10 +72,14 @@ class TeleopDemonstrator(ParamNode):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_start_msg(self, _msg: Image) -> None:
+    def _on_start_msg(self, msg: Image) -> None:
         if self.t0 is None:
-            self.t0 = self._now()
+            # the stream's own time origin (stamp of its first sample), not the arrival time:
+            # a late delivery must not shift the motion against the sEMG activation profile
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            self.t0 = stamp if abs(stamp - self._now()) < 5.0 else self._now()
             self.get_logger().info(f"first message on {self.params['start_topic']}: demonstration starts")
+            self.destroy_subscription(self.sub)  # only the start signal was needed
 
     def _on_timer(self) -> None:
         if self.t0 is None:
