@@ -235,9 +235,11 @@ class ImpedanceBridge(ParamNode):
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -10 * period:
-                self.loop_overruns += 1
-                next_t = time.monotonic()  # fell far behind: re-anchor instead of bursting
+            else:
+                time.sleep(0)  # behind: still hand the GIL to the subscription thread
+                if delay < -10 * period:
+                    self.loop_overruns += 1
+                    next_t = time.monotonic()  # fell far behind: re-anchor instead of bursting
 
     def close(self) -> None:
         self._stop.set()
