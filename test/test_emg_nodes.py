@@ -105,6 +105,8 @@ def test_publisher_to_estimator_over_dds(ros_env, collector, tmp_path):
         c.spin_for(0.3)
         assert ok, (tmp_path / "est.log").read_text()[-2000:]
         assert pub.poll() is None and est.poll() is None
+        # the latched stream info may be delivered after the data under load: wait for it too
+        assert c.spin_until(lambda: len(c.info) > 0, 20.0), "no latched /emg/raw/info received"
         info = StreamInfo.from_msg(c.info[-1])
         assert info.sample_rate_hz == 2000.0 and info.pairs == "0-1,2-3" and info.units == "mV"
         assert info.channel_names == ["biceps", "triceps", "forearm_flexor", "forearm_extensor"]
