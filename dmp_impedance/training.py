@@ -61,7 +61,7 @@ def _typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def _named_series(path: str | Path, topic: str, names: Sequence[str] | None
+def _named_series(path: str | Path, topic: str, names: Sequence[str] | None, indicator_only: bool = False
                   ) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
     """Stamps (M,) [s], values (M, len(names)), names and receive times (M,) [s] (the bag's
     log_time) of a JointState named-vector topic."""
@@ -75,7 +75,8 @@ def _named_series(path: str | Path, topic: str, names: Sequence[str] | None
         msg = ts.deserialize_cdr(data, type_name)
         msg_names = list(msg.name)
         if not chosen:
-            chosen = msg_names
+            # the estimator's indicator message is [p, per-pair indices...]: keep p only
+            chosen = (["p"] if "p" in msg_names else msg_names[:1]) if indicator_only else msg_names
         try:
             order = [msg_names.index(n) for n in chosen]
         except ValueError:
@@ -142,7 +143,9 @@ def demonstration_from_bag(
 ) -> Demonstration:
     """Read, align, smooth and trim a demonstration bag (see the module docstring)."""
     tq, q, names, lq = _named_series(path, joint_topic, list(joint_names))
-    tk, k, knames, lk = _named_series(path, stiffness_topic, None)
+    # the estimator's indicator message is [p, per-pair indices...]: the skill learns p only
+    tk, k, knames, lk = _named_series(path, stiffness_topic, None,
+                                      indicator_only=stiffness_topic == topics.STIFFNESS_INDICATOR)
     # One time base. Header stamps pair exactly when both sources share a clock; a simulator
     # that fell behind the wall clock (sim time) or a skewed host does not: then both streams
     # are put on the recorder's receive clock instead (off by the transport latency, ~ms).

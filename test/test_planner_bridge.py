@@ -138,7 +138,11 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
             assert not res[0].successful and word in res[0].reason, (bad, res[0].reason)
         assert probe.get_params("dmp_planner", "stiffness_goal") == [[0.9]]
         assert probe.set_params("dmp_planner", tau=5.0)[0].successful
-        res = probe.call(Trigger, "/dmp_planner/start", Trigger.Request())
+        for _ in range(50):  # the planner may not have matched /robot/joint_states yet
+            res = probe.call(Trigger, "/dmp_planner/start", Trigger.Request())
+            if res.success or "joint_states" not in res.message:
+                break
+            probe.spin(0.2)
         assert res.success, res.message
         probe.spin(2.0)
         n_switch = len(probe.stiffness)

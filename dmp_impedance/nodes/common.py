@@ -316,7 +316,17 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         else:
             executor = SingleThreadedExecutor() if threads <= 1 else MultiThreadedExecutor(threads)
             executor.add_node(node)
-            executor.spin()
+            while node.context.ok():
+                try:
+                    executor.spin_once(timeout_sec=0.5)
+                except (KeyboardInterrupt, ExternalShutdownException):
+                    raise
+                except Exception as exc:  # noqa: BLE001 - a malformed message or callback error
+                    if not node.context.ok():
+                        break
+                    # e.g. rclpy cannot convert a malformed message off the wire: log it
+                    # (throttled, counted) and keep serving instead of dying
+                    node.reject("executor", f"{type(exc).__name__}: {exc}")
     except ParameterError as exc:
         print(f"{exe}: error: {exc}", file=sys.stderr)
         code = 2
