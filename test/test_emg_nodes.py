@@ -100,8 +100,8 @@ def test_publisher_to_estimator_over_dds(ros_env, collector, tmp_path):
     est = start_process([executable("stiffness_estimator")], ros_env, tmp_path / "est.log")
     try:
         c = collector
-        ok = c.spin_until(lambda: len(c.p) > 30 and c.p[-1].position[0] > 0.7 and c.last_status().get("state") == "OK",
-                          60.0)
+        ok = c.spin_until(lambda: len(c.p) > 30 and c.p[-1].position[0] > 0.7 and c.last_status().get("state") == "OK"
+                          and len(c.raw) > 20, 60.0)
         c.spin_for(0.3)
         assert ok, (tmp_path / "est.log").read_text()[-2000:]
         assert pub.poll() is None and est.poll() is None

@@ -235,6 +235,8 @@ def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) 
     k_pub = probe.node.create_publisher(JointState, "/dmp/stiffness", STREAM_QOS)
     try:
         probe.spin(20.0, until=lambda: len(probe.states) > 20)
+        # the bridge must have matched our publishers before the bad input is sent
+        probe.spin(20.0, until=lambda: sp_pub.get_subscription_count() > 0 and k_pub.get_subscription_count() > 0)
         probe.spin(1.0)
         assert probe.commands == []          # no setpoint yet -> no command
         good = NEUTRAL + 0.05
