@@ -1133,6 +1133,18 @@ def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = N
                            key=lambda m: m.log_time_ns)
 
 
+def _count_channels(topics: dict[str, TopicInfo], summary: Any) -> None:
+    """Add the channels of one MCAP summary to ``topics`` (by name) with their message counts."""
+    st = summary.statistics
+    for cid, ch in summary.channels.items():
+        schema = summary.schemas.get(ch.schema_id)
+        t = topics.setdefault(ch.topic, TopicInfo(
+            ch.topic, schema.name if schema else "", ch.message_encoding,
+            parse_qos_profiles(ch.metadata.get("offered_qos_profiles", "")),
+            ch.metadata.get("topic_type_hash", "")))
+        t.message_count += st.channel_message_counts.get(cid, 0)
+
+
 def bag_info(path: str | os.PathLike[str]) -> BagInfo:
     """Summary of a bag (times [ns], counts, sizes [B], topics with types, QoS and hashes)."""
     bag = _Bag(path)
@@ -1152,13 +1164,7 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
             if summary is None or summary.statistics is None:
                 raise BagError(f"{fpath}: MCAP file has no summary/statistics")
             st = summary.statistics
-            for cid, ch in summary.channels.items():
-                schema = summary.schemas.get(ch.schema_id)
-                t = topics.setdefault(ch.topic, TopicInfo(
-                    ch.topic, schema.name if schema else "", ch.message_encoding,
-                    parse_qos_profiles(ch.metadata.get("offered_qos_profiles", "")),
-                    ch.metadata.get("topic_type_hash", "")))
-                t.message_count += st.channel_message_counts.get(cid, 0)
+            _count_channels(topics, summary)
             if st.message_count:
                 start = st.message_start_time if start is None else min(start, st.message_start_time)
                 end = max(end, st.message_end_time)
@@ -1326,13 +1332,7 @@ def reindex(path: str | os.PathLike[str], compression: str = "zstd") -> ReindexR
             reader = make_reader(f)
             summary = reader.get_summary()
             st = summary.statistics
-            for cid, ch in summary.channels.items():
-                schema = summary.schemas.get(ch.schema_id)
-                t = topics.setdefault(ch.topic, TopicInfo(
-                    ch.topic, schema.name if schema else "", ch.message_encoding,
-                    parse_qos_profiles(ch.metadata.get("offered_qos_profiles", "")),
-                    ch.metadata.get("topic_type_hash", "")))
-                t.message_count += st.channel_message_counts.get(cid, 0)
+            _count_channels(topics, summary)
             start = st.message_start_time if st.message_count else 0
             stats.append(FileStats(fpath.name, start,
                                    (st.message_end_time - start) if st.message_count else 0,
