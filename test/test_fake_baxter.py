@@ -221,10 +221,11 @@ def test_gravity_suppression_lapses_after_0_2_s(robot) -> None:
     assert state["gravity_compensation"] == "suppressed"
     assert not g_supp.any()                           # gravity torques all zero while suppressed
     assert q1[1] - q0[1] > 0.02                       # s1 fell (positive s1 = down)
-    t_stop = time.monotonic()
+    # no more suppress messages: it lapses by itself. The lapse time (0.2 s) is in sim time, so
+    # it is asserted in test_baxter_physics, not here against the wall clock (a physics thread
+    # catching up after a stall on a loaded machine shortens it in wall time)
     assert probe.wait(lambda: probe.state.get("gravity_compensation") == "on", 10)
     assert probe.wait(lambda: np.abs(np.array(probe.grav[-1].effort)).max() > 1.0, 5)
-    assert time.monotonic() - t_stop > 0.15           # it lapsed, it was not switched off at once
     reset_arm(probe)
 
 

@@ -241,13 +241,15 @@ class BagRecorder(ParamNode):
     def close(self) -> None:
         if self.writer.closed:
             return
+        clock = self.get_clock()
         for topic, sub in self._subs.items():  # what is queued but not yet taken
             cid = self.writer.topics[topic]
             try:
                 with sub.handle:
                     while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
-                        self.writer.write_id(cid, got[1]["received_timestamp"], got[0],
-                                             got[1]["source_timestamp"])
+                        log_ns = (clock.now().nanoseconds if self._sim_time
+                                  else got[1]["received_timestamp"])
+                        self.writer.write_id(cid, log_ns, got[0], got[1]["source_timestamp"])
             except Exception as exc:  # noqa: BLE001 - best effort at shutdown
                 self.get_logger().debug(f"{topic}: final drain stopped ({exc})")
             self.destroy_subscription(sub)

@@ -14,6 +14,7 @@ attributes (``NODE_NAME``, ``DESCRIPTION``, ``PARAMS``) and a ``main`` that call
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import time
 from collections import Counter
@@ -32,6 +33,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -289,6 +291,30 @@ def help_text(node_cls: type[ParamNode], executable: str) -> str:
     return "\n".join(lines)
 
 
+#: Longest a node's executor waits in one ``spin_once``: the latency with which SIGINT/SIGTERM
+#: are noticed (see :func:`install_shutdown_signals`). s.
+SPIN_TIMEOUT_S = 0.1
+
+
+def install_shutdown_signals() -> None:
+    """SIGINT and SIGTERM shut the default rclpy context down, from the main thread.
+
+    rclpy's own handlers (``SignalHandlerOptions.ALL``) run in a separate C++ thread that
+    triggers every executor's SIGINT guard condition. When a spin loop ends because the context
+    went down and its executor is destroyed while that thread is still triggering, the thread
+    writes to a freed guard condition: a SIGSEGV on about 1 in 60 SIGINT stops under load
+    (core dump: ``rcl_trigger_guard_condition`` in rclpy's signal thread, with the main thread
+    finalizing a bag). Python-level handlers run in the main thread between bytecodes, so no
+    executor is ever torn down under them; a wait in progress notices the shutdown at its
+    next timeout (:data:`SPIN_TIMEOUT_S`). A second signal during shutdown is ignored.
+    """
+    def shutdown(signum: int, _frame: Any) -> None:
+        rclpy.try_shutdown()
+
+    signal.signal(signal.SIGINT, shutdown)
+    signal.signal(signal.SIGTERM, shutdown)
+
+
 def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
              threads: int = 1, spin: Callable[[ParamNode], None] | None = None) -> int:
     """Run ``node_cls`` until SIGINT/SIGTERM; return the process exit code.
@@ -306,7 +332,8 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         print(f"{exe}: error: unexpected arguments {user_args} (use --ros-args -p name:=value)",
               file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    install_shutdown_signals()
     node: ParamNode | None = None
     code = 0
     try:
@@ -318,7 +345,7 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
             executor.add_node(node)
             while node.context.ok():
                 try:
-                    executor.spin_once(timeout_sec=0.5)
+                    executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
                 except (KeyboardInterrupt, ExternalShutdownException):
                     raise
                 except Exception as exc:  # noqa: BLE001 - a malformed message or callback error
@@ -333,9 +360,10 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # noqa: BLE001
-        # SIGINT/SIGTERM shut the rclpy context down while a callback was publishing: that is
-        # a normal shutdown, not a crash. Anything else propagates.
-        if node is None or node.context.ok() or "context is invalid" not in str(exc):
+        # SIGINT/SIGTERM shut the rclpy context down while the executor or a callback was using
+        # it ("context is invalid", "context is not valid"): a normal shutdown, not a crash.
+        # Anything raised while the context is still up propagates.
+        if node is None or node.context.ok():
             raise
     finally:
         if node is not None:

@@ -42,6 +42,7 @@ from dmp_impedance.nodes.common import (
     LATCHED_QOS,
     STREAM_QOS,
     Param,
+    SPIN_TIMEOUT_S,
     ParamNode,
     run_node,
 )
@@ -585,7 +586,8 @@ def _spin(node: FakeBaxter) -> None:
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     try:
-        executor.spin()
+        while node.context.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
     finally:
         executor.shutdown()
 
