@@ -133,18 +133,21 @@ class Candidate:
     results: dict[str, Any] = field(default_factory=dict)
 
 
-def ours_dmp(t, Y, formulation: str = "pastor") -> Candidate:
+def ours_dmp(t, Y, formulation: str = "pastor", positions_only: bool = False) -> Candidate:
+    """``positions_only``: rollout(derivatives=False), like movement_primitives' open_loop,
+    which returns positions only (no online-step timing for this variant: same step())."""
     dmp = DMP(N_J + N_K, N_BASIS, formulation)
+    deriv = not positions_only
 
     def learn():
         return dmp.fit(t, Y)
 
     def rollout():
-        tr = dmp.rollout(dt=DT)
+        tr = dmp.rollout(dt=DT, derivatives=deriv)
         return tr.t, tr.y
 
     def final_for_goal(g):
-        tr = dmp.rollout(goal=g, dt=DT)
+        tr = dmp.rollout(goal=g, dt=DT, derivatives=deriv)
         return tr.t, tr.y
 
     state = {}
@@ -156,24 +159,32 @@ def ours_dmp(t, Y, formulation: str = "pastor") -> Candidate:
     def once():
         return dmp.step(DT)
 
+    if positions_only:
+        return Candidate(
+            f"ours DMP 14-D ({formulation}), positions only", "dmp_impedance", formulation,
+            learn, rollout, final_for_goal, ours=True, timed_step=False,
+            notes="as above; rollout(derivatives=False) returns positions only, like "
+                  "movement_primitives' open_loop")
     return Candidate(
         f"ours DMP 14-D ({formulation})", "dmp_impedance", formulation, learn, rollout,
         final_for_goal, prep, once, lambda: state["y"], ours=True,
-        notes="one ridge LS solve; exact FOH discretisation; stiffness learned linearly in N m/rad")
+        notes="one ridge LS solve (banded normal equations); exact FOH discretisation; "
+              "stiffness learned linearly in N m/rad; rollout returns y, dy/dt, d2y/dt2")
 
 
-def ours_impedance(t, q, k) -> Candidate:
+def ours_impedance(t, q, k, positions_only: bool = False) -> Candidate:
     skill = ImpedanceDMP(n_joints=N_J, n_stiffness=N_K, n_basis=N_BASIS, k_min=K_MIN, k_max=K_MAX)
+    deriv = not positions_only
 
     def learn():
         return skill.fit(t, q, k)
 
     def rollout():
-        p = skill.rollout(dt=DT)
+        p = skill.rollout(dt=DT, derivatives=deriv)
         return p.t, np.hstack([p.q, p.k])
 
     def final_for_goal(g):
-        p = skill.rollout(q_goal=g[:N_J], k_goal=g[N_J:], dt=DT)
+        p = skill.rollout(q_goal=g[:N_J], k_goal=g[N_J:], dt=DT, derivatives=deriv)
         return p.t, np.hstack([p.q, p.k])
 
     state = {}
@@ -193,6 +204,11 @@ def ours_impedance(t, q, k) -> Candidate:
             return np.concatenate([skill.q_start, skill.k_start])
         return np.concatenate([out.q, out.k])
 
+    if positions_only:
+        return Candidate(
+            "ours ImpedanceDMP 7+7 (pastor, log-k), positions only", "dmp_impedance",
+            "pastor (joints) + pastor on ln k", learn, rollout, final_for_goal, ours=True,
+            timed_step=False, notes="as above; rollout(derivatives=False): q and k only")
     return Candidate(
         "ours ImpedanceDMP 7+7 (pastor, log-k)", "dmp_impedance", "pastor (joints) + pastor on ln k",
         learn, rollout, final_for_goal, prep, once, current, ours=True,
@@ -450,47 +466,47 @@ def profile_ours(t, q, k, Y) -> str:
     yd = np.gradient(Y, tt, axis=0, edge_order=2)
     ydd = np.gradient(yd, tt, axis=0, edge_order=2)
     g, y0 = Y[-1], Y[0]
-    X = dmp.basis.features(s_demo)
     F = tau * tau * ydd + dmp.D * tau * yd - dmp.K * (g - Y)
     Tg = F / dmp.K + (g - y0) * dmp._gate(s_demo)[:, None]
-    A = X.T @ X
-    W = dmp.weights
+    A, XtT = dmp.basis.normal_equations(s_demo, Tg)
     table("DMP.fit, 14-D, 10 001 samples", {
         "whole DMP.fit": lambda: dmp.fit(t, Y),
-        "basis.features(s): (10001 x 50) exp + normalisation": lambda: dmp.basis.features(s_demo),
-        "X.T @ X (50 x 50 Gram matrix)": lambda: X.T @ X,
-        "X.T @ T (50 x 14)": lambda: X.T @ Tg,
-        "fit_rmse residual: X @ W - T, mean of squares": lambda: np.sqrt(np.mean((X @ W - Tg) ** 2, axis=0)),
+        f"basis.normal_equations: banded X^T X and X^T T ({len(dmp.basis.segments(s_demo))} "
+        f"segments, band {dmp.basis.band_width} of {N_BASIS})": lambda: dmp.basis.normal_equations(s_demo, Tg),
+        "(dense, for comparison) basis.features(s): (10001 x 50) exp + normalisation":
+            lambda: dmp.basis.features(s_demo),
+        "(dense, for comparison) X.T @ X with X (10001 x 50)":
+            (lambda X=dmp.basis.features(s_demo): X.T @ X),
         "np.gradient x 2 (velocity, acceleration)": lambda: np.gradient(
-            np.gradient(Y, tt, axis=0, edge_order=2), tt, axis=0, edge_order=2),
-        "forcing targets F and T (np.where evaluates both formulations)": lambda: np.where(
-            dmp._pastor, (tau * tau * ydd + dmp.D * tau * yd - dmp.K * (g - Y)) / dmp.K
-            + (g - y0) * dmp._gate(s_demo)[:, None], F / 1.0),
-        "input validation + ptp": lambda: (dmp._demos(t, Y), np.ptp(Y, axis=0)),
+            np.gradient(Y, DT, axis=0, edge_order=2), DT, axis=0, edge_order=2),
+        "forcing target, in place (F / K + (g - y0) gamma(s))": lambda: (
+            tau * tau / dmp.K * ydd + dmp.D * tau / dmp.K * yd + (Y - g) + np.multiply.outer(
+                dmp._gate(s_demo), g - y0)),
+        "input validation + range": lambda: (dmp._demos(t, Y), np.ptp(Y.T, axis=1)),
         "Cholesky factor + solve": lambda: scipy.linalg.cho_solve(
             scipy.linalg.cho_factor(A + 1e-10 * np.eye(N_BASIS), lower=True, check_finite=False),
-            X.T @ Tg, check_finite=False),
+            XtT, check_finite=False),
     }, reps=5, unit="ms")
 
     # ---- rollout
     n = len(t)
-    tr_t = np.arange(n) * DT
+    tr_t = np.arange(n + 1) * DT
     s_r = np.exp(-dmp.alpha_s * tr_t / tau)
-    Fr = dmp._forcing(s_r, dmp.goal, dmp.y0)
+    Fr = dmp._forcing(s_r, dmp.goal, dmp.y0, transposed=True)
     import dmp_impedance.dmp as core
-    homog = getattr(core, "_expm_spring_damper", None) or getattr(core, "_matrix_power_sequence")
     Kg, Dg = dmp._gain_groups[0]
     a_ = np.array([1.0, -1.9, 0.9])
     b_ = np.array([0.0, 1e-3, 1e-3])
-    table("DMP.rollout, 14-D, 10 001 samples at 1 ms", {
+    table("DMP.rollout, 14-D, 10 001 samples at 1 ms (computed as (14, 10001) arrays)", {
         "whole DMP.rollout": lambda: dmp.rollout(dt=DT),
-        "basis.features(s) on the rollout grid": lambda: dmp.basis.features(s_r),
-        "_forcing (features + X @ W + goal gate)": lambda: dmp._forcing(s_r, dmp.goal, dmp.y0),
-        "2 x scipy.signal.lfilter over (10001, 14)": lambda: (
-            scipy.signal.lfilter(b_, a_, Fr, axis=0), scipy.signal.lfilter(b_, a_, Fr, axis=0)),
-        "homogeneous response exp(A t) sequences": lambda: homog(Kg, Dg, tr_t / tau),
-        "acceleration from the ODE: (K (g - Y) - D V + F) / tau^2 (same shapes)": lambda: (
-            dmp.K * (dmp.goal - Fr) - dmp.D * Fr + Fr) / (tau * tau),
+        "_forcing, banded (psi over the band, psi @ [W|1], scale, goal gate)":
+            lambda: dmp._forcing(s_r, dmp.goal, dmp.y0, transposed=True),
+        "(dense, for comparison) basis.features(s) on the rollout grid": lambda: dmp.basis.features(s_r),
+        "1 x scipy.signal.lfilter over (14, 10002)": lambda: scipy.signal.lfilter(b_, a_, Fr, axis=-1),
+        "homogeneous response exp(A t) sequences": lambda: core._expm_spring_damper(Kg, Dg, tr_t / tau),
+        "one elementwise pass a * X + Y over (14, 10001)": lambda: 2.0 * Fr + Fr,
+        "(layout) the same pass with a per-dimension row vector over (10001, 14)":
+            (lambda Ft=np.ascontiguousarray(Fr.T): dmp.K * Ft + Ft),
     }, reps=5, unit="ms")
 
     # ---- step (restart every 10 s of simulated time so that the phase stays in [0.01, 1])
@@ -732,7 +748,9 @@ def build_report(cands: list[Candidate], info: dict[str, str], args, n_steps: in
         mp_rq = min(a.results["rmse_q"] for a in mps)
         mp_rk = min(a.results["rmse_k"] for a in mps)
     for o in ours:
-        su = o.results.get("step_us", float("nan"))
+        if "step_us" not in o.results:
+            continue
+        su = o.results["step_us"]
         w(f"| step() <= {TARGET_STEP_US:g} us for 14 dims | {o.name} | - | {su:.1f} us "
           f"(p99 {o.results['step_p']['p99']:.1f}) | "
           f"{'yes' if su <= TARGET_STEP_US else 'NO (' + f'{su / TARGET_STEP_US:.2f}x the budget' + ')'} |")
@@ -791,7 +809,8 @@ def main(argv: list[str] | None = None) -> int:
         own = acc[: int(round(window / DT))].max(axis=0) / acc.max(axis=0)
         DEMO_STATS.update({f"{key}_q": float(own[:N_J].max()), f"{key}_k": float(own[N_J:].max())})
 
-    cands = [ours_dmp(t, Y), ours_impedance(t, q, k), ours_dmp(t, Y, "ijspeert")]
+    cands = [ours_dmp(t, Y), ours_impedance(t, q, k), ours_dmp(t, Y, "ijspeert"),
+             ours_dmp(t, Y, positions_only=True), ours_impedance(t, q, k, positions_only=True)]
     try:
         from movement_primitives.dmp._dmp import DMP_STEP_FUNCTIONS
         have_cython = "rk4-cython" in DMP_STEP_FUNCTIONS

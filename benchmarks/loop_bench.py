@@ -248,8 +248,38 @@ def run(args: argparse.Namespace) -> dict:
         rec = {t.name: t.message_count for t in info.topics}
         result["recorder"] = {"recorded_emg_chunks": rec.get("/emg/raw", 0),
                               "probe_emg_chunks": counts_probe["/emg/raw"],
-                              "lost": counts_probe["/emg/raw"] - rec.get("/emg/raw", 0)}
+                              **recorder_loss(out / "soak_bag", out / "logs" / "emg_publisher.log",
+                                              chunk_period_ns=10_000_000)}
     return result
+
+
+def recorder_loss(bag: Path, publisher_log: Path, chunk_period_ns: int) -> dict:
+    """Loss of /emg/raw chunks in the bag against the publisher's own sequence.
+
+    Chunk k of a run is stamped ``t0 + k * chunk_period`` (drift-free pacing), so the stamps in
+    the bag give each recorded chunk's index. Chunks the publisher itself skipped after a stall
+    are counted from its log ("skipped N chunk(s)"); whatever else is missing between the first
+    and the last recorded chunk was published but not recorded."""
+    import re
+    import struct
+
+    from dmp_impedance.bag import read_messages
+
+    stamps = []
+    for _topic, _type, _log, data in read_messages(bag, ["/emg/raw"]):
+        sec, nsec = struct.unpack_from("<iI", data, 4)   # CDR: 4-byte header, then header.stamp
+        stamps.append(sec * 1_000_000_000 + nsec)
+    if not stamps:
+        return {"chunk_index_span": 0, "publisher_skipped": 0, "lost_in_recorder": None}
+    st = np.array(stamps, dtype=np.int64)
+    idx = np.rint((st - st.min()) / chunk_period_ns).astype(np.int64)
+    unique = np.unique(idx)
+    span = int(unique[-1] - unique[0] + 1)
+    text = publisher_log.read_text(errors="replace") if publisher_log.exists() else ""
+    skipped = sum(int(n) for n in re.findall(r"skipped (\d+) chunk", text))
+    return {"chunk_index_span": span, "unique_recorded": int(unique.size),
+            "duplicates": int(idx.size - unique.size), "publisher_skipped": skipped,
+            "lost_in_recorder": span - int(unique.size) - skipped}
 
 
 def main() -> None:

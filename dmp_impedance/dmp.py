@@ -44,13 +44,17 @@ widths from the overlap ``o`` = value of a basis function midway to its neighbou
 Learning: one ridge least-squares solve for all dimensions (shared design matrix, Cholesky),
 ``W = (X^T X + lambda I)^-1 X^T f_target`` with ``lambda = regularization * trace(X^T X) / n_basis``.
 Several demonstrations of different durations are stacked in normalised time ``t / T_demo``.
+``X`` is never formed: each sample only sees a band of neighbouring basis functions (all others
+are below ``exp(-40)`` there, see :class:`Basis`), so ``X^T X`` and ``X^T f`` are accumulated
+band block by band block, the same numbers to rounding at a fraction of the cost.
 
 Discretisation: the transformation system is linear in ``(y, v)`` with input ``F(s(t))``; each step
 uses its exact solution with ``F`` interpolated linearly between the step ends (first-order
 hold), ``x_{k+1} = Phi x_k + (M0 - M1) F_k + M1 F_{k+1}``, ``Phi = exp(A dt/tau)``. This is exact for
 the spring-damper part and agrees with a DOP853 solve of the ODE to ~1e-9 at dt = 1 ms.
 :meth:`DMP.rollout` evaluates the same recursion for all samples at once (closed-form homogeneous
-part + one IIR filter per gain group); :meth:`DMP.step` advances it online, sample by sample.
+part + one IIR filter per gain group for the position; the velocity follows from consecutive
+positions of the same recursion); :meth:`DMP.step` advances it online, sample by sample.
 
 Online changes (:meth:`DMP.step`): goal and tau can change at any time; the values used by the
 equations follow the requested ones through first-order filters (time constants
@@ -128,12 +132,59 @@ def _vector(name: str, value: Any, n: int) -> np.ndarray:
 
 
 # ============================================================================ basis
+#: Basis functions whose exponent ``h_i (s - c_i)^2`` is at least this large anywhere in a band
+#: interval are left out of that band: ``exp(-40) = 4e-18``, below double-precision resolution of
+#: the normalised features (whose denominator is >= ~basis_overlap), so banded and dense
+#: evaluation agree to rounding.
+BAND_MIN_EXPONENT = 40.0
+
+
+def _band_layout(c: np.ndarray, h: np.ndarray) -> tuple[int, int]:
+    """``(width, stride)`` of the banded basis evaluation, or ``(0, 0)`` for dense.
+
+    A phase ``s`` in ``[c_j, c_{j-1}]`` (interval ``j``; centres decreasing) only needs the
+    basis functions ``R`` either side of it: every other one has exponent
+    ``>= BAND_MIN_EXPONENT`` there (checked exactly per interval, for the actual centres and
+    widths). Band starts are rounded down to multiples of ``stride = R`` so that consecutive
+    samples share a band over ``R`` intervals (few segments, each one numpy product), which
+    makes the band ``width = 3R - 1`` wide.
+    """
+    n = c.shape[0]
+    if n < 4 or np.any(np.diff(c) >= 0):
+        return 0, 0
+    idx = np.arange(n)
+    j = np.arange(1, n)                             # interval j = [c_j, c_{j-1}]
+    for R in range(1, n):
+        w = 3 * R - 1
+        if w >= n:
+            return 0, 0
+        j0 = np.clip(((j - R) // R) * R, 0, n - w)[:, None]
+        left = idx[None, :] < j0                     # c_i > c_{j-1}
+        right = idx[None, :] >= j0 + w               # c_i < c_j
+        dist = np.where(left, c[None, :] - c[j - 1][:, None],
+                        np.where(right, c[j][:, None] - c[None, :], np.inf))
+        if float(np.min(h[None, :] * dist * dist)) >= BAND_MIN_EXPONENT:
+            return w, R
+    return 0, 0
+
+
 @dataclass(frozen=True)
 class Basis:
-    """Normalised Gaussian basis over the phase, ``features(s) = s * psi(s) / sum(psi(s))``."""
+    """Normalised Gaussian basis over the phase, ``features(s) = s * psi(s) / sum(psi(s))``.
+
+    Each basis function is local, so for a phase inside the centres' range only a band of
+    ``band_width`` neighbouring functions is evaluated (:func:`_band_layout`); phases outside
+    it (``s < c_last``, i.e. past ``t = tau``, where the Gaussians' tails are all comparable)
+    are evaluated densely. Both give the same numbers to rounding.
+    """
 
     centres: np.ndarray  # (n_basis,)
     widths: np.ndarray   # (n_basis,)
+
+    def __post_init__(self) -> None:
+        w, stride = _band_layout(np.asarray(self.centres, float), np.asarray(self.widths, float))
+        object.__setattr__(self, "band_width", w)
+        object.__setattr__(self, "_stride", stride)
 
     @classmethod
     def equidistant_in_time(cls, n_basis: int, alpha_s: float, overlap: float) -> "Basis":
@@ -155,30 +206,104 @@ class Basis:
         return np.stack([-h * c * c, 2.0 * h * c, -h])
 
     def psi(self, s: np.ndarray) -> np.ndarray:
-        """Unnormalised basis values ``psi_i(s)`` (len(s), n_basis)."""
+        """Unnormalised basis values ``psi_i(s)`` (len(s), n_basis), dense."""
         s = np.asarray(s, dtype=float)
         powers = np.stack([np.ones_like(s), s, s * s], axis=1)
         out = powers @ self.exponent_matrix
         return np.exp(out, out=out)
 
     def features(self, s: np.ndarray) -> np.ndarray:
-        """Design matrix (len(s), n_basis) for phase values ``s``."""
+        """Design matrix (len(s), n_basis) for phase values ``s``, dense."""
         s = np.asarray(s, dtype=float)
         psi = self.psi(s)
         psi *= (s / np.maximum(psi.sum(axis=1), 1e-300))[:, None]
         return psi
 
-    def weighted_sum(self, s: np.ndarray, W: np.ndarray) -> np.ndarray:
-        """``features(s) @ W`` (len(s), W.shape[1]) without forming the normalised design
-        matrix: one product ``psi @ [W | 1]``, then a per-row scale ``s / sum(psi)``."""
+    # -- banded evaluation ---------------------------------------------------------------
+    def segments(self, s: np.ndarray) -> list[tuple[int, int, int, int]]:
+        """Split phase samples ``s`` (N,) into runs ``(row0, row1, col0, col1)`` whose features
+        are non-negligible only in columns ``col0:col1`` (a band, or all columns)."""
+        n = self.centres.shape[0]
+        N = s.shape[0]
+        if self.band_width == 0:
+            return [(0, N, 0, n)]
+        count = np.searchsorted(-self.centres, -s, side="right")   # number of c_i >= s
+        R, w = self._stride, self.band_width
+        code = np.clip(((count - R) // R) * R, 0, n - w)
+        code[(count == 0) | (count == n)] = -1                      # outside: dense
+        cuts = np.flatnonzero(code[1:] != code[:-1]) + 1
+        starts = np.concatenate(([0], cuts))
+        stops = np.concatenate((cuts, [N]))
+        out = []
+        for r0, r1 in zip(starts.tolist(), stops.tolist()):
+            c0 = int(code[r0])
+            out.append((r0, r1, 0, n) if c0 < 0 else (r0, r1, c0, c0 + w))
+        return out
+
+    def _segment_features(self, E: np.ndarray, powers: np.ndarray, s: np.ndarray,
+                          r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        P = powers[r0:r1] @ E[:, c0:c1]
+        np.exp(P, out=P)
+        P *= (s[r0:r1] / np.maximum(P.sum(axis=1), 1e-300))[:, None]
+        return P
+
+    @staticmethod
+    def _powers(s: np.ndarray) -> np.ndarray:
+        powers = np.empty((s.shape[0], 3))
+        powers[:, 0] = 1.0
+        powers[:, 1] = s
+        np.multiply(s, s, out=powers[:, 2])
+        return powers
+
+    def normal_equations(self, s: np.ndarray, T: np.ndarray,
+                         A: np.ndarray | None = None, XtT: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Accumulate ``A += X^T X`` and ``XtT += X^T T`` for ``X = features(s)`` without forming
+        ``X``: per segment, one small banded block (see :meth:`segments`)."""
         s = np.asarray(s, dtype=float)
-        W1 = np.empty((W.shape[0], W.shape[1] + 1))
+        n = self.centres.shape[0]
+        A = np.zeros((n, n)) if A is None else A
+        XtT = np.zeros((n, T.shape[1])) if XtT is None else XtT
+        E = self.exponent_matrix
+        powers = self._powers(s)
+        for r0, r1, c0, c1 in self.segments(s):
+            P = self._segment_features(E, powers, s, r0, r1, c0, c1)
+            A[c0:c1, c0:c1] += P.T @ P
+            XtT[c0:c1] += P.T @ T[r0:r1]
+        return A, XtT
+
+    def weighted_sum(self, s: np.ndarray, W: np.ndarray, *, transposed: bool = False) -> np.ndarray:
+        """``features(s) @ W`` (len(s), W.shape[1]) without forming the design matrix: per
+        segment one product ``psi @ [W | 1]`` over the band, then a row scale ``s / sum(psi)``.
+
+        ``transposed=True`` returns the (W.shape[1], len(s)) transpose, C-contiguous: the
+        layout in which per-dimension coefficients broadcast along long rows (see
+        :meth:`DMP.rollout`)."""
+        s = np.asarray(s, dtype=float)
+        m = W.shape[1]
+        W1 = np.empty((W.shape[0], m + 1))
         W1[:, :-1] = W
         W1[:, -1] = 1.0
-        fw = self.psi(s) @ W1
-        scale = s / np.maximum(fw[:, -1], 1e-300)
-        out = fw[:, :-1]
-        out *= scale[:, None]
+        E = self.exponent_matrix
+        powers = self._powers(s)
+        if transposed:
+            out = np.empty((m, s.shape[0]))
+            W1t = np.ascontiguousarray(W1.T)                 # (m + 1, n_basis)
+            Et = np.ascontiguousarray(E.T)                   # (n_basis, 3)
+            powers_t = np.ascontiguousarray(powers.T)        # (3, N)
+            for r0, r1, c0, c1 in self.segments(s):
+                P = Et[c0:c1] @ powers_t[:, r0:r1]           # (band, rows)
+                np.exp(P, out=P)
+                fw = W1t[:, c0:c1] @ P                       # (m + 1, rows)
+                np.multiply(fw[:m], s[r0:r1] / np.maximum(fw[m], 1e-300), out=out[:, r0:r1])
+            return out
+        out = np.empty((s.shape[0], m))
+        for r0, r1, c0, c1 in self.segments(s):
+            P = powers[r0:r1] @ E[:, c0:c1]
+            np.exp(P, out=P)
+            fw = P @ W1[c0:c1]
+            np.multiply(fw[:, :m], (s[r0:r1] / np.maximum(fw[:, m], 1e-300))[:, None],
+                        out=out[r0:r1])
         return out
 
 
@@ -235,8 +360,8 @@ class Trajectory:
 
     t: np.ndarray
     y: np.ndarray
-    yd: np.ndarray
-    ydd: np.ndarray
+    yd: np.ndarray | None     # None after rollout(derivatives=False)
+    ydd: np.ndarray | None
     s: np.ndarray
 
     def __iter__(self):  # allows ``t, Y, Yd, Ydd = dmp.rollout()``
@@ -253,10 +378,10 @@ class Plan:
 
     t: np.ndarray
     q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
+    qd: np.ndarray | None     # None after rollout(derivatives=False)
+    qdd: np.ndarray | None
     k: np.ndarray
-    kd: np.ndarray
+    kd: np.ndarray | None
     s: np.ndarray
 
 
@@ -364,7 +489,10 @@ class DMP:
         return np.exp(-self.alpha_s * np.asarray(t, dtype=float) / tau)
 
     def _gate(self, s: np.ndarray | float) -> np.ndarray | float:
-        return s ** self.goal_gate_power
+        p = self.goal_gate_power
+        if p == 3.0:  # the default: two multiplications instead of pow()
+            return s * s * s
+        return s ** p
 
     # ------------------------------------------------------------------ learning
     def fit(self, t: Any, Y: Any = None) -> "DMP":
@@ -376,15 +504,20 @@ class DMP:
         goal and duration (means over demos) become the defaults of :meth:`rollout`.
         """
         demos = self._demos(t, Y)
-        X_rows, T_rows = [], []
         y0s, gs, taus, ranges = [], [], [], []
         for ti, Yi in demos:
             y0s.append(Yi[0]); gs.append(Yi[-1]); taus.append(ti[-1] - ti[0])
-            ranges.append(np.ptp(Yi, axis=0))
+            Yt = np.ascontiguousarray(Yi.T)  # reductions along rows are ~4x faster
+            ranges.append(Yt.max(axis=1) - Yt.min(axis=1))
         y0m, gm, rng = np.mean(y0s, axis=0), np.mean(gs, axis=0), np.max(ranges, axis=0)
         amp = gm - y0m
         guarded = (~self._pastor) & (np.abs(amp) < self.ijspeert_guard * np.maximum(rng, 1e-12))
         amplitude = np.where(guarded, np.where(rng > 0, rng, 1.0), amp)
+        A = np.zeros((self.n_basis, self.n_basis))
+        XtT = np.zeros((self.n_basis, self.n_dims))
+        TtT = np.zeros(self.n_dims)
+        n_rows = 0
+        all_pastor = bool(self._pastor.all())
         for (ti, Yi), y0, g in zip(demos, y0s, gs):
             tau = ti[-1] - ti[0]
             tt = ti - ti[0]
@@ -394,31 +527,37 @@ class DMP:
             yd = np.gradient(Yi, spacing, axis=0, edge_order=2)
             ydd = np.gradient(yd, spacing, axis=0, edge_order=2)
             s = np.exp(-self.alpha_s * tt / tau)
-            F = tau * tau * ydd + self.D * tau * yd - self.K * (g - Yi)
-            # Ijspeert: per-demo amplitude, so demos of different amplitude share one shape
+            # F = tau^2 ydd + D tau yd - K (g - y): the forcing the demo needs
             amp_i = np.where(guarded, amplitude, g - y0)
             if np.any((~self._pastor) & ~guarded & (np.abs(amp_i) < 1e-12)):
                 raise ValueError("ijspeert formulation: a demonstration has goal == start in a "
                                  "dimension that is not guarded; use the pastor formulation")
-            safe_amp = np.where(self._pastor, 1.0, amp_i)
-            target = np.where(self._pastor, F / self.K + (g - y0) * self._gate(s)[:, None],
-                              F / safe_amp)
-            X_rows.append(self.basis.features(s))
-            T_rows.append(target)
-        X = np.vstack(X_rows)
-        T = np.vstack(T_rows)
-        A = X.T @ X
+            # target f(s): pastor F/K + (g - y0) gamma(s); ijspeert F / amplitude. Scaled in
+            # place: target = c2 ydd + c1 yd + c0 (y - g) [+ (g - y0) gamma(s)]
+            div = np.where(self._pastor, self.K, amp_i)
+            target = ydd
+            target *= tau * tau / div
+            yd *= self.D * tau / div
+            target += yd
+            np.subtract(Yi, g, out=yd)
+            yd *= self.K / div
+            target += yd
+            if all_pastor:
+                target += np.multiply.outer(self._gate(s), g - y0)
+            elif self._pastor.any():
+                target += np.multiply.outer(self._gate(s), np.where(self._pastor, g - y0, 0.0))
+            self.basis.normal_equations(s, target, A, XtT)
+            TtT += np.einsum("ij,ij->j", target, target)
+            n_rows += target.shape[0]
         lam = self.regularization * np.trace(A) / self.n_basis
+        G = A.copy()
         A[np.diag_indices_from(A)] += lam
-        XtT = X.T @ T
         W = scipy.linalg.cho_solve(scipy.linalg.cho_factor(A, lower=True, check_finite=False),
                                    XtT, check_finite=False)
         self.weights = W
         # |X W - T|^2 per column from the normal-equation pieces: no second pass over X
-        G = A.copy()
-        G[np.diag_indices_from(G)] -= lam
-        sq = np.einsum("ij,ij->j", W, G @ W) - 2.0 * np.einsum("ij,ij->j", W, XtT) + np.einsum("ij,ij->j", T, T)
-        self.fit_rmse = np.sqrt(np.maximum(sq, 0.0) / X.shape[0])
+        sq = np.einsum("ij,ij->j", W, G @ W) - 2.0 * np.einsum("ij,ij->j", W, XtT) + TtT
+        self.fit_rmse = np.sqrt(np.maximum(sq, 0.0) / n_rows)
         self.y0, self.goal, self.tau = y0m, gm, float(np.mean(taus))
         self.amplitude = amplitude
         self.guarded = guarded
@@ -461,11 +600,15 @@ class DMP:
         b0 = np.where(self._pastor, -self.K * (goal - y0), 0.0)
         return a1, b0
 
-    def _forcing(self, s: np.ndarray, goal: np.ndarray, y0: np.ndarray) -> np.ndarray:
-        """Forcing F(s) for phase samples s (N,) -> (N, n_dims)."""
+    def _forcing(self, s: np.ndarray, goal: np.ndarray, y0: np.ndarray, *,
+                 transposed: bool = False) -> np.ndarray:
+        """Forcing F(s) for phase samples s (N,) -> (N, n_dims), or (n_dims, N) transposed."""
         a1, b0 = self._forcing_parts(goal, y0)
-        F = self.basis.weighted_sum(s, self.weights * a1)   # a1 folded into the weights
-        F += b0 * self._gate(s)[:, None]
+        F = self.basis.weighted_sum(s, self.weights * a1, transposed=transposed)
+        if transposed:
+            F += b0[:, None] * self._gate(s)
+        else:
+            F += b0 * self._gate(s)[:, None]
         return F
 
     # ------------------------------------------------------------------ rollout
@@ -478,11 +621,14 @@ class DMP:
         *,
         yd0: Any = None,
         duration: float | None = None,
+        derivatives: bool = True,
     ) -> Trajectory:
         """Open-loop rollout on ``t = 0, dt, ..., duration`` (default ``duration = tau``).
 
         ``y0``/``goal``/``tau`` default to the demonstration's; ``dt`` defaults to 1 ms;
-        ``yd0`` (dy/dt at t = 0) to zero. Unpacks as ``t, Y, Yd, Ydd``.
+        ``yd0`` (dy/dt at t = 0) to zero. Unpacks as ``t, Y, Yd, Ydd``. With
+        ``derivatives=False`` only the positions are computed (``yd`` and ``ydd`` are None):
+        about half the work, for callers that need just the path.
         """
         self._require_fit()
         assert self.y0 is not None and self.goal is not None and self.tau is not None
@@ -493,37 +639,78 @@ class DMP:
         duration = tau if duration is None else _positive("duration", duration)
         yd0 = np.zeros(self.n_dims) if yd0 is None else _vector("yd0", yd0, self.n_dims)
         n = int(math.floor(duration / dt + 1e-9)) + 1
-        t = np.arange(n) * dt
+        # Computed in the transposed layout (n_dims, N): per-dimension coefficients then
+        # broadcast along contiguous rows of N samples (about 3x faster than along rows of
+        # n_dims); the result is returned as (N, n_dims) views of those arrays.
+        # One sample more than returned: the forced velocity follows from the next position.
+        t = np.arange(n + 1) * dt
         s = np.exp(-self.alpha_s * t / tau)
-        F = self._forcing(s, goal, y0)
+        if not derivatives:
+            t, s = t[:n], s[:n]
+        FT = self._forcing(s, goal, y0, transposed=True)                  # (n_dims, n [+ 1])
+        t, s = t[:n], s[:n]
         h = dt / tau
-        Y = np.empty((n, self.n_dims))
-        V = np.empty((n, self.n_dims))
+        hk = t / tau
         z0 = y0 - goal
         v0 = tau * yd0
-        hk = t / tau
+        single = len(self._gain_groups) == 1
+        YT = VT = None
+        if not single:
+            YT = np.empty((self.n_dims, n))
+            VT = np.empty((self.n_dims, n))
         for gi, (Kg, Dg) in enumerate(self._gain_groups):
             dims = self._group_dims[gi]
+            Fg = FT if single else FT[dims]
+            Fn = Fg[:, :n]
             p11, p12, p21, p22, a0, a1, b0, b1 = _foh_coefficients(Kg, Dg, h)
-            # w_k = x_k - G1 u_k obeys w_{k+1} = Phi w_k + (Phi G1 + G0) u_k (no direct term)
-            G1 = np.array([a1, b1])
-            Phi = np.array([[p11, p12], [p21, p22]])
-            Gh = Phi @ G1 + np.array([a0, b0])
-            Fg = F[:, dims]
-            w0z = z0[dims] - a1 * Fg[0]
-            w0v = v0[dims] - b1 * Fg[0]
+            # w_k = x_k - G1 u_k obeys w_{k+1} = Phi w_k + Gh u_k (no direct term),
+            # G1 = [a1, b1], Gh = Phi G1 + [a0, b0]
+            gh0 = p11 * a1 + p12 * b1 + a0
+            gh1 = p21 * a1 + p22 * b1 + b0
+            w0z = (z0[dims] - a1 * Fg[:, 0])[:, None]
+            w0v = (v0[dims] - b1 * Fg[:, 0])[:, None]
             e11, e12, e21, e22 = _expm_spring_damper(Kg, Dg, hk)
-            # forced response with zero initial state, input delayed by one sample
+            # forced part (zero initial state, input delayed by one sample): numerator of
+            # C (qI - Phi)^-1 Gh for C = [1, 0]
             a = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
-            # numerators of C (qI - Phi)^-1 Gh for C = [1, 0] and C = [0, 1]
-            bz = np.array([0.0, Gh[0], p12 * Gh[1] - p22 * Gh[0]])
-            bv = np.array([0.0, Gh[1], p21 * Gh[0] - p11 * Gh[1]])
-            wz = scipy.signal.lfilter(bz, a, Fg, axis=0)
-            wv = scipy.signal.lfilter(bv, a, Fg, axis=0)
-            Y[:, dims] = (e11[:, None] * w0z + e12[:, None] * w0v + wz + a1 * Fg) + goal[dims]
-            V[:, dims] = e21[:, None] * w0z + e22[:, None] * w0v + wv + b1 * Fg
-        Yd = V / tau
-        Ydd = (self.K * (goal - Y) - self.D * V + F) / (tau * tau)
+            bz = np.array([0.0, gh0, p12 * gh1 - p22 * gh0])
+            wz = scipy.signal.lfilter(bz, a, Fg if derivatives else Fn, axis=-1)  # (m, n [+ 1])
+            Yg = np.multiply(w0z, e11)
+            Yg += w0v * e12
+            Yg += wz[:, :n]
+            Yg += a1 * Fn
+            Yg += goal[dims][:, None]
+            if single:
+                YT = Yg
+            else:
+                YT[dims] = Yg
+            if not derivatives:
+                continue
+            if p12 > 1e-5:  # forced v_k = (z_{k+1} - p11 z_k - gh0 u_k) / p12
+                Vg = np.multiply(wz[:, :n], -p11 / p12)
+                Vg += (1.0 / p12) * wz[:, 1:]
+                Vg += (b1 - gh0 / p12) * Fn
+            else:           # tiny dt/tau: that difference loses digits, filter v directly
+                bv = np.array([0.0, gh1, p21 * gh0 - p11 * gh1])
+                Vg = scipy.signal.lfilter(bv, a, Fn, axis=-1)
+                Vg += b1 * Fn
+            # + homogeneous part exp(A t_k / tau) w0, closed form
+            Vg += w0z * e21
+            Vg += w0v * e22
+            if single:
+                VT = Vg
+            else:
+                VT[dims] = Vg
+        if not derivatives:
+            return Trajectory(t, YT.T, None, None, s)
+        FT = FT[:, :n]
+        YdT = VT * (1.0 / tau)
+        YddT = np.subtract(goal[:, None], YT)
+        YddT *= self.K[:, None]
+        YddT -= self.D[:, None] * VT
+        YddT += FT
+        YddT *= 1.0 / (tau * tau)
+        Y, Yd, Ydd = YT.T, YdT.T, YddT.T
         return Trajectory(t, Y, Yd, Ydd, s)
 
     # ------------------------------------------------------------------ online stepping
@@ -958,8 +1145,10 @@ class ImpedanceDMP:
     # ------------------------------------------------------------------ rollout
     def rollout(self, q_goal: Any = None, k_goal: Any = None, tau: float | None = None,
                 dt: float | None = None, *, q0: Any = None, k0: Any = None, qd0: Any = None,
-                duration: float | None = None) -> Plan:
-        """Plan the joint trajectory and stiffness profile for new goals / duration / start."""
+                duration: float | None = None, derivatives: bool = True) -> Plan:
+        """Plan the joint trajectory and stiffness profile for new goals / duration / start.
+
+        ``derivatives=False``: positions and stiffness only (``qd``, ``qdd``, ``kd`` are None)."""
         d = self.dmp
         d._require_fit()
         goal = self._full(q_goal, k_goal, d.goal, "goal")
@@ -968,7 +1157,10 @@ class ImpedanceDMP:
         if qd0 is not None:
             yd0 = np.zeros(d.n_dims)
             yd0[self._jk] = _vector("qd0", qd0, self.n_joints)
-        tr = d.rollout(y0, goal, tau, dt, yd0=yd0, duration=duration)
+        tr = d.rollout(y0, goal, tau, dt, yd0=yd0, duration=duration, derivatives=derivatives)
+        if not derivatives:
+            k, _ = self.decode(tr.y[:, self._ks])
+            return Plan(tr.t, tr.y[:, self._jk], None, None, k, None, tr.s)
         k, kd = self.decode(tr.y[:, self._ks], tr.yd[:, self._ks])
         return Plan(tr.t, tr.y[:, self._jk], tr.yd[:, self._jk], tr.ydd[:, self._jk], k, kd, tr.s)
 

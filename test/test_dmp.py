@@ -37,20 +37,23 @@ def indicator_demo(T: float = 10.0, n: int = 10001) -> tuple[np.ndarray, np.ndar
     return t, p[:, None]
 
 
-def dop853_solution(dmp: DMP, t_eval: np.ndarray, y0: np.ndarray, goal: np.ndarray, tau: float) -> np.ndarray:
-    """Independent high-accuracy solve of the documented ODE (forcing from the model)."""
+def dop853_solution(dmp: DMP, t_eval: np.ndarray, y0: np.ndarray, goal: np.ndarray, tau: float,
+                    velocity: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Independent high-accuracy solve of the documented ODE (forcing from the model's dense
+    basis, not the banded evaluation the rollout uses): y (and dy/dt)."""
     n = dmp.n_dims
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
         y, v = x[:n], x[n:]
         s = math.exp(-dmp.alpha_s * t / tau)
-        F = dmp._forcing(np.array([s]), goal, y0)[0]
+        a1, b0 = dmp._forcing_parts(goal, y0)
+        F = a1 * (dmp.basis.features(np.array([s])) @ dmp.weights)[0] + b0 * s ** dmp.goal_gate_power
         return np.concatenate([v / tau, (dmp.K * (goal - y) - dmp.D * v + F) / tau])
 
     sol = solve_ivp(rhs, (0.0, t_eval[-1]), np.concatenate([y0, np.zeros(n)]), method="DOP853",
                     rtol=1e-10, atol=1e-12, t_eval=t_eval)
     assert sol.success
-    return sol.y[:n].T
+    return (sol.y[:n].T, sol.y[n:].T / tau) if velocity else sol.y[:n].T
 
 
 # ----------------------------------------------------------------------------- core accuracy
@@ -72,8 +75,57 @@ def test_rollout_matches_dop853_for_several_tau(tau: float) -> None:
     goal = dmp.goal + np.array([0.3, -0.2, 0.1])
     y0 = dmp.y0 - 0.05
     tr = dmp.rollout(y0=y0, goal=goal, tau=tau, dt=1e-3)
-    ref = dop853_solution(dmp, tr.t[::10], y0, goal, tau)
+    ref, ref_v = dop853_solution(dmp, tr.t[::10], y0, goal, tau, velocity=True)
     assert np.max(np.abs(tr.y[::10] - ref)) <= 1e-6
+    assert np.max(np.abs(tr.yd[::10] - ref_v)) <= 1e-5
+
+
+@pytest.mark.parametrize("tau, dt, duration", [(20.0, 1e-4, 20.0), (5.0, 1e-3, 8.0)])
+def test_rollout_tiny_step_and_past_tau_match_dop853(tau: float, dt: float, duration: float) -> None:
+    """dt/tau = 5e-6 takes the second-filter velocity path; duration > tau puts phases past
+    the last basis centre (dense basis evaluation)."""
+    t, q = joint_demo(n_joints=3)
+    dmp = DMP(3, n_basis=50).fit(t, q)
+    goal = dmp.goal + np.array([-0.2, 0.25, 0.05])
+    tr = dmp.rollout(goal=goal, tau=tau, dt=dt, duration=duration)
+    every = int(round(0.01 / dt))
+    ref, ref_v = dop853_solution(dmp, tr.t[::every], dmp.y0, goal, tau, velocity=True)
+    assert np.max(np.abs(tr.y[::every] - ref)) <= 1e-6
+    assert np.max(np.abs(tr.yd[::every] - ref_v)) <= 1e-5
+    # the acceleration output is the ODE's right-hand side at the returned state
+    F = dmp._forcing(tr.s, goal, dmp.y0)
+    rhs = (dmp.K * (goal - tr.y) - dmp.D * tau * tr.yd + F) / tau**2
+    assert np.max(np.abs(tr.ydd - rhs)) <= 1e-9 * max(1.0, np.max(np.abs(rhs)))
+
+
+def test_positions_only_rollout_equals_full_rollout() -> None:
+    skill, t, q, p = make_skill()
+    full = skill.rollout(k_goal=[0.9], tau=7.0)
+    pos = skill.rollout(k_goal=[0.9], tau=7.0, derivatives=False)
+    assert pos.qd is None and pos.qdd is None and pos.kd is None
+    assert np.max(np.abs(pos.q - full.q)) <= 1e-12 and np.max(np.abs(pos.k - full.k)) <= 1e-12
+    d = DMP(2, 20, ["pastor", "ijspeert"], alpha_z=[25.0, 10.0]).fit(t, np.hstack([q[:, :1], p]))
+    a, b = d.rollout(duration=12.0), d.rollout(duration=12.0, derivatives=False)
+    assert b.yd is None and np.max(np.abs(a.y - b.y)) <= 1e-12
+
+
+@pytest.mark.parametrize("n_basis, overlap", [(10, 0.5), (50, 0.5), (50, 0.1), (50, 0.8), (200, 0.5)])
+def test_banded_basis_equals_dense(n_basis: int, overlap: float) -> None:
+    from dmp_impedance.dmp import Basis
+    basis = Basis.equidistant_in_time(n_basis, math.log(100.0), overlap)
+    if n_basis >= 50:
+        assert 0 < basis.band_width < n_basis        # the band is actually used
+    s = np.exp(-math.log(100.0) * np.linspace(0.0, 1.5, 20001))   # up to t = 1.5 tau
+    rng = np.random.default_rng(3)
+    W = rng.standard_normal((n_basis, 6))
+    T = rng.standard_normal((s.size, 6))
+    X = basis.features(s)
+    ref = X @ W
+    assert np.max(np.abs(basis.weighted_sum(s, W) - ref)) <= 1e-12
+    assert np.max(np.abs(basis.weighted_sum(s, W, transposed=True).T - ref)) <= 1e-12
+    A, XtT = basis.normal_equations(s, T)
+    assert np.max(np.abs(A - X.T @ X)) <= 1e-12 * np.max(np.abs(X.T @ X))
+    assert np.max(np.abs(XtT - X.T @ T)) <= 1e-12 * np.max(np.abs(X.T @ T))
 
 
 def test_foh_coefficients_equal_matrix_exponential() -> None:
