@@ -487,13 +487,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._js_wall[self._js_count % len(self._js_wall)] = time.monotonic()
         self._js_count += 1
         arm = self._pub_arm
-        T = arm.fk(q)
-        quat = pin.Quaternion(T[:3, :3])
+        # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
+        # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)
+        x, y, z, qx, qy, qz, qw = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q))).tolist()
         pose = self._pose
         pose.header.stamp = stamp
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(x) for x in T[:3, 3])
-        pose.pose.orientation.x, pose.pose.orientation.y = float(quat.x), float(quat.y)
-        pose.pose.orientation.z, pose.pose.orientation.w = float(quat.z), float(quat.w)
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x, y, z
+        pose.pose.orientation.x, pose.pose.orientation.y = qx, qy
+        pose.pose.orientation.z, pose.pose.orientation.w = qz, qw
         self.pub_pose.publish(pose)
         twist = arm.jacobian(q) @ qd
         tw = self._twist
