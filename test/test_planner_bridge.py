@@ -48,13 +48,17 @@ class Probe:
         self.commands: list[np.ndarray] = []
         self.setpoints: list[np.ndarray] = []
         self.stiffness: list[np.ndarray] = []
+        self.stiffness_t: list[float] = []   # header stamps [s]
         self.node.create_subscription(JointState, "/robot/joint_states", self._on_state, STREAM_QOS)
         self.node.create_subscription(JointState, "/robot/limb/left/joint_command",
                                       lambda m: self.commands.append(np.array(m.effort)), 100)
         self.node.create_subscription(JointTrajectory, "/dmp/setpoint",
                                       lambda m: self.setpoints.append(np.array(m.points[0].positions)), STREAM_QOS)
-        self.node.create_subscription(JointState, "/dmp/stiffness",
-                                      lambda m: self.stiffness.append(np.array(m.position)), STREAM_QOS)
+        self.node.create_subscription(JointState, "/dmp/stiffness", self._on_stiffness, STREAM_QOS)
+
+    def _on_stiffness(self, m) -> None:
+        self.stiffness.append(np.array(m.position))
+        self.stiffness_t.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
 
     def _on_state(self, m) -> None:
         names = list(m.name)
@@ -114,6 +118,7 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
     from std_srvs.srv import Trigger
 
     from dmp_impedance.baxter import EFFORT_LIMIT
+    from dmp_impedance.dmp import ImpedanceDMP
     from dmp_impedance.stiffness_map import load_mapping
 
     doc = yaml.safe_load(model_file.read_text())
@@ -161,10 +166,19 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         # the mid-run goal change is reached smoothly: no jump in the stiffness stream
         mapping = load_mapping()
         np.testing.assert_allclose(probe.stiffness[-1], mapping.stiffness_scalar(0.8), rtol=1e-3)
+        # per message interval dt (header stamps), a goal change through the first-order goal
+        # filter moves K by at most jump * (1 - exp(-dt / T_f)) (x 1.5 for the log encoding and
+        # the mapping's curvature); an instant switch would move it by the whole jump. Judged
+        # per interval, not per message: a planner stalled by machine load steps a longer dt.
         K = np.array(probe.stiffness)
+        tK = np.array(probe.stiffness_t)
         jump = np.abs(mapping.stiffness_scalar(0.9) - mapping.stiffness_scalar(0.8)).max()
-        steps = np.abs(np.diff(K[n_switch - 5:], axis=0)).max()
-        assert steps < 0.15 * jump, (steps, jump)
+        T_f = ImpedanceDMP.load(model_file).dmp.goal_filter_time
+        steps = np.abs(np.diff(K[n_switch - 5:], axis=0)).max(axis=1)
+        allowed = 1.5 * jump * -np.expm1(-np.diff(tK[n_switch - 5:]) / T_f)
+        worst = int(np.argmax(steps - allowed))
+        assert np.all(steps <= allowed + 1e-9), (steps[worst], allowed[worst], jump)
+        assert steps.max() < 0.6 * jump, (steps.max(), jump)   # spread over several samples
         # watchdog: the planner stops -> the bridge holds the current position (commands go on)
         assert probe.call(Trigger, "/dmp_planner/stop", Trigger.Request()).success
         n_before = len(probe.commands)
