@@ -16,11 +16,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
-_domains = itertools.count(random.Random(os.getpid()).randrange(0, 150))
+_domains = itertools.count(random.Random(os.getpid()).randrange(0, 80))
 
 
 def _next_domain() -> int:
-    return 20 + next(_domains) % 180  # 20..199: clear of the default domain 0
+    return 20 + next(_domains) % 80  # 20..99: clear of the default domain 0 and of the demo (100..199)
 
 
 @pytest.fixture
