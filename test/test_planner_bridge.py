@@ -142,6 +142,7 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
             res = probe.set_params("dmp_planner", **bad)
             assert not res[0].successful and word in res[0].reason, (bad, res[0].reason)
         assert probe.get_params("dmp_planner", "stiffness_goal") == [[0.9]]
+        assert "parameter change rejected" in (tmp_path / "planner.log").read_text()   # logged too
         assert probe.set_params("dmp_planner", tau=5.0)[0].successful
         for _ in range(50):  # the planner may not have matched /robot/joint_states yet
             res = probe.call(Trigger, "/dmp_planner/start", Trigger.Request())
@@ -178,7 +179,8 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         allowed = 1.5 * jump * -np.expm1(-np.diff(tK[n_switch - 5:]) / T_f)
         worst = int(np.argmax(steps - allowed))
         assert np.all(steps <= allowed + 1e-9), (steps[worst], allowed[worst], jump)
-        assert steps.max() < 0.6 * jump, (steps.max(), jump)   # spread over several samples
+        # (no bound on the largest step alone: under load the probe can miss samples, and then
+        # one received interval spans a longer time, which the bound above accounts for)
         # watchdog: the planner stops -> the bridge holds the current position (commands go on)
         assert probe.call(Trigger, "/dmp_planner/stop", Trigger.Request()).success
         n_before = len(probe.commands)

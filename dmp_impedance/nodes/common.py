@@ -206,6 +206,7 @@ class ParamNode(Node):
         super().__init__(node_name or self.NODE_NAME, **kwargs)
         self._specs = {p.name: p for p in self.PARAMS}
         self.rejections: Counter[str] = Counter()
+        self.parameter_rejections = 0
         self._last_log: dict[str, float] = {}
         try:
             for spec in self.PARAMS:
@@ -254,6 +255,16 @@ class ParamNode(Node):
             self._last_log[key] = now
             self.get_logger().warning(f"rejected ({key}, {self.rejections[key]} so far): {message}")
 
+    def _reject_parameters(self, reason: str) -> SetParametersResult:
+        """A refused parameter change: the caller gets the reason, the log shows it (at most
+        once per second; not counted with the rejected messages in :attr:`rejections`)."""
+        self.parameter_rejections += 1
+        now = time.monotonic()
+        if now - self._last_log.get("parameters", -math.inf) >= 1.0:
+            self._last_log["parameters"] = now
+            self.get_logger().warning(f"parameter change rejected ({self.parameter_rejections} so far): {reason}")
+        return SetParametersResult(successful=False, reason=reason)
+
     # -- parameter callbacks ---------------------------------------------------------------
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         candidate = dict(self.params)
@@ -264,11 +275,11 @@ class ParamNode(Node):
             value = _value(p)
             reason = spec.validate(value)
             if reason:
-                return SetParametersResult(successful=False, reason=f"parameter '{p.name}' {reason}")
+                return self._reject_parameters(f"parameter '{p.name}' {reason}")
             candidate[p.name] = value
         reason = self.check_parameters(candidate)
         if reason:
-            return SetParametersResult(successful=False, reason=reason)
+            return self._reject_parameters(reason)
         return SetParametersResult(successful=True)
 
     def _after_set_parameters(self, parameters: list[Parameter]) -> None:
