@@ -443,21 +443,22 @@ def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -
     stack, mon, tmp = faults
     bag = tmp / "bag_full"
     stack.argv["recorder_full"] = restarted_recorder_argv(stack.argv["bag_recorder"], bag)
-    p = stack.start("recorder_full", preexec=_limit_file_size(150_000))
-    # /emg/raw is ~70 kB/s uncompressed: the 150 kB file limit is reached within seconds
+    p = stack.start("recorder_full", preexec=_limit_file_size(500_000))
+    # /emg/raw is ~70 kB/s uncompressed: the 500 kB file limit is reached within ~7 s, which
+    # leaves a loaded machine time to discover every topic before the disk is "full"
     mon.spin(90.0, lambda: p.poll() is not None)
     log = stack.log_text("recorder_full")
     assert p.poll() is not None, "the recorder kept running with a full disk"
-    assert p.returncode != 0
+    assert p.returncode != 0, log[-2000:]
     assert "File too large" in log or "No space left" in log, log[-2000:]
     assert "Traceback" not in log, log[-3000:]
     r = subprocess.run([executable("dmp-impedance"), "bag", "reindex", str(bag)], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
     info = bag_info(bag)
-    assert info.message_count > 100
+    assert info.message_count > 100, (info.message_count, log[-2000:])
     last = {}
     for topic, _type, log_ns, _data in read_messages(bag):
         assert log_ns >= last.get(topic, 0)
         last[topic] = log_ns
-    assert set(last) >= {"/robot/joint_states", "/emg/raw"}
+    assert set(last) >= {"/robot/joint_states", "/emg/raw"}, (sorted(last), log[-2000:])
