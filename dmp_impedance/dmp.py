@@ -276,35 +276,24 @@ class Basis:
         """``features(s) @ W`` (len(s), W.shape[1]) without forming the design matrix: per
         segment one product ``psi @ [W | 1]`` over the band, then a row scale ``s / sum(psi)``.
 
-        ``transposed=True`` returns the (W.shape[1], len(s)) transpose, C-contiguous: the
-        layout in which per-dimension coefficients broadcast along long rows (see
-        :meth:`DMP.rollout`)."""
+        Computed as the (W.shape[1], len(s)) transpose, C-contiguous, which ``transposed=True``
+        returns: the layout in which per-dimension coefficients broadcast along long rows (see
+        :meth:`DMP.rollout`); otherwise its (len(s), W.shape[1]) view."""
         s = np.asarray(s, dtype=float)
         m = W.shape[1]
         W1 = np.empty((W.shape[0], m + 1))
         W1[:, :-1] = W
         W1[:, -1] = 1.0
-        E = self.exponent_matrix
-        powers = self._powers(s)
-        if transposed:
-            out = np.empty((m, s.shape[0]))
-            W1t = np.ascontiguousarray(W1.T)                 # (m + 1, n_basis)
-            Et = np.ascontiguousarray(E.T)                   # (n_basis, 3)
-            powers_t = np.ascontiguousarray(powers.T)        # (3, N)
-            for r0, r1, c0, c1 in self.segments(s):
-                P = Et[c0:c1] @ powers_t[:, r0:r1]           # (band, rows)
-                np.exp(P, out=P)
-                fw = W1t[:, c0:c1] @ P                       # (m + 1, rows)
-                np.multiply(fw[:m], s[r0:r1] / np.maximum(fw[m], 1e-300), out=out[:, r0:r1])
-            return out
-        out = np.empty((s.shape[0], m))
+        out = np.empty((m, s.shape[0]))
+        W1t = np.ascontiguousarray(W1.T)                     # (m + 1, n_basis)
+        Et = np.ascontiguousarray(self.exponent_matrix.T)    # (n_basis, 3)
+        powers_t = np.ascontiguousarray(self._powers(s).T)   # (3, N)
         for r0, r1, c0, c1 in self.segments(s):
-            P = powers[r0:r1] @ E[:, c0:c1]
+            P = Et[c0:c1] @ powers_t[:, r0:r1]               # (band, rows)
             np.exp(P, out=P)
-            fw = P @ W1[c0:c1]
-            np.multiply(fw[:, :m], (s[r0:r1] / np.maximum(fw[:, m], 1e-300))[:, None],
-                        out=out[r0:r1])
-        return out
+            fw = W1t[:, c0:c1] @ P                           # (m + 1, rows)
+            np.multiply(fw[:m], s[r0:r1] / np.maximum(fw[m], 1e-300), out=out[:, r0:r1])
+        return out if transposed else out.T
 
 
 # ============================================================================ exact discretisation
@@ -517,7 +506,6 @@ class DMP:
         XtT = np.zeros((self.n_basis, self.n_dims))
         TtT = np.zeros(self.n_dims)
         n_rows = 0
-        all_pastor = bool(self._pastor.all())
         for (ti, Yi), y0, g in zip(demos, y0s, gs):
             tau = ti[-1] - ti[0]
             tt = ti - ti[0]
@@ -542,9 +530,7 @@ class DMP:
             np.subtract(Yi, g, out=yd)
             yd *= self.K / div
             target += yd
-            if all_pastor:
-                target += np.multiply.outer(self._gate(s), g - y0)
-            elif self._pastor.any():
+            if self._pastor.any():
                 target += np.multiply.outer(self._gate(s), np.where(self._pastor, g - y0, 0.0))
             self.basis.normal_equations(s, target, A, XtT)
             TtT += np.einsum("ij,ij->j", target, target)
@@ -643,10 +629,8 @@ class DMP:
         # broadcast along contiguous rows of N samples (about 3x faster than along rows of
         # n_dims); the result is returned as (N, n_dims) views of those arrays.
         # One sample more than returned: the forced velocity follows from the next position.
-        t = np.arange(n + 1) * dt
+        t = np.arange(n + 1 if derivatives else n) * dt
         s = np.exp(-self.alpha_s * t / tau)
-        if not derivatives:
-            t, s = t[:n], s[:n]
         FT = self._forcing(s, goal, y0, transposed=True)                  # (n_dims, n [+ 1])
         t, s = t[:n], s[:n]
         h = dt / tau

@@ -33,7 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from dmp_impedance.bag import BagError, BagWriter, OfferedQos, message_class
-from dmp_impedance.nodes.common import Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.common import SPIN_TIMEOUT_S, Param, ParameterError, ParamNode, run_node
 
 
 def _check_regex(value: str) -> str | None:
@@ -276,7 +276,7 @@ def _spin(node: BagRecorder) -> None:
     pause = float(node.params["batch_period"])
     try:
         while node.context.ok():
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             if pause > 0:
                 time.sleep(pause)
     except BagError as exc:  # a write failed (disk full, I/O error): one clear line, exit code 1

@@ -247,22 +247,24 @@ class ParamNode(Node):
         """Release resources (flush files, stop commanding). Called once at shutdown."""
 
     # -- helpers ---------------------------------------------------------------------
-    def reject(self, key: str, message: str, period_s: float = 1.0) -> None:
-        """Count a rejected input under ``key`` and log it at most once per ``period_s``."""
-        self.rejections[key] += 1
+    def _warn_throttled(self, key: str, text: str, period_s: float) -> None:
+        """Log ``text`` as a warning at most once per ``period_s`` per ``key``."""
         now = time.monotonic()
         if now - self._last_log.get(key, -math.inf) >= period_s:
             self._last_log[key] = now
-            self.get_logger().warning(f"rejected ({key}, {self.rejections[key]} so far): {message}")
+            self.get_logger().warning(text)
+
+    def reject(self, key: str, message: str, period_s: float = 1.0) -> None:
+        """Count a rejected input under ``key`` and log it at most once per ``period_s``."""
+        self.rejections[key] += 1
+        self._warn_throttled(key, f"rejected ({key}, {self.rejections[key]} so far): {message}", period_s)
 
     def _reject_parameters(self, reason: str) -> SetParametersResult:
         """A refused parameter change: the caller gets the reason, the log shows it (at most
         once per second; not counted with the rejected messages in :attr:`rejections`)."""
         self.parameter_rejections += 1
-        now = time.monotonic()
-        if now - self._last_log.get("parameters", -math.inf) >= 1.0:
-            self._last_log["parameters"] = now
-            self.get_logger().warning(f"parameter change rejected ({self.parameter_rejections} so far): {reason}")
+        self._warn_throttled("parameters", f"parameter change rejected ({self.parameter_rejections} "
+                                           f"so far): {reason}", 1.0)
         return SetParametersResult(successful=False, reason=reason)
 
     # -- parameter callbacks ---------------------------------------------------------------
