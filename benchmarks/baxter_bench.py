@@ -72,6 +72,20 @@ def cpu_seconds(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def thread_cpu_seconds(pid: int) -> dict[str, float]:
+    """CPU seconds (utime + stime) per thread name of process ``pid`` (same names summed)."""
+    out: dict[str, float] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            raw = open(f"/proc/{pid}/task/{tid}/stat").read()
+        except OSError:
+            continue
+        name = raw[raw.index("(") + 1:raw.rindex(")")]
+        f = raw.rsplit(")", 1)[1].split()
+        out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
 def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dict[str, float]:
     import rclpy  # noqa: PLC0415
     from diagnostic_msgs.msg import DiagnosticStatus  # noqa: PLC0415
@@ -120,9 +134,12 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
             cmd_thread.start()
         time.sleep(2.0)
         c0, w0, i0 = cpu_seconds(proc.pid), time.monotonic(), len(recv)
+        th0 = thread_cpu_seconds(proc.pid)
         acc0 = int(state.get("commands_accepted", "0"))
         time.sleep(seconds)
         c1, w1 = cpu_seconds(proc.pid), time.monotonic()
+        th1 = thread_cpu_seconds(proc.pid)
+        per_thread = {k: 100.0 * (v - th0.get(k, 0.0)) / (w1 - w0) for k, v in th1.items()}
         r = np.diff(np.array(recv[i0:]))
         return {
             "cpu_percent_of_one_core": 100.0 * (c1 - c0) / (w1 - w0),
@@ -132,6 +149,8 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
             "rtf_measured": float(state.get("real_time_factor_measured", "nan")),
             "overruns": float(state.get("overruns", "nan")),
             "commands_per_s": (int(state.get("commands_accepted", "0")) - acc0) / (w1 - w0),
+            "threads": ", ".join(f"{k} {v:.1f}" for k, v in sorted(per_thread.items(), key=lambda kv: -kv[1])
+                                 if v >= 0.05),
         }
     finally:
         stop.set()
@@ -141,6 +160,7 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
         ex.shutdown()
+        th.join(timeout=2.0)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
 
@@ -150,7 +170,12 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window per node run [s]")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "BAXTER_RESULTS.md"),
                     help="markdown file to (over)write with this run's tables")
+    ap.add_argument("--busy-only", action="store_true",
+                    help="only the node with the 1 kHz torque stream (print it, write nothing)")
     args = ap.parse_args()
+    if args.busy_only:
+        print(node_run(args.seconds, commands=True))
+        return 0
     phys = physics_only()
     idle = node_run(args.seconds, commands=False)
     busy = node_run(args.seconds, commands=True)
@@ -179,6 +204,10 @@ def main() -> int:
         lines.append(f"| {name} | {r['cpu_percent_of_one_core']:.1f} | {r['node_jitter_p99_ms']:.2f} | "
                      f"{r['recv_jitter_p99_ms']:.2f} | {r['recv_period_p50_ms']:.2f} | {r['rtf_measured']:.3f} | "
                      f"{r['overruns']:.0f} | {r['commands_per_s']:.0f} |")
+    lines += ["", "CPU by thread (% of one core; `physics` = physics + command thread, `fake_baxter` = the "
+              "executor's main thread, the rest are Fast DDS's):", ""]
+    for name, r in (("idle", idle), ("1 kHz torque commands", busy)):
+        lines.append(f"- {name}: {r['threads']}")
     lines += ["", "Targets: joint_states period jitter p99 <= 2 ms, CPU <= 25 % of one core at 1x.",
               "Jitter in node = |wall period between publications - 10 ms|, last 1000 publications.", ""]
     Path(args.out).write_text("\n".join(lines))

@@ -42,6 +42,7 @@ POSITION_MODE = 1
 VELOCITY_MODE = 2
 TORQUE_MODE = 3
 MODE_NAMES = {POSITION_MODE: "position", VELOCITY_MODE: "velocity", TORQUE_MODE: "torque"}
+_any = np.logical_or.reduce     # ndarray.any() without its Python-level wrapper (hot loop)
 
 
 class ContactModel(Protocol):
@@ -271,7 +272,7 @@ class ArmSimulator:
             np.greater(q, self._hi, out=self._pen_hi)
             np.less(q, self._lo, out=self._pen_lo)
             np.logical_or(self._pen_hi, self._pen_lo, out=self._sat)
-            if self._sat.any():
+            if _any(self._sat):
                 pen_hi, pen_lo = self._pen_hi, self._pen_lo
                 self.wall_hits += 1
         key_walls = None if pen_hi is None else (pen_hi.tobytes(), pen_lo.tobytes(), (qd > 0.0).tobytes())
@@ -329,13 +330,15 @@ class ArmSimulator:
             else:
                 np.copyto(self._q_save, q)
                 np.copyto(self._qd_save, qd)
-        else:
+        elif pen_hi is not None:
             self._Kr[:] = self._Kw
             self._Cw.fill(0.0)
-            if pen_hi is not None:
-                self._q_save[:] = q
-                self._qd_save[:] = qd
-        self._implicit_step(tau)
+            self._q_save[:] = q
+            self._qd_save[:] = qd
+        if mode == TORQUE_MODE and pen_hi is None:
+            self._damped_step(tau)        # no spring and no reference: the same step, 6 calls fewer
+        else:
+            self._implicit_step(tau)
         if pen_hi is not None:
             # one-sided walls: a joint that leaves its wall within the step must not be pulled
             # back by the implicit spring evaluated outside it; redo the step without that wall
@@ -364,7 +367,7 @@ class ArmSimulator:
             ctrl += tmp2
             np.abs(ctrl, out=tmp2)
             np.greater(tmp2, self._effort, out=self._sat)
-            if self._sat.any():
+            if _any(self._sat):
                 # effort saturation: redo with the saturated joints' controller explicit
                 sat = self._sat.copy()
                 lim = np.clip(ctrl, -self._effort, self._effort)
@@ -414,6 +417,19 @@ class ArmSimulator:
         np.multiply(self._C, qd, out=tmp3)
         tmp -= tmp3
         tmp += tau_explicit
+        a = pin.aba(self.model, self.data, q, qd, tmp)
+        np.multiply(a, dt, out=tmp3)
+        qd += tmp3
+        np.multiply(qd, dt, out=tmp3)
+        q += tmp3
+
+    def _damped_step(self, tau_explicit: np.ndarray) -> None:
+        """:meth:`_implicit_step` with K = 0, K r = 0, C w = 0 (torque mode, no wall): the explicit
+        torque is ``tau - C qd`` (bit-identical to the general form with those zeros)."""
+        dt = self.dt
+        q, qd, tmp, tmp3 = self.q, self.qd, self._tmp2, self._tmp3
+        np.multiply(self._C, qd, out=tmp3)
+        np.subtract(tau_explicit, tmp3, out=tmp)
         a = pin.aba(self.model, self.data, q, qd, tmp)
         np.multiply(a, dt, out=tmp3)
         qd += tmp3

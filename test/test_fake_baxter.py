@@ -285,6 +285,31 @@ def test_inf_velocity_rejected(robot) -> None:
     assert probe.wait(lambda: probe.rejected("non_finite") >= before + 1, 10)
 
 
+def test_commands_read_in_place_are_checked_like_the_first(robot) -> None:
+    """Once a name list is validated, its commands are read from the CDR bytes (dmp_impedance.cdr):
+    the same names with NaN, a wrong length or two modes must still be refused, valid ones applied."""
+    probe, _ = robot
+    reset_arm(probe)
+
+    def accepted() -> int:
+        return int(probe.state.get("commands_accepted", "0"))
+    a0 = accepted()
+    probe.send(LEFT, effort=[0.0] * 7)
+    assert probe.wait(lambda: accepted() >= a0 + 1, 10)
+    for reason, fields in (("non_finite", dict(effort=[0.0] * 6 + [math.nan])),
+                           ("length", dict(effort=[0.0] * 6)),
+                           ("mode", dict(effort=[0.0] * 7, position=[0.0] * 7))):
+        before = probe.rejected(reason)
+        probe.send(LEFT, **fields)
+        assert probe.wait(lambda: probe.rejected(reason) >= before + 1, 10), (reason, probe.state)
+    a1 = accepted()
+    assert a1 == a0 + 1
+    probe.send(LEFT, effort=[0.0] * 7)
+    assert probe.wait(lambda: accepted() >= a1 + 1, 10)
+    assert probe.wait(lambda: probe.state.get("mode") == "position", 10)    # the 0.2 s timeout, then hold
+    reset_arm(probe)
+
+
 def test_disable_freezes_rejects_commands_and_enable_holds(robot) -> None:
     probe, _ = robot
     reset_arm(probe)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import signal
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -307,6 +308,18 @@ def help_text(node_cls: type[ParamNode], executable: str) -> str:
 #: Longest a node's executor waits in one ``spin_once``: the latency with which SIGINT/SIGTERM
 #: are noticed (see :func:`install_shutdown_signals`). s.
 SPIN_TIMEOUT_S = 0.1
+
+
+def name_native_thread() -> None:
+    """Give the calling OS thread its Python thread name (``top -H``, /proc/<pid>/task/*/comm).
+
+    Python 3.11 does not do this itself (3.14 does); Linux only, at most 15 bytes, a no-op elsewhere.
+    """
+    try:
+        with open(f"/proc/self/task/{threading.get_native_id()}/comm", "w") as f:
+            f.write(threading.current_thread().name[:15])
+    except OSError:
+        pass
 
 
 def install_shutdown_signals() -> None:

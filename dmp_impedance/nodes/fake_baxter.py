@@ -20,16 +20,16 @@ import os
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import pinocchio as pin
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, Float64, UInt16
@@ -37,6 +37,7 @@ from std_srvs.srv import Trigger
 
 from dmp_impedance import topics
 from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
+from dmp_impedance.cdr import JointStateReader, MessageTemplate
 from dmp_impedance.nodes.common import (
     COMMAND_QOS,
     LATCHED_QOS,
@@ -44,6 +45,7 @@ from dmp_impedance.nodes.common import (
     Param,
     SPIN_TIMEOUT_S,
     ParamNode,
+    name_native_thread,
     run_node,
 )
 from dmp_impedance.physics import (
@@ -63,6 +65,49 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
                        durability=DurabilityPolicy.VOLATILE)
 VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+_NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
+
+
+_SENTINEL_STAMP = (1_234_567_890, 987_654_321)
+_sum = np.add.reduce            # the ufunc itself: no Python-level wrapper on the 1 kHz path
+
+
+def _sentinels(*sizes: int) -> list[np.ndarray]:
+    """Random float64 blocks whose bytes occur nowhere else in a sample message."""
+    rng = np.random.default_rng(0x5EED + sum(sizes))
+    return [rng.uniform(-1e6, 1e6, n) for n in sizes]
+
+
+def _with_stamp(msg: Any) -> bytes:
+    stamp = msg.clock if isinstance(msg, Clock) else msg.header.stamp
+    stamp.sec, stamp.nanosec = _SENTINEL_STAMP
+    return serialize_message(msg)
+
+
+def _joint_state_template(names: Sequence[str], frame_id: str, arrays: int) -> MessageTemplate:
+    """JointState with fixed ``names``/``frame_id`` and the first ``arrays`` of position/velocity/
+    effort filled (one value per name), as a template written in place."""
+    blocks = _sentinels(*[len(names)] * arrays)
+    msg = JointState(name=list(names))
+    msg.header.frame_id = frame_id
+    for field, values in zip(("position", "velocity", "effort"), blocks):
+        setattr(msg, field, values.tolist())
+    return MessageTemplate(_with_stamp(msg), _SENTINEL_STAMP, blocks)
+
+
+def _stamped_template(msg: Any, *vectors: tuple[str, str]) -> MessageTemplate:
+    """A header-stamped message (frame ``base``) whose float64 fields are blocks: ``vectors`` are
+    (attribute path, component letters), e.g. ("pose.position", "xyz")."""
+    blocks = _sentinels(*[len(c) for _, c in vectors])
+    if hasattr(msg, "header"):
+        msg.header.frame_id = topics.BASE_FRAME
+    for (path, comps), values in zip(vectors, blocks):
+        obj = msg
+        for attr in path.split("."):
+            obj = getattr(obj, attr)
+        for c, v in zip(comps, values):
+            setattr(obj, c, float(v))
+    return MessageTemplate(_with_stamp(msg), _SENTINEL_STAMP, blocks)
 
 
 def _check_object(value: str) -> str | None:
@@ -147,6 +192,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.epoch_ns = time.time_ns()
         self._index = {n: i for i, n in enumerate(topics.LEFT_JOINT_NAMES)}
         self._name_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}   # names -> (idx, mask)
+        self._names_by_cdr: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}   # CDR name section -> same
+        self._cmd_reader = JointStateReader()
         self._cmd_full = np.zeros(7)
         self.commands_accepted = 0
         self.overruns = 0
@@ -186,33 +233,29 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.create_subscription(Empty, topics.SET_SUPER_STOP, self._on_stop, VOLATILE_QOS)
         self.create_service(Trigger, topics.SIM_RESET, self._srv_sim_reset)
         self.create_service(Trigger, topics.TASK_RESET, self._srv_task_reset)
-        # preallocated messages
-        self._js = JointState()
-        self._js.name = list(ALL_JOINTS)
-        self._js.header.frame_id = ""
-        self._all_pos = np.zeros(len(ALL_JOINTS))
-        self._all_vel = np.zeros(len(ALL_JOINTS))
-        self._all_eff = np.zeros(len(ALL_JOINTS))
+        # outgoing streams as serialized templates (dmp_impedance.cdr): values written in place
+        right = np.zeros(len(ALL_JOINTS))
         for n, v in _RIGHT_NEUTRAL.items():
-            self._all_pos[ALL_JOINTS.index(n)] = v
+            right[ALL_JOINTS.index(n)] = v
         self._left_idx = np.array([ALL_JOINTS.index(n) for n in topics.LEFT_JOINT_NAMES])
-        self._grav = JointState()
-        self._grav.name = list(topics.LEFT_JOINT_NAMES)
-        self._grav.header.frame_id = topics.BASE_FRAME
-        self._task_msg = JointState()
-        self._task_msg.name = list(STATE_FIELDS)
-        self._task_msg.header.frame_id = topics.BASE_FRAME
-        self._pose, self._twist, self._wrench = PoseStamped(), TwistStamped(), WrenchStamped()
-        for m in (self._pose, self._twist, self._wrench):
-            m.header.frame_id = topics.BASE_FRAME
-        self._clock_msg = Clock()  # not self._clock: that is rclpy.Node's own clock (parameter events use it)
+        self._js_out = _joint_state_template(ALL_JOINTS, "", 3)
+        self._js_out.blocks[0][:] = right
+        self._grav_out = _joint_state_template(topics.LEFT_JOINT_NAMES, topics.BASE_FRAME, 3)
+        self._task_out = _joint_state_template(STATE_FIELDS, topics.BASE_FRAME, 1)
+        self._pose_out = _stamped_template(PoseStamped(), ("pose.position", "xyz"), ("pose.orientation", "xyzw"))
+        self._twist_out = _stamped_template(TwistStamped(), ("twist.linear", "xyz"), ("twist.angular", "xyz"))
+        self._wrench_out = _stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
+        self._clock_out = _stamped_template(Clock())
+        for t in (self._js_out, self._grav_out, self._task_out, self._pose_out, self._twist_out, self._wrench_out):
+            for blk in t.blocks[1 if t is self._js_out else 0:]:
+                blk.fill(0.0)
         self._pub_arm = self.arm.copy()
         self._set_rates()
         self._publish_enabled()
         self._publish_task_info()
         self._running = True
         self._resync = True
-        self._clock_listeners = True
+        self._clock_listeners = bool(p["publish_clock"])   # re-checked every 100 steps
         self._steps_per_wake = int(self.params["steps_per_wake"])
         self._thread = threading.Thread(target=self._loop_guarded, name="physics", daemon=True)
         self._thread.start()
@@ -239,51 +282,47 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         with self.lock:
             self.sim.contact = self.task
 
-    def _stamp(self, steps: int) -> Time:
-        ns = self.epoch_ns + steps * 1_000_000
-        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    def _stamp(self, steps: int) -> tuple[int, int]:
+        """(sec, nanosec) of the sim time after ``steps`` 1 ms steps."""
+        return divmod(self.epoch_ns + steps * 1_000_000, 1_000_000_000)
 
     def sim_time_s(self) -> float:
         return self.sim.t
 
     # ------------------------------------------------------------------ inputs
     def _on_command(self, msg: JointState) -> None:
-        names = msg.name
-        filled = [(mode, vals) for mode, vals in ((POSITION_MODE, msg.position), (VELOCITY_MODE, msg.velocity),
-                                                   (TORQUE_MODE, msg.effort)) if len(vals) > 0]
+        self._command(msg.name, None, msg.position, msg.velocity, msg.effort)
+
+    def _command(self, names: Sequence[str], resolved: tuple[np.ndarray, np.ndarray] | None,
+                 position: Sequence[float], velocity: Sequence[float], effort: Sequence[float]) -> None:
+        """Validate and apply one joint command (``resolved``: the cached (index, mask) of names
+        already validated, or None to resolve ``names``)."""
         if not self.sim.enabled or self.stopped:
             self.reject("disabled", "joint command while the robot is disabled (publish true on "
                         f"{topics.SET_SUPER_ENABLE})")
             return
-        if not names:
+        n_names = len(names) if resolved is None else len(resolved[0])
+        if n_names == 0:
             self.reject("no_names", "joint command without joint names")
             return
-        if len(filled) != 1:
-            self.reject("mode", f"joint command must fill exactly one of position/velocity/effort, got {len(filled)}")
+        n_pos, n_vel, n_eff = len(position), len(velocity), len(effort)
+        if (n_pos > 0) + (n_vel > 0) + (n_eff > 0) != 1:
+            self.reject("mode", "joint command must fill exactly one of position/velocity/effort, got "
+                        f"{(n_pos > 0) + (n_vel > 0) + (n_eff > 0)}")
             return
-        mode, vals = filled[0]
-        if len(vals) != len(names):
-            self.reject("length", f"{MODE_NAMES[mode]} has {len(vals)} values for {len(names)} names")
+        mode, vals = ((TORQUE_MODE, effort) if n_eff else (VELOCITY_MODE, velocity) if n_vel
+                      else (POSITION_MODE, position))
+        if len(vals) != n_names:
+            self.reject("length", f"{MODE_NAMES[mode]} has {len(vals)} values for {n_names} names")
             return
-        key = tuple(names)
-        cached = self._name_cache.get(key)
-        if cached is None:
-            idx = [self._index.get(n, -1) for n in names]
-            if -1 in idx:
-                bad = [n for n, i in zip(names, idx) if i < 0]
-                self.reject("unknown_joint", f"unknown joint name(s) {bad}; expected a subset of {list(self._index)}")
+        if resolved is None:
+            resolved = self._resolve_names(names)
+            if resolved is None:
                 return
-            if len(set(idx)) != len(idx):
-                self.reject("duplicate_joint", "joint command names a joint twice")
-                return
-            mask = np.zeros(7, dtype=bool)
-            mask[idx] = True
-            cached = (np.array(idx), mask)
-            if len(self._name_cache) < 64:
-                self._name_cache[key] = cached
-        idx_arr, mask = cached
+        idx_arr, mask = resolved
         values = np.asarray(vals, dtype=float)
-        if not np.isfinite(values).all():
+        # the sum is finite when every value is (a finite sum may still overflow: then check each)
+        if not math.isfinite(_sum(values)) and not np.isfinite(values).all():
             self.reject("non_finite", f"{MODE_NAMES[mode]} command contains NaN/inf")
             return
         full = self._cmd_full
@@ -294,6 +333,26 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.commands_accepted += 1
         if prev != mode:
             self._state_dirty = True
+
+    def _resolve_names(self, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray] | None:
+        """(joint indices, mask) of a command's names (cached), or None after a logged rejection."""
+        key = tuple(names)
+        cached = self._name_cache.get(key)
+        if cached is None:
+            idx = [self._index.get(n, -1) for n in names]
+            if -1 in idx:
+                bad = [n for n, i in zip(names, idx) if i < 0]
+                self.reject("unknown_joint", f"unknown joint name(s) {bad}; expected a subset of {list(self._index)}")
+                return None
+            if len(set(idx)) != len(idx):
+                self.reject("duplicate_joint", "joint command names a joint twice")
+                return None
+            mask = np.zeros(7, dtype=bool)
+            mask[idx] = True
+            cached = (np.array(idx), mask)
+            if len(self._name_cache) < _NAME_CACHE_SIZE:
+                self._name_cache[key] = cached
+        return cached
 
     def _on_timeout(self, msg: Float64) -> None:
         v = float(msg.data)
@@ -385,6 +444,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             self._load_task(changed["task_object"])
             self._publish_task_info()
         self._set_rates()
+        if "publish_clock" in changed and not changed["publish_clock"]:
+            self._clock_listeners = False
         if "real_time_factor" in changed:
             self._resync = True
 
@@ -399,6 +460,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _loop(self) -> None:
         """Pace ``sim.step`` against the wall clock; publish on sim-time multiples."""
+        name_native_thread()
         prio = int(self.params["realtime_priority"])
         if prio > 0:
             try:
@@ -409,60 +471,78 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._resync = True
         t0 = n0 = 0
         period = 0.0
-        rtf_t, rtf_n = time.monotonic(), self.sim.steps
+        sim, lock, poll, step = self.sim, self.lock, self._poll_commands, self.sim._step  # noqa: SLF001
+        rtf_t, rtf_n = time.monotonic(), sim.steps
         while self._running:
             if self._resync:
-                period = self.sim.dt / float(self.params["real_time_factor"])
-                t0, n0 = time.monotonic(), self.sim.steps
+                period = sim.dt / float(self.params["real_time_factor"])
+                t0, n0 = time.monotonic(), sim.steps
                 self._resync = False
             now = time.monotonic()
             due = n0 + int((now - t0) / period)
-            lag = (due - self.sim.steps) * period
-            if lag > self.params["max_lag"]:
+            if (due - sim.steps) * period > self.params["max_lag"]:
                 self.overruns += 1
-                t0, n0 = now, self.sim.steps
+                t0, n0 = now, sim.steps
                 due = n0
-            while self.sim.steps < due and self._running:
-                self._poll_commands()
-                with self.lock:
-                    self.sim._step()  # noqa: SLF001 - one step at a time so publications keep their sim stamp
-                    n = self.sim.steps
+            while sim.steps < due and self._running:
+                poll()
+                with lock:
+                    step()       # one step at a time so publications keep their sim stamp
+                    n = sim.steps
                     pub = n % self._pub_every == 0
                     if pub:
                         snap = self._snapshot()
                 if pub:
                     self._publish(n, snap)
                 if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
-                    self._clock_listeners = self.pub_clock.get_subscription_count() > 0
-                if self.params["publish_clock"] and self._clock_listeners and n % self._clock_every == 0:
-                    ns = self.epoch_ns + n * 1_000_000
-                    c = self._clock_msg.clock
-                    c.sec, c.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
-                    self.pub_clock.publish(self._clock_msg)
-                if self.sim.timeouts != self._n_timeouts:
-                    self._n_timeouts = self.sim.timeouts
-                    self._t_timeout = self.sim.t
+                    self._clock_listeners = (self.params["publish_clock"]
+                                             and self.pub_clock.get_subscription_count() > 0)
+                if self._clock_listeners and n % self._clock_every == 0:
+                    self._clock_out.set_stamp(*self._stamp(n))
+                    self.pub_clock.publish(self._clock_out.payload())
+                if sim.timeouts != self._n_timeouts:
+                    self._n_timeouts = sim.timeouts
+                    self._t_timeout = sim.t
                     self._state_dirty = True
                 if n % self._state_every == 0 or self._state_dirty:
                     self._state_dirty = False
                     self._publish_state(n)
             if now - rtf_t >= 1.0:
-                self.rtf_measured = (self.sim.steps - rtf_n) * self.sim.dt / (now - rtf_t)
-                rtf_t, rtf_n = now, self.sim.steps
-            wake = t0 + (self.sim.steps + self._steps_per_wake - n0) * period
-            delay = wake - time.monotonic()
+                self.rtf_measured = (sim.steps - rtf_n) * sim.dt / (now - rtf_t)
+                rtf_t, rtf_n = now, sim.steps
+            delay = t0 + (sim.steps + self._steps_per_wake - n0) * period - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
 
     def _poll_commands(self) -> None:
-        """Take every pending joint command (newest last) and apply it."""
+        """Take every pending joint command (oldest first) and apply it.
+
+        Commands are taken as CDR bytes: a message whose name section was validated before is read
+        in place by :class:`JointStateReader` (no message object); any other is deserialized by
+        rclpy and goes through the full validation, and its name section is remembered if valid.
+        """
         handle = self._cmd_sub.handle
         while True:
             with handle:
-                taken = handle.take_message(JointState, False)
+                taken = handle.take_message(JointState, True)
             if taken is None:
                 return
-            self._on_command(taken[0])
+            raw = taken[0]
+            view = self._cmd_reader.read(raw)
+            resolved = None if view is None else self._names_by_cdr.get(view[0])
+            if resolved is not None:
+                self._command((), resolved, view[1], view[2], view[3])
+                continue
+            try:
+                msg = deserialize_message(raw, JointState)
+            except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
+                self.reject("malformed", f"joint command could not be deserialized: {exc}")
+                continue
+            self._on_command(msg)
+            if view is not None and len(self._names_by_cdr) < _NAME_CACHE_SIZE:
+                cached = self._name_cache.get(tuple(msg.name))
+                if cached is not None:
+                    self._names_by_cdr[view[0]] = cached
 
     def _snapshot(self) -> tuple[np.ndarray, ...]:
         s = self.sim
@@ -473,50 +553,46 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _publish(self, n: int, snap: tuple[np.ndarray, ...]) -> None:
         q, qd, tau, grav, force, tstate = snap
-        stamp = self._stamp(n)
+        sec, nanosec = self._stamp(n)
         li = self._left_idx
-        self._all_pos[li] = q
-        self._all_vel[li] = qd
-        self._all_eff[li] = tau
-        js = self._js
-        js.header.stamp = stamp
-        js.position = self._all_pos.tolist()
-        js.velocity = self._all_vel.tolist()
-        js.effort = self._all_eff.tolist()
-        self.pub_js.publish(js)
+        js = self._js_out
+        js.set_stamp(sec, nanosec)
+        js.blocks[0][li] = q
+        js.blocks[1][li] = qd
+        js.blocks[2][li] = tau
+        self.pub_js.publish(js.payload())
         self._js_wall[self._js_count % len(self._js_wall)] = time.monotonic()
         self._js_count += 1
         arm = self._pub_arm
         # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
         # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)
-        x, y, z, qx, qy, qz, qw = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q))).tolist()
-        pose = self._pose
-        pose.header.stamp = stamp
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x, y, z
-        pose.pose.orientation.x, pose.pose.orientation.y = qx, qy
-        pose.pose.orientation.z, pose.pose.orientation.w = qz, qw
-        self.pub_pose.publish(pose)
+        xyzquat = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q)))
+        pose = self._pose_out
+        pose.set_stamp(sec, nanosec)
+        pose.blocks[0][:] = xyzquat[:3]
+        pose.blocks[1][:] = xyzquat[3:]
+        self.pub_pose.publish(pose.payload())
         twist = arm.jacobian(q) @ qd
-        tw = self._twist
-        tw.header.stamp = stamp
-        tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = (float(x) for x in twist[:3])
-        tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = (float(x) for x in twist[3:])
-        self.pub_twist.publish(tw)
-        wr = self._wrench
-        wr.header.stamp = stamp
-        wr.wrench.force.x, wr.wrench.force.y, wr.wrench.force.z = (float(x) for x in force)
-        self.pub_wrench.publish(wr)
-        g = self._grav
-        g.header.stamp = stamp
-        g.position = q.tolist()
-        g.velocity = qd.tolist()
-        g.effort = grav.tolist()
-        self.pub_grav.publish(g)
+        tw = self._twist_out
+        tw.set_stamp(sec, nanosec)
+        tw.blocks[0][:] = twist[:3]
+        tw.blocks[1][:] = twist[3:]
+        self.pub_twist.publish(tw.payload())
+        wr = self._wrench_out
+        wr.set_stamp(sec, nanosec)
+        wr.blocks[0][:] = force
+        self.pub_wrench.publish(wr.payload())
+        g = self._grav_out
+        g.set_stamp(sec, nanosec)
+        g.blocks[0][:] = q
+        g.blocks[1][:] = qd
+        g.blocks[2][:] = grav
+        self.pub_grav.publish(g.payload())
         if tstate is not None:
-            tm = self._task_msg
-            tm.header.stamp = stamp
-            tm.position = tstate.tolist()
-            self.pub_task.publish(tm)
+            tm = self._task_out
+            tm.set_stamp(sec, nanosec)
+            tm.blocks[0][:] = tstate
+            self.pub_task.publish(tm.payload())
 
     def _publish_state(self, n: int) -> None:
         s = self.sim

@@ -35,7 +35,15 @@ from trajectory_msgs.msg import JointTrajectory
 from dmp_impedance import topics
 from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
 from dmp_impedance.impedance import JointImpedanceLaw
-from dmp_impedance.nodes.common import COMMAND_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.common import (
+    COMMAND_QOS,
+    STREAM_QOS,
+    Param,
+    ParameterError,
+    ParamNode,
+    name_native_thread,
+    run_node,
+)
 from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
 
@@ -221,6 +229,7 @@ class ImpedanceBridge(ParamNode):
 
     # ------------------------------------------------------------------ control loop
     def _control_loop(self) -> None:
+        name_native_thread()
         period = self.dt
         next_t = time.monotonic()
         while not self._stop.is_set() and self.context.ok():

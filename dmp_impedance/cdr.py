@@ -1,0 +1,167 @@
+"""Direct access to serialized (CDR) messages on the fake Baxter's 1 kHz physics thread.
+
+Why this is hand-written: rclpy converts every message between its C struct and a Python object
+field by field. On this machine a 7-joint JointState costs ~39 us per ``take_message`` against
+~11 us for taking it as bytes (``raw=True``), and publishing a message object ~6 us against
+~1.4 us for publishing its bytes; on a physics thread woken every millisecond (where every cost
+is 3-5x its tight-loop figure: caches are cold after each sleep) these conversions were the
+largest part of the node's CPU use. rclpy takes and publishes serialized bytes, so:
+
+* :class:`JointStateReader` pulls the joint-name section and the three value arrays out of a
+  taken JointState as numpy views (no copies, no message object). It is deliberately narrow:
+  anything it is not certain about (big-endian data, another encapsulation, truncated bytes,
+  a string without its NUL) returns ``None`` and the caller deserializes with rclpy, which stays the
+  reference; the tests check that the two agree value for value on generated messages.
+* :class:`MessageTemplate` holds the bytes of one message serialized *by rclpy* whose only
+  variable parts are a stamp and float64 blocks; it finds those parts by their sentinel values
+  in the sample, writes new values in place and hands out the bytes to publish (the tests check
+  them byte for byte against rclpy's serialization of the same message).
+
+Encoding (OMG CDR, XCDR1, as written by Fast CDR for rmw_fastrtps): a 4-byte encapsulation header
+``00 01 00 00`` (CDR little-endian), then the fields in declaration order; every primitive is
+aligned to its own size relative to the first byte after the header (float64 to 8); a string is
+a uint32 length that counts the terminating NUL, then its bytes; a sequence is a uint32 element
+count, then the elements (an empty sequence adds no alignment padding)::
+
+    JointState = std_msgs/Header header      # int32 sec, uint32 nanosec, string frame_id
+                 string[] name
+                 float64[] position, velocity, effort
+"""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+__all__ = ["JointStateReader", "MessageTemplate"]
+
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")                  # builtin_interfaces/Time: int32 sec, uint32 nanosec
+_CDR_LE = b"\x00\x01"          # encapsulation kind CDR_LE (PLAIN_CDR, little-endian)
+_HEADER = 4                    # encapsulation header bytes; alignment is relative to its end
+_EMPTY = np.zeros(0)
+_EMPTY.flags.writeable = False
+
+
+class JointStateReader:
+    """Reads JointState CDR bytes into ``(name_section, position, velocity, effort)``.
+
+    ``name_section`` is the ``name`` sequence's bytes without alignment padding (count, then each
+    length and characters): equal exactly when two messages name the same joints in the same
+    order, so it serves as a cache key for an already validated name list. The arrays are read-only float64 views into the
+    buffer (valid while it lives).
+
+    A steady stream costs three comparisons: after a full read of a message with at most one
+    non-empty array, its *layout* is remembered (total length and every byte but the stamp and
+    the values: frame_id, names, the counts, padding); a message of the same length with the same
+    bytes there has the same fields at the same offsets (padding bytes are not guaranteed to be
+    zero: a change there only costs a full read).
+    """
+
+    __slots__ = ("_layout",)
+
+    def __init__(self) -> None:
+        # (length, bytes from offset 12 to the values, name section, arrays with None at the values'
+        #  slot, slot, offset, count, bytes after the values)
+        self._layout: tuple[int, bytes, bytes, list[np.ndarray | None], int, int, int, bytes] | None = None
+
+    def read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None:
+        """The name section and the three arrays of ``buf``, or None when the bytes are not plain
+        little-endian XCDR1 of a JointState (the caller then uses the full deserializer)."""
+        lay = self._layout
+        if lay is not None and len(buf) == lay[0] and buf.startswith(lay[1], 12) and buf.endswith(lay[7]):
+            arrays = lay[3].copy()
+            if lay[6]:
+                arrays[lay[4]] = np.frombuffer(buf, "<f8", lay[6], lay[5])
+            return lay[2], arrays[0], arrays[1], arrays[2]
+        try:
+            return self._read(buf)
+        except (struct.error, ValueError, IndexError):
+            return None
+
+    def _read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None:
+        if buf[:2] != _CDR_LE:
+            return None
+        end = len(buf) - _HEADER                      # last relative offset
+        # header: stamp (int32 + uint32) then frame_id (uint32 length incl. NUL + bytes)
+        length = _U32.unpack_from(buf, _HEADER + 8)[0]
+        if length == 0 or 12 + length > end:
+            return None
+        r = (12 + length + 3) & ~3                    # name: uint32 count, aligned to 4
+        count = _U32.unpack_from(buf, _HEADER + r)[0]
+        if count > (end - r) // 5:                    # every string takes >= 5 bytes
+            return None
+        pieces = [buf[_HEADER + r:_HEADER + r + 4]]
+        r += 4
+        for _ in range(count):
+            r = (r + 3) & ~3
+            length = _U32.unpack_from(buf, _HEADER + r)[0]
+            if length == 0 or r + 4 + length > end or buf[_HEADER + r + 3 + length] != 0:
+                return None
+            pieces.append(buf[_HEADER + r:_HEADER + r + 4 + length])
+            r += 4 + length
+        names = b"".join(pieces)                      # without the padding (whose bytes are arbitrary)
+        arrays: list[np.ndarray | None] = []
+        data = []                                     # (slot, absolute offset, count) of non-empty arrays
+        for slot in range(3):                         # position, velocity, effort
+            r = (r + 3) & ~3
+            count = _U32.unpack_from(buf, _HEADER + r)[0]
+            r += 4
+            if count == 0:
+                arrays.append(_EMPTY)
+                continue
+            r = (r + 7) & ~7
+            if r + 8 * count > end:
+                return None
+            arrays.append(np.frombuffer(buf, "<f8", count, _HEADER + r))
+            data.append((slot, _HEADER + r, count))
+            r += 8 * count
+        # bytes after the values are ignored, as by rclpy: rmw_serialize sizes its buffer for the
+        # worst-case alignment of empty arrays, so its output can end in up to 12 unused bytes
+        if len(data) <= 1:
+            slot, offset, count = data[0] if data else (0, len(buf), 0)
+            template = [None if i == slot and count else a for i, a in enumerate(arrays)]
+            self._layout = (len(buf), buf[12:offset], names, template, slot, offset, count,
+                            buf[offset + 8 * count:])
+        return names, arrays[0], arrays[1], arrays[2]
+
+
+class MessageTemplate:
+    """The CDR bytes of a message whose variable parts are one stamp and some float64 blocks.
+
+    ``sample`` is the message serialized by rclpy with sentinel values: ``stamp`` (sec, nanosec)
+    in its (only) header stamp and ``blocks[i]`` in the i-th float64 field or array. Each
+    sentinel's little-endian bytes must occur exactly once in ``sample`` (use values no other
+    field has, e.g. random ones); their offsets are where :meth:`set_stamp` and
+    :attr:`blocks` write. ``blocks`` are writable float64 views into the buffer: assign in place
+    (``t.blocks[0][:] = q``), then publish :meth:`payload`. Everything else in the message (names,
+    frame_id, lengths) stays as in the sample.
+    """
+
+    __slots__ = ("_buf", "_stamp_at", "blocks")
+
+    def __init__(self, sample: bytes, stamp: tuple[int, int] | None, blocks: list[np.ndarray]) -> None:
+        if sample[:2] != _CDR_LE:
+            raise ValueError("not little-endian CDR: cannot write values in place")
+        self._buf = bytearray(sample)
+        self._stamp_at = -1 if stamp is None else self._find(sample, _STAMP.pack(*stamp), 4)
+        self.blocks: list[np.ndarray] = []
+        for b in blocks:
+            values = np.ascontiguousarray(b, dtype="<f8")
+            at = self._find(sample, values.tobytes(), 8)
+            self.blocks.append(np.frombuffer(self._buf, "<f8", len(values), at))
+
+    @staticmethod
+    def _find(sample: bytes, pattern: bytes, align: int) -> int:
+        at = sample.find(pattern)
+        if at < 0 or sample.find(pattern, at + 1) >= 0 or (at - _HEADER) % align:
+            raise ValueError(f"sentinel {pattern.hex()} not found exactly once, aligned, in the sample")
+        return at
+
+    def set_stamp(self, sec: int, nanosec: int) -> None:
+        """Write the header stamp."""
+        _STAMP.pack_into(self._buf, self._stamp_at, sec, nanosec)
+
+    def payload(self) -> bytes:
+        """The current message as bytes (a copy: safe to publish while the template changes)."""
+        return bytes(self._buf)

@@ -1,0 +1,157 @@
+"""dmp_impedance.cdr against rclpy's own (de)serialization: the reference for every byte."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from dmp_impedance.cdr import JointStateReader, MessageTemplate
+from dmp_impedance.nodes.fake_baxter import _joint_state_template, _stamped_template
+
+_text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)
+_floats = st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=9)
+
+
+def _msg(frame_id: str, names: list[str], pos: list[float], vel: list[float], eff: list[float],
+         sec: int = 7, nanosec: int = 11) -> JointState:
+    m = JointState(name=names, position=pos, velocity=vel, effort=eff)
+    m.header.frame_id = frame_id
+    m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+    return m
+
+
+def _same(a: np.ndarray, b) -> bool:
+    """Bit-for-bit equal float64 arrays (NaN payloads and signed zeros included)."""
+    return np.array_equal(np.asarray(a, dtype="<f8").view("<u8"), np.asarray(b, dtype="<f8").view("<u8"))
+
+
+@settings(max_examples=300, deadline=None)
+@given(frame_id=_text, names=st.lists(_text, max_size=8), pos=_floats, vel=_floats, eff=_floats,
+       sec=st.integers(-2**31, 2**31 - 1), nanosec=st.integers(0, 2**32 - 1))
+def test_reader_agrees_with_rclpy_on_any_joint_state(frame_id, names, pos, vel, eff, sec, nanosec):
+    msg = _msg(frame_id, names, pos, vel, eff, sec, nanosec)
+    raw = serialize_message(msg)
+    ref = deserialize_message(raw, JointState)
+    reader = JointStateReader()
+    for _ in range(2):                      # the first read walks the bytes, the second uses the layout memo
+        view = reader.read(raw)
+        assert view is not None
+        section, p, v, e = view
+        assert _same(p, ref.position) and _same(v, ref.velocity) and _same(e, ref.effort)
+        # the name section depends on the names only (not on padding, frame_id or values)
+        other = serialize_message(_msg(frame_id + "x", list(ref.name), [1.0], [], [], 1, 2))
+        assert JointStateReader().read(other)[0] == section
+
+
+def test_name_sections_differ_for_different_names_and_the_memo_never_mixes_streams():
+    reader = JointStateReader()
+    a = serialize_message(_msg("", ["left_s0", "left_s1"], [], [], [1.0, 2.0]))
+    b = serialize_message(_msg("", ["left_s0", "left_s1x"], [], [], [1.0, 2.0]))   # same length, other name
+    c = serialize_message(_msg("", ["left_s0"], [], [], [3.0]))                       # a prefix of a's names
+    d = serialize_message(_msg("", ["left_s0", "left_s1"], [5.0, 6.0], [], []))       # other array filled
+    seen = {}
+    for raw, expect in ((a, (2, [1.0, 2.0])), (b, (2, [1.0, 2.0])), (c, (2, [3.0])), (a, (2, [1.0, 2.0])),
+                        (d, (0, [5.0, 6.0])), (a, (2, [1.0, 2.0]))):
+        section, *arrays = reader.read(raw)
+        slot, values = expect
+        assert arrays[slot].tolist() == values
+        assert all(len(x) == 0 for i, x in enumerate(arrays) if i != slot)
+        seen.setdefault(raw, section)
+        assert seen[raw] == section
+    assert len({seen[a], seen[b], seen[c]}) == 3 and seen[a] == seen[d]
+
+
+def test_reader_refuses_what_it_cannot_be_sure_of():
+    raw = serialize_message(_msg("base", ["left_s0", "left_s1"], [], [], [1.0, 2.0]))
+    raw = raw[:raw.index(np.array([1.0, 2.0]).tobytes()) + 16]    # without rmw_serialize's spare bytes
+    reader = JointStateReader()
+    assert reader.read(raw)[3].tolist() == [1.0, 2.0]
+    assert deserialize_message(raw, JointState).effort.tolist() == [1.0, 2.0]
+    big_endian = b"\x00\x00" + raw[2:]
+    assert JointStateReader().read(big_endian) is None
+    for cut in range(len(raw)):             # every truncation, with and without the layout memo
+        assert JointStateReader().read(raw[:cut]) is None
+        assert reader.read(raw[:cut]) is None
+    # bytes after the message are ignored, as by rclpy's deserializer
+    assert deserialize_message(raw + b"\x07" * 16, JointState).effort.tolist() == [1.0, 2.0]
+    assert JointStateReader().read(raw + b"\x07" * 16)[3].tolist() == [1.0, 2.0]
+    # a name without its NUL terminator
+    broken = bytearray(raw)
+    broken[raw.index(b"left_s0") + 7] = ord("x")
+    assert JointStateReader().read(bytes(broken)) is None
+    # a count larger than the bytes
+    huge = bytearray(raw)
+    huge[raw.index(b"left_s0") - 8:raw.index(b"left_s0") - 4] = (10**6).to_bytes(4, "little")
+    assert JointStateReader().read(bytes(huge)) is None
+
+
+def test_reader_views_are_read_only():
+    raw = serialize_message(_msg("", ["a"], [], [], [1.5]))
+    _, _, _, e = JointStateReader().read(raw)
+    with pytest.raises(ValueError):
+        e[0] = 0.0
+
+
+def _check_template(t: MessageTemplate, make, rng: np.random.Generator) -> None:
+    for _ in range(50):
+        values = [rng.normal(0.0, 10.0, len(b)) for b in t.blocks]
+        sec, nanosec = int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 10**9))
+        t.set_stamp(sec, nanosec)
+        for b, v in zip(t.blocks, values):
+            b[:] = v
+        assert t.payload() == serialize_message(make(sec, nanosec, values))
+
+
+def test_templates_write_exactly_what_rclpy_serializes():
+    rng = np.random.default_rng(3)
+    names = ("head_nod", "left_e0", "right_w2")
+    t = _joint_state_template(names, "", 3)
+
+    def js(sec, nanosec, v):
+        return _msg("", list(names), v[0].tolist(), v[1].tolist(), v[2].tolist(), sec, nanosec)
+    _check_template(t, js, rng)
+    t1 = _joint_state_template(("depth", "progress"), "base", 1)
+    _check_template(t1, lambda s, n, v: _msg("base", ["depth", "progress"], v[0].tolist(), [], [], s, n), rng)
+
+    pose = _stamped_template(PoseStamped(), ("pose.position", "xyz"), ("pose.orientation", "xyzw"))
+
+    def ps(sec, nanosec, v):
+        m = PoseStamped()
+        m.header.frame_id = "base"
+        m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in v[0])
+        o = m.pose.orientation
+        o.x, o.y, o.z, o.w = (float(x) for x in v[1])
+        return m
+    _check_template(pose, ps, rng)
+
+    wrench = _stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
+
+    def ws(sec, nanosec, v):
+        m = WrenchStamped()
+        m.header.frame_id = "base"
+        m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+        f, tq = m.wrench.force, m.wrench.torque
+        f.x, f.y, f.z = (float(x) for x in v[0])
+        tq.x, tq.y, tq.z = (float(x) for x in v[1])
+        return m
+    _check_template(wrench, ws, rng)
+
+    clock = _stamped_template(Clock())
+    _check_template(clock, lambda s, n, v: Clock(clock=Time(sec=s, nanosec=n)), rng)
+
+
+def test_template_refuses_a_sentinel_it_cannot_place():
+    raw = serialize_message(_msg("", ["a"], [1.0, 1.0], [], []))
+    with pytest.raises(ValueError, match="exactly once"):
+        MessageTemplate(raw, None, [np.array([1.0])])          # occurs twice
+    with pytest.raises(ValueError, match="exactly once"):
+        MessageTemplate(raw, (5, 6), [])                        # no such stamp
+    with pytest.raises(ValueError, match="little-endian"):
+        MessageTemplate(b"\x00\x00" + raw[2:], None, [])
