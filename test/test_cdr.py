@@ -12,7 +12,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from dmp_impedance.cdr import JointStateReader, MessageTemplate
-from dmp_impedance.nodes.fake_baxter import _joint_state_template, _stamped_template
+from dmp_impedance.nodes.templates import joint_state_template, stamped_template
 
 _text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)
 _floats = st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=9)
@@ -111,15 +111,17 @@ def _check_template(t: MessageTemplate, make, rng: np.random.Generator) -> None:
 def test_templates_write_exactly_what_rclpy_serializes():
     rng = np.random.default_rng(3)
     names = ("head_nod", "left_e0", "right_w2")
-    t = _joint_state_template(names, "", 3)
+    t = joint_state_template(names, "")
 
     def js(sec, nanosec, v):
         return _msg("", list(names), v[0].tolist(), v[1].tolist(), v[2].tolist(), sec, nanosec)
     _check_template(t, js, rng)
-    t1 = _joint_state_template(("depth", "progress"), "base", 1)
+    t1 = joint_state_template(("depth", "progress"), "base", ("position",))
     _check_template(t1, lambda s, n, v: _msg("base", ["depth", "progress"], v[0].tolist(), [], [], s, n), rng)
+    t2 = joint_state_template(names, "", ("effort",))
+    _check_template(t2, lambda s, n, v: _msg("", list(names), [], [], v[0].tolist(), s, n), rng)
 
-    pose = _stamped_template(PoseStamped(), ("pose.position", "xyz"), ("pose.orientation", "xyzw"))
+    pose = stamped_template(PoseStamped(), ("pose.position", "xyz"), ("pose.orientation", "xyzw"))
 
     def ps(sec, nanosec, v):
         m = PoseStamped()
@@ -131,7 +133,7 @@ def test_templates_write_exactly_what_rclpy_serializes():
         return m
     _check_template(pose, ps, rng)
 
-    wrench = _stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
+    wrench = stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
 
     def ws(sec, nanosec, v):
         m = WrenchStamped()
@@ -143,7 +145,7 @@ def test_templates_write_exactly_what_rclpy_serializes():
         return m
     _check_template(wrench, ws, rng)
 
-    clock = _stamped_template(Clock())
+    clock = stamped_template(Clock())
     _check_template(clock, lambda s, n, v: Clock(clock=Time(sec=s, nanosec=n)), rng)
 
 

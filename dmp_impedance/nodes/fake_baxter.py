@@ -29,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, Float64, UInt16
@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 
 from dmp_impedance import topics
 from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
-from dmp_impedance.cdr import JointStateReader, MessageTemplate
+from dmp_impedance.cdr import JointStateReader
 from dmp_impedance.nodes.common import (
     COMMAND_QOS,
     LATCHED_QOS,
@@ -48,6 +48,7 @@ from dmp_impedance.nodes.common import (
     name_native_thread,
     run_node,
 )
+from dmp_impedance.nodes.templates import joint_state_template, stamped_template
 from dmp_impedance.physics import (
     MODE_NAMES,
     POSITION_MODE,
@@ -68,46 +69,7 @@ VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
 
 
-_SENTINEL_STAMP = (1_234_567_890, 987_654_321)
 _sum = np.add.reduce            # the ufunc itself: no Python-level wrapper on the 1 kHz path
-
-
-def _sentinels(*sizes: int) -> list[np.ndarray]:
-    """Random float64 blocks whose bytes occur nowhere else in a sample message."""
-    rng = np.random.default_rng(0x5EED + sum(sizes))
-    return [rng.uniform(-1e6, 1e6, n) for n in sizes]
-
-
-def _with_stamp(msg: Any) -> bytes:
-    stamp = msg.clock if isinstance(msg, Clock) else msg.header.stamp
-    stamp.sec, stamp.nanosec = _SENTINEL_STAMP
-    return serialize_message(msg)
-
-
-def _joint_state_template(names: Sequence[str], frame_id: str, arrays: int) -> MessageTemplate:
-    """JointState with fixed ``names``/``frame_id`` and the first ``arrays`` of position/velocity/
-    effort filled (one value per name), as a template written in place."""
-    blocks = _sentinels(*[len(names)] * arrays)
-    msg = JointState(name=list(names))
-    msg.header.frame_id = frame_id
-    for field, values in zip(("position", "velocity", "effort"), blocks):
-        setattr(msg, field, values.tolist())
-    return MessageTemplate(_with_stamp(msg), _SENTINEL_STAMP, blocks)
-
-
-def _stamped_template(msg: Any, *vectors: tuple[str, str]) -> MessageTemplate:
-    """A header-stamped message (frame ``base``) whose float64 fields are blocks: ``vectors`` are
-    (attribute path, component letters), e.g. ("pose.position", "xyz")."""
-    blocks = _sentinels(*[len(c) for _, c in vectors])
-    if hasattr(msg, "header"):
-        msg.header.frame_id = topics.BASE_FRAME
-    for (path, comps), values in zip(vectors, blocks):
-        obj = msg
-        for attr in path.split("."):
-            obj = getattr(obj, attr)
-        for c, v in zip(comps, values):
-            setattr(obj, c, float(v))
-    return MessageTemplate(_with_stamp(msg), _SENTINEL_STAMP, blocks)
 
 
 def _check_object(value: str) -> str | None:
@@ -238,14 +200,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         for n, v in _RIGHT_NEUTRAL.items():
             right[ALL_JOINTS.index(n)] = v
         self._left_idx = np.array([ALL_JOINTS.index(n) for n in topics.LEFT_JOINT_NAMES])
-        self._js_out = _joint_state_template(ALL_JOINTS, "", 3)
+        self._js_out = joint_state_template(ALL_JOINTS, "")
         self._js_out.blocks[0][:] = right
-        self._grav_out = _joint_state_template(topics.LEFT_JOINT_NAMES, topics.BASE_FRAME, 3)
-        self._task_out = _joint_state_template(STATE_FIELDS, topics.BASE_FRAME, 1)
-        self._pose_out = _stamped_template(PoseStamped(), ("pose.position", "xyz"), ("pose.orientation", "xyzw"))
-        self._twist_out = _stamped_template(TwistStamped(), ("twist.linear", "xyz"), ("twist.angular", "xyz"))
-        self._wrench_out = _stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
-        self._clock_out = _stamped_template(Clock())
+        self._grav_out = joint_state_template(topics.LEFT_JOINT_NAMES, topics.BASE_FRAME)
+        self._task_out = joint_state_template(STATE_FIELDS, topics.BASE_FRAME, ("position",))
+        self._pose_out = stamped_template(PoseStamped(), ("pose.position", "xyz"), ("pose.orientation", "xyzw"))
+        self._twist_out = stamped_template(TwistStamped(), ("twist.linear", "xyz"), ("twist.angular", "xyz"))
+        self._wrench_out = stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
+        self._clock_out = stamped_template(Clock())
         for t in (self._js_out, self._grav_out, self._task_out, self._pose_out, self._twist_out, self._wrench_out):
             for blk in t.blocks[1 if t is self._js_out else 0:]:
                 blk.fill(0.0)

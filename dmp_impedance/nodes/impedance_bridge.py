@@ -44,6 +44,7 @@ from dmp_impedance.nodes.common import (
     name_native_thread,
     run_node,
 )
+from dmp_impedance.nodes.templates import joint_state_template
 from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
 
@@ -105,7 +106,7 @@ class ImpedanceBridge(ParamNode):
         self.create_subscription(JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, STREAM_QOS)
         self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
         self.dt = 1.0 / self.params["control_rate"]
-        self._cmd = JointState(name=self.names)
+        self._cmd = joint_state_template(self.names, "", ("effort",))
         self._was_stale = False
         self.loop_overruns = 0
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
@@ -286,13 +287,13 @@ class ImpedanceBridge(ParamNode):
         if tau is None or not np.isfinite(tau).all():
             self.reject("torque", "non-finite input to (or output of) the impedance law: not commanding")
             return
-        cmd = self._cmd
+        cmd = self._cmd                   # serialized JointState written in place (nodes/templates.py)
         if self.params["command_stamp"] == "input" and self.k_stamp is not None and not stale:
-            cmd.header.stamp = self.k_stamp
+            cmd.set_stamp(self.k_stamp.sec, self.k_stamp.nanosec)
         else:
-            cmd.header.stamp = self.get_clock().now().to_msg()
-        cmd.effort = tau.tolist()
-        self.pub.publish(cmd)
+            cmd.set_stamp(*self.get_clock().now().seconds_nanoseconds())
+        cmd.blocks[0][:] = tau
+        self.pub.publish(cmd.payload())
         self.commands_sent += 1
 
 

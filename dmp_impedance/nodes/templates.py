@@ -1,0 +1,64 @@
+"""Serialized-message templates for the nodes' 1 kHz / 100 Hz outgoing streams.
+
+A :class:`dmp_impedance.cdr.MessageTemplate` is built from a message that rclpy itself serialized
+with sentinel values (random float64 blocks and a sentinel stamp), so the byte layout always comes
+from the middleware's own serializer; a node then only writes new values in place and publishes the
+bytes (``Publisher.publish`` accepts serialized ``bytes``). Why: publishing a message object costs
+~6 us of field-by-field conversion in rclpy (3-5x that on a thread woken every millisecond), bytes
+~1.4 us.
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from dmp_impedance import topics
+from dmp_impedance.cdr import MessageTemplate
+
+__all__ = ["joint_state_template", "stamped_template"]
+
+_SENTINEL_STAMP = (1_234_567_890, 987_654_321)
+
+
+def _sentinels(*sizes: int) -> list[np.ndarray]:
+    """Random float64 blocks whose bytes occur nowhere else in a sample message."""
+    rng = np.random.default_rng(0x5EED + sum(sizes))
+    return [rng.uniform(-1e6, 1e6, n) for n in sizes]
+
+
+def _with_stamp(msg: Any) -> bytes:
+    stamp = msg.clock if isinstance(msg, Clock) else msg.header.stamp
+    stamp.sec, stamp.nanosec = _SENTINEL_STAMP
+    return serialize_message(msg)
+
+
+def joint_state_template(names: Sequence[str], frame_id: str,
+                         fields: Sequence[str] = ("position", "velocity", "effort")) -> MessageTemplate:
+    """JointState with fixed ``names`` and ``frame_id`` whose ``fields`` (of position / velocity /
+    effort, in that order) hold one value per name (``blocks[i]`` for ``fields[i]``); the other
+    arrays are empty."""
+    blocks = _sentinels(*[len(names)] * len(fields))
+    msg = JointState(name=list(names))
+    msg.header.frame_id = frame_id
+    for field, values in zip(fields, blocks):
+        setattr(msg, field, values.tolist())
+    return MessageTemplate(_with_stamp(msg), _SENTINEL_STAMP, blocks)
+
+
+def stamped_template(msg: Any, *vectors: tuple[str, str], frame_id: str = topics.BASE_FRAME) -> MessageTemplate:
+    """A message with a stamp (``header.stamp``, or ``clock`` of a Clock) whose float64 fields are
+    ``blocks``: ``vectors`` are (attribute path, component letters), e.g. ("pose.position", "xyz")."""
+    blocks = _sentinels(*[len(c) for _, c in vectors])
+    if hasattr(msg, "header"):
+        msg.header.frame_id = frame_id
+    for (path, comps), values in zip(vectors, blocks):
+        obj = msg
+        for attr in path.split("."):
+            obj = getattr(obj, attr)
+        for c, v in zip(comps, values):
+            setattr(obj, c, float(v))
+    return MessageTemplate(_with_stamp(msg), _SENTINEL_STAMP, blocks)
