@@ -1384,19 +1384,20 @@ def read_decoded(path: str | os.PathLike[str], topics: Iterable[str] | None = No
         yield topic, deserialize_message(data, cls), t
 
 
-def encode(msg: Any) -> bytes:
+def encode(msg: Any, canonical: bool = False) -> bytes:
     """CDR bytes of an rclpy message that every bag reader accepts.
 
     ``rclpy.serialization.serialize_message`` over-sizes the buffer (junk bytes at the end)
     when a message has empty sequences, e.g. ``JointState`` with ``effort=[]``; ``rosbags``
-    rejects such buffers. Messages with an empty sequence anywhere are therefore re-encoded
-    canonically by :func:`canonical_cdr` (slow path, ~50 us); all others are returned as
-    serialized (fast path: the bytes a publisher would send).
+    rejects such buffers. Messages with an empty sequence anywhere (or every message with
+    ``canonical``: zeroed padding, deterministic bytes) are therefore re-encoded by
+    :func:`canonical_cdr` (slow path, ~50 us); all others are returned as serialized (fast
+    path: the bytes a publisher would send).
     """
     from rclpy.serialization import serialize_message  # noqa: PLC0415
 
     data = serialize_message(msg)
-    if not _has_empty_sequence(msg):
+    if not canonical and not _has_empty_sequence(msg):
         return data
     return canonical_cdr(_rclpy_type_name(msg), data)
 

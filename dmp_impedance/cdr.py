@@ -12,10 +12,10 @@ largest part of the node's CPU use. rclpy takes and publishes serialized bytes, 
   anything it is not certain about (big-endian data, another encapsulation, truncated bytes,
   a string without its NUL) returns ``None`` and the caller deserializes with rclpy, which stays the
   reference; the tests check that the two agree value for value on generated messages.
-* :class:`MessageTemplate` holds the bytes of one message serialized *by rclpy* whose only
+* :class:`MessageTemplate` holds the exact bytes of one serialized message whose only
   variable parts are a stamp and float64 blocks; it finds those parts by their sentinel values
   in the sample, writes new values in place and hands out the bytes to publish (the tests check
-  them byte for byte against rclpy's serialization of the same message).
+  them byte for byte against the serialization of the same message).
 
 Encoding (OMG CDR, XCDR1, as written by Fast CDR for rmw_fastrtps): a 4-byte encapsulation header
 ``00 01 00 00`` (CDR little-endian), then the fields in declaration order; every primitive is
@@ -117,7 +117,7 @@ class JointStateReader:
             data.append((slot, _HEADER + r, count))
             r += 8 * count
         # bytes after the values are ignored, as by rclpy: rmw_serialize sizes its buffer for the
-        # worst-case alignment of empty arrays, so its output can end in up to 12 unused bytes
+        # worst-case alignment of empty arrays, so its output can end in unused bytes
         if len(data) <= 1:
             slot, offset, count = data[0] if data else (0, len(buf), 0)
             template = [None if i == slot and count else a for i, a in enumerate(arrays)]

@@ -8,12 +8,15 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from dmp_impedance.bag import encode
 from dmp_impedance.cdr import JointStateReader, MessageTemplate
 from dmp_impedance.nodes.templates import joint_state_template, stamped_template
 
+TS = get_typestore(Stores.ROS2_JAZZY)
 _text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)
 _floats = st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=9)
 
@@ -99,13 +102,20 @@ def test_reader_views_are_read_only():
 
 
 def _check_template(t: MessageTemplate, make, rng: np.random.Generator) -> None:
+    """Byte-identical to the canonical serialization of the same message; rclpy and (strict)
+    rosbags read it back."""
     for _ in range(50):
         values = [rng.normal(0.0, 10.0, len(b)) for b in t.blocks]
         sec, nanosec = int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 10**9))
         t.set_stamp(sec, nanosec)
         for b, v in zip(t.blocks, values):
             b[:] = v
-        assert t.payload() == serialize_message(make(sec, nanosec, values))
+        msg = make(sec, nanosec, values)
+        payload = t.payload()
+        assert payload == encode(msg, canonical=True)
+        assert deserialize_message(payload, type(msg)) == msg
+        name = type(msg).__module__.split(".")[0] + "/msg/" + type(msg).__name__
+        TS.deserialize_cdr(payload, name)            # raises on any size mismatch
 
 
 def test_templates_write_exactly_what_rclpy_serializes():

@@ -1,9 +1,10 @@
 """Serialized-message templates for the nodes' 1 kHz / 100 Hz outgoing streams.
 
-A :class:`dmp_impedance.cdr.MessageTemplate` is built from a message that rclpy itself serialized
-with sentinel values (random float64 blocks and a sentinel stamp), so the byte layout always comes
-from the middleware's own serializer; a node then only writes new values in place and publishes the
-bytes (``Publisher.publish`` accepts serialized ``bytes``). Why: publishing a message object costs
+A :class:`dmp_impedance.cdr.MessageTemplate` is built from a message serialized with sentinel
+values (random float64 blocks and a sentinel stamp) by rclpy and re-encoded canonically by
+rosbags, so the byte layout comes from those serializers, not from here;
+a node then only writes new values in place and publishes the bytes (``Publisher.publish``
+accepts serialized ``bytes``). Why: publishing a message object costs
 ~6 us of field-by-field conversion in rclpy (3-5x that on a thread woken every millisecond), bytes
 ~1.4 us.
 """
@@ -12,11 +13,11 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import numpy as np
-from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from dmp_impedance import topics
+from dmp_impedance.bag import encode
 from dmp_impedance.cdr import MessageTemplate
 
 __all__ = ["joint_state_template", "stamped_template"]
@@ -31,9 +32,12 @@ def _sentinels(*sizes: int) -> list[np.ndarray]:
 
 
 def _with_stamp(msg: Any) -> bytes:
+    """``msg`` with the sentinel stamp as exact, deterministic CDR bytes (rclpy's serialization
+    re-encoded canonically by :func:`dmp_impedance.bag.encode`: rmw_serialize leaves unused bytes
+    after empty sequences, which strict readers such as rosbags refuse, and arbitrary padding)."""
     stamp = msg.clock if isinstance(msg, Clock) else msg.header.stamp
     stamp.sec, stamp.nanosec = _SENTINEL_STAMP
-    return serialize_message(msg)
+    return encode(msg, canonical=True)
 
 
 def joint_state_template(names: Sequence[str], frame_id: str,
