@@ -241,7 +241,11 @@ def stack_argv(model: Path, bag_dir: Path, bridge_mode: str = "tele", tau: float
     return {
         "fake_baxter": [executable("fake_baxter"), "--ros-args", "-p", f"initial_positions:={q0}",
                         "-p", "publish_clock:=false"],
-        "impedance_bridge": [executable("impedance_bridge"), "--ros-args", "-p", f"mode:={bridge_mode}"],
+        # input timeouts 0.5 s instead of 0.1 s: these tests are about the reaction to a dead node,
+        # and a shared machine can stall a live process for longer than 0.1 s (the watchdog itself
+        # is tested in test_planner_bridge.py)
+        "impedance_bridge": [executable("impedance_bridge"), "--ros-args", "-p", f"mode:={bridge_mode}",
+                             "-p", "setpoint_timeout:=0.5", "-p", "state_timeout:=0.5"],
         "emg_publisher": [executable("emg_publisher")],
         "stiffness_estimator": [executable("stiffness_estimator")],
         "dmp_planner": [executable("dmp_planner"), "--ros-args", "-p", f"model_path:={model}",

@@ -246,10 +246,14 @@ class ImpedanceBridge(ParamNode):
             if delay > 0:
                 time.sleep(delay)
             else:
-                time.sleep(0)  # behind: still hand the GIL to the subscription thread
-                if delay < -10 * period:
-                    self.loop_overruns += 1
-                    next_t = time.monotonic()  # fell far behind: re-anchor instead of bursting
+                # behind: skip the control periods already past instead of running them back to
+                # back (a burst of commands computed from the same state helps nobody, and it
+                # would keep the subscription thread from the GIL: stale inputs, then a hold)
+                missed = int(-delay / period)
+                if missed:
+                    self.loop_overruns += missed
+                    next_t += missed * period
+                time.sleep(0)  # still hand the GIL to the subscription thread
 
     def close(self) -> None:
         self._stop.set()
@@ -257,7 +261,7 @@ class ImpedanceBridge(ParamNode):
             self._thread.join(timeout=1.0)
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
         # print, not the rclpy logger: the context is already shut down when close() runs
-        print(f"[impedance_bridge] sent {self.commands_sent} torque commands; loop overruns "
+        print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
               f"{self.loop_overruns}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
 
     def _on_timer(self) -> None:
