@@ -67,8 +67,6 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
 VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
-
-
 _sum = np.add.reduce            # the ufunc itself: no Python-level wrapper on the 1 kHz path
 
 
@@ -195,7 +193,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.create_subscription(Empty, topics.SET_SUPER_STOP, self._on_stop, VOLATILE_QOS)
         self.create_service(Trigger, topics.SIM_RESET, self._srv_sim_reset)
         self.create_service(Trigger, topics.TASK_RESET, self._srv_task_reset)
-        # outgoing streams as serialized templates (dmp_impedance.cdr): values written in place
+        # outgoing streams as serialized templates (nodes/templates.py): values written in place
         right = np.zeros(len(ALL_JOINTS))
         for n, v in _RIGHT_NEUTRAL.items():
             right[ALL_JOINTS.index(n)] = v
