@@ -67,9 +67,14 @@ def physics_only(n: int = 4000, repeats: int = 7) -> dict[str, float]:
     return out
 
 
+def _stat_cpu(raw: str) -> tuple[str, float]:
+    """(name, utime + stime [s]) from the text of a /proc .../stat file."""
+    f = raw.rsplit(")", 1)[1].split()
+    return raw[raw.index("(") + 1:raw.rindex(")")], (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def cpu_seconds(pid: int) -> float:
-    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    return _stat_cpu(open(f"/proc/{pid}/stat").read())[1]
 
 
 def thread_cpu_seconds(pid: int) -> dict[str, float]:
@@ -77,12 +82,10 @@ def thread_cpu_seconds(pid: int) -> dict[str, float]:
     out: dict[str, float] = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
-            raw = open(f"/proc/{pid}/task/{tid}/stat").read()
+            name, secs = _stat_cpu(open(f"/proc/{pid}/task/{tid}/stat").read())
         except OSError:
             continue
-        name = raw[raw.index("(") + 1:raw.rindex(")")]
-        f = raw.rsplit(")", 1)[1].split()
-        out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+        out[name] = out.get(name, 0.0) + secs
     return out
 
 

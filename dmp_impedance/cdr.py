@@ -133,8 +133,8 @@ class MessageTemplate:
     in its (only) header stamp and ``blocks[i]`` in the i-th float64 field or array. Each
     sentinel's little-endian bytes must occur exactly once in ``sample`` (use values no other
     field has, e.g. random ones); their offsets are where :meth:`set_stamp` and
-    :attr:`blocks` write. ``blocks`` are writable float64 views into the buffer: assign in place
-    (``t.blocks[0][:] = q``), then publish :meth:`payload`. Everything else in the message (names,
+    :attr:`blocks` write. ``blocks`` are writable float64 views into the buffer, zero (and the
+    stamp 0) until written: assign in place (``t.blocks[0][:] = q``), then publish :meth:`payload`. Everything else in the message (names,
     frame_id, lengths) stays as in the sample.
     """
 
@@ -150,6 +150,10 @@ class MessageTemplate:
             values = np.ascontiguousarray(b, dtype="<f8")
             at = self._find(sample, values.tobytes(), 8)
             self.blocks.append(np.frombuffer(self._buf, "<f8", len(values), at))
+        for b in self.blocks:                       # located: the sentinels are never handed out
+            b.fill(0.0)
+        if self._stamp_at >= 0:
+            self.set_stamp(0, 0)
 
     @staticmethod
     def _find(sample: bytes, pattern: bytes, align: int) -> int:

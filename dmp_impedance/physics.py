@@ -417,20 +417,20 @@ class ArmSimulator:
         np.multiply(self._C, qd, out=tmp3)
         tmp -= tmp3
         tmp += tau_explicit
-        a = pin.aba(self.model, self.data, q, qd, tmp)
-        np.multiply(a, dt, out=tmp3)
-        qd += tmp3
-        np.multiply(qd, dt, out=tmp3)
-        q += tmp3
+        self._integrate(tmp)
 
     def _damped_step(self, tau_explicit: np.ndarray) -> None:
         """:meth:`_implicit_step` with K = 0, K r = 0, C w = 0 (torque mode, no wall): the explicit
         torque is ``tau - C qd`` (bit-identical to the general form with those zeros)."""
-        dt = self.dt
-        q, qd, tmp, tmp3 = self.q, self.qd, self._tmp2, self._tmp3
-        np.multiply(self._C, qd, out=tmp3)
+        tmp, tmp3 = self._tmp2, self._tmp3
+        np.multiply(self._C, self.qd, out=tmp3)
         np.subtract(tau_explicit, tmp3, out=tmp)
-        a = pin.aba(self.model, self.data, q, qd, tmp)
+        self._integrate(tmp)
+
+    def _integrate(self, tau: np.ndarray) -> None:
+        """a = ABA(q, qd, tau) on the current armature; qd += dt a; q += dt qd (in place)."""
+        dt, q, qd, tmp3 = self.dt, self.q, self.qd, self._tmp3
+        a = pin.aba(self.model, self.data, q, qd, tau)
         np.multiply(a, dt, out=tmp3)
         qd += tmp3
         np.multiply(qd, dt, out=tmp3)

@@ -206,9 +206,6 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._twist_out = stamped_template(TwistStamped(), ("twist.linear", "xyz"), ("twist.angular", "xyz"))
         self._wrench_out = stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
         self._clock_out = stamped_template(Clock())
-        for t in (self._js_out, self._grav_out, self._task_out, self._pose_out, self._twist_out, self._wrench_out):
-            for blk in t.blocks[1 if t is self._js_out else 0:]:
-                blk.fill(0.0)
         self._pub_arm = self.arm.copy()
         self._set_rates()
         self._publish_enabled()
@@ -265,10 +262,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if n_names == 0:
             self.reject("no_names", "joint command without joint names")
             return
-        n_pos, n_vel, n_eff = len(position), len(velocity), len(effort)
-        if (n_pos > 0) + (n_vel > 0) + (n_eff > 0) != 1:
-            self.reject("mode", "joint command must fill exactly one of position/velocity/effort, got "
-                        f"{(n_pos > 0) + (n_vel > 0) + (n_eff > 0)}")
+        n_vel, n_eff = len(velocity), len(effort)
+        n_filled = (len(position) > 0) + (n_vel > 0) + (n_eff > 0)
+        if n_filled != 1:
+            self.reject("mode", f"joint command must fill exactly one of position/velocity/effort, got {n_filled}")
             return
         mode, vals = ((TORQUE_MODE, effort) if n_eff else (VELOCITY_MODE, velocity) if n_vel
                       else (POSITION_MODE, position))

@@ -108,7 +108,7 @@ class ImpedanceBridge(ParamNode):
         self.dt = 1.0 / self.params["control_rate"]
         self._cmd = joint_state_template(self.names, "", ("effort",))
         self._was_stale = False
-        self.loop_overruns = 0
+        self.periods_skipped = 0      # control periods the loop fell behind by (not run)
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
         # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
         # and a torque held that long destabilises the damping term. Subscriptions stay on the
@@ -251,7 +251,7 @@ class ImpedanceBridge(ParamNode):
                 # would keep the subscription thread from the GIL: stale inputs, then a hold)
                 missed = int(-delay / period)
                 if missed:
-                    self.loop_overruns += missed
+                    self.periods_skipped += missed
                     next_t += missed * period
                 time.sleep(0)  # still hand the GIL to the subscription thread
 
@@ -262,7 +262,7 @@ class ImpedanceBridge(ParamNode):
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
         # print, not the rclpy logger: the context is already shut down when close() runs
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
-              f"{self.loop_overruns}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
+              f"{self.periods_skipped}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
 
     def _on_timer(self) -> None:
         now = self._now()

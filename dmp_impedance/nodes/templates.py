@@ -2,11 +2,10 @@
 
 A :class:`dmp_impedance.cdr.MessageTemplate` is built from a message serialized with sentinel
 values (random float64 blocks and a sentinel stamp) by rclpy and re-encoded canonically by
-rosbags, so the byte layout comes from those serializers, not from here;
-a node then only writes new values in place and publishes the bytes (``Publisher.publish``
-accepts serialized ``bytes``). Why: publishing a message object costs
-~6 us of field-by-field conversion in rclpy (3-5x that on a thread woken every millisecond), bytes
-~1.4 us.
+rosbags, so the byte layout comes from those serializers, not from here; a node then only writes
+new values in place and publishes the bytes (``Publisher.publish`` accepts serialized ``bytes``).
+Why: publishing a message object costs ~6 us of field-by-field conversion in rclpy (3-5x that on a
+thread woken every millisecond), bytes ~1.4 us.
 """
 from __future__ import annotations
 
