@@ -17,6 +17,8 @@ SUBCOMMANDS = (
     "dmp_impedance.commands.demo",
     "dmp_impedance.commands.train",
     "dmp_impedance.commands.generalize",
+    "dmp_impedance.commands.predict",
+    "dmp_impedance.commands.sweep",
     "dmp_impedance.commands.calibrate",
     "dmp_impedance.commands.bag",
 )

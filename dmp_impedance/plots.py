@@ -55,3 +55,45 @@ def plot_fig5(traces: Sequence[Trace], path: str | Path, title: str = "") -> Pat
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+@dataclass
+class PhasePanel:
+    """One object's phase diagram: final depth / thickness over goal indicator x toughness."""
+
+    title: str
+    goals: np.ndarray                   # (n_p,) indicator
+    toughness: np.ndarray               # (n_g,) J/m^2
+    progress: np.ndarray                # (n_g, n_p) final depth / thickness in [0, 1]
+    success: np.ndarray                 # (n_g, n_p) bool
+    own_toughness: float                # the object's toughness [J/m^2]
+    marked_goals: Sequence[float] = ()
+
+
+def plot_phase_diagram(panels: Sequence[PhasePanel], path: str | Path, title: str = "") -> Path:
+    """Success boundary and final depth over goal indicator x material toughness, one panel per object."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.4), constrained_layout=True,
+                             squeeze=False)
+    im = None
+    for ax, pn in zip(axes[0], panels):
+        im = ax.pcolormesh(pn.goals, pn.toughness, pn.progress, shading="nearest", cmap="viridis",
+                           vmin=0.0, vmax=1.0)
+        if pn.success.any() and not pn.success.all():
+            ax.contour(pn.goals, pn.toughness, pn.success.astype(float), levels=[0.5], colors="w",
+                       linewidths=2.0)
+        ax.set_yscale("log")
+        ax.axhline(pn.own_toughness, color="r", lw=1.0, ls="--")
+        for g in pn.marked_goals:
+            ax.plot([g], [pn.own_toughness], "o", color="r", mfc="w", ms=7)
+            ax.annotate(f"{g:.2f}", (g, pn.own_toughness), textcoords="offset points", xytext=(0, 8),
+                        ha="center", color="w", fontsize=8)
+        ax.set_xlabel("goal stiffness indicator p [-]")
+        ax.set_ylabel("toughness G_c [J/m$^2$]")
+        ax.set_title(pn.title, fontsize=9)
+    fig.colorbar(im, ax=axes[0].tolist(), label="final depth / thickness (white line: cut through)")
+    if title:
+        fig.suptitle(title)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -10,6 +10,11 @@ profiles) and the impedance bridge. Equations, per joint ``j``:
   ``tanh(b p/2) = (1 - e^{-b p}) / (1 + e^{-b p})``, the tele-impedance form, normalised so that
   the limits are exact)
 * stiffness              ``K_j = K_min_j + (K_max_j - K_min_j) * s``        [N*m/rad]
+* ``form: exponential``  ``K_j = K_min_j (K_max_j / K_min_j)^p_hat = K_min_j exp(p_hat ln(K_max_j / K_min_j))``
+  (needs ``K_min_j > 0``): equal steps of the indicator multiply the stiffness by equal factors,
+  so the span of one decade of stiffness is spread evenly over the indicator; it has no shape
+  parameter of its own (the rate is set by the bounds). Per joint this is the linear form with
+  ``s_j = (r_j^p_hat - 1) / (r_j - 1)``, ``r_j = K_max_j / K_min_j``.
 * rate limit             ``|K_j[n] - K_j[n-1]| <= max_rate_j * dt``          [N*m/rad/s]
 * safe fallback          ``K_safe_j`` (stale stream / fault), approached with the first-order
   time constant ``safe_tau_s`` and the same rate limit.
@@ -28,7 +33,7 @@ import yaml
 
 MAPPING_FILE = "stiffness_mapping.yaml"
 MAPPING_VERSION = 1
-FORMS = ("linear", "tanh")
+FORMS = ("linear", "tanh", "exponential")
 
 
 def _vec(value: Any, n: int, name: str) -> np.ndarray:
@@ -62,6 +67,7 @@ class StiffnessMapping:
     safe_tau_s: float = 0.5
     units: str = "N*m/rad"
     source: str = ""
+    _log_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False, compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
@@ -84,13 +90,17 @@ class StiffnessMapping:
             raise ValueError("stiffness mapping: 'k_safe' must lie within [k_min, k_max]")
         if self.form not in FORMS:
             raise ValueError(f"stiffness mapping: 'form' must be one of {', '.join(FORMS)}, got '{self.form}'")
+        if self.form == "exponential" and np.any(k_min <= 0):
+            raise ValueError("stiffness mapping: form 'exponential' needs 'k_min' > 0 for every joint")
         if not (math.isfinite(self.tanh_b) and self.tanh_b > 0):
             raise ValueError("stiffness mapping: 'tanh_b' must be > 0")
         if not (math.isfinite(self.p_min) and math.isfinite(self.p_max) and self.p_max > self.p_min):
             raise ValueError("stiffness mapping: need finite p_min < p_max")
         if not (math.isfinite(self.safe_tau_s) and self.safe_tau_s > 0):
             raise ValueError("stiffness mapping: 'safe_tau_s' must be > 0")
-        for name, arr in (("k_min", k_min), ("k_max", k_max), ("max_rate", rate), ("k_safe", safe)):
+        log_ratio = np.log(k_max / k_min) if self.form == "exponential" else np.zeros(n)
+        for name, arr in (("k_min", k_min), ("k_max", k_max), ("max_rate", rate), ("k_safe", safe),
+                          ("_log_ratio", log_ratio)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
@@ -101,24 +111,37 @@ class StiffnessMapping:
         return len(self.joint_names)
 
     # ------------------------------------------------------------------ equations
-    def shape(self, p: Any) -> np.ndarray:
-        """Shape function ``s(p) in [0, 1]`` (linear or normalised tanh); NaN maps to 0."""
+    def normalised(self, p: Any) -> np.ndarray:
+        """``p_hat = clip((p - p_min) / (p_max - p_min), 0, 1)``; NaN maps to 0."""
         p = np.asarray(p, dtype=float)
         ph = np.clip((p - self.p_min) / (self.p_max - self.p_min), 0.0, 1.0)
-        ph = np.where(np.isfinite(ph), ph, 0.0)
+        return np.where(np.isfinite(ph), ph, 0.0)
+
+    def shape(self, p: Any) -> np.ndarray:
+        """Shape function ``s(p) in [0, 1]``: shape S for linear/tanh, S + (n_joints,) for exponential."""
+        ph = self.normalised(p)
         if self.form == "tanh":
             return np.tanh(0.5 * self.tanh_b * ph) / math.tanh(0.5 * self.tanh_b)
+        if self.form == "exponential":
+            r = np.exp(self._log_ratio)
+            span = np.where(r > 1.0, r - 1.0, 1.0)
+            return np.where(r > 1.0, (np.exp(ph[..., None] * self._log_ratio) - 1.0) / span, ph[..., None])
         return ph
 
     def stiffness(self, p: Any) -> np.ndarray:
         """Joint stiffness for indicator ``p`` (scalar or array of shape S) -> shape S + (n_joints,)."""
-        s = self.shape(p)[..., None]
-        return np.clip(self.k_min + (self.k_max - self.k_min) * s, self.k_min, self.k_max)
+        if self.form == "exponential":
+            k = self.k_min * np.exp(self.normalised(p)[..., None] * self._log_ratio)
+        else:
+            k = self.k_min + (self.k_max - self.k_min) * self.shape(p)[..., None]
+        return np.clip(k, self.k_min, self.k_max)
 
     def stiffness_scalar(self, p: float) -> np.ndarray:
         """Fast path of :meth:`stiffness` for one float ``p`` -> (n_joints,)."""
         ph = (float(p) - self.p_min) / (self.p_max - self.p_min)
         ph = 0.0 if not ph > 0.0 else (1.0 if ph > 1.0 else ph)  # NaN -> 0
+        if self.form == "exponential":
+            return np.minimum(self.k_min * np.exp(ph * self._log_ratio), self.k_max)
         s = math.tanh(0.5 * self.tanh_b * ph) / math.tanh(0.5 * self.tanh_b) if self.form == "tanh" else ph
         return np.minimum(self.k_min + (self.k_max - self.k_min) * s, self.k_max)
 
@@ -129,6 +152,11 @@ class StiffnessMapping:
         """
         k = np.asarray(k, dtype=float)
         span = self.k_max - self.k_min
+        if self.form == "exponential":
+            kk = np.clip(k, self.k_min, self.k_max)
+            s = np.divide(np.log(kk / self.k_min), self._log_ratio,
+                          out=np.zeros(np.broadcast(k, span).shape), where=self._log_ratio > 0)
+            return self.p_min + (self.p_max - self.p_min) * np.clip(s, 0.0, 1.0)
         s = np.divide(k - self.k_min, span, out=np.zeros(np.broadcast(k, span).shape), where=span > 0)
         s = np.clip(s, 0.0, 1.0)
         if self.form == "tanh":
@@ -187,7 +215,11 @@ class StiffnessMapping:
                  "k_safe", "max_rate", "safe_tau_s", "description"}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"stiffness mapping {source}: unknown keys {unknown}")
+            import difflib  # noqa: PLC0415 - error path only
+
+            near = difflib.get_close_matches(str(unknown[0]), sorted(known), n=1)
+            hint = f" (did you mean {near[0]}?)" if near else ""
+            raise ValueError(f"stiffness mapping {source}: unknown key '{unknown[0]}'{hint}")
         try:
             names = tuple(str(n) for n in data["joint_names"])
             return cls(

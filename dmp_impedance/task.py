@@ -1,33 +1,47 @@
-"""Cutting task environment inside the physics loop (no ROS imports).
+r"""Cutting task environment inside the physics loop (no ROS imports).
 
-A block of material sits on a support that leaves the cut line free (the knife can pass below
-the block once it is cut through). The knife is the ``left_gripper`` tip; the blade plane is
-vertical and only the vertical contact force is modelled (the knife slides freely along the cut).
+A block of material rests on two supports that leave the cut line free (the knife passes below
+the block once it is cut through). The knife is the ``left_gripper`` tip of a straight blade
+held vertically; its edge runs along base **x** (the block's ``size_xy[0]``, the engaged edge
+length ``w``), so the kerf is the plane ``y = y_k`` and base **y** is the kerf normal. The blade is
+longer than the block, so the whole width ``w`` is engaged once the crack has started.
 
-Model (base frame, z up; ``z_f`` = cut front, starts at the block top ``z_top``; tip height ``z``)::
+Mechanics (push cutting of a soft solid, no chip; Atkins, *The Science and Engineering of
+Cutting*, 2009, energy balance of sec. 1.1 of ``shared/reference/cutting.md``; the same three
+terms as Mu, Xue & Jia, ICRA 2019: fracture + strain energy + friction)::
 
-    penetration        d = z_f - z                       (contact while d > 0, tip over the block)
-    elastic force      F_e = k_e d                       [N], k_e = contact_stiffness
-    resistance         R  = F_c + mu_d (z_top - z_f)     [N], fracture force + blade friction
-                                                          growing with the cut depth
-    cutting            if F_e > R: the front advances, z_f = z + R / k_e  (F_e = R)
-    contact force      F  = max(0, F_e - b * v_z)        [N], b = viscosity (v_z tip velocity)
-    on the arm         tau_ext = J(q)^T [0, 0, F, 0, 0, 0]^T
+    cut depth           d   = z_top - z_f                 (z_f: cut front, z: knife-tip height)
+    blade in material   d_b = clip(z_top - z, 0, d)       (length of blade inside the kerf)
+    toughness           G(v) = G_c max(1, v / v_0)^n      [J/m^2 = N/m]  rate term (Forte et al.
+                                                           2015: Gc of gelatin ~ rate^0.5 above v_0)
+    flank pressure      p_c = E t_b / (2 a)               [Pa]   each kerf wall pushed aside by
+                                                           half the blade thickness t_b over the
+                                                           half-width a = size_xy[1] / 2
+    edge contact        F_e = k_e (z_f - z),  k_e = E w   [N]    indentation by the edge
+    kerf wall (y)       F_y = -k_w (y - y_k) - k_w tau_v v_y,  k_w = 2 E w d_b / a
+    flank normal force  N   = 2 p_c w d_b + |F_y|         [N]    both flanks
+    flank friction      F_t = Coulomb friction in the kerf plane (x, z), |F_t| <= mu N: an
+                        elasto-plastic stick spring k_w about an anchor that slides when the
+                        limit is reached (static friction holds a stalled knife, kinetic
+                        friction opposes sliding), damped with tau_v while sticking
 
-The cut depth is ``z_top - z_f``; the task succeeds (latched) when the front reaches the
-block bottom: the knife has passed through the whole thickness, after which the two halves
-separate and exert no force. The outcome is decided only by this physics and the material
-parameters: the arm advances the cut only if its impedance can push with more than ``R``.
+The front advances (the crack grows) while the edge force would exceed the fracture resistance:
+if ``k_e (z_f - z) > G(v) w`` then ``z_f = z + G(v) w / k_e`` (``F_e = G(v) w``), ``v`` the
+downward tip speed. The quasi-static resistance to pushing the knife down at depth ``d`` is
+therefore ``R(d) = G_c w + mu (2 p_c w d + |F_y|)`` (:meth:`CuttingObject.resistance`), the
+fracture term plus the friction on the blade flanks growing with depth (Atkins' form
+``F = R w + mu p_c 2 w d``). The wrench on the arm is ``tau_ext = J_v(q)^T F`` (point contact at
+the tip, no moment). The task succeeds (latched) when the front reaches the block bottom: the
+halves separate and exert no force. Before the crack starts the knife meets only the edge
+contact; once started, the kerf holds the blade laterally (wall spring in y, friction in x).
 
-Quasi-static check (no dynamics): a joint impedance ``K_j`` around a reference that ends
-``overshoot`` below the block bottom cuts through iff
-``(F_c + mu_d h) (1/k_z + 1/k_e) <= overshoot`` with ``k_z = 1 / (J K_j^-1 J^T)_zz`` the endpoint
-stiffness along z (:func:`quasi_static_cut`).
+Not modelled: crack initiation by a blunt edge (a sharp knife: the first advance happens at
+``F_e = G w``), slicing (the knife moves along z only: slice-push ratio 0), adhesion of gels.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -39,29 +53,70 @@ from .baxter import LeftArm
 from .resources import config_path
 
 STATE_FIELDS = ("depth", "progress", "success", "force_z", "front_z", "tip_z", "penetration",
-                "in_contact", "cutting", "stalled", "thickness", "peak_force_z")
+                "in_contact", "cutting", "stalled", "thickness", "peak_force_z",
+                "force_x", "force_y", "kerf_offset", "edge_slip", "resistance")
+OBJECT_FILE_VERSION = 2
+
+
+def _closest(name: str, known: list[str]) -> str:
+    import difflib  # noqa: PLC0415 - only on the error path
+
+    near = difflib.get_close_matches(name, known, n=1)
+    return f" (did you mean {near[0]}?)" if near else ""
+
+
+def _check_keys(section: str, data: dict[str, Any], known: list[str], source: str) -> None:
+    for key in data:
+        if key not in known:
+            raise ValueError(f"object file {source or '<dict>'}: unknown key '{section}{key}'"
+                             f"{_closest(str(key), known)}")
 
 
 @dataclass(frozen=True)
 class Material:
-    """Cutting material. Units: N/m, N, N/m, N s/m."""
+    """Cutting material (SI units); the sources of each value are in the object files."""
 
-    contact_stiffness: float      # k_e, elastic stiffness of the contact [N/m]
-    fracture_force: float         # F_c, force needed to advance the cut [N]
-    friction_per_depth: float     # mu_d, blade friction per metre of cut depth [N/m]
-    viscosity: float              # b, viscous resistance to the tip velocity [N s/m]
+    young_modulus: float              # E [Pa]
+    toughness: float                  # G_c, quasi-static fracture toughness [J/m^2]
+    friction_coefficient: float       # mu, blade flank - material [-]
+    toughness_rate_exponent: float = 0.0    # n, G = G_c max(1, v/v_0)^n [-]
+    toughness_rate_reference: float = 1.0e-3 / 6.0   # v_0 [m/s] (10 mm/min)
+    damping_time: float = 0.005       # tau_v, Kelvin-Voigt time of the kerf wall and stick spring [s]
+    material_class: str = ""          # e.g. "gelatin gel 10 % w/w"
 
     def validate(self) -> None:
         for k, v in asdict(self).items():
+            if k == "material_class":
+                continue
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"material.{k} must be finite and >= 0, got {v}")
-        if self.contact_stiffness <= 0.0:
-            raise ValueError("material.contact_stiffness must be > 0")
+        if self.young_modulus <= 0.0 or self.toughness_rate_reference <= 0.0:
+            raise ValueError("material.young_modulus and material.toughness_rate_reference must be > 0")
+
+    def toughness_at(self, speed: float) -> float:
+        """G(v) = G_c max(1, v / v_0)^n [J/m^2] at the downward cutting speed ``speed`` [m/s]."""
+        r = speed / self.toughness_rate_reference
+        return self.toughness * (r ** self.toughness_rate_exponent if r > 1.0 else 1.0)
+
+
+@dataclass(frozen=True)
+class Knife:
+    """Blade geometry [m]."""
+
+    blade_thickness: float = 0.002     # t_b (spine) [m]
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.blade_thickness) and self.blade_thickness > 0):
+            raise ValueError("knife.blade_thickness must be > 0")
 
 
 @dataclass(frozen=True)
 class Block:
-    """Block geometry in the base frame [m]: footprint centre/size (x, y), bottom height, thickness."""
+    """Block geometry in the base frame [m]: footprint centre/size (x, y), bottom height, thickness.
+
+    ``size_xy[0]`` is the length of the knife edge engaged (the edge runs along x), ``size_xy[1]``
+    the width across the kerf.
+    """
 
     center_xy: tuple[float, float]
     size_xy: tuple[float, float]
@@ -82,7 +137,7 @@ class Block:
 
 @dataclass(frozen=True)
 class ReferenceMotion:
-    """The vertical cut the demonstration performs (and the tuning of the objects assumed)."""
+    """The vertical cut the demonstration performs."""
 
     xy: tuple[float, float]
     start_z: float
@@ -96,36 +151,97 @@ class ReferenceMotion:
 
 @dataclass(frozen=True)
 class CuttingObject:
-    """One object file of ``config/objects/``."""
+    """One object file of ``config/objects/`` (version 2: material class, knife, block)."""
 
     name: str
     block: Block
     material: Material
+    knife: Knife = Knife()
     motion: ReferenceMotion | None = None
     description: str = ""
     source: str = ""
 
+    # ------------------------------------------------------------------ derived mechanics
+    @property
+    def edge_length(self) -> float:
+        """w: knife edge engaged in the block [m]."""
+        return float(self.block.size_xy[0])
+
+    @property
+    def half_width(self) -> float:
+        """a: half the block width across the kerf [m]."""
+        return 0.5 * float(self.block.size_xy[1])
+
+    @property
+    def flank_pressure(self) -> float:
+        """p_c = E t_b / (2 a): clamping pressure of the kerf walls on the blade flanks [Pa]."""
+        return self.material.young_modulus * self.knife.blade_thickness / (2.0 * self.half_width)
+
+    @property
+    def edge_stiffness(self) -> float:
+        """k_e = E w: indentation stiffness of the edge contact [N/m]."""
+        return self.material.young_modulus * self.edge_length
+
+    @property
+    def wall_stiffness_per_depth(self) -> float:
+        """k_w / d_b = 2 E w / a: lateral kerf-wall stiffness per metre of blade in the kerf [N/m^2]."""
+        return 2.0 * self.material.young_modulus * self.edge_length / self.half_width
+
+    def fracture_force(self, speed: float = 0.0) -> float:
+        """G(v) w: force that advances the crack at downward speed ``speed`` [N]."""
+        return self.material.toughness_at(speed) * self.edge_length
+
+    def friction_force(self, depth: float, lateral: float = 0.0) -> float:
+        """mu N: flank friction limit at blade depth ``depth`` [m] with lateral wall force [N]."""
+        return self.material.friction_coefficient * (
+            2.0 * self.flank_pressure * self.edge_length * depth + abs(lateral))
+
+    def resistance(self, depth: float, lateral: float = 0.0, speed: float = 0.0) -> float:
+        """R = G(v) w + mu (2 p_c w d + |F_y|): force to push the knife on at depth ``depth`` [N]."""
+        return self.fracture_force(speed) + self.friction_force(depth, lateral)
+
+    # ------------------------------------------------------------------ files
     @staticmethod
     def from_dict(d: dict[str, Any], source: str = "") -> "CuttingObject":
+        src = source or "<dict>"
+        _check_keys("", d, ["version", "name", "description", "block", "material", "knife",
+                            "reference_motion"], source)
+        version = d.get("version", OBJECT_FILE_VERSION)
+        if version != OBJECT_FILE_VERSION:
+            raise ValueError(f"object file {src}: version {version} not supported (this code reads "
+                             f"version {OBJECT_FILE_VERSION}: material class, knife, block)")
+        mat_keys = [f.name for f in fields(Material)]
         try:
             b, m = d["block"], d["material"]
+            if not isinstance(b, dict) or not isinstance(m, dict):
+                raise TypeError("block and material must be mappings")
+            _check_keys("block.", b, ["center_xy", "size_xy", "bottom_z", "thickness"], source)
+            _check_keys("material.", m, mat_keys, source)
             block = Block(tuple(float(x) for x in b["center_xy"]), tuple(float(x) for x in b["size_xy"]),
                           float(b["bottom_z"]), float(b["thickness"]))
-            material = Material(float(m["contact_stiffness"]), float(m["fracture_force"]),
-                                float(m["friction_per_depth"]), float(m["viscosity"]))
+            mat_kw: dict[str, Any] = {k: (str(v) if k == "material_class" else float(v)) for k, v in m.items()}
+            material = Material(**mat_kw)
+            kn = d.get("knife") or {}
+            _check_keys("knife.", kn, ["blade_thickness"], source)
+            knife = Knife(**{k: float(v) for k, v in kn.items()})
             motion = None
             if d.get("reference_motion"):
                 r = d["reference_motion"]
+                _check_keys("reference_motion.", r, ["xy", "start_z", "end_z", "duration"], source)
                 motion = ReferenceMotion(tuple(float(x) for x in r["xy"]), float(r["start_z"]),
                                          float(r["end_z"]), float(r["duration"]))
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"object file {source or '<dict>'}: missing or bad field ({exc})") from None
+            raise ValueError(f"object file {src}: missing or bad field ({exc})") from None
         obj = CuttingObject(str(d.get("name", Path(source).stem if source else "object")), block, material,
-                            motion, str(d.get("description", "")), source)
-        block.validate()
-        material.validate()
-        if motion is not None:
-            motion.validate()
+                            knife, motion, str(d.get("description", "")), source)
+        try:
+            block.validate()
+            material.validate()
+            knife.validate()
+            if motion is not None:
+                motion.validate()
+        except ValueError as exc:
+            raise ValueError(f"object file {src}: {exc}") from None
         return obj
 
     @staticmethod
@@ -137,7 +253,10 @@ class CuttingObject:
         if not path.is_file():
             raise ValueError(f"object file not found: {path}")
         with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
+            try:
+                data = yaml.safe_load(fh)
+            except yaml.YAMLError as exc:
+                raise ValueError(f"object file {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
         if not isinstance(data, dict):
             raise ValueError(f"object file {path}: expected a mapping")
         return CuttingObject.from_dict(data, str(path))
@@ -146,9 +265,10 @@ class CuttingObject:
 class CuttingTask:
     """The cutting block as a :class:`dmp_impedance.physics.ContactModel`.
 
-    ``joint_torque`` is called once per physics step; it advances the cut front and returns
-    ``J^T w`` (or ``None`` without contact). Read the outcome from :meth:`state` /
-    the attributes ``depth``, ``success``, ``force`` (contact force on the knife, base axes [N]).
+    ``joint_torque`` is called once per physics step; it advances the cut front and the friction
+    anchor and returns ``J_v^T F`` (or ``None`` without contact). Read the outcome from
+    :meth:`state` / the attributes ``depth``, ``success``, ``force`` (contact force on the knife,
+    base axes [N]), ``kerf_y`` (the kerf plane, set when the crack starts).
     """
 
     def __init__(self, obj: CuttingObject, arm: LeftArm | None = None, stall_time: float = 0.5) -> None:
@@ -163,9 +283,15 @@ class CuttingTask:
         self._hx, self._hy = 0.5 * b.size_xy[0], 0.5 * b.size_xy[1]
         self._top, self._bottom, self._h = b.top_z, b.bottom_z, b.thickness
         m = obj.material
-        self._ke, self._fc, self._mu, self._b = (m.contact_stiffness, m.fracture_force,
-                                                 m.friction_per_depth, m.viscosity)
+        self._mat = m
+        self._w = obj.edge_length
+        self._ke = obj.edge_stiffness
+        self._kw_per_d = obj.wall_stiffness_per_depth
+        self._pc2w = 2.0 * obj.flank_pressure * obj.edge_length
+        self._mu = m.friction_coefficient
+        self._tv = m.damping_time
         self._tau = np.zeros(7)
+        self._f6 = np.zeros(6)
         self.force = np.zeros(3)
         self.reset()
 
@@ -175,13 +301,22 @@ class CuttingTask:
         self.success = False
         self.in_contact = False
         self.cutting = False
+        self.engaged = False
+        self.kerf_y = math.nan
+        self.kerf_x0 = math.nan
+        self.anchor = np.zeros(2)          # stick point of the flank friction in (x, z) [m]
+        self.slipping = False
         self.tip = np.zeros(3)
         self.penetration = 0.0
         self.force[:] = 0.0
         self.peak_force = 0.0
+        self.max_kerf_offset = 0.0
+        self.max_edge_slip = 0.0
         self.t_last_advance = 0.0
         self.t = 0.0
         self.t_success = math.nan
+        self.t_first_contact = math.nan
+        self.resistance_now = 0.0
 
     @property
     def depth(self) -> float:
@@ -198,45 +333,113 @@ class CuttingTask:
         """In contact, not through, and the front has not advanced for ``stall_time`` s."""
         return self.in_contact and not self.success and self.t - self.t_last_advance > self.stall_time
 
+    @property
+    def kerf_offset(self) -> float:
+        """Tip distance from the kerf plane, y - y_k [m] (0 before the crack starts)."""
+        return 0.0 if not self.engaged else float(self.tip[1] - self.kerf_y)
+
+    @property
+    def edge_slip(self) -> float:
+        """Tip travel along the edge since the crack started, x - x_0 [m]."""
+        return 0.0 if not self.engaged else float(self.tip[0] - self.kerf_x0)
+
+    def _no_contact(self) -> None:
+        if self.in_contact or self.force.any():
+            self.in_contact = False
+            self.cutting = False
+            self.force[:] = 0.0
+
     def joint_torque(self, q: np.ndarray, qd: np.ndarray, t: float, dt: float) -> np.ndarray | None:
-        """Contact torques J^T w at (q, qd) [N m]; advances the cut. See the module docstring."""
+        """Contact torques J_v^T F at (q, qd) [N m]; advances the cut. See the module docstring."""
         self.t = t
-        pin.forwardKinematics(self.model, self.data, q)
-        p = pin.updateFramePlacement(self.model, self.data, self.fid).translation
-        x, y, z = p[0], p[1], p[2]
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q)
+        p = pin.updateFramePlacement(model, data, self.fid).translation
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
         self.tip[0], self.tip[1], self.tip[2] = x, y, z
         pen = self.front_z - z
-        if (self.success or pen <= 0.0 or abs(x - self._cx) > self._hx or abs(y - self._cy) > self._hy):
-            self.penetration = max(pen, 0.0) if not self.success else 0.0
-            if self.in_contact or self.force[2] != 0.0:
-                self.in_contact = False
-                self.cutting = False
-                self.force[2] = 0.0
+        if self.success:
+            self.penetration = 0.0
+            self._no_contact()
             return None
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.fid, pin.LOCAL_WORLD_ALIGNED)
-        jz = J[2]
-        vz = float(jz @ qd)
-        resistance = self._fc + self._mu * (self._top - self.front_z)
-        f_el = self._ke * pen
-        self.cutting = f_el > resistance
-        if self.cutting:
-            self.front_z = z + resistance / self._ke
-            f_el = resistance
-            self.t_last_advance = t
-            if self.front_z <= self._bottom:
-                self.front_z = self._bottom
-                self.success = True
-                self.t_success = t
+        over = abs(x - self._cx) <= self._hx and abs(y - self._cy) <= self._hy
+        blade_in = min(max(self._top - z, 0.0), self._top - self.front_z) if self.engaged else 0.0
+        if (pen <= 0.0 or not over) and blade_in <= 0.0:
+            self.penetration = max(pen, 0.0)
+            self._no_contact()
+            if self.engaged and self._top - z <= 0.0:
+                self.anchor[0], self.anchor[1] = x, z     # knife lifted out of the kerf
+            return None
+        J = pin.computeFrameJacobian(model, data, q, self.fid, pin.LOCAL_WORLD_ALIGNED)
+        v = J[:3] @ qd
+        vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
         if not self.in_contact:
             self.t_last_advance = t
+            if math.isnan(self.t_first_contact):
+                self.t_first_contact = t
         self.in_contact = True
-        self.penetration = self.front_z - z
-        force = f_el - self._b * vz
-        force = force if force > 0.0 else 0.0
-        self.force[2] = force
-        if force > self.peak_force:
-            self.peak_force = force
-        np.multiply(jz, force, out=self._tau)
+        fx = fy = fz = 0.0
+        # --- edge contact and crack growth
+        self.cutting = False
+        if pen > 0.0 and over:
+            f_frac = self.obj.fracture_force(-vz if vz < 0.0 else 0.0)
+            f_e = self._ke * pen
+            if f_e > f_frac:
+                self.cutting = True
+                self.front_z = z + f_frac / self._ke
+                f_e = f_frac
+                self.t_last_advance = t
+                if not self.engaged:
+                    self.engaged = True
+                    self.kerf_y, self.kerf_x0 = y, x
+                    self.anchor[0], self.anchor[1] = x, z
+                if self.front_z <= self._bottom:
+                    self.front_z = self._bottom
+                    self.success = True
+                    self.t_success = t
+                    self.penetration = 0.0
+                    self._no_contact()
+                    return None
+            fz += f_e
+        self.penetration = max(self.front_z - z, 0.0)
+        # --- kerf: wall spring across, Coulomb friction (stick spring) along the kerf plane
+        if self.engaged:
+            d_b = min(max(self._top - z, 0.0), self._top - self.front_z)
+            if d_b > 0.0:
+                kw = self._kw_per_d * d_b
+                off = y - self.kerf_y
+                fy = -kw * (off + self._tv * vy)
+                n_force = self._pc2w * d_b + abs(fy)
+                limit = self._mu * n_force
+                ex, ez = x - self.anchor[0], z - self.anchor[1]
+                tx = -kw * (ex + self._tv * vx)
+                tz = -kw * (ez + self._tv * vz)
+                mag = math.hypot(tx, tz)
+                self.slipping = mag > limit
+                if self.slipping:
+                    # sliding: kinetic friction mu N against the stretch; anchor follows the tip
+                    el = math.hypot(ex, ez)
+                    if el > 0.0 and kw > 0.0:
+                        s = limit / (kw * el)
+                        self.anchor[0], self.anchor[1] = x - s * ex, z - s * ez
+                        tx, tz = -limit * ex / el, -limit * ez / el
+                    else:
+                        tx, tz = tx * limit / mag, tz * limit / mag
+                fx += tx
+                fz += tz
+                self.resistance_now = self.obj.resistance(self._top - self.front_z, fy)
+                if abs(off) > self.max_kerf_offset:
+                    self.max_kerf_offset = abs(off)
+                slip = abs(x - self.kerf_x0)
+                if slip > self.max_edge_slip:
+                    self.max_edge_slip = slip
+        f = self.force
+        f[0], f[1], f[2] = fx, fy, fz
+        if fz > self.peak_force:
+            self.peak_force = fz
+        f6 = self._f6
+        f6[:3] = f
+        np.matmul(J.T, f6, out=self._tau)
         return self._tau
 
     def state(self) -> dict[str, float]:
@@ -246,7 +449,9 @@ class CuttingTask:
             "force_z": float(self.force[2]), "front_z": self.front_z, "tip_z": float(self.tip[2]),
             "penetration": self.penetration, "in_contact": float(self.in_contact),
             "cutting": float(self.cutting), "stalled": float(self.stalled), "thickness": self._h,
-            "peak_force_z": self.peak_force,
+            "peak_force_z": self.peak_force, "force_x": float(self.force[0]),
+            "force_y": float(self.force[1]), "kerf_offset": self.kerf_offset,
+            "edge_slip": self.edge_slip, "resistance": self.resistance_now,
         }
 
 
@@ -293,83 +498,3 @@ def reference_cut(arm: LeftArm, motion: ReferenceMotion, *, q_seed: np.ndarray |
         t = np.concatenate([t, t[-1] + dt * np.arange(1, nh + 1)])
         out = np.vstack([out, np.repeat(out[-1:], nh, axis=0)])
     return t, out
-
-
-def endpoint_stiffness_z(arm: LeftArm, q: np.ndarray, k_joint: np.ndarray) -> float:
-    """Endpoint stiffness along base z of a joint stiffness (7,) [N/m]: 1 / (J K^-1 J^T)_zz."""
-    return float(1.0 / arm.endpoint_compliance(q, np.asarray(k_joint, dtype=float))[2, 2])
-
-
-def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_joint: np.ndarray,
-                     end_z: float) -> dict[str, float]:
-    """Static prediction of the final cut depth for a joint impedance ending at ``end_z``.
-
-    Series springs arm (k_z) + contact (k_e) pulled ``z_top - end_z`` down against
-    ``R(d) = F_c + mu_d d``: ``d = (s (z_top - end_z) - F_c) / (s + mu_d)``, ``s = 1/(1/k_z + 1/k_e)``.
-    """
-    kz = endpoint_stiffness_z(arm, q_end, k_joint)
-    m, b = obj.material, obj.block
-    s = 1.0 / (1.0 / kz + 1.0 / m.contact_stiffness)
-    d = (s * (b.top_z - end_z) - m.fracture_force) / (s + m.friction_per_depth)
-    d = float(min(max(d, 0.0), b.thickness))
-    return {"k_z": kz, "depth": d, "success": float(d >= b.thickness),
-            "force_needed": m.fracture_force + m.friction_per_depth * b.thickness,
-            "force_available": s * (b.bottom_z - end_z)}
-
-
-def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None, *,
-                           k_profile: np.ndarray | None = None, motion: ReferenceMotion | None = None,
-                           trajectory: tuple[np.ndarray, np.ndarray] | None = None,
-                           arm: LeftArm | None = None, zeta: float = 0.7, hold: float = 2.0,
-                           dt_ref: float = 0.01) -> dict[str, Any]:
-    """Offline cut with a joint impedance in TORQUE mode on :class:`~dmp_impedance.physics.ArmSimulator`.
-
-    ``tau = K (q_d - q) + D (qd_d - qd)`` every 1 ms with ``D = 2 zeta sqrt(K diag M(q_d))`` (gravity
-    compensation by the robot), along :func:`reference_cut` of ``motion`` (default: the object's)
-    followed by ``hold`` s at the end, or along ``trajectory = (t, q)`` (uniform grid, any step
-    that is a multiple of 1 ms; ``hold`` is appended too). ``k_joint`` (7,) constant, or
-    ``k_profile`` (N, 7) on the reference grid (the last row is held). Returns the final task state, the time series (t, tip z, force z, depth) and
-    the reference end posture.
-    """
-    from .physics import TORQUE_MODE, ArmSimulator  # noqa: PLC0415 - avoid a cycle at import
-
-    arm = arm or LeftArm()
-    if trajectory is not None:
-        t_ref, q_ref = (np.asarray(a, dtype=float) for a in trajectory)
-        dt_ref = float(t_ref[1] - t_ref[0])
-        nh = int(round(hold / dt_ref))
-        t_ref = np.concatenate([t_ref, t_ref[-1] + dt_ref * np.arange(1, nh + 1)])
-        q_ref = np.vstack([q_ref, np.repeat(q_ref[-1:], nh, axis=0)])
-    else:
-        motion = motion or obj.motion
-        if motion is None:
-            raise ValueError(f"object {obj.name} has no reference_motion; pass motion= or trajectory=")
-        t_ref, q_ref = reference_cut(arm, motion, dt=dt_ref, hold=hold)
-    qd_ref = np.gradient(q_ref, t_ref, axis=0)
-    if k_profile is None:
-        if k_joint is None:
-            raise ValueError("give k_joint or k_profile")
-        k_profile = np.broadcast_to(np.asarray(k_joint, dtype=float), (len(t_ref), 7))
-    elif len(k_profile) < len(t_ref):
-        k_profile = np.vstack([k_profile, np.repeat(k_profile[-1:], len(t_ref) - len(k_profile), axis=0)])
-    task = CuttingTask(obj, arm)
-    sim = ArmSimulator(arm, q0=q_ref[0], contact=task)
-    M_diag = np.array([np.diag(arm.mass_matrix(q)) for q in q_ref[:: max(1, len(q_ref) // 20)]]).mean(axis=0)
-    steps_per_ref = int(round(dt_ref / sim.dt))
-    log = np.empty((len(t_ref), 4))
-    for i in range(len(t_ref)):
-        K = k_profile[i]
-        D = 2.0 * zeta * np.sqrt(K * M_diag)
-        i1 = min(i + 1, len(t_ref) - 1)
-        for j in range(steps_per_ref):
-            a = j / steps_per_ref
-            qd_des = (1 - a) * q_ref[i] + a * q_ref[i1]
-            vd_des = (1 - a) * qd_ref[i] + a * qd_ref[i1]
-            sim.command(TORQUE_MODE, K * (qd_des - sim.q) + D * (vd_des - sim.qd))
-            sim.step()
-        log[i] = (sim.t, task.tip[2], task.force[2], task.depth)
-    out: dict[str, Any] = dict(task.state())
-    out.update(t=log[:, 0], tip_z=log[:, 1], force=log[:, 2], depth_series=log[:, 3], q_end=q_ref[-1],
-               q_final=sim.q.copy(), tip_final=task.tip.copy(),
-               saturations=sim.saturations)
-    return out

@@ -1,0 +1,72 @@
+"""``dmp-impedance predict --object FILE --goals 0.65 0.8 0.9``: the cut, predicted offline.
+
+For each stiffness-indicator goal the skill (``--model``, default: the built-in demonstration,
+as ``demo --offline``) is generalised to that goal, mapped to joint stiffness through
+``--mapping`` (default: config/stiffness_mapping.yaml) and executed in the 1 kHz torque-mode
+simulation of the arm with the cutting task (dmp_impedance.cut_prediction). The static
+prediction (force balance at the end posture) is reported beside it. ``--json`` prints
+``{"trials": [{"goal", "success", "final_depth_m", "peak_force_z_n", ...}, ...]}``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("predict", help="predict the cut for stiffness goals offline (seconds)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--object", default="hard_object",
+                   help="object: a name in config/objects/ or a YAML file (hard_object)")
+    p.add_argument("--goals", type=float, nargs="+", default=[0.65, 0.8, 0.9], metavar="P",
+                   help="stiffness-indicator goals (0.65 0.8 0.9)")
+    p.add_argument("--mapping", type=Path, default=None, help="stiffness mapping file (config/stiffness_mapping.yaml)")
+    p.add_argument("--model", type=Path, default=None, help="model YAML (default: learn the built-in demonstration)")
+    p.add_argument("--hold", type=float, default=2.0, help="hold of the final posture after the plan [s] (2)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    p.set_defaults(func=run)
+
+
+def load_inputs(obj_name: str, mapping: Path | None, model: Path | None):  # noqa: ANN201 - tuple of models
+    """Object, mapping and skill, each validated (one-line ValueError on a bad file)."""
+    from dmp_impedance.cut_prediction import offline_skill
+    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.stiffness_map import load_mapping
+    from dmp_impedance.task import CuttingObject
+
+    obj = CuttingObject.load(obj_name)
+    m = load_mapping(mapping)
+    skill = ImpedanceDMP.load(model) if model is not None else offline_skill()
+    if skill.n_joints != 7 or skill.n_stiffness != 1:
+        raise ValueError(f"model {model}: needs 7 joints and one stiffness indicator")
+    return obj, m, skill
+
+
+def run(args: argparse.Namespace) -> int:
+    from dmp_impedance.cli import CliError
+    from dmp_impedance.cut_prediction import predict_trial
+
+    for g in args.goals:
+        if not (math.isfinite(g) and 0.0 <= g <= 1.0):
+            raise CliError(f"--goals: indicator {g} outside [0, 1]")
+    if not (math.isfinite(args.hold) and 0.0 <= args.hold <= 30.0):
+        raise CliError("--hold must be in [0, 30] s")
+    obj, mapping, skill = load_inputs(args.object, args.mapping, args.model)
+    trials = [predict_trial(obj, skill, mapping, g, hold=args.hold) for g in args.goals]
+    if args.json:
+        json.dump({"object": obj.name, "material_class": obj.material.material_class,
+                   "mapping": mapping.source, "trials": trials}, sys.stdout, indent=2)
+        print()
+        return 0
+    print(f"{obj.name} ({obj.material.material_class}), {1e3 * obj.block.thickness:.0f} mm; "
+          f"mapping {mapping.source}")
+    print(f"{'goal':>5} {'outcome':>12} {'depth mm':>9} {'peak Fz N':>10} {'F/R static':>11} "
+          f"{'kz N/m':>7} {'kerf mm':>8} {'slip mm':>8}")
+    for r in trials:
+        print(f"{r['goal']:>5.2f} {'cut through' if r['success'] else 'stalled':>12} "
+              f"{1e3 * r['final_depth_m']:>9.1f} {r['peak_force_z_n']:>10.2f} {r['margin']:>11.3f} "
+              f"{r['k_z_held_n_per_m']:>7.0f} {1e3 * r['max_kerf_offset_m']:>8.2f} {1e3 * r['max_edge_slip_m']:>8.1f}")
+    return 0

@@ -1,0 +1,293 @@
+r"""Offline predictions of a cut with a joint impedance: the static equilibrium and the dynamics.
+
+No ROS imports. Two models of the same experiment, which must agree on which goals cut:
+
+**Quasi-static** (:func:`quasi_static_cut`). The robot compensates gravity, so at rest the arm is
+a set of joint springs ``tau = K (q_r - q)`` about the final reference posture ``q_r``. Inside
+the kerf the blade is held at the kerf line ``(x_k, y_k)``; with the front at depth ``d`` the
+tip sits at ``z(d) = z_top - d - G_c w / k_e`` (the edge pressed just to the fracture force).
+The joint posture and the contact force follow from the constrained minimum of the spring
+energy (the KKT conditions of the static balance ``J_v(q)^T f = K (q - q_r)``)::
+
+    min_q 1/2 (q - q_r)^T K (q - q_r)   s.t.   p(q) = (x_k, y_k, z(d))      -> q*, f (3,)
+
+solved by Gauss-Newton on the constraint (exact at convergence, geometric stiffness included).
+``f`` is the force of the block on the knife; the arm pushes down with ``F(d) = f_z``. The knife
+cuts on while ``F(d) > R(d) = G_c w + mu (2 p_c w d + |f_y|)``
+(:meth:`dmp_impedance.task.CuttingObject.resistance`). ``F`` falls and ``R`` grows with depth,
+so the stall depth is the root of ``F - R`` (bisection), and the knife cuts through iff
+``F(h) >= R(h)``; ``F(h) / R(h)`` is the force margin. The rate term of the toughness vanishes
+at a stall (v = 0), so it does not enter.
+
+**Dynamic** (:func:`simulate_impedance_cut`): the joint impedance law in torque mode at 1 kHz on
+:class:`~dmp_impedance.physics.ArmSimulator` with the cutting task in the loop.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from .baxter import LeftArm
+from .task import CuttingObject, CuttingTask, ReferenceMotion, reference_cut
+
+
+# --------------------------------------------------------------------------- static model
+def constrained_equilibrium(arm: LeftArm, q_ref: np.ndarray, k_joint: np.ndarray, target: np.ndarray,
+                            *, axes: Sequence[int] = (0, 1, 2), q0: np.ndarray | None = None,
+                            iterations: int = 60, tol: float = 1e-11) -> tuple[np.ndarray, np.ndarray]:
+    """Static posture of joint springs ``K`` about ``q_ref`` with the tip held at ``target`` [m].
+
+    Only the base ``axes`` of the tip position are held (the others are free: no force along
+    them). Returns ``(q, f)``: the joint angles [rad] and the force of the constraint on the tip
+    (base axes, zero along free axes) [N], with ``J_v(q)^T f = K (q - q_ref)``. Raises
+    ``ValueError`` if it does not converge.
+    """
+    k = np.asarray(k_joint, dtype=float)
+    kinv = 1.0 / k
+    rows = list(axes)
+    q = np.array(q_ref if q0 is None else q0, dtype=float)
+    target = np.asarray(target, dtype=float)[rows]
+    for _ in range(iterations):
+        J = arm.jacobian(q)[rows]
+        p = arm.fk(q)[rows, 3]
+        JK = J * kinv                                      # J K^-1
+        lam = np.linalg.solve(JK @ J.T, target - p - J @ (q_ref - q))
+        q_new = q_ref + kinv * (J.T @ lam)
+        step = float(np.max(np.abs(q_new - q)))
+        q = q_new
+        if step < tol:
+            break
+    else:
+        if step > 1e-8:
+            raise ValueError(f"static equilibrium did not converge (last step {step:.2e} rad)")
+    f = np.zeros(3)
+    f[rows] = np.linalg.lstsq(arm.jacobian(q)[rows].T, k * (q - q_ref), rcond=None)[0]
+    return q, f
+
+
+def held_endpoint_stiffness(arm: LeftArm, q: np.ndarray, k_joint: np.ndarray) -> np.ndarray:
+    """Translational endpoint stiffness with the tip rotation free, ``(J_v K^-1 J_v^T)^-1`` (3x3) [N/m].
+
+    Its zz entry is the vertical stiffness with x and y held (a knife in its kerf); ``1 / C_zz``
+    of the compliance ``C = J_v K^-1 J_v^T`` is the vertical stiffness with x, y free.
+    """
+    J = arm.jacobian(q)[:3]
+    return np.linalg.inv((J / np.asarray(k_joint, dtype=float)) @ J.T)
+
+
+@dataclass(frozen=True)
+class StaticCut:
+    """Result of :func:`quasi_static_cut` (SI units)."""
+
+    success: bool
+    final_depth_m: float
+    force_available_n: float      # F(h): push of the arm with the front at the block bottom
+    resistance_n: float           # R(h)
+    margin: float                 # F(h) / R(h)
+    k_z_held: float               # N/m, vertical stiffness with x, y held, at the end posture
+    k_z_free: float               # N/m, 1 / C_zz
+    lateral_force_n: float        # f_y at the final depth
+    along_edge_force_n: float     # f_x at the final depth
+    kerf_offset_m: float          # |f_y| / k_w at the final depth
+    edge_holds: bool              # |f_x| <= mu N: friction keeps the blade from sliding along x
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in self.__dict__.items()}
+
+
+def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_joint: np.ndarray,
+                     kerf_xy: Sequence[float] | None = None, *, hold_x: bool = False,
+                     tol_m: float = 1e-5) -> StaticCut:
+    """Static prediction of the cut for joint springs ``k_joint`` about the end posture ``q_end``.
+
+    ``kerf_xy`` defaults to the tip's (x, y) at ``q_end`` (the reference cut is vertical). See
+    the module docstring for the equations.
+    """
+    k = np.asarray(k_joint, dtype=float)
+    b, m = obj.block, obj.material
+    xy = arm.fk(q_end)[:2, 3] if kerf_xy is None else np.asarray(kerf_xy, dtype=float)
+    pen = obj.fracture_force(0.0) / obj.edge_stiffness
+    axes = (0, 1, 2) if hold_x else (1, 2)
+    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    q_seed = [np.asarray(q_end, dtype=float)]
+
+    def balance(d: float) -> tuple[float, float, np.ndarray]:
+        target = np.array([xy[0], xy[1], b.top_z - d - pen])
+        q, f = constrained_equilibrium(arm, q_end, k, target, axes=axes, q0=q_seed[0])
+        q_seed[0] = q
+        cache[d] = (q, f)
+        return float(f[2]), obj.resistance(d, float(f[1])), f
+
+    F_h, R_h, f_h = balance(b.thickness)
+    if F_h >= R_h:
+        d_final, f_final = b.thickness, f_h
+    else:
+        F_0, R_0, f_0 = balance(0.0)
+        if F_0 <= R_0:
+            d_final, f_final = 0.0, f_0
+        else:
+            lo, hi = 0.0, b.thickness
+            f_final = f_0
+            while hi - lo > tol_m:
+                mid = 0.5 * (lo + hi)
+                F, R, f = balance(mid)
+                if F > R:
+                    lo, f_final = mid, f
+                else:
+                    hi = mid
+            d_final = lo
+    Kx = held_endpoint_stiffness(arm, q_end, k)
+    C = (arm.jacobian(q_end)[:3] / k) @ arm.jacobian(q_end)[:3].T
+    k_w = obj.wall_stiffness_per_depth * max(d_final, 1e-9)
+    mu_n = obj.friction_force(d_final, float(f_final[1]))
+    return StaticCut(
+        success=bool(F_h >= R_h), final_depth_m=float(d_final), force_available_n=F_h, resistance_n=R_h,
+        margin=F_h / R_h, k_z_held=float(Kx[2, 2]), k_z_free=float(1.0 / C[2, 2]),
+        lateral_force_n=float(f_final[1]), along_edge_force_n=float(f_final[0]),
+        kerf_offset_m=float(abs(f_final[1]) / k_w), edge_holds=bool(abs(f_final[0]) <= mu_n),
+    )
+
+
+# --------------------------------------------------------------------------- dynamic model
+def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None, *,
+                           k_profile: np.ndarray | None = None, motion: ReferenceMotion | None = None,
+                           trajectory: tuple[np.ndarray, np.ndarray] | None = None,
+                           arm: LeftArm | None = None, zeta: float = 0.7, hold: float = 2.0,
+                           dt_ref: float = 0.01, first_contact_window: float = 0.3) -> dict[str, Any]:
+    """Offline cut with a joint impedance in TORQUE mode on :class:`~dmp_impedance.physics.ArmSimulator`.
+
+    ``tau = K (q_d - q) + D (qd_d - qd)`` every 1 ms with ``D = 2 zeta sqrt(K diag M(q_d))`` (gravity
+    compensation by the robot), along :func:`~dmp_impedance.task.reference_cut` of ``motion``
+    (default: the object's) followed by ``hold`` s at the end, or along ``trajectory = (t, q)``
+    (uniform grid, any step that is a multiple of 1 ms; ``hold`` is appended too). ``k_joint``
+    (7,) constant, or ``k_profile`` (N, 7) on the reference grid (the last row is held).
+
+    Returns the final task state and: the time series (``t``, ``tip_z``, ``force``, ``depth_series``),
+    ``q_end`` (reference end posture), ``q_final``, ``tip_final``, ``max_kerf_offset`` and
+    ``max_edge_slip`` [m], ``peak_force_first_contact`` (largest F_z within ``first_contact_window``
+    s of the first contact) [N], ``effort`` = sum_j int |tau_j| dt of the impedance torque [N m s],
+    ``saturations``.
+    """
+    from .physics import TORQUE_MODE, ArmSimulator  # noqa: PLC0415 - avoid a cycle at import
+
+    arm = arm or LeftArm()
+    if trajectory is not None:
+        t_ref, q_ref = (np.asarray(a, dtype=float) for a in trajectory)
+        dt_ref = float(t_ref[1] - t_ref[0])
+        nh = int(round(hold / dt_ref))
+        t_ref = np.concatenate([t_ref, t_ref[-1] + dt_ref * np.arange(1, nh + 1)])
+        q_ref = np.vstack([q_ref, np.repeat(q_ref[-1:], nh, axis=0)])
+    else:
+        motion = motion or obj.motion
+        if motion is None:
+            raise ValueError(f"object {obj.name} has no reference_motion; pass motion= or trajectory=")
+        t_ref, q_ref = reference_cut(arm, motion, dt=dt_ref, hold=hold)
+    qd_ref = np.gradient(q_ref, t_ref, axis=0)
+    if k_profile is None:
+        if k_joint is None:
+            raise ValueError("give k_joint or k_profile")
+        k_profile = np.broadcast_to(np.asarray(k_joint, dtype=float), (len(t_ref), 7))
+    elif len(k_profile) < len(t_ref):
+        k_profile = np.vstack([k_profile, np.repeat(k_profile[-1:], len(t_ref) - len(k_profile), axis=0)])
+    task = CuttingTask(obj, arm)
+    sim = ArmSimulator(arm, q0=q_ref[0], contact=task)
+    M_diag = np.array([np.diag(arm.mass_matrix(q)) for q in q_ref[:: max(1, len(q_ref) // 20)]]).mean(axis=0)
+    steps_per_ref = int(round(dt_ref / sim.dt))
+    log = np.empty((len(t_ref), 4))
+    tau = np.zeros(7)
+    effort = 0.0
+    peak_first = 0.0
+    for i in range(len(t_ref)):
+        K = k_profile[i]
+        D = 2.0 * zeta * np.sqrt(K * M_diag)
+        i1 = min(i + 1, len(t_ref) - 1)
+        for j in range(steps_per_ref):
+            a = j / steps_per_ref
+            qd_des = (1 - a) * q_ref[i] + a * q_ref[i1]
+            vd_des = (1 - a) * qd_ref[i] + a * qd_ref[i1]
+            np.multiply(K, qd_des - sim.q, out=tau)
+            tau += D * (vd_des - sim.qd)
+            sim.command(TORQUE_MODE, tau)
+            sim.step()
+            effort += float(np.abs(np.clip(tau, -sim._effort, sim._effort)).sum()) * sim.dt
+            if sim.t - task.t_first_contact <= first_contact_window and task.force[2] > peak_first:
+                peak_first = float(task.force[2])
+        log[i] = (sim.t, task.tip[2], task.force[2], task.depth)
+    out: dict[str, Any] = dict(task.state())
+    out.update(t=log[:, 0], tip_z=log[:, 1], force=log[:, 2], depth_series=log[:, 3], q_end=q_ref[-1],
+               q_final=sim.q.copy(), tip_final=task.tip.copy(), saturations=sim.saturations,
+               max_kerf_offset=task.max_kerf_offset, max_edge_slip=task.max_edge_slip,
+               peak_force_first_contact=peak_first, effort=effort, t_first_contact=task.t_first_contact,
+               kerf_y=task.kerf_y)
+    return out
+
+
+def endpoint_stiffness_z(arm: LeftArm, q: np.ndarray, k_joint: np.ndarray) -> float:
+    """Endpoint stiffness along base z with x, y free (1 / C_zz) [N/m]."""
+    return float(1.0 / arm.endpoint_compliance(q, np.asarray(k_joint, dtype=float))[2, 2])
+
+
+
+# --------------------------------------------------------------------------- trials offline
+def offline_skill(arm: LeftArm | None = None) -> Any:
+    """The :class:`~dmp_impedance.dmp.ImpedanceDMP` of the built-in demonstration (as ``demo --offline``)."""
+    from .demonstration import CutDemonstration  # noqa: PLC0415 - heavy, only when asked
+    from .dmp import ImpedanceDMP  # noqa: PLC0415
+
+    arm = arm or LeftArm()
+    t, q, p = CutDemonstration().sample(1000.0, arm)
+    return ImpedanceDMP(7, 1, 50, joint_names=list(arm.joint_names),
+                        stiffness_names=["stiffness_indicator"]).fit(t, q, p)
+
+
+def plan_cut(skill: Any, mapping: Any, goal: float, *, tau: float | None = None,
+             dt: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, q, K)`` of the skill generalised to the stiffness-indicator goal ``goal``.
+
+    ``q`` (N, 7) rad on the uniform grid ``t`` (N,) s (t = 0 at plan start); ``K`` (N, 7) N m/rad
+    from the indicator profile through ``mapping`` (as ``dmp_planner`` does).
+    """
+    plan = skill.rollout(k_goal=np.array([goal]), tau=tau, dt=dt)
+    return plan.t, plan.q, mapping.stiffness(plan.k[:, 0])
+
+
+def predict_trial(obj: CuttingObject, skill: Any, mapping: Any, goal: float, *, arm: LeftArm | None = None,
+                  hold: float = 2.0, zeta: float = 0.7) -> dict[str, Any]:
+    """Offline trial: the dynamic simulation of the generalised plan, and the static prediction.
+
+    Returns ``goal``, ``success``, ``final_depth_m``, ``peak_force_z_n`` (dynamic) and the
+    static prediction at the plan's end posture and final stiffness (``static_*``), the margin
+    ``F(h) / R(h)``, the largest kerf offset and along-edge slip, the effort and the force peak at
+    first contact.
+    """
+    arm = arm or LeftArm()
+    t, q, K = plan_cut(skill, mapping, goal)
+    dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, hold=hold, zeta=zeta)
+    st = quasi_static_cut(arm, obj, q[-1], K[-1], hold_x=True)
+    return {
+        "goal": float(goal), "success": bool(dyn["success"]), "final_depth_m": float(dyn["depth"]),
+        "peak_force_z_n": float(dyn["peak_force_z"]), "thickness_m": obj.block.thickness,
+        "static_success": st.success, "static_final_depth_m": st.final_depth_m,
+        "force_available_n": st.force_available_n, "resistance_n": st.resistance_n, "margin": st.margin,
+        "k_z_held_n_per_m": st.k_z_held, "max_kerf_offset_m": float(dyn["max_kerf_offset"]),
+        "max_edge_slip_m": float(dyn["max_edge_slip"]), "effort_nms": float(dyn["effort"]),
+        "peak_force_first_contact_n": float(dyn["peak_force_first_contact"]),
+    }
+
+
+def with_material(obj: CuttingObject, **changes: float) -> CuttingObject:
+    """``obj`` with some material fields replaced (e.g. ``toughness=20.0``)."""
+    import dataclasses  # noqa: PLC0415
+
+    return dataclasses.replace(obj, material=dataclasses.replace(obj.material, **changes))
+
+
+def phase_row(args: tuple[CuttingObject, Any, np.ndarray, np.ndarray, float]) -> tuple[np.ndarray, np.ndarray]:
+    """One toughness row of :func:`phase_diagram`: (success (n_goals,), depth (n_goals,))."""
+    obj, mapping, q_end, goals, toughness = args
+    arm = LeftArm()
+    o = with_material(obj, toughness=float(toughness))
+    res = [quasi_static_cut(arm, o, q_end, mapping.stiffness(float(g)), hold_x=True) for g in goals]
+    return np.array([r.success for r in res]), np.array([r.final_depth_m for r in res])
