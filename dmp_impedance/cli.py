@@ -19,6 +19,7 @@ SUBCOMMANDS = (
     "dmp_impedance.commands.generalize",
     "dmp_impedance.commands.predict",
     "dmp_impedance.commands.sweep",
+    "dmp_impedance.commands.robustness",
     "dmp_impedance.commands.calibrate",
     "dmp_impedance.commands.bag",
 )
@@ -54,4 +55,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m dmp_impedance.cli`: run the imported module's main, so that the CliError the
+    # subcommands raise (dmp_impedance.cli.CliError) is the class caught here, not __main__'s
+    from dmp_impedance.cli import main as _main
+
+    sys.exit(_main())

@@ -24,6 +24,7 @@ at a stall (v = 0), so it does not enter.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -150,6 +151,99 @@ def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_join
     )
 
 
+@dataclass(frozen=True)
+class QuasiStaticCut:
+    """Result of :func:`quasi_static_evolution` (SI units)."""
+
+    success: bool
+    final_depth_m: float
+    edge_slip_m: float            # slide along the edge from the kerf entry
+    force_z_n: float              # push of the arm at the end
+    resistance_n: float           # R at the final depth
+    margin: float                 # F(h) / R_eff(h) at the bottom, knife where it slid to
+
+
+def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_ref: np.ndarray,
+                           k_profile: np.ndarray, *, hold: float = 2.0, step_m: float = 2e-4) -> QuasiStaticCut:
+    """Inertia-free evolution of the cut along a plan: the static model with friction hysteresis.
+
+    At each sample of the plan ``(t, q_ref, k_profile)`` (plus ``hold`` s of its end) the arm is
+    the joint springs about ``q_ref[i]``. In free air the tip is at the reference. In contact the
+    knife sticks while the force needed to hold it, ``f`` (:func:`constrained_equilibrium`), is
+    carried by the contact: the edge up to ``G_c w`` and the flank friction inside its cone,
+    ``|(f_x, f_z - F_e)| <= mu N``. Otherwise it slides in steps of ``step_m`` along the net push
+    ``-(f_x, f_z - G_c w)`` (Coulomb: the slip is along the unbalanced force), advancing the
+    front while it moves down, until the friction cone holds it again. The kerf holds y. This is
+    the quasi-static limit of :func:`simulate_impedance_cut`, the same mechanics without inertia,
+    rate term and the stick spring's pre-sliding.
+    """
+    b = obj.block
+    mu = obj.material.friction_coefficient
+    gw = obj.fracture_force(0.0)
+    pen = gw / obj.edge_stiffness
+    dt = float(t[1] - t[0])
+    n_hold = int(round(hold / dt))
+    idx = np.r_[np.arange(len(t)), np.full(n_hold, len(t) - 1)]
+    cx, cy = b.center_xy
+    hx, hy = 0.5 * b.size_xy[0], 0.5 * b.size_xy[1]
+    front = b.top_z
+    engaged, success = False, False
+    p = arm.fk(q_ref[0])[:3, 3].copy()
+    x0 = p[0]
+    q_seed = q_ref[0]
+    f = np.zeros(3)
+    for i in idx:
+        qr, K = q_ref[i], k_profile[i]
+        free = arm.fk(qr)[:3, 3]
+        if success:
+            continue
+        over = abs(free[0] - cx) <= hx and abs(free[1] - cy) <= hy
+        if not engaged and (free[2] >= front - pen or not over):
+            p = free.copy()
+            q_seed = qr
+            continue
+        if not engaged:                       # first contact: the edge on the top face
+            p = np.array([free[0], free[1], front - pen])
+            engaged, x0 = True, free[0]
+        for _ in range(5000):
+            q_seed, f = constrained_equilibrium(arm, qr, K, p, q0=q_seed)
+            if f[2] < 0.0 and p[2] >= b.top_z:        # the arm lifts the knife out
+                engaged, p = False, free.copy()
+                break
+            d_b = min(max(b.top_z - p[2], 0.0), b.top_z - front)
+            f_e = min(max(f[2], 0.0), gw)
+            tx, tz = f[0], f[2] - f_e
+            mu_n = mu * (2.0 * obj.flank_pressure * obj.edge_length * d_b + abs(f[1]))
+            tn = math.hypot(tx, tz)
+            if tn <= mu_n or (f[2] <= gw and abs(tx) <= mu_n):
+                break
+            if f[2] <= gw:                            # edge not cutting: slide along the edge only
+                ux, uz = -math.copysign(1.0, tx), 0.0
+            else:
+                ux, uz = -tx / tn, -tz / tn
+            p[0] += ux * step_m
+            p[2] += uz * step_m
+            if p[2] + pen < front:
+                front = p[2] + pen
+                if front <= b.bottom_z:
+                    front, success = b.bottom_z, True
+                    break
+    d = b.top_z - front
+    F_h = R_h = math.nan
+    if engaged or success:
+        # margin: the push the arm can make with the front at the bottom (knife where it slid to)
+        # over the most the contact can carry there, the edge G_c w plus the friction left in
+        # the cone after the push along the edge: R_eff = G_c w + sqrt((mu N)^2 - f_x^2)
+        target = np.array([p[0], p[1], b.bottom_z - pen])
+        _, f_h = constrained_equilibrium(arm, q_ref[-1], k_profile[-1], target)
+        mu_n = obj.friction_force(b.thickness, float(f_h[1]))
+        F_h = float(f_h[2])
+        R_h = gw + math.sqrt(max(mu_n * mu_n - float(f_h[0]) ** 2, 0.0))
+    return QuasiStaticCut(success=success, final_depth_m=float(d), edge_slip_m=float(p[0] - x0),
+                          force_z_n=float(f[2]), resistance_n=obj.resistance(d, float(f[1])),
+                          margin=F_h / R_h if R_h == R_h else math.nan)
+
+
 # --------------------------------------------------------------------------- dynamic model
 def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None, *,
                            k_profile: np.ndarray | None = None, motion: ReferenceMotion | None = None,
@@ -257,20 +351,23 @@ def predict_trial(obj: CuttingObject, skill: Any, mapping: Any, goal: float, *, 
                   hold: float = 2.0, zeta: float = 0.7) -> dict[str, Any]:
     """Offline trial: the dynamic simulation of the generalised plan, and the static prediction.
 
-    Returns ``goal``, ``success``, ``final_depth_m``, ``peak_force_z_n`` (dynamic) and the
-    static prediction at the plan's end posture and final stiffness (``static_*``), the margin
-    ``F(h) / R(h)``, the largest kerf offset and along-edge slip, the effort and the force peak at
-    first contact.
+    Returns ``goal``, ``success``, ``final_depth_m``, ``peak_force_z_n`` (dynamic); the static
+    prediction (:func:`quasi_static_evolution`: ``static_*`` and its force ``margin``); the force
+    balance with the blade held at its kerf entry (:func:`quasi_static_cut`: ``held_*``,
+    ``k_z_held_n_per_m``); the largest kerf offset and along-edge slip, the effort and the force
+    peak at first contact of the dynamic run.
     """
     arm = arm or LeftArm()
     t, q, K = plan_cut(skill, mapping, goal)
     dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, hold=hold, zeta=zeta)
+    qs = quasi_static_evolution(arm, obj, t, q, K, hold=hold)
     st = quasi_static_cut(arm, obj, q[-1], K[-1], hold_x=True)
     return {
         "goal": float(goal), "success": bool(dyn["success"]), "final_depth_m": float(dyn["depth"]),
         "peak_force_z_n": float(dyn["peak_force_z"]), "thickness_m": obj.block.thickness,
-        "static_success": st.success, "static_final_depth_m": st.final_depth_m,
-        "force_available_n": st.force_available_n, "resistance_n": st.resistance_n, "margin": st.margin,
+        "static_success": qs.success, "static_final_depth_m": qs.final_depth_m, "margin": qs.margin,
+        "static_edge_slip_m": qs.edge_slip_m,
+        "held_margin": st.margin, "held_final_depth_m": st.final_depth_m,
         "k_z_held_n_per_m": st.k_z_held, "max_kerf_offset_m": float(dyn["max_kerf_offset"]),
         "max_edge_slip_m": float(dyn["max_edge_slip"]), "effort_nms": float(dyn["effort"]),
         "peak_force_first_contact_n": float(dyn["peak_force_first_contact"]),
@@ -291,3 +388,107 @@ def phase_row(args: tuple[CuttingObject, Any, np.ndarray, np.ndarray, float]) ->
     o = with_material(obj, toughness=float(toughness))
     res = [quasi_static_cut(arm, o, q_end, mapping.stiffness(float(g)), hold_x=True) for g in goals]
     return np.array([r.success for r in res]), np.array([r.final_depth_m for r in res])
+
+
+def constant_baselines(obj: CuttingObject, skill: Any, mapping: Any, *, arm: LeftArm | None = None,
+                       hold: float = 2.0, zeta: float = 0.7) -> list[dict[str, Any]]:
+    """Constant-stiffness baselines along the demonstrated joint plan: ``k_min``, the mean of the
+    demonstrated stiffness profile ``mean_t K(p(t))`` and ``k_max``; same outputs as
+    :func:`predict_trial` (``goal`` is NaN, ``profile`` names the baseline)."""
+    arm = arm or LeftArm()
+    t, q, K_demo = plan_cut(skill, mapping, float(skill.k_goal[0]))
+    rows = []
+    for name, k in (("constant k_min", mapping.k_min), ("constant demonstrated mean", K_demo.mean(axis=0)),
+                    ("constant k_max", mapping.k_max)):
+        dyn = simulate_impedance_cut(obj, np.asarray(k, dtype=float), trajectory=(t, q), arm=arm, hold=hold,
+                                     zeta=zeta)
+        st = quasi_static_cut(arm, obj, q[-1], np.asarray(k, dtype=float), hold_x=True)
+        rows.append({
+            "profile": name, "goal": float("nan"), "k_joint": [float(x) for x in k],
+            "success": bool(dyn["success"]), "final_depth_m": float(dyn["depth"]),
+            "peak_force_z_n": float(dyn["peak_force_z"]), "margin": st.margin,
+            "peak_force_first_contact_n": float(dyn["peak_force_first_contact"]),
+            "effort_nms": float(dyn["effort"]), "max_kerf_offset_m": float(dyn["max_kerf_offset"]),
+            "max_edge_slip_m": float(dyn["max_edge_slip"]),
+        })
+    return rows
+
+
+# --------------------------------------------------------------------------- robustness
+#: (section, field, label) of every hand-chosen or cited value varied by the robustness table
+VARIED_PARAMETERS: tuple[tuple[str, str, str], ...] = (
+    ("material", "young_modulus", "E"), ("material", "toughness", "G_c"),
+    ("material", "friction_coefficient", "mu"), ("material", "toughness_rate_exponent", "n"),
+    ("material", "toughness_rate_reference", "v_0"), ("material", "damping_time", "tau_v"),
+    ("knife", "blade_thickness", "t_b"), ("block", "thickness", "h"), ("block", "edge", "w"),
+    ("block", "width", "2a"), ("mapping", "k_min", "k_min"), ("mapping", "k_max", "k_max"),
+    ("mapping", "p_min", "p_min"), ("control", "zeta", "zeta"),
+)
+
+
+def varied_object(obj: CuttingObject, section: str, name: str, factor: float) -> CuttingObject:
+    """``obj`` with one value scaled by ``factor`` (mapping/control entries leave it unchanged)."""
+    import dataclasses  # noqa: PLC0415
+
+    if section == "material":
+        return with_material(obj, **{name: getattr(obj.material, name) * factor})
+    if section == "knife":
+        return dataclasses.replace(obj, knife=dataclasses.replace(obj.knife, **{name: getattr(obj.knife, name) * factor}))
+    if section == "block":
+        b = obj.block
+        if name == "thickness":
+            return dataclasses.replace(obj, block=dataclasses.replace(b, thickness=b.thickness * factor))
+        sx, sy = b.size_xy
+        size = (sx * factor, sy) if name == "edge" else (sx, sy * factor)
+        return dataclasses.replace(obj, block=dataclasses.replace(b, size_xy=size))
+    return obj
+
+
+def varied_mapping(mapping: Any, section: str, name: str, factor: float) -> Any:
+    """``mapping`` with ``k_min``/``k_max`` (all joints) or ``p_min`` scaled by ``factor``."""
+    if section != "mapping":
+        return mapping
+    from .stiffness_map import StiffnessMapping  # noqa: PLC0415
+
+    d = mapping.to_dict()
+    if name == "p_min":
+        d["p_min"] = d["p_min"] * factor
+    else:
+        d[name] = [v * factor for v in d[name]]
+        d["k_min"] = [min(a, b) for a, b in zip(d["k_min"], d["k_max"])]
+        d["k_safe"] = [min(max(s, lo), hi) for s, lo, hi in zip(d["k_safe"], d["k_min"], d["k_max"])]
+    return StiffnessMapping.from_dict(d, source=mapping.source)
+
+
+def pattern_case(args: tuple[Any, ...]) -> dict[str, Any]:
+    """One row of the robustness table: the paper's pattern under one varied value.
+
+    ``args = (hard, demo, skill, mapping, section, name, factor, dynamic, hold)``. The pattern:
+    the demonstration object cut at 0.65; the firmer object stalls at 0.65 and 0.8 and is cut
+    through at 0.9. Returns the margins F(h)/R(h) (static) and, with ``dynamic``, the outcomes of
+    the 1 kHz simulation of the generalised plans.
+    """
+    hard, demo, skill, mapping, section, name, factor, dynamic, hold = args
+    arm = LeftArm()
+    h = varied_object(hard, section, name, factor)
+    d = varied_object(demo, section, name, factor)
+    m = varied_mapping(mapping, section, name, factor)
+    zeta = 0.7 * factor if section == "control" else 0.7
+    row: dict[str, Any] = {"parameter": name, "factor": factor}
+    cases = (("demo", d, 0.65, True), ("hard", h, 0.65, False), ("hard", h, 0.8, False), ("hard", h, 0.9, True))
+    holds = True
+    for tag, obj, g, want in cases:
+        t, q, K = plan_cut(skill, m, g)
+        st = quasi_static_evolution(arm, obj, t, q, K, hold=hold)
+        row[f"{tag}_{g}_margin"] = st.margin
+        row[f"{tag}_{g}_static"] = st.success
+        ok = st.success == want
+        if dynamic:
+            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, hold=hold, zeta=zeta)
+            row[f"{tag}_{g}_dynamic"] = bool(dyn["success"])
+            row[f"{tag}_{g}_depth_m"] = float(dyn["depth"])
+            row[f"{tag}_{g}_kerf_offset_m"] = float(dyn["max_kerf_offset"])
+            ok = ok and bool(dyn["success"]) == want
+        holds = holds and ok
+    row["pattern_holds"] = holds
+    return row

@@ -72,6 +72,9 @@ class TrialResult:
     duration_s: float
     bag: str
     series: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: the same plan in the offline 1 kHz simulation (dmp_impedance.cut_prediction)
+    offline_success: bool | None = None
+    offline_final_depth_m: float = math.nan
 
 
 def node_prefix_from_env(environ: Any) -> dict[str, list[str]]:
@@ -411,6 +414,25 @@ class Experiment:
                     f"peak |Fz| {result.peak_force_z_n:.2f} N")
         return result
 
+    def offline_check(self, model: Path, results: Sequence[TrialResult]) -> None:
+        """Run each trial's plan in the offline simulation and record its outcome beside the ROS one."""
+        from dmp_impedance.cut_prediction import simulate_impedance_cut
+        from dmp_impedance.dmp import ImpedanceDMP
+        from dmp_impedance.stiffness_map import load_mapping
+        from dmp_impedance.task import CuttingObject
+
+        skill = ImpedanceDMP.load(model)
+        mapping = load_mapping()
+        obj = CuttingObject.load(self._object_path(self.cfg.trial_object))
+        for r, f in zip(results, self.cfg.goal_files):
+            plan = skill.rollout(dt=0.01, **load_goal_file(f).rollout_kwargs())
+            K = mapping.stiffness(plan.k[:, 0]) if skill.n_stiffness == 1 else mapping.clamp(plan.k)
+            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(plan.t, plan.q), hold=self.cfg.settle)
+            r.offline_success, r.offline_final_depth_m = bool(dyn["success"]), float(dyn["depth"])
+            self.report(f"offline prediction {r.label}: {'cut through' if r.offline_success else 'stalled'} at "
+                        f"{1e3 * r.offline_final_depth_m:.1f} mm (ROS {1e3 * r.final_depth_m:.1f} mm, "
+                        f"difference {1e3 * abs(r.offline_final_depth_m - r.final_depth_m):.2f} mm)")
+
     # ------------------------------------------------------------------ all of it
     def run(self) -> dict[str, Any]:
         from dmp_impedance.plots import Trace, plot_fig5
@@ -435,12 +457,19 @@ class Experiment:
                     results.append(self.trial(sup, self.obs, model, f))
         finally:
             self.obs.close()
+        self.offline_check(model, results)
         traces = [Trace(r.label, np.asarray(r.series["t_plan"]), np.asarray(r.series["indicator"]),
                         z=np.asarray(r.series["tip_z"]), fz=np.asarray(r.series["force_z"]),
-                        depth=np.asarray(r.series["depth"]), t_signals=np.asarray(r.series["t_task"]))
+                        depth=np.asarray(r.series["depth"]), t_signals=np.asarray(r.series["t_task"]),
+                        extra={"outcome": f"{r.label}: " + ("cut through" if r.success else
+                                                            f"stalled at {1e3 * r.final_depth_m:.1f} mm")})
                   for r in results]
-        fig = plot_fig5(traces, self.out / "fig5_generalisation.png",
-                        title=f"Generalised stiffness on {cfg.trial_object}: indicator, knife z, z force, depth")
+        thickness = results[0].thickness_m if results else None
+        fig = plot_fig5(traces, self.out / "fig5_generalisation.png", thickness=thickness,
+                        title=f"Generalised stiffness on {cfg.trial_object}: indicator, knife z, z force, depth",
+                        note=f"t = 0: plan start. Each trial runs the plan (tau) and then holds its end for "
+                             f"{cfg.settle:.1f} s. Stalled: the cut front did not advance for 0.5 s; the arm's "
+                             f"push no longer exceeds the material's resistance (toughness x edge + flank friction).")
         summary = {
             "experiment": "demonstration -> training -> stiffness generalisation -> execution",
             "demo_object": cfg.demo_object, "trial_object": cfg.trial_object,

@@ -26,8 +26,14 @@ class Trace:
     extra: dict = field(default_factory=dict)
 
 
-def plot_fig5(traces: Sequence[Trace], path: str | Path, title: str = "") -> Path:
-    """Stiffness indicator profiles, endpoint z, z force and cut depth, one colour per trial."""
+def plot_fig5(traces: Sequence[Trace], path: str | Path, title: str = "", *, thickness: float | None = None,
+              note: str = "") -> Path:
+    """Stiffness indicator profiles, endpoint z, z force and cut depth, one colour per trial.
+
+    ``thickness`` [m] draws the block thickness on the depth panel (reaching it = cut through);
+    a trace's ``extra["outcome"]`` (e.g. "stalled at 38.2 mm") is written at its end; ``note``
+    goes under the figure (e.g. what ends a trial).
+    """
     panels = [("indicator", "stiffness indicator p [-]", 1.0)]
     if any(tr.z is not None for tr in traces):
         panels.append(("z", "endpoint z [cm]", 100.0))
@@ -45,12 +51,23 @@ def plot_fig5(traces: Sequence[Trace], path: str | Path, title: str = "") -> Pat
                 continue
             tt = tr.t if key == "indicator" or tr.t_signals is None else tr.t_signals
             ax.plot(tt, np.asarray(y) * scale, color=f"C{i}", label=tr.label, lw=1.5)
+            if key == "depth" and tr.extra.get("outcome") and len(tt):
+                ax.annotate(str(tr.extra["outcome"]), (tt[-1], float(np.asarray(y)[-1]) * scale),
+                            textcoords="offset points", xytext=(-4, -11 - 9 * i), ha="right",
+                            color=f"C{i}", fontsize=8)
+        if key == "depth" and thickness is not None:
+            ax.axhline(thickness * scale, color="k", ls="--", lw=1.0)
+            ax.annotate("block thickness: cut through", (0.01, thickness * scale), xycoords=("axes fraction", "data"),
+                        textcoords="offset points", xytext=(0, 3), fontsize=8)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     if title:
         axes[0].set_title(title)
+    if note:
+        fig.text(0.01, 0.0, note, fontsize=7, va="bottom", ha="left", wrap=True)
+        fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -93,6 +110,39 @@ def plot_phase_diagram(panels: Sequence[PhasePanel], path: str | Path, title: st
     fig.colorbar(im, ax=axes[0].tolist(), label="final depth / thickness (white line: cut through)")
     if title:
         fig.suptitle(title)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_stiffness_ellipses(stiffness: dict[str, np.ndarray], path: str | Path, title: str = "") -> Path:
+    """Endpoint stiffness ellipses (translational 3x3 blocks [N/m]) in the x-z and y-z planes.
+
+    Each ellipse is the force for a unit-displacement circle, ``f = K_x u`` with ``|u| = 1`` in
+    the plane (the other coordinate held), drawn in N/m; one colour per entry of ``stiffness``.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.4), constrained_layout=True)
+    ang = np.linspace(0.0, 2.0 * np.pi, 200)
+    lim = 0.0
+    for ax, (i, j, name) in zip(axes, ((0, 2, "x"), (1, 2, "y"))):
+        for c, (label, K) in enumerate(stiffness.items()):
+            K2 = np.asarray(K)[np.ix_([i, j], [i, j])]
+            u = np.vstack([np.cos(ang), np.sin(ang)])
+            f = K2 @ u
+            lim = max(lim, float(np.abs(f).max()))
+            ax.plot(f[0], f[1], color=f"C{c}", label=label, lw=1.6)
+        ax.set_xlabel(f"{name}  [N/m]")
+        ax.set_ylabel("z  [N/m]")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{name}-z plane", fontsize=9)
+    for ax in axes:
+        ax.set_xlim(-1.1 * lim, 1.1 * lim)
+        ax.set_ylim(-1.1 * lim, 1.1 * lim)
+    axes[0].legend(fontsize=8, loc="upper left")
+    if title:
+        fig.suptitle(title, fontsize=10)
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)

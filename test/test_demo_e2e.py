@@ -1,5 +1,5 @@
-"""End to end: a shortened ``dmp-impedance demo`` (demonstration, training from the bag, two
-generalised trials on the hard object) over real ROS processes, and Ctrl-C during a run."""
+"""End to end: ``dmp-impedance demo`` (demonstration, training from the bag, the three generalised
+trials 0.65, 0.8, 0.9 on the hard object) over real ROS processes, and Ctrl-C during a run."""
 from __future__ import annotations
 
 import json
@@ -39,20 +39,25 @@ def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> 
 
     out = tmp_path / "demo"
     domain = int(ros_env["ROS_DOMAIN_ID"])
-    res = subprocess.run([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain),
-                          "--params", str(GOALS / "cut_demo.yaml"), "--params", str(GOALS / "cut_hard.yaml")],
-                         env=ros_env, capture_output=True, text=True, timeout=400)
+    res = subprocess.run([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain)],
+                         env=ros_env, capture_output=True, text=True, timeout=500)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     trials = {t["goal_file"]: t for t in summary["trials"]}
-    # the paper's outcome: the demonstrated stiffness stalls on the harder object, 0.9 cuts it
-    assert trials["cut_demo.yaml"]["success"] is False
+    assert set(trials) == {"cut_demo.yaml", "cut_firm.yaml", "cut_hard.yaml"}
+    # the paper's outcome: the demonstrated 0.65 and the first generalisation 0.8 stall on the
+    # firmer object, 0.9 cuts it through
+    assert trials["cut_demo.yaml"]["success"] is False and trials["cut_firm.yaml"]["success"] is False
     assert trials["cut_hard.yaml"]["success"] is True
     assert trials["cut_hard.yaml"]["final_depth_m"] == pytest.approx(trials["cut_hard.yaml"]["thickness_m"])
-    assert trials["cut_demo.yaml"]["final_depth_m"] < trials["cut_demo.yaml"]["thickness_m"] - 1e-3
+    d = [trials[f]["final_depth_m"] for f in ("cut_demo.yaml", "cut_firm.yaml", "cut_hard.yaml")]
+    assert d[0] < d[1] < d[2] and d[1] < trials["cut_firm.yaml"]["thickness_m"] - 1e-3
     for t in trials.values():
         assert set(t) >= {"goal_stiffness_indicator", "success", "final_depth_m", "peak_force_z_n", "duration_s"}
-        assert 0.5 < t["peak_force_z_n"] < 20.0 and t["duration_s"] > 3.0
+        assert 2.0 < t["peak_force_z_n"] < 40.0 and t["duration_s"] > 3.0
+        # the ROS closed loop and the offline simulation of the same plan agree
+        assert t["offline_success"] == t["success"]
+        assert abs(t["offline_final_depth_m"] - t["final_depth_m"]) <= 1e-3, t
     assert "cut through" in res.stdout and "stalled" in res.stdout      # the summary table
     # artifacts: bags readable, model loads, figure a non-empty PNG, parameter files copied
     for bag in ("demonstration", "trial_cut_demo", "trial_cut_hard"):

@@ -221,27 +221,43 @@ def test_parse_pairs_rejects(bad):
 # =============================================================================== stiffness mapping
 def test_mapping_file_and_equations(mapping):
     assert mapping.joint_names == ("left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2")
-    np.testing.assert_array_equal(mapping.stiffness(0.0), mapping.k_min)
-    np.testing.assert_array_equal(mapping.stiffness(1.0), mapping.k_max)
-    np.testing.assert_array_equal(mapping.stiffness(7.0), mapping.k_max)
+    assert mapping.form == "exponential"
+    np.testing.assert_array_equal(mapping.stiffness(mapping.p_min), mapping.k_min)
+    np.testing.assert_array_equal(mapping.stiffness(0.0), mapping.k_min)      # below the relaxed level
+    np.testing.assert_allclose(mapping.stiffness(1.0), mapping.k_max)
+    np.testing.assert_allclose(mapping.stiffness(7.0), mapping.k_max)
     np.testing.assert_array_equal(mapping.stiffness(np.nan), mapping.k_min)
-    np.testing.assert_allclose(mapping.stiffness(0.5), (mapping.k_min + mapping.k_max) / 2)
-    ps = np.linspace(0, 1, 11)
+    # exponential: the geometric mean of the bounds half way, equal factors for equal steps
+    mid = 0.5 * (mapping.p_min + mapping.p_max)
+    np.testing.assert_allclose(mapping.stiffness(mid), np.sqrt(mapping.k_min * mapping.k_max))
+    np.testing.assert_allclose(mapping.stiffness(0.9) / mapping.stiffness(0.8),
+                               mapping.stiffness(0.7) / mapping.stiffness(0.6))
+    ps = np.linspace(mapping.p_min, 1, 11)
     ks = mapping.stiffness(ps)
-    assert ks.shape == (11, 7) and np.all(np.diff(ks, axis=0) >= 0)
+    assert ks.shape == (11, 7) and np.all(np.diff(ks, axis=0) > 0)
     np.testing.assert_allclose(mapping.indicator(ks)[:, 0], ps, atol=1e-12)
     for p in ps:
         np.testing.assert_allclose(mapping.stiffness_scalar(p), mapping.stiffness(p))
-    th = StiffnessMapping.from_dict({**mapping.to_dict(), "form": "tanh", "tanh_b": 4.0})
+    np.testing.assert_allclose(mapping.shape(ps)[:, 0],
+                               (ks[:, 0] - mapping.k_min[0]) / (mapping.k_max[0] - mapping.k_min[0]), atol=1e-12)
+    lin = StiffnessMapping.from_dict({**mapping.to_dict(), "form": "linear", "p_min": 0.0})
+    np.testing.assert_array_equal(lin.stiffness(0.0), lin.k_min)
+    np.testing.assert_allclose(lin.stiffness(0.5), (lin.k_min + lin.k_max) / 2)
+    th = StiffnessMapping.from_dict({**lin.to_dict(), "form": "tanh", "tanh_b": 4.0})
     np.testing.assert_allclose(th.stiffness(0.0), th.k_min)
     np.testing.assert_allclose(th.stiffness(1.0), th.k_max)
     s = th.shape(0.3)
     assert s == pytest.approx(math.tanh(0.6) / math.tanh(2.0))
-    assert th.stiffness(0.3)[0] > mapping.stiffness(0.3)[0]  # saturating form is above linear
+    assert th.stiffness(0.3)[0] > lin.stiffness(0.3)[0]  # saturating form is above linear
     np.testing.assert_allclose(th.indicator(th.stiffness(ps))[:, 2], ps, atol=1e-9)
     np.testing.assert_allclose(th.stiffness_scalar(0.3), th.stiffness(0.3))
+    with pytest.raises(ValueError, match="k_min' > 0"):
+        StiffnessMapping.from_dict({**mapping.to_dict(), "k_min": [0.0] * 7, "k_safe": [0.0] * 7})
+    with pytest.raises(ValueError, match="did you mean k_max"):
+        StiffnessMapping.from_dict({**mapping.to_dict(), "k_maxx": [1.0] * 7})
     sub = mapping_for_joints(mapping, ["left_e1", "left_s0"])
     np.testing.assert_array_equal(sub.k_max, [mapping.k_max[3], mapping.k_max[0]])
+    np.testing.assert_allclose(sub.stiffness(0.9), mapping.stiffness(0.9)[[3, 0]])
 
 
 def test_mapping_rate_limit_and_safe_ramp(mapping):

@@ -37,7 +37,7 @@ def descent(arm, hard) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def test_object_files_load_and_bad_files_are_rejected(tmp_path, hard, demo) -> None:
     assert hard.name == "hard_object" and demo.name == "demo_object"
     assert hard.motion == demo.motion                      # both trials follow the demonstrated cut
-    assert hard.material.material_class == "mild cheddar"
+    assert hard.material.material_class == "medium cheddar"
     assert demo.material.material_class.startswith("gelatin")
     # the firmer object resists more at every depth of the thinner block
     for d in np.linspace(0.0, demo.block.thickness, 5):

@@ -96,13 +96,14 @@ def run_experiment(args: argparse.Namespace) -> int:
         except (RuntimeError, FileNotFoundError) as exc:
             raise CliError(f"{exc} (logs in {cfg.out / 'logs'})") from None
     table = Table(title=f"Cutting {summary['trial_object']} with generalised stiffness")
-    for col in ("goal file", "goal p", "outcome", "final depth", "peak |Fz|", "duration"):
+    for col in ("goal file", "goal p", "outcome", "final depth", "offline depth", "peak |Fz|", "duration"):
         table.add_column(col)
     for r in summary["trials"]:
         table.add_row(r["goal_file"], f"{r['goal_stiffness_indicator']:.2f}",
                       "cut through" if r["success"] else "stalled",
                       f"{1e3 * r['final_depth_m']:.1f} / {1e3 * r['thickness_m']:.0f} mm",
-                      f"{r['peak_force_z_n']:.2f} N", f"{r['duration_s']:.1f} s")
+                      f"{1e3 * r['offline_final_depth_m']:.1f} mm", f"{r['peak_force_z_n']:.2f} N",
+                      f"{r['duration_s']:.1f} s")
     console.print(table)
     console.print(f"[demo] {summary['wall_time_s']:.0f} s; wrote {cfg.out}/summary.json, "
                   f"{summary['figure']}, model.yaml, bags/, logs/, params/")

@@ -26,6 +26,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mapping", type=Path, default=None, help="stiffness mapping file (config/stiffness_mapping.yaml)")
     p.add_argument("--model", type=Path, default=None, help="model YAML (default: learn the built-in demonstration)")
     p.add_argument("--hold", type=float, default=2.0, help="hold of the final posture after the plan [s] (2)")
+    p.add_argument("--baselines", action="store_true",
+                   help="also run constant-stiffness baselines (k_min, demonstrated mean, k_max)")
+    p.add_argument("--ellipses", type=Path, default=None, metavar="PNG",
+                   help="also draw the endpoint stiffness ellipses (paper eq. 7) at the cut pose per goal")
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     p.set_defaults(func=run)
 
@@ -45,9 +49,33 @@ def load_inputs(obj_name: str, mapping: Path | None, model: Path | None):  # noq
     return obj, m, skill
 
 
+def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:  # noqa: ANN001 - models
+    """Endpoint stiffness (eq. 7, CCT with the contact force at the bottom) at the cut pose per goal."""
+    import numpy as np
+
+    from dmp_impedance.baxter import LeftArm
+    from dmp_impedance.cut_prediction import plan_cut, quasi_static_cut
+    from dmp_impedance.plots import plot_stiffness_ellipses
+
+    arm = LeftArm()
+    q_end = plan_cut(skill, mapping, goals[0])[1][-1]
+    ks = {}
+    for label, k in ([("k_min", mapping.k_min)] + [(f"p = {g:.2f}", mapping.stiffness(g)) for g in goals]
+                     + [("k_max", mapping.k_max)]):
+        st = quasi_static_cut(arm, obj, q_end, k, hold_x=True)
+        # the force of the block on the knife, pressed to the bottom (held at the kerf entry)
+        wrench = np.array([st.along_edge_force_n, st.lateral_force_n, st.force_available_n])
+        Kx = arm.cartesian_stiffness(q_end, k, wrench=wrench)[:3, :3]
+        Kx = 0.5 * (Kx + Kx.T)
+        ks[f"{label}: eig {', '.join(f'{v:.0f}' for v in np.linalg.eigvalsh(Kx))} N/m"] = Kx
+    plot_stiffness_ellipses(ks, path, title="Endpoint stiffness at the cut pose, K_x = J+T (K_j - K_g) J+ "
+                            "(paper eq. 7, contact force at the bottom)")
+    print(f"wrote {path}")
+
+
 def run(args: argparse.Namespace) -> int:
     from dmp_impedance.cli import CliError
-    from dmp_impedance.cut_prediction import predict_trial
+    from dmp_impedance.cut_prediction import constant_baselines, predict_trial
 
     for g in args.goals:
         if not (math.isfinite(g) and 0.0 <= g <= 1.0):
@@ -56,17 +84,30 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--hold must be in [0, 30] s")
     obj, mapping, skill = load_inputs(args.object, args.mapping, args.model)
     trials = [predict_trial(obj, skill, mapping, g, hold=args.hold) for g in args.goals]
+    baselines = constant_baselines(obj, skill, mapping, hold=args.hold) if args.baselines else []
+    if args.ellipses:
+        draw_ellipses(args.ellipses, obj, skill, mapping, args.goals)
     if args.json:
-        json.dump({"object": obj.name, "material_class": obj.material.material_class,
-                   "mapping": mapping.source, "trials": trials}, sys.stdout, indent=2)
+        out = {"object": obj.name, "material_class": obj.material.material_class,
+               "mapping": mapping.source, "trials": trials}
+        if baselines:
+            out["baselines"] = baselines
+        json.dump(out, sys.stdout, indent=2)
         print()
         return 0
     print(f"{obj.name} ({obj.material.material_class}), {1e3 * obj.block.thickness:.0f} mm; "
           f"mapping {mapping.source}")
+    print("depth, peak Fz: 1 kHz simulation of the generalised plan; F/R, static mm: force balance at the "
+          "end posture; kerf: largest offset across the kerf; slip: slide along the edge")
     print(f"{'goal':>5} {'outcome':>12} {'depth mm':>9} {'peak Fz N':>10} {'F/R static':>11} "
-          f"{'kz N/m':>7} {'kerf mm':>8} {'slip mm':>8}")
+          f"{'static mm':>10} {'kz N/m':>7} {'kerf mm':>8} {'slip mm':>8}")
     for r in trials:
         print(f"{r['goal']:>5.2f} {'cut through' if r['success'] else 'stalled':>12} "
               f"{1e3 * r['final_depth_m']:>9.1f} {r['peak_force_z_n']:>10.2f} {r['margin']:>11.3f} "
-              f"{r['k_z_held_n_per_m']:>7.0f} {1e3 * r['max_kerf_offset_m']:>8.2f} {1e3 * r['max_edge_slip_m']:>8.1f}")
+              f"{1e3 * r['static_final_depth_m']:>10.1f} {r['k_z_held_n_per_m']:>7.0f} {1e3 * r['max_kerf_offset_m']:>8.2f} {1e3 * r['max_edge_slip_m']:>8.1f}")
+    if baselines:
+        print(f"{'baseline':<27} {'outcome':>12} {'depth mm':>9} {'F at contact N':>15} {'effort N m s':>13}")
+        for r in baselines:
+            print(f"{r['profile']:<27} {'cut through' if r['success'] else 'stalled':>12} "
+                  f"{1e3 * r['final_depth_m']:>9.1f} {r['peak_force_first_contact_n']:>15.2f} {r['effort_nms']:>13.1f}")
     return 0
