@@ -248,23 +248,29 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
 def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None, *,
                            k_profile: np.ndarray | None = None, motion: ReferenceMotion | None = None,
                            trajectory: tuple[np.ndarray, np.ndarray] | None = None,
-                           arm: LeftArm | None = None, zeta: float = 0.7, hold: float = 2.0,
-                           dt_ref: float = 0.01, first_contact_window: float = 0.3) -> dict[str, Any]:
-    """Offline cut with a joint impedance in TORQUE mode on :class:`~dmp_impedance.physics.ArmSimulator`.
+                           arm: LeftArm | None = None, mapping: Any = None, zeta: float = 0.7,
+                           hold: float = 2.0, dt_ref: float = 0.01,
+                           first_contact_window: float = 0.3) -> dict[str, Any]:
+    """Offline cut with the bridge's joint impedance law in TORQUE mode on :class:`~dmp_impedance.physics.ArmSimulator`.
 
-    ``tau = K (q_d - q) + D (qd_d - qd)`` every 1 ms with ``D = 2 zeta sqrt(K diag M(q_d))`` (gravity
-    compensation by the robot), along :func:`~dmp_impedance.task.reference_cut` of ``motion``
-    (default: the object's) followed by ``hold`` s at the end, or along ``trajectory = (t, q)``
-    (uniform grid, any step that is a multiple of 1 ms; ``hold`` is appended too). ``k_joint``
-    (7,) constant, or ``k_profile`` (N, 7) on the reference grid (the last row is held).
+    Every 1 ms the law of ``impedance_bridge`` (:class:`~dmp_impedance.impedance.JointImpedanceLaw`:
+    ``tau = clip(K (q_d - q) + D (qd_d - qd), +-tau_max)``, ``D = 2 zeta sqrt(K M_jj(q))`` with
+    ``M_jj`` refreshed every 10 ms, ``K`` rate-limited and clamped by ``mapping``, default
+    config/stiffness_mapping.yaml) is applied with the robot's gravity compensation, along
+    :func:`~dmp_impedance.task.reference_cut` of ``motion`` (default: the object's) followed by
+    ``hold`` s at the end, or along ``trajectory = (t, q)`` (uniform grid, any step that is a
+    multiple of 1 ms; ``hold`` is appended too). ``k_joint`` (7,) constant, or ``k_profile``
+    (N, 7) on the reference grid (the last row is held); the law starts at the first row.
 
     Returns the final task state and: the time series (``t``, ``tip_z``, ``force``, ``depth_series``),
     ``q_end`` (reference end posture), ``q_final``, ``tip_final``, ``max_kerf_offset`` and
     ``max_edge_slip`` [m], ``peak_force_first_contact`` (largest F_z within ``first_contact_window``
-    s of the first contact) [N], ``effort`` = sum_j int |tau_j| dt of the impedance torque [N m s],
-    ``saturations``.
+    s of the first contact) [N], ``effort`` = sum_j int |tau_j| dt of the impedance torque [N m s].
     """
+    from .baxter import EFFORT_LIMIT  # noqa: PLC0415
+    from .impedance import JointImpedanceLaw  # noqa: PLC0415
     from .physics import TORQUE_MODE, ArmSimulator  # noqa: PLC0415 - avoid a cycle at import
+    from .stiffness_map import load_mapping  # noqa: PLC0415
 
     arm = arm or LeftArm()
     if trajectory is not None:
@@ -287,25 +293,27 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
         k_profile = np.vstack([k_profile, np.repeat(k_profile[-1:], len(t_ref) - len(k_profile), axis=0)])
     task = CuttingTask(obj, arm)
     sim = ArmSimulator(arm, q0=q_ref[0], contact=task)
-    M_diag = np.array([np.diag(arm.mass_matrix(q)) for q in q_ref[:: max(1, len(q_ref) // 20)]]).mean(axis=0)
+    law = JointImpedanceLaw(mapping or load_mapping(), EFFORT_LIMIT, damping_ratio=zeta,
+                            inertia_diag=lambda q: np.diag(arm.mass_matrix(q)))
+    law.reset(k_profile[0])
     steps_per_ref = int(round(dt_ref / sim.dt))
     log = np.empty((len(t_ref), 4))
-    tau = np.zeros(7)
     effort = 0.0
     peak_first = 0.0
+    q_des, v_des = np.empty(7), np.empty(7)
     for i in range(len(t_ref)):
         K = k_profile[i]
-        D = 2.0 * zeta * np.sqrt(K * M_diag)
         i1 = min(i + 1, len(t_ref) - 1)
         for j in range(steps_per_ref):
             a = j / steps_per_ref
-            qd_des = (1 - a) * q_ref[i] + a * q_ref[i1]
-            vd_des = (1 - a) * qd_ref[i] + a * qd_ref[i1]
-            np.multiply(K, qd_des - sim.q, out=tau)
-            tau += D * (vd_des - sim.qd)
+            np.add((1 - a) * q_ref[i], a * q_ref[i1], out=q_des)
+            np.add((1 - a) * qd_ref[i], a * qd_ref[i1], out=v_des)
+            tau = law.torque(sim.q, sim.qd, q_des, v_des, K, sim.dt)
+            if tau is None:
+                raise ValueError("non-finite state or plan in the offline simulation")
             sim.command(TORQUE_MODE, tau)
             sim.step()
-            effort += float(np.abs(np.clip(tau, -sim._effort, sim._effort)).sum()) * sim.dt
+            effort += float(np.abs(tau).sum()) * sim.dt
             if sim.t - task.t_first_contact <= first_contact_window and task.force[2] > peak_first:
                 peak_first = float(task.force[2])
         log[i] = (sim.t, task.tip[2], task.force[2], task.depth)
@@ -359,7 +367,8 @@ def predict_trial(obj: CuttingObject, skill: Any, mapping: Any, goal: float, *, 
     """
     arm = arm or LeftArm()
     t, q, K = plan_cut(skill, mapping, goal)
-    dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, hold=hold, zeta=zeta)
+    dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, mapping=mapping, hold=hold,
+                                 zeta=zeta)
     qs = quasi_static_evolution(arm, obj, t, q, K, hold=hold)
     st = quasi_static_cut(arm, obj, q[-1], K[-1], hold_x=True)
     return {
@@ -400,8 +409,8 @@ def constant_baselines(obj: CuttingObject, skill: Any, mapping: Any, *, arm: Lef
     rows = []
     for name, k in (("constant k_min", mapping.k_min), ("constant demonstrated mean", K_demo.mean(axis=0)),
                     ("constant k_max", mapping.k_max)):
-        dyn = simulate_impedance_cut(obj, np.asarray(k, dtype=float), trajectory=(t, q), arm=arm, hold=hold,
-                                     zeta=zeta)
+        dyn = simulate_impedance_cut(obj, np.asarray(k, dtype=float), trajectory=(t, q), arm=arm,
+                                     mapping=mapping, hold=hold, zeta=zeta)
         st = quasi_static_cut(arm, obj, q[-1], np.asarray(k, dtype=float), hold_x=True)
         rows.append({
             "profile": name, "goal": float("nan"), "k_joint": [float(x) for x in k],
@@ -484,7 +493,8 @@ def pattern_case(args: tuple[Any, ...]) -> dict[str, Any]:
         row[f"{tag}_{g}_static"] = st.success
         ok = st.success == want
         if dynamic:
-            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, hold=hold, zeta=zeta)
+            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, mapping=m, hold=hold,
+                                         zeta=zeta)
             row[f"{tag}_{g}_dynamic"] = bool(dyn["success"])
             row[f"{tag}_{g}_depth_m"] = float(dyn["depth"])
             row[f"{tag}_{g}_kerf_offset_m"] = float(dyn["max_kerf_offset"])

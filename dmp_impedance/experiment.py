@@ -427,7 +427,8 @@ class Experiment:
         for r, f in zip(results, self.cfg.goal_files):
             plan = skill.rollout(dt=0.01, **load_goal_file(f).rollout_kwargs())
             K = mapping.stiffness(plan.k[:, 0]) if skill.n_stiffness == 1 else mapping.clamp(plan.k)
-            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(plan.t, plan.q), hold=self.cfg.settle)
+            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(plan.t, plan.q), mapping=mapping,
+                                         hold=self.cfg.settle)
             r.offline_success, r.offline_final_depth_m = bool(dyn["success"]), float(dyn["depth"])
             self.report(f"offline prediction {r.label}: {'cut through' if r.offline_success else 'stalled'} at "
                         f"{1e3 * r.offline_final_depth_m:.1f} mm (ROS {1e3 * r.final_depth_m:.1f} mm, "

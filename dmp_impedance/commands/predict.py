@@ -69,7 +69,7 @@ def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:  # noqa: ANN0
         Kx = 0.5 * (Kx + Kx.T)
         ks[f"{label}: eig {', '.join(f'{v:.0f}' for v in np.linalg.eigvalsh(Kx))} N/m"] = Kx
     plot_stiffness_ellipses(ks, path, title="Endpoint stiffness at the cut pose, K_x = J+T (K_j - K_g) J+ "
-                            "(paper eq. 7, contact force at the bottom)")
+                            "(paper eq. 7, contact force at the bottom; translational block: orientation held)")
     print(f"wrote {path}")
 
 
