@@ -38,6 +38,7 @@ PLAN_STIFFNESS = "/dmp/stiffness"
 PLAN_STIFFNESS_INDICATOR = "/dmp/stiffness_indicator"
 PLAN_STATUS = "/dmp/status"
 PLAN_PROGRESS = "/dmp/progress"
+BRIDGE_STATUS = "/impedance_bridge/status"
 TASK_STATE = "/task/state"
 CLOCK = "/clock"
 # --- fake_baxter extras (Baxter names) ---------------------------------------------------

@@ -54,6 +54,13 @@ COMMAND_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
+#: Sensor data where only the newest sample matters (the control path's inputs): best-effort,
+#: volatile, keep-last 5 (rclpy's ``qos_profile_sensor_data``). A lost sample is simply replaced by
+#: the next one; a reliable reader would hold every later sample back until the lost one is repaired.
+SENSOR_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
 #: Latched configuration/status (robot state, timeouts): reliable, transient local, depth 1.
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,

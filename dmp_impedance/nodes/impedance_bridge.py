@@ -19,6 +19,19 @@ Watchdogs (documented behaviour):
   moment with zero velocity, stiffness ramping to the mapping's ``k_safe``;
 * joint states older than ``state_timeout``: stop commanding; Baxter (and ``fake_baxter``) falls
   back to holding position after its own command timeout (0.2 s).
+
+Status: ``/impedance_bridge/status`` (diagnostic_msgs/DiagnosticStatus, latched; on every change
+of state and at ``status_rate``): ``message`` = state, WAITING (no setpoint / joint states yet),
+TRACKING, HOLDING (setpoint or stiffness stale) or NO_STATE (joint states stale); values: state,
+reason (the stale inputs), hold/no-state episode counters, commands sent, control periods
+skipped, rejected inputs and, per input, its age [s], message count, gap count and longest gap
+[s]. Every receive gap longer than ``gap_log_threshold`` is logged when the message that ends it
+arrives, with the stamps of that message and of the one before it (see
+:mod:`dmp_impedance.inputs`: tells a publisher that sent nothing from a late delivery).
+
+QoS: the inputs are subscribed best-effort, keep-last (sensor data: only the newest sample
+matters, and a lost one must not hold back the next, as a reliable stream does until the
+repair); the torque commands are published reliable, keep-last 1 (see docs/QOS.md).
 """
 from __future__ import annotations
 
@@ -29,14 +42,18 @@ import time
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dmp_impedance import topics
 from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
 from dmp_impedance.impedance import JointImpedanceLaw
+from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
 from dmp_impedance.nodes.common import (
     COMMAND_QOS,
+    LATCHED_QOS,
+    SENSOR_QOS,
     STREAM_QOS,
     Param,
     ParameterError,
@@ -72,6 +89,10 @@ class ImpedanceBridge(ParamNode):
         Param("command_stamp", "now", "header.stamp of torque commands: now (time of computation) or "
               "input (stamp of the newest stiffness input used: end-to-end latency tracing)",
               choices=("now", "input")),
+        Param("status_rate", 10.0, "rate of /impedance_bridge/status (also sent on every state change)",
+              min=0.1, max=100.0, unit="Hz", read_only=True),
+        Param("gap_log_threshold", 0.05, "an input receive gap longer than this is logged and counted",
+              min=0.001, max=10.0, unit="s"),
     )
 
     def __init__(self) -> None:
@@ -100,14 +121,23 @@ class ImpedanceBridge(ParamNode):
         self.q_hold = np.zeros(n)
         self.zero = np.zeros(n)
         self.commands_sent = 0
+        gap = self.params["gap_log_threshold"]
+        self.watch = {key: InputWatch(topic, gap) for key, topic in (
+            ("joint_states", topics.JOINT_STATES), ("setpoint", topics.PLAN_SETPOINT),
+            ("stiffness", topics.STIFFNESS_JOINT if self.params["mode"] == "tele" else topics.PLAN_STIFFNESS))}
+        self.state, self.reason = WAITING, "setpoint"
+        self.holds = 0                # hold episodes entered (setpoint/stiffness stale)
+        self.no_state_episodes = 0    # episodes of stale joint states after the first setpoint
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, STREAM_QOS)
         self.create_subscription(JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, STREAM_QOS)
         self.create_subscription(JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, STREAM_QOS)
         self.create_subscription(JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, STREAM_QOS)
         self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS)
+        self._status_lock = threading.Lock()     # the control thread and the timer both publish it
+        self.create_timer(1.0 / self.params["status_rate"], self._publish_status)
         self.dt = 1.0 / self.params["control_rate"]
         self._cmd = joint_state_template(self.names, "", ("effort",))
-        self._was_stale = False
         self.periods_skipped = 0      # control periods the loop fell behind by (not run)
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
         # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
@@ -131,6 +161,9 @@ class ImpedanceBridge(ParamNode):
             max_extrapolation=p["max_extrapolation"])
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        if "gap_log_threshold" in changed:
+            for w in self.watch.values():
+                w.gap_threshold_s = float(changed["gap_log_threshold"])
         if {"damping_ratio", "damping", "effort_scale", "max_extrapolation"} & changed.keys():
             with self._lock:
                 k = self.law.K.copy()
@@ -174,6 +207,8 @@ class ImpedanceBridge(ParamNode):
             self.q[:] = q
             self.qd[:] = qd
             self.t_state = now
+            gap = self.watch["joint_states"].received(now, _stamp_s(msg))
+        self._log_gap(gap)
 
     def _on_setpoint(self, msg: JointTrajectory) -> None:
         if not msg.points:
@@ -199,9 +234,11 @@ class ImpedanceBridge(ParamNode):
         with self._lock:
             self.q_d[:] = q
             self.qd_d[:] = qd
-            self.t_sp_stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            self.t_sp_stamp = _stamp_s(msg)
             self.t_sp_rx = now
             self.have_setpoint = True
+            gap = self.watch["setpoint"].received(now, self.t_sp_stamp)
+        self._log_gap(gap)
 
     def _stiffness(self, msg: JointState, key: str) -> None:
         idx = self._indices(msg.name, key)
@@ -219,6 +256,12 @@ class ImpedanceBridge(ParamNode):
             self.k_cmd[:] = k  # clamped and rate-limited by the law
             self.t_k_rx = now
             self.k_stamp = msg.header.stamp
+            gap = self.watch["stiffness"].received(now, _stamp_s(msg))
+        self._log_gap(gap)
+
+    def _log_gap(self, gap: Any) -> None:
+        if gap is not None:
+            self.get_logger().warning(gap.describe())
 
     def _on_plan_stiffness(self, msg: JointState) -> None:
         if self.params["mode"] == "plan":
@@ -237,7 +280,15 @@ class ImpedanceBridge(ParamNode):
             next_t += period
             try:
                 with self._lock:
-                    self._on_timer()
+                    payload, changed = self._on_timer()
+                # publish outside the lock: a publish that blocks in the middleware must never
+                # keep the subscription callbacks from recording fresh inputs
+                if payload is not None:
+                    self.pub.publish(payload)
+                    self.commands_sent += 1
+                if changed:
+                    self._log_transition()
+                    self._publish_status()
             except Exception as exc:  # never let the loop die silently: log and keep the watchdogs
                 if not self.context.ok():
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
@@ -264,41 +315,78 @@ class ImpedanceBridge(ParamNode):
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
               f"{self.periods_skipped}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
 
-    def _on_timer(self) -> None:
+    def _on_timer(self) -> tuple[bytes | None, bool]:
+        """One control period (called with the lock held): (torque command bytes to publish or
+        None, whether the hold state changed)."""
         now = self._now()
-        if now - self.t_state > self.params["state_timeout"]:
-            if not self._was_stale and self.have_setpoint:
-                self.get_logger().warning("joint states stale: not commanding (robot holds position)")
-            self._was_stale = True
-            return
-        self._was_stale = False
-        if not self.have_setpoint:
-            return
-        timeout = self.params["setpoint_timeout"]
-        stale = now - self.t_sp_rx > timeout or now - self.t_k_rx > timeout
-        if stale:
+        p = self.params
+        prev = self.state
+        self.state, self.reason = bridge_state(now - self.t_state, now - self.t_sp_rx, now - self.t_k_rx,
+                                               self.have_setpoint, p["state_timeout"], p["setpoint_timeout"])
+        changed = self.state != prev
+        if self.state in (WAITING, NO_STATE):
+            if changed and self.state == NO_STATE:
+                self.no_state_episodes += 1
+            return None, changed
+        if self.state == HOLDING:
             if not self.holding:
                 self.holding = True
+                self.holds += 1
                 self.q_hold[:] = self.q
-                self.get_logger().warning("setpoint/stiffness stale: holding position with safe stiffness")
             tau = self.law.torque(self.q, self.qd, self.q_hold, self.zero, self.mapping.k_safe, self.dt)
-        else:
-            if self.holding:  # here, not in _on_setpoint: leave the hold only once BOTH streams are fresh
-                self.holding = False
-                self.get_logger().info("setpoint stream back: tracking the plan again")
+        else:  # TRACKING: leave a hold only once BOTH streams are fresh
+            self.holding = False
             tau = self.law.torque(self.q, self.qd, self.q_d, self.qd_d, self.k_cmd, self.dt,
                                   lead=now - self.t_sp_stamp)
         if tau is None or not np.isfinite(tau).all():
             self.reject("torque", "non-finite input to (or output of) the impedance law: not commanding")
-            return
+            return None, changed
         cmd = self._cmd                   # serialized JointState written in place (nodes/templates.py)
-        if self.params["command_stamp"] == "input" and self.k_stamp is not None and not stale:
+        if p["command_stamp"] == "input" and self.k_stamp is not None and self.state == TRACKING:
             cmd.set_stamp(self.k_stamp.sec, self.k_stamp.nanosec)
         else:
             cmd.set_stamp(*self.get_clock().now().seconds_nanoseconds())
         cmd.blocks[0][:] = tau
-        self.pub.publish(cmd.payload())
-        self.commands_sent += 1
+        return cmd.payload(), changed
+
+    def _log_transition(self) -> None:
+        log = self.get_logger()
+        if self.state == NO_STATE:
+            log.warning("joint states stale: not commanding (robot holds position)")
+        elif self.state == HOLDING:
+            log.warning(f"setpoint/stiffness stale ({self.reason}): holding position with safe stiffness")
+        elif self.state == TRACKING:
+            log.info("inputs fresh: tracking the plan" + (" again" if self.holds or self.no_state_episodes else ""))
+
+    def status(self) -> DiagnosticStatus:
+        """The current :class:`DiagnosticStatus` (state, reason, counters, input ages)."""
+        now = self._now()
+        with self._lock:
+            state, reason = self.state, self.reason
+            vals: dict[str, Any] = {
+                "state": state, "reason": reason, "mode": self.params["mode"], "holds": self.holds,
+                "no_state_episodes": self.no_state_episodes, "commands_sent": self.commands_sent,
+                "periods_skipped": self.periods_skipped, "rejected": sum(self.rejections.values()),
+            }
+            for key, w in self.watch.items():
+                age = w.age(now)
+                vals[f"{key}.age_s"] = round(age, 4) if math.isfinite(age) else "inf"
+                vals[f"{key}.count"] = w.count
+                vals[f"{key}.gaps"] = w.gaps
+                vals[f"{key}.longest_gap_s"] = round(w.longest_gap_s, 4)
+        st = DiagnosticStatus(name="impedance_bridge", hardware_id=self.get_fully_qualified_name(), message=state)
+        st.level = DiagnosticStatus.OK if state == TRACKING else DiagnosticStatus.WARN
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
+        return st
+
+    def _publish_status(self) -> None:
+        with self._status_lock:
+            self.pub_status.publish(self.status())
+
+
+def _stamp_s(msg: Any) -> float:
+    """header.stamp of ``msg`` [s]."""
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
 def main(argv: list[str] | None = None) -> None:
