@@ -33,6 +33,7 @@ setup(
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
         (f"share/{PACKAGE}/config/goals", sorted(glob("config/goals/*.yaml"))),
         (f"share/{PACKAGE}/config/objects", sorted(glob("config/objects/*.yaml"))),
+        (f"share/{PACKAGE}/config/dds", sorted(glob("config/dds/*.xml"))),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

@@ -29,7 +29,7 @@ import numpy as np
 
 from dmp_impedance import topics
 from dmp_impedance.goals import Goal, load_goal_file
-from dmp_impedance.resources import config_path
+from dmp_impedance.resources import apply_dds_profile, config_path
 from dmp_impedance.supervisor import Supervisor
 
 DEMO_TOPICS = [topics.JOINT_STATES, topics.EMG_RAW, f"{topics.EMG_RAW}/info", topics.EMG_ENVELOPE,
@@ -121,6 +121,7 @@ def ros_environment(domain_id: int | None) -> dict[str, str]:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["PYTHONUNBUFFERED"] = "1"
+    apply_dds_profile(env)   # the package's Fast DDS profile unless the user chose one
     return env
 
 

@@ -14,6 +14,13 @@ from pathlib import Path
 
 import pytest
 
+from dmp_impedance.resources import apply_dds_profile
+
+# Every ROS process of the tests (this one's in-process nodes and every child, which inherit the
+# environment) runs with the package's Fast DDS profile, as the nodes do by default; set before
+# any participant exists (Fast DDS reads the file once per process).
+apply_dds_profile()
+
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
 _domains = itertools.count(random.Random(os.getpid()).randrange(0, 80))

@@ -28,19 +28,19 @@
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
-  <!-- Reliable writers: heartbeat every 50 ms (Fast DDS default: 3 s). A reader asks for a lost
-       sample only after a heartbeat, and delivers in order, so with the default a single lost
-       UDP datagram can stall a 200 Hz stream for up to 3 s; 50 ms keeps repairs well inside the
-       bridge's 0.1 s watchdog. Costs one small datagram per writer and 50 ms. -->
+  <!-- Reliable writers and readers: the times of dmp_impedance.xml (heartbeat every 5 ms, no
+       response delays; see there why). -->
   <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
     <times>
-      <initialHeartbeatDelay><sec>0</sec><nanosec>5000000</nanosec></initialHeartbeatDelay>
-      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+      <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
+      <heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod>
       <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
+      <nackSupressionDuration><sec>0</sec><nanosec>0</nanosec></nackSupressionDuration>
     </times>
   </data_writer>
   <data_reader profile_name="dmp_impedance_reader" is_default_profile="true">
     <times>
+      <initialAcknackDelay><sec>0</sec><nanosec>1000000</nanosec></initialAcknackDelay>
       <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
     </times>
   </data_reader>

@@ -9,7 +9,17 @@ attributes (``NODE_NAME``, ``DESCRIPTION``, ``PARAMS``) and a ``main`` that call
 * parameters are declared with descriptors (type, range, description), validated at start-up
   (a bad parameter file is one clear error line and exit code 2, no traceback) and at run time
   through a parameter callback that rejects bad values with a reason (the old value stays);
-* SIGINT and SIGTERM shut the node down cleanly and call :meth:`ParamNode.close`.
+* SIGINT and SIGTERM shut the node down cleanly and call :meth:`ParamNode.close`;
+* Fast DDS runs with the package's profile ``config/dds/dmp_impedance.xml`` unless
+  ``FASTRTPS_DEFAULT_PROFILES_FILE`` / ``FASTDDS_DEFAULT_PROFILES_FILE`` is set
+  (:func:`dmp_impedance.resources.apply_dds_profile`).
+
+QoS (the full table with the reasons is docs/QOS.md): publishers of data streams offer
+:data:`STREAM_QOS` (reliable: a recorder gets every sample); subscribers on the control path take
+:data:`SENSOR_QOS` (best-effort: only the newest sample matters, and a lost one must not hold
+later ones back). A reliable publisher serves best-effort and reliable subscribers alike; the
+reverse (a reliable subscriber to a best-effort publisher) never matches, so no publisher of the
+package offers best-effort.
 """
 from __future__ import annotations
 
@@ -43,8 +53,11 @@ from rclpy.qos import (
 )
 from rclpy.utilities import remove_ros_args
 
+from dmp_impedance.resources import apply_dds_profile
+
 # --------------------------------------------------------------------------- QoS profiles
-#: Streams that must not lose samples (joint states, EMG chunks, setpoints): reliable, volatile.
+#: Publishers of data streams (joint states, EMG chunks, setpoints, stiffness) and subscribers that
+#: must not lose samples (recorder, estimator): reliable, volatile, keep-last 50.
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=50,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
@@ -365,6 +378,7 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         print(f"{exe}: error: unexpected arguments {user_args} (use --ros-args -p name:=value)",
               file=sys.stderr)
         return 2
+    apply_dds_profile()   # the package's Fast DDS profile unless the user chose one
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     install_shutdown_signals()
     node: ParamNode | None = None

@@ -1,0 +1,37 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS profile of dmp_impedance (the default of every node, test and demo run).
+
+  Every executable of the package sets FASTRTPS_DEFAULT_PROFILES_FILE to this file when neither
+  it nor FASTDDS_DEFAULT_PROFILES_FILE is set (dmp_impedance/nodes/common.py, experiment.py and
+  the test fixtures; set your own file, or an empty value, to override). Transports are Fast DDS's
+  built-in ones (shared memory + UDPv4); for nodes in different network namespaces or on other
+  hosts use udp_only.xml, which has the same times.
+
+  Why: a RELIABLE reader delivers in order, so after one lost datagram (a shared-memory port or
+  UDP socket buffer that overflowed while the receiving process was starved) it holds every later
+  sample back until the lost one is repaired. It asks for the repair only after a HEARTBEAT, which
+  Fast DDS sends every 3 s by default, or piggybacked once the writer's history (keep-last 50) is
+  full of unacknowledged samples: a 100 Hz stream stalled ~0.5 s, a 200 Hz stream ~0.25 s
+  (measured: benchmarks/DDS_LOSS_RESULTS.md). With a 5 ms heartbeat and no response delays the
+  repair comes within ~one 200 Hz control period (5 ms) of the next heartbeat. The cost: while a
+  writer has unacknowledged samples, one small HEARTBEAT datagram per matched reliable reader every
+  5 ms. (The control path is subscribed best-effort anyway: there a loss is simply the next sample
+  5-10 ms later; this profile bounds the stall of what must stay reliable: bags, status, services.)
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
+    <times>
+      <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
+      <heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod>
+      <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
+      <nackSupressionDuration><sec>0</sec><nanosec>0</nanosec></nackSupressionDuration>
+    </times>
+  </data_writer>
+  <data_reader profile_name="dmp_impedance_reader" is_default_profile="true">
+    <times>
+      <initialAcknackDelay><sec>0</sec><nanosec>1000000</nanosec></initialAcknackDelay>
+      <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
+    </times>
+  </data_reader>
+</profiles>
