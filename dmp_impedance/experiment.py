@@ -135,7 +135,7 @@ class Observer:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import Image, JointState
 
-        from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS
+        from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
@@ -152,12 +152,12 @@ class Observer:
                 self.counts[name] = self.counts.get(name, 0) + 1
             return cb
 
-        self.node.create_subscription(JointState, topics.JOINT_STATES, keep("joint_states"), STREAM_QOS)
-        self.node.create_subscription(JointState, topics.TASK_STATE, keep("task"), STREAM_QOS)
+        self.node.create_subscription(JointState, topics.JOINT_STATES, keep("joint_states"), SENSOR_QOS)
+        self.node.create_subscription(JointState, topics.TASK_STATE, keep("task"), SENSOR_QOS)
         self.node.create_subscription(DiagnosticStatus, topics.PLAN_STATUS, keep("plan_status"), LATCHED_QOS)
-        self.node.create_subscription(JointState, topics.PLAN_PROGRESS, keep("progress"), STREAM_QOS)
-        self.node.create_subscription(JointState, topics.STIFFNESS_INDICATOR, keep("indicator"), STREAM_QOS)
-        self.node.create_subscription(Image, topics.EMG_RAW, keep("emg"), STREAM_QOS)
+        self.node.create_subscription(JointState, topics.PLAN_PROGRESS, keep("progress"), SENSOR_QOS)
+        self.node.create_subscription(JointState, topics.STIFFNESS_INDICATOR, keep("indicator"), SENSOR_QOS)
+        self.node.create_subscription(Image, topics.EMG_RAW, keep("emg"), SENSOR_QOS)
 
     def reset(self) -> None:
         self.last.clear()

@@ -20,6 +20,13 @@ the whole module (one monitor subscription) must be finite and within Baxter's e
 The full-disk test limits the recorder's file size (RLIMIT_FSIZE: writes fail with EFBIG like
 ENOSPC, no root needed; the tmpfs variant with a real ENOSPC is in benchmarks/fault_campaign.py).
 
+The tests assert states, never log lines: the bridge's ``/impedance_bridge/status`` (state,
+reason, counters), the robot's ``/robot/state``, the estimator's ``/stiffness/status``, the
+planner's ``/dmp/status`` and the ROS graph. Each test starts from a stack checked healthy
+(:func:`healthy`: every node alive, the plan executing, bridge TRACKING, robot in torque mode,
+estimator OK); a stack that does not get there is rebuilt from scratch, so one failure cannot
+cascade into the tests after it.
+
 The helpers (:class:`Monitor`, :class:`Stack`, :func:`make_model`) are reused by
 ``benchmarks/fault_campaign.py``.
 """
@@ -66,7 +73,7 @@ class Monitor:
         from trajectory_msgs.msg import JointTrajectory
 
         from dmp_impedance.baxter import EFFORT_LIMIT
-        from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS
+        from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
         self.limit = EFFORT_LIMIT * (1.0 + 1e-9)
@@ -91,13 +98,19 @@ class Monitor:
         self.robot: dict[str, str] = {}
         self.estimator: dict[str, str] = {}
         self.plan_status = ""
-        self.node.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_cmd, 1000)
-        self.node.create_subscription(JointState, "/robot/joint_states", self._on_state, STREAM_QOS)
-        self.node.create_subscription(JointTrajectory, "/dmp/setpoint", self._on_setpoint, STREAM_QOS)
-        self.node.create_subscription(JointState, "/stiffness/joint", self._on_k, STREAM_QOS)
+        self.bridge: dict[str, str] = {}   # /impedance_bridge/status values (state, reason, counters)
+        self.n_bridge_status = 0
+        # best-effort (sensor data) like every watcher of a stream: a reliable watcher that is not
+        # spun (between tests) would only make the writers keep and resend samples for it
+        sensor = SENSOR_QOS
+        self.node.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_cmd, sensor)
+        self.node.create_subscription(JointState, "/robot/joint_states", self._on_state, sensor)
+        self.node.create_subscription(JointTrajectory, "/dmp/setpoint", self._on_setpoint, sensor)
+        self.node.create_subscription(JointState, "/stiffness/joint", self._on_k, sensor)
         self.node.create_subscription(DiagnosticStatus, "/robot/state", self._on_robot, LATCHED_QOS)
         self.node.create_subscription(DiagnosticStatus, "/stiffness/status", self._on_estimator, LATCHED_QOS)
         self.node.create_subscription(DiagnosticStatus, "/dmp/status", self._on_plan, LATCHED_QOS)
+        self.node.create_subscription(DiagnosticStatus, "/impedance_bridge/status", self._on_bridge, LATCHED_QOS)
 
     # -- callbacks
     def _on_cmd(self, m: Any) -> None:
@@ -136,6 +149,20 @@ class Monitor:
 
     def _on_plan(self, m: Any) -> None:
         self.plan_status = m.message
+
+    def _on_bridge(self, m: Any) -> None:
+        self.bridge = {kv.key: kv.value for kv in m.values}
+        self.n_bridge_status += 1
+
+    def bridge_count(self, key: str) -> int:
+        """An integer counter of the bridge status (0 before the first status)."""
+        return int(self.bridge.get(key, 0))
+
+    def fresh_bridge_status(self, timeout: float = 10.0) -> dict[str, str]:
+        """The next bridge status received from now on (``{}`` if none within ``timeout`` s)."""
+        n = self.n_bridge_status
+        self.spin(timeout, lambda: self.n_bridge_status > n)
+        return dict(self.bridge) if self.n_bridge_status > n else {}
 
     # -- waiting
     def spin(self, seconds: float, until: Callable[[], bool] | None = None) -> bool:
@@ -280,90 +307,171 @@ def restarted_recorder_argv(argv: list[str], output: Path) -> list[str]:
 
 # =========================================================================== fixtures
 ORDER = ("fake_baxter", "impedance_bridge", "stiffness_estimator", "dmp_planner", "bag_recorder", "emg_publisher")
+RECORDED = ("/robot/joint_states", "/emg/raw", "/stiffness/joint")
+
+
+def healthy_now(stack: Stack, mon: Monitor) -> bool:
+    """Every node of the stack alive, the bridge tracking the plan (fresh joint states, setpoints
+    and stiffness), the robot in torque mode, the estimator OK, the planner executing."""
+    return (all(stack.alive(n) for n in ORDER) and mon.bridge.get("state") == "TRACKING"
+            and mon.robot.get("mode") == "torque" and mon.estimator.get("state") == "OK"
+            and mon.plan_status in ("RUNNING", "DONE"))
+
+
+def healthy_reason(stack: Stack, mon: Monitor) -> str:
+    dead = [n for n in ORDER if not stack.alive(n)]
+    return (f"dead {dead}, bridge {mon.bridge.get('state')} ({mon.bridge.get('reason')}), robot mode "
+            f"{mon.robot.get('mode')}, estimator {mon.estimator.get('state')}, plan {mon.plan_status!r}")
+
+
+class FaultStack:
+    """The module's stack and monitor; :meth:`ensure_healthy` repairs or rebuilds it."""
+
+    def __init__(self, tmp: Path) -> None:
+        from conftest import _next_domain
+
+        self.tmp = tmp
+        self.env = dict(os.environ)
+        self.env.update(ROS_DOMAIN_ID=str(_next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                        PYTHONUNBUFFERED="1")
+        self.env.pop("ROS_LOCALHOST_ONLY", None)
+        self.model = make_model(tmp / "model.yaml")
+        self.builds = 0
+        self.stack: Stack | None = None
+        self.mon: Monitor | None = None
+
+    def build(self) -> None:
+        """A fresh stack (new log directory) executing the plan in torque mode."""
+        self.close()
+        self.builds += 1
+        logs = self.tmp / f"stack_{self.builds}"
+        logs.mkdir()
+        self.stack = Stack(self.env, logs, stack_argv(self.model, logs))
+        for name in ORDER:
+            self.stack.start(name)
+        self.mon = Monitor(int(self.env["ROS_DOMAIN_ID"]))
+
+    def ensure_healthy(self, timeout: float = 60.0) -> None:
+        """Restart what died, start the plan if the planner is idle; if the stack is still not
+        healthy after ``timeout`` s, rebuild it once from scratch."""
+        for attempt in range(2):
+            if self.stack is not None and attempt:
+                print(f"fault stack {self.builds} not healthy ({healthy_reason(self.stack, self.mon)}): rebuilt")
+            if self.stack is None or attempt:
+                self.build()
+            stack, mon = self.stack, self.mon
+            for name in ORDER:
+                if not stack.alive(name):
+                    stack.start(name)
+            if mon.spin(timeout, lambda: mon.n_states > 20 and mon.plan_status in ("IDLE", "RUNNING", "DONE")
+                        and mon.estimator.get("state") in ("OK", "WARMUP")):
+                if mon.plan_status == "IDLE":
+                    try:
+                        mon.start_plan()
+                    except AssertionError:
+                        continue
+                if mon.spin(timeout, lambda: healthy_now(stack, mon)):
+                    return
+        raise AssertionError(f"the fault stack is not healthy after a rebuild: {healthy_reason(self.stack, self.mon)}")
+
+    def close(self) -> None:
+        if self.stack is not None:
+            print("exit codes:", self.stack.stop_all())
+        if self.mon is not None:
+            self.mon.close()
+        self.stack = self.mon = None
 
 
 @pytest.fixture(scope="module")
-def faults(tmp_path_factory):
-    """The running stack (executing the plan in torque mode) and its monitor."""
-    from conftest import _next_domain
-
-    tmp = tmp_path_factory.mktemp("faults")
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(_next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+def fault_stack(tmp_path_factory):
+    fs = FaultStack(tmp_path_factory.mktemp("faults"))
+    old = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    model = make_model(tmp / "model.yaml")
-    stack = Stack(env, tmp, stack_argv(model, tmp))
-    mon = None
     try:
-        for name in ORDER:
-            stack.start(name)
-        mon = Monitor(int(env["ROS_DOMAIN_ID"]))
-        assert mon.spin(60.0, lambda: mon.n_states > 20 and mon.estimator.get("state") in ("OK", "WARMUP")
-                        and mon.plan_status == "IDLE"), "stack did not come up"
-        mon.start_plan()
-        assert mon.spin(30.0, lambda: mon.robot.get("mode") == "torque" and mon.n_cmd > 200), \
-            "no torque-mode execution"
-        yield stack, mon, tmp
+        yield fs
     finally:
-        codes = stack.stop_all()
-        if mon is not None:
-            mon.close()
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        print("exit codes:", codes)
+        fs.close()
+        if old is None:
+            os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+        else:
+            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = old
 
 
-@pytest.fixture(autouse=True)
-def _torque_bounded(request):
-    """After each test of the module: every torque command so far was finite and in limits."""
-    yield
-    if "faults" in request.fixturenames:
-        _stack, mon, _tmp = request.getfixturevalue("faults")
-        assert mon.n_cmd_bad == 0, f"{mon.n_cmd_bad} non-finite or out-of-limit torque commands"
+@pytest.fixture
+def faults(fault_stack):
+    """A healthy stack executing the plan in torque mode (repaired or rebuilt if a previous test
+    left it broken), its monitor and log directory; after the test: every torque command seen so
+    far was finite and within the effort limits."""
+    fault_stack.ensure_healthy()
+    mon = fault_stack.mon
+    yield fault_stack.stack, mon, fault_stack.stack.log_dir
+    assert mon.n_cmd_bad == 0, f"{mon.n_cmd_bad} non-finite or out-of-limit torque commands"
+
+
+def wait_bridge(mon: Monitor, timeout: float, **want: Any) -> bool:
+    """Spin until the bridge status has every ``key=value`` of ``want`` (values compared as text,
+    callables as predicates of the text)."""
+    def ok() -> bool:
+        return all(v(mon.bridge.get(k, "")) if callable(v) else mon.bridge.get(k) == str(v) for k, v in want.items())
+    return mon.spin(timeout, ok)
 
 
 # =========================================================================== tests
+def test_qos_of_every_publisher_subscriber_pair_matches(faults) -> None:
+    """No subscription of the stack is left unmatched by a publisher on its topic (e.g. a reliable
+    subscriber to a best-effort publisher), and the recorder records reliably."""
+    from dmp_impedance.qos_check import Endpoint, unmatched_pairs
+
+    stack, mon, _ = faults
+    node = mon.node
+    bad = []
+    for topic, _types in node.get_topic_names_and_types():
+        pubs = [Endpoint.from_info(i) for i in node.get_publishers_info_by_topic(topic)]
+        subs = [Endpoint.from_info(i) for i in node.get_subscriptions_info_by_topic(topic)]
+        bad += [f"{topic}: {p} -> {n}" for p, n in unmatched_pairs(pubs, subs)]
+    assert not bad, bad
+    for topic in RECORDED:
+        rec = [i for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == "bag_recorder"]
+        assert [i.qos_profile.reliability.name for i in rec] == ["RELIABLE"], (topic, rec)
+    bridge_in = [i for i in node.get_subscriptions_info_by_topic("/robot/joint_states") if i.node_name == "impedance_bridge"]
+    assert [i.qos_profile.reliability.name for i in bridge_in] == ["BEST_EFFORT"]
+
+
 def test_kill_planner_bridge_holds_then_restart_resumes(faults) -> None:
     stack, mon, _ = faults
-    hold = "setpoint/stiffness stale: holding position"
-    n_hold = stack.log_text("impedance_bridge").count(hold)
+    holds = mon.bridge_count("holds")
     stack.kill("dmp_planner")
-    assert wait_log(stack, "impedance_bridge", hold, mon, 10.0, n_hold + 1)
-    n = mon.n_cmd
-    assert mon.spin(10.0, lambda: mon.n_cmd > n + 200), "the bridge stopped commanding while holding"
+    assert wait_bridge(mon, 10.0, state="HOLDING", reason=lambda r: "setpoint" in r), mon.bridge
+    assert mon.bridge_count("holds") == holds + 1
+    sent = mon.bridge_count("commands_sent")
+    assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), "the bridge stopped commanding while holding"
     assert mon.robot.get("mode") == "torque"
-    assert stack.log_text("impedance_bridge").count(hold) == n_hold + 1, "hold re-entered while stale"
+    st = mon.fresh_bridge_status()
+    assert st.get("state") == "HOLDING" and int(st["holds"]) == holds + 1, f"hold re-entered while stale: {st}"
     stack.start("dmp_planner")
     assert mon.spin(60.0, lambda: mon.plan_status == "IDLE" and stack.alive("dmp_planner"))
     n_sp = mon.n_setpoints
     mon.start_plan()
     assert mon.spin(20.0, lambda: mon.n_setpoints > n_sp + 50 and mon.plan_status == "RUNNING")
-    assert wait_log(stack, "impedance_bridge", "tracking the plan again", mon, 10.0)
+    assert wait_bridge(mon, 10.0, state="TRACKING"), mon.bridge
+    assert mon.bridge_count("holds") == holds + 1
 
 
 def test_kill_estimator_bridge_holds_with_safe_stiffness_then_restart(faults) -> None:
     stack, mon, _ = faults
-    hold = "setpoint/stiffness stale: holding position"
-    back = "tracking the plan again"
-    log = stack.log_text("impedance_bridge")
-    n_hold, n_back = log.count(hold), log.count(back)
+    holds = mon.bridge_count("holds")
     stack.kill("stiffness_estimator")
-    assert wait_log(stack, "impedance_bridge", hold, mon, 10.0, n_hold + 1)
-    n = mon.n_cmd
-    assert mon.spin(10.0, lambda: mon.n_cmd > n + 200)
+    assert wait_bridge(mon, 10.0, state="HOLDING", reason="stiffness"), mon.bridge
+    sent = mon.bridge_count("commands_sent")
+    assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200)
     # setpoints keep coming while the stiffness is stale: the hold must not flap
-    log = stack.log_text("impedance_bridge")
-    assert log.count(hold) == n_hold + 1 and log.count(back) == n_back, "hold flapped while stiffness stale"
+    st = mon.fresh_bridge_status()
+    assert st.get("state") == "HOLDING" and int(st["holds"]) == holds + 1, f"hold flapped while stiffness stale: {st}"
     n_k = mon.n_k
     stack.start("stiffness_estimator")
-    assert mon.spin(90.0, lambda: "estimating from" in stack.log_text("stiffness_estimator", all_starts=False)
-                    and mon.n_k > n_k + 50 and mon.estimator.get("state") == "OK"), mon.estimator
-    assert wait_log(stack, "impedance_bridge", back, mon, 10.0, n_back + 1)
+    assert mon.spin(90.0, lambda: mon.n_k > n_k + 50 and mon.estimator.get("state") == "OK"), mon.estimator
+    assert wait_bridge(mon, 10.0, state="TRACKING"), mon.bridge
+    assert mon.bridge_count("holds") == holds + 1
 
 
 def test_kill_emg_publisher_estimator_stale_k_to_safe_then_recovers(faults) -> None:
@@ -371,12 +479,15 @@ def test_kill_emg_publisher_estimator_stale_k_to_safe_then_recovers(faults) -> N
 
     stack, mon, _ = faults
     k_safe = load_mapping(None).k_safe
+    holds = mon.bridge_count("holds")
     stack.kill("emg_publisher")
     assert mon.spin(10.0, lambda: mon.estimator.get("state") == "STALE")
     # K ramps to k_safe (time constant safe_tau_s = 0.5 s) and keeps being published
     assert mon.spin(15.0, lambda: np.allclose(mon.k, k_safe, rtol=0.02, atol=0.05)), mon.k
-    n = mon.n_cmd
-    assert mon.spin(10.0, lambda: mon.n_cmd > n + 200), "the bridge must keep commanding with k_safe"
+    sent = mon.bridge_count("commands_sent")
+    assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), "the bridge must keep commanding with k_safe"
+    st = mon.fresh_bridge_status()
+    assert st.get("state") == "TRACKING" and int(st["holds"]) == holds, st   # k_safe is still a fresh stiffness
     resets = int(mon.estimator.get("gap_resets", 0)) + int(mon.estimator.get("restarts", 0))
     stack.start("emg_publisher")
     assert mon.spin(60.0, lambda: mon.estimator.get("state") in ("OK", "WARMUP", "DEGRADED")
@@ -394,31 +505,37 @@ def test_kill_bridge_robot_falls_back_to_position_hold_then_restart(faults) -> N
     assert mon.spin(10.0, lambda: mon.n_states > n_states + 50)
     assert float(np.max(np.abs(mon.qd))) < 0.2, f"the arm is not held in position: qd {mon.qd}"
     stack.start("impedance_bridge")
-    assert mon.spin(60.0, lambda: mon.robot.get("mode") == "torque"), "bridge restart did not resume torque mode"
+    assert mon.spin(60.0, lambda: mon.robot.get("mode") == "torque" and mon.bridge.get("state") == "TRACKING"
+                    and mon.bridge_count("holds") == 0), ("bridge restart did not resume torque mode", mon.bridge)
 
 
 def test_kill_fake_baxter_bridge_stops_commanding_then_restart(faults) -> None:
     stack, mon, _ = faults
-    stale = "joint states stale: not commanding"
-    n_stale = stack.log_text("impedance_bridge").count(stale)
+    episodes = mon.bridge_count("no_state_episodes")
     stack.kill("fake_baxter")
-    assert wait_log(stack, "impedance_bridge", stale, mon, 10.0, n_stale + 1)
-    # the bridge's log stamp and the command stamps are the same (ROS) clock: no command after it
-    t_stale = log_stamps(stack.log_text("impedance_bridge"), stale)[n_stale]
-    n = mon.n_cmd
-    mon.spin(1.5)
-    assert mon.cmd_stamp <= t_stale, f"commands stamped {mon.cmd_stamp - t_stale:.3f} s after the stale warning"
-    n_states = mon.n_states
+    assert wait_bridge(mon, 10.0, state="NO_STATE", reason="joint_states"), mon.bridge
+    assert mon.bridge_count("no_state_episodes") == episodes + 1
+    sent = mon.fresh_bridge_status()["commands_sent"]
+    mon.spin(1.0)
+    st = mon.fresh_bridge_status()
+    assert st["state"] == "NO_STATE" and st["commands_sent"] == sent, f"commands sent without joint states: {st}"
+    n_states, n = mon.n_states, mon.n_cmd
     stack.start("fake_baxter")
     assert mon.spin(60.0, lambda: mon.n_states > n_states + 20 and mon.robot.get("mode") == "torque"
-                    and mon.n_cmd > n + 200), "no torque commands after the robot came back"
+                    and mon.bridge.get("state") == "TRACKING" and mon.n_cmd > n + 200), \
+        ("no torque commands after the robot came back", mon.bridge, mon.robot)
+
+
+def recorder_subscribed(mon: Monitor, topics: tuple[str, ...], node: str = "bag_recorder") -> bool:
+    """Whether ``node`` has a subscription on every one of ``topics`` (ROS graph)."""
+    return all(any(i.node_name == node for i in mon.node.get_subscriptions_info_by_topic(t)) for t in topics)
 
 
 def test_kill_recorder_bag_reindex_recovers(faults) -> None:
     from dmp_impedance.bag import bag_info, read_messages
 
-    stack, mon, tmp = faults
-    bag = tmp / "bag_1"
+    stack, mon, logs = faults
+    bag = logs / "bag_1"
     stack.kill("bag_recorder")
     r = subprocess.run([executable("dmp-impedance"), "bag", "reindex", str(bag)], capture_output=True, text=True,
                        timeout=60)
@@ -428,10 +545,11 @@ def test_kill_recorder_bag_reindex_recovers(faults) -> None:
     assert counts.get("/robot/joint_states", 0) > 100 and counts.get("/emg/raw", 0) > 100, counts
     n = sum(1 for _ in read_messages(bag))
     assert n == info.message_count
-    # a restarted recorder records into a new bag
-    stack.argv["bag_recorder"] = restarted_recorder_argv(stack.argv["bag_recorder"], tmp / "bag_2")
+    # a restarted recorder records into a new bag, subscribed to every topic again
+    assert mon.spin(20.0, lambda: not recorder_subscribed(mon, RECORDED[:1]))
+    stack.argv["bag_recorder"] = restarted_recorder_argv(stack.argv["bag_recorder"], logs / "bag_2")
     stack.start("bag_recorder")
-    assert wait_log(stack, "bag_recorder", "recording /robot/joint_states", mon, 60.0, 2)
+    assert mon.spin(60.0, lambda: recorder_subscribed(mon, RECORDED)), stack.log_text("bag_recorder", False)
 
 
 def _limit_file_size(limit: int) -> Callable[[], None]:
@@ -441,18 +559,25 @@ def _limit_file_size(limit: int) -> Callable[[], None]:
     return pre
 
 
+#: RLIMIT_FSIZE of the full-disk recorder [bytes]. It limits every file the process writes, also
+#: Fast DDS's shared-memory segment in /dev/shm (512 KiB payload + bookkeeping = ~549 kB): at
+#: 500 kB the recorder lost its shared-memory transport ("Failed to create segment", "Unable to
+#: Register SHM Transport") and talked UDP only. 1.5 MB leaves the segment room; the bag reaches
+#: the limit within ~15 s.
+FULL_DISK_LIMIT = 1_500_000
+
+
 def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -> None:
     from dmp_impedance.bag import bag_info, read_messages
 
-    stack, mon, tmp = faults
-    bag = tmp / "bag_full"
+    stack, mon, logs = faults
+    bag = logs / "bag_full"
     stack.argv["recorder_full"] = restarted_recorder_argv(stack.argv["bag_recorder"], bag)
-    p = stack.start("recorder_full", preexec=_limit_file_size(500_000))
-    # /emg/raw is ~70 kB/s uncompressed: the 500 kB file limit is reached within ~7 s, which
-    # leaves a loaded machine time to discover every topic before the disk is "full"
-    mon.spin(90.0, lambda: p.poll() is not None)
+    p = stack.start("recorder_full", preexec=_limit_file_size(FULL_DISK_LIMIT))
+    mon.spin(120.0, lambda: p.poll() is not None)
     log = stack.log_text("recorder_full")
     assert p.poll() is not None, "the recorder kept running with a full disk"
+    assert "Unable to Register SHM" not in log and "Failed to create segment" not in log, log[-2000:]
     assert p.returncode != 0, log[-2000:]
     assert "File too large" in log or "No space left" in log, log[-2000:]
     assert "Traceback" not in log, log[-3000:]

@@ -38,7 +38,7 @@ from dmp_impedance import topics
 from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp import ImpedanceDMP
 from dmp_impedance.goals import goal_problem
-from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
 from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
 from dmp_impedance.training import demonstration_from_bag, train
 
@@ -104,7 +104,7 @@ class DmpPlanner(ParamNode):
         self.pub_indicator = self.create_publisher(JointState, topics.PLAN_STIFFNESS_INDICATOR, STREAM_QOS)
         self.pub_progress = self.create_publisher(JointState, topics.PLAN_PROGRESS, STREAM_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.PLAN_STATUS, LATCHED_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, STREAM_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.period = 1.0 / self.params["setpoint_rate"]

@@ -39,8 +39,8 @@ from dmp_impedance import topics
 from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.cdr import JointStateReader
 from dmp_impedance.nodes.common import (
-    COMMAND_QOS,
     LATCHED_QOS,
+    SENSOR_QOS,
     STREAM_QOS,
     Param,
     SPIN_TIMEOUT_S,
@@ -178,17 +178,20 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         # The (up to 1 kHz) command stream is not handled by an executor: its subscription lives on
         # a hidden node that is never spun, and the physics thread takes the newest message before
         # every step (~1.3 us per empty poll), so a command acts on the very next 1 ms step and
-        # costs no executor wake-up.
+        # costs no executor wake-up. Best-effort keep-last 5: a lost command is replaced by the next
+        # one 1 ms later instead of holding it back until a reliable repair.
         self.command_node = rclpy.create_node("_fake_baxter_command", context=self.context,
                                               start_parameter_services=False, enable_rosout=False)
         self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
-                                                              self._on_command, COMMAND_QOS)
+                                                              self._on_command, SENSOR_QOS)
         self._sub_both(Float64, topics.LEFT_COMMAND_TIMEOUT, self._on_timeout)
         self._sub_both(Float64, topics.LEFT_SPEED_RATIO, self._on_speed_ratio)
         self._sub_both(Bool, topics.SET_SUPER_ENABLE, self._on_enable)
         self._sub_both(UInt16, topics.JOINT_STATE_RATE, self._on_rate)
-        self.create_subscription(Empty, topics.LEFT_SUPPRESS_GRAVITY, self._on_suppress, COMMAND_QOS)
-        self.create_subscription(Empty, topics.LEFT_SUPPRESS_CUFF, lambda _m: None, COMMAND_QOS)
+        # best-effort (SENSOR_QOS) command-like inputs: only the newest matters, a lost one must not
+        # hold the next back, and a best-effort subscription matches reliable and best-effort publishers
+        self.create_subscription(Empty, topics.LEFT_SUPPRESS_GRAVITY, self._on_suppress, SENSOR_QOS)
+        self.create_subscription(Empty, topics.LEFT_SUPPRESS_CUFF, lambda _m: None, SENSOR_QOS)
         self.create_subscription(Empty, topics.SET_SUPER_RESET, self._on_reset_robot, VOLATILE_QOS)
         self.create_subscription(Empty, topics.SET_SUPER_STOP, self._on_stop, VOLATILE_QOS)
         self.create_service(Trigger, topics.SIM_RESET, self._srv_sim_reset)

@@ -54,7 +54,6 @@ from dmp_impedance.nodes.common import (
     COMMAND_QOS,
     LATCHED_QOS,
     SENSOR_QOS,
-    STREAM_QOS,
     Param,
     ParameterError,
     ParamNode,
@@ -128,10 +127,10 @@ class ImpedanceBridge(ParamNode):
         self.state, self.reason = WAITING, "setpoint"
         self.holds = 0                # hold episodes entered (setpoint/stiffness stale)
         self.no_state_episodes = 0    # episodes of stale joint states after the first setpoint
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, STREAM_QOS)
-        self.create_subscription(JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, STREAM_QOS)
-        self.create_subscription(JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, STREAM_QOS)
-        self.create_subscription(JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, STREAM_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, SENSOR_QOS)
+        self.create_subscription(JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, SENSOR_QOS)
+        self.create_subscription(JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, SENSOR_QOS)
+        self.create_subscription(JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, SENSOR_QOS)
         self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS)
         self._status_lock = threading.Lock()     # the control thread and the timer both publish it
@@ -354,7 +353,7 @@ class ImpedanceBridge(ParamNode):
         if self.state == NO_STATE:
             log.warning("joint states stale: not commanding (robot holds position)")
         elif self.state == HOLDING:
-            log.warning(f"setpoint/stiffness stale ({self.reason}): holding position with safe stiffness")
+            log.warning(f"setpoint/stiffness stale: holding position with safe stiffness (stale: {self.reason})")
         elif self.state == TRACKING:
             log.info("inputs fresh: tracking the plan" + (" again" if self.holds or self.no_state_episodes else ""))
 
