@@ -11,3 +11,5 @@ impedance_bridge:
     max_extrapolation: 0.02 # s
     effort_scale: 1.0       # fraction of Baxter's effort limits
     mapping_file: ""        # "" = config/stiffness_mapping.yaml
+    status_rate: 10.0       # Hz: /impedance_bridge/status (also on every state change)
+    gap_log_threshold: 0.05 # s: input receive gaps longer than this are logged (with their cause)

@@ -14,7 +14,8 @@ clamped to them (counted); non-finite, wrongly sized or unknown-joint messages a
 with a throttled log line and counted.
 
 Watchdogs (documented behaviour):
-* before the first setpoint: no command (the robot keeps its own position hold);
+* until joint states, a setpoint and a stiffness have all arrived once: no command (the robot
+  keeps its own position hold), state WAITING;
 * setpoint (or stiffness) older than ``setpoint_timeout``: hold the position measured at that
   moment with zero velocity, stiffness ramping to the mapping's ``k_safe``;
 * joint states older than ``state_timeout``: stop commanding; Baxter (and ``fake_baxter``) falls
@@ -124,7 +125,7 @@ class ImpedanceBridge(ParamNode):
         self.watch = {key: InputWatch(topic, gap) for key, topic in (
             ("joint_states", topics.JOINT_STATES), ("setpoint", topics.PLAN_SETPOINT),
             ("stiffness", topics.STIFFNESS_JOINT if self.params["mode"] == "tele" else topics.PLAN_STIFFNESS))}
-        self.state, self.reason = WAITING, "setpoint"
+        self.state, self.reason = WAITING, "joint_states,setpoint,stiffness"
         self.holds = 0                # hold episodes entered (setpoint/stiffness stale)
         self.no_state_episodes = 0    # episodes of stale joint states after the first setpoint
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, SENSOR_QOS)
@@ -181,7 +182,7 @@ class ImpedanceBridge(ParamNode):
             self.reject(f"{key}_names", f"message lacks joints {missing}")
             return None
 
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, msg: JointState, info: Any) -> None:
         names = tuple(msg.name)
         if self._state_index is None or self._state_index[0] != names:
             idx = self._indices(names, "joint_states")
@@ -206,10 +207,10 @@ class ImpedanceBridge(ParamNode):
             self.q[:] = q
             self.qd[:] = qd
             self.t_state = now
-            gap = self.watch["joint_states"].received(now, _stamp_s(msg))
+            gap = self.watch["joint_states"].received(now, _stamp_s(msg), *_info_times(info))
         self._log_gap(gap)
 
-    def _on_setpoint(self, msg: JointTrajectory) -> None:
+    def _on_setpoint(self, msg: JointTrajectory, info: Any) -> None:
         if not msg.points:
             self.reject("setpoint", "trajectory without points")
             return
@@ -236,10 +237,10 @@ class ImpedanceBridge(ParamNode):
             self.t_sp_stamp = _stamp_s(msg)
             self.t_sp_rx = now
             self.have_setpoint = True
-            gap = self.watch["setpoint"].received(now, self.t_sp_stamp)
+            gap = self.watch["setpoint"].received(now, self.t_sp_stamp, *_info_times(info))
         self._log_gap(gap)
 
-    def _stiffness(self, msg: JointState, key: str) -> None:
+    def _stiffness(self, msg: JointState, key: str, info: Any) -> None:
         idx = self._indices(msg.name, key)
         if idx is None:
             return
@@ -255,20 +256,20 @@ class ImpedanceBridge(ParamNode):
             self.k_cmd[:] = k  # clamped and rate-limited by the law
             self.t_k_rx = now
             self.k_stamp = msg.header.stamp
-            gap = self.watch["stiffness"].received(now, _stamp_s(msg))
+            gap = self.watch["stiffness"].received(now, _stamp_s(msg), *_info_times(info))
         self._log_gap(gap)
 
     def _log_gap(self, gap: Any) -> None:
         if gap is not None:
             self.get_logger().warning(gap.describe())
 
-    def _on_plan_stiffness(self, msg: JointState) -> None:
+    def _on_plan_stiffness(self, msg: JointState, info: Any) -> None:
         if self.params["mode"] == "plan":
-            self._stiffness(msg, "plan_stiffness")
+            self._stiffness(msg, "plan_stiffness", info)
 
-    def _on_tele_stiffness(self, msg: JointState) -> None:
+    def _on_tele_stiffness(self, msg: JointState, info: Any) -> None:
         if self.params["mode"] == "tele":
-            self._stiffness(msg, "tele_stiffness")
+            self._stiffness(msg, "tele_stiffness", info)
 
     # ------------------------------------------------------------------ control loop
     def _control_loop(self) -> None:
@@ -321,7 +322,7 @@ class ImpedanceBridge(ParamNode):
         p = self.params
         prev = self.state
         self.state, self.reason = bridge_state(now - self.t_state, now - self.t_sp_rx, now - self.t_k_rx,
-                                               self.have_setpoint, p["state_timeout"], p["setpoint_timeout"])
+                                               p["state_timeout"], p["setpoint_timeout"])
         changed = self.state != prev
         if self.state in (WAITING, NO_STATE):
             if changed and self.state == NO_STATE:
@@ -373,6 +374,7 @@ class ImpedanceBridge(ParamNode):
                 vals[f"{key}.count"] = w.count
                 vals[f"{key}.gaps"] = w.gaps
                 vals[f"{key}.longest_gap_s"] = round(w.longest_gap_s, 4)
+                vals[f"{key}.gap_causes"] = ",".join(f"{c}:{n}" for c, n in sorted(w.gaps_by_cause.items()))
         st = DiagnosticStatus(name="impedance_bridge", hardware_id=self.get_fully_qualified_name(), message=state)
         st.level = DiagnosticStatus.OK if state == TRACKING else DiagnosticStatus.WARN
         st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
@@ -381,6 +383,14 @@ class ImpedanceBridge(ParamNode):
     def _publish_status(self) -> None:
         with self._status_lock:
             self.pub_status.publish(self.status())
+
+
+def _info_times(info: Any) -> tuple[float, float, float]:
+    """(source timestamp, DDS receive timestamp, now) [s, wall clock] of a message's info dict
+    (NaN without one)."""
+    if not info:
+        return math.nan, math.nan, math.nan
+    return info["source_timestamp"] * 1e-9, info["received_timestamp"] * 1e-9, time.time()
 
 
 def _stamp_s(msg: Any) -> float:
