@@ -158,6 +158,8 @@ class Observer:
         self.node.create_subscription(JointState, topics.PLAN_PROGRESS, keep("progress"), SENSOR_QOS)
         self.node.create_subscription(JointState, topics.STIFFNESS_INDICATOR, keep("indicator"), SENSOR_QOS)
         self.node.create_subscription(Image, topics.EMG_RAW, keep("emg"), SENSOR_QOS)
+        self.node.create_subscription(DiagnosticStatus, topics.BRIDGE_STATUS, keep("bridge"), LATCHED_QOS)
+        self.node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE, keep("robot"), LATCHED_QOS)
 
     def reset(self) -> None:
         self.last.clear()
@@ -189,6 +191,31 @@ class Observer:
             return bool(fut.result().success), str(fut.result().message)
         finally:
             self.node.destroy_client(cli)
+
+    # ---------------------------------------------------------------- readiness
+    def status_values(self, name: str) -> dict[str, str]:
+        """Key/values of the newest DiagnosticStatus kept under ``name`` (``{}`` before one)."""
+        msg = self.last.get(name)
+        return {kv.key: kv.value for kv in msg.values} if msg is not None else {}
+
+    def recorder_missing(self, topic_list: Sequence[str], node: str = "bag_recorder") -> list[str]:
+        """Those of ``topic_list`` that have a publisher but no subscription of ``node`` (ROS graph)."""
+        out = []
+        for t in topic_list:
+            if self.node.count_publishers(t) and not any(
+                    i.node_name == node for i in self.node.get_subscriptions_info_by_topic(t)):
+                out.append(t)
+        return out
+
+    def wait_ready(self, what: str, cond: Callable[[], str], timeout: float, sup: Supervisor) -> None:
+        """Spin until ``cond()`` returns ``""`` (ready); else raise one line naming what is missing."""
+        missing = ["?"]
+
+        def ok() -> bool:
+            missing[0] = cond()
+            return not missing[0]
+        if not self.spin_until(ok, timeout, sup):
+            raise RuntimeError(f"{what} not ready after {timeout:.0f} s: {missing[0]}")
 
     def task_value(self, key: str) -> float:
         msg = self.last.get("task")
@@ -317,7 +344,10 @@ class Experiment:
         obs.reset()
         if not obs.spin_until(lambda: obs.counts.get("joint_states", 0) > 10, 60.0, sup):
             raise RuntimeError("fake_baxter publishes no joint states")
-        obs.spin_until(lambda: False, 1.5, sup)   # let the recorder discover every publisher
+        # the recorder subscribed to every demonstration topic published so far (the sEMG topics
+        # appear with emg_publisher, which itself waits for its subscribers, the recorder included)
+        obs.wait_ready("demonstration recorder", lambda: ", ".join(
+            f"not subscribed to {t}" for t in obs.recorder_missing(DEMO_TOPICS)), 60.0, sup)
         # the stream (and with it the teleoperated motion) starts once the estimator, the
         # teleoperation stand-in, the recorder and this observer all subscribe: one time origin
         sup.start("demo_emg_publisher", [*_cmd(cfg, "emg_publisher"), "--ros-args",
@@ -378,7 +408,9 @@ class Experiment:
                                60.0, sup)
         if not ready:
             raise RuntimeError("trial nodes did not come up (no joint states or planner status)")
-        obs.spin_until(lambda: False, 1.0, sup)   # recorder discovery
+        # every participant live before the plan starts: the bridge has joint states (its status),
+        # the robot is enabled in position mode, the planner idle, the recorder subscribed to all
+        obs.wait_ready(f"trial {tag}", lambda: self._trial_missing(obs, "WAITING"), 60.0, sup)
         deadline = time.monotonic() + 15.0
         while True:  # the planner may not have matched /robot/joint_states yet: retry
             ok, msg = obs.trigger("/dmp_planner/start")
@@ -387,6 +419,8 @@ class Experiment:
             obs.spin_until(lambda: False, 0.3, sup)
         if not ok:
             raise RuntimeError(f"dmp_planner refused to start: {msg}")
+        # the bridge has fresh setpoints and stiffness and commands the robot in torque mode
+        obs.wait_ready(f"trial {tag} execution", lambda: self._trial_missing(obs, "TRACKING"), 30.0, sup)
         t0 = time.monotonic()
         tau = goal.tau if goal.tau > 0 else float(yaml.safe_load(model.read_text())["tau"])
         total = tau + cfg.settle
@@ -411,6 +445,30 @@ class Experiment:
                     f"{1e3 * result.final_depth_m:.1f} / {1e3 * result.thickness_m:.0f} mm, "
                     f"peak |Fz| {result.peak_force_z_n:.2f} N")
         return result
+
+    @staticmethod
+    def _trial_missing(obs: Observer, bridge_state: str) -> str:
+        """What keeps a trial from being ready ('' = ready): before the start (``WAITING``) the
+        bridge must have joint states, the robot be enabled in position mode, the planner idle;
+        after it (``TRACKING``) the bridge must track fresh setpoints and stiffness with the robot
+        in torque mode; always the recorder subscribed to every published trial topic."""
+        bridge, robot = obs.status_values("bridge"), obs.status_values("robot")
+        plan = obs.last.get("plan_status")
+        missing = []
+        if bridge_state == "WAITING":
+            if not bridge or "joint_states" in bridge.get("reason", "joint_states"):
+                missing.append(f"bridge without joint states ({bridge.get('state', 'no status')})")
+            if robot.get("enabled") != "true" or robot.get("mode") != "position":
+                missing.append(f"robot not enabled in position mode ({robot.get('mode', 'no state')})")
+            if plan is None or plan.message != "IDLE":
+                missing.append(f"planner not IDLE ({plan.message if plan else 'no status'})")
+        else:
+            if bridge.get("state") != "TRACKING":
+                missing.append(f"bridge {bridge.get('state', 'no status')} ({bridge.get('reason', '')})")
+            if robot.get("mode") != "torque":
+                missing.append(f"robot in {robot.get('mode', 'no state')} mode, not torque")
+        missing += [f"recorder not subscribed to {t}" for t in obs.recorder_missing(TRIAL_TOPICS)]
+        return "; ".join(missing)
 
     # ------------------------------------------------------------------ all of it
     def run(self) -> dict[str, Any]:
