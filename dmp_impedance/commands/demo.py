@@ -10,9 +10,11 @@ torque mode on a new, harder object -> summary table, summary.json, figures, mod
 """
 from __future__ import annotations
 
+
 import argparse
 import json
 import shutil
+import signal
 import time
 from pathlib import Path
 
@@ -86,6 +88,13 @@ def run_experiment(args: argparse.Namespace) -> int:
 
         exp = Experiment(cfg, report=lambda m: progress.console.print(f"[demo] {m}"), progress=on_progress)
         progress.console.print(f"[demo] ROS domain {exp.domain}; output in {cfg.out}")
+        interrupted = []
+
+        def on_sigint(signum: int, frame: object) -> None:
+            interrupted.append(signum)
+            signal.default_int_handler(signum, frame)
+
+        old_handler = signal.signal(signal.SIGINT, on_sigint)
         try:
             summary = exp.run()
         except ChildDied as exc:
@@ -94,7 +103,13 @@ def run_experiment(args: argparse.Namespace) -> int:
             console.print("[demo] interrupted: every node stopped, bags finalised")
             return 130
         except (RuntimeError, FileNotFoundError) as exc:
+            if interrupted:   # a KeyboardInterrupt inside rclpy's message conversion comes out as a
+                # pybind11 RuntimeError ("Unable to convert call argument ...")
+                console.print("[demo] interrupted: every node stopped, bags finalised")
+                return 130
             raise CliError(f"{exc} (logs in {cfg.out / 'logs'})") from None
+        finally:
+            signal.signal(signal.SIGINT, old_handler)
     table = Table(title=f"Cutting {summary['trial_object']} with generalised stiffness")
     for col in ("goal file", "goal p", "outcome", "final depth", "peak |Fz|", "duration"):
         table.add_column(col)
