@@ -10,7 +10,6 @@ torque mode on a new, harder object -> summary table, summary.json, figures, mod
 """
 from __future__ import annotations
 
-
 import argparse
 import json
 import shutil
