@@ -344,14 +344,17 @@ def offline_skill(arm: LeftArm | None = None) -> Any:
                         stiffness_names=["stiffness_indicator"]).fit(t, q, p)
 
 
-def plan_cut(skill: Any, mapping: Any, goal: float, *, tau: float | None = None,
-             dt: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def plan_cut(skill: Any, mapping: Any, goal: float, *, tau: float | None = None, hold: float = 0.0,
+             dt: float = 0.001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, q, K)`` of the skill generalised to the stiffness-indicator goal ``goal``.
 
-    ``q`` (N, 7) rad on the uniform grid ``t`` (N,) s (t = 0 at plan start); ``K`` (N, 7) N m/rad
-    from the indicator profile through ``mapping`` (as ``dmp_planner`` does).
+    ``q`` (N, 7) rad on the uniform grid ``t`` (N,) s (t = 0 at plan start) over ``tau`` (default:
+    the demonstrated duration) plus ``hold`` s: past ``tau`` the DMP keeps converging to its goal,
+    as ``dmp_planner`` keeps stepping it after DONE. ``K`` (N, 7) N m/rad from the indicator
+    profile through ``mapping`` (as ``dmp_planner`` does).
     """
-    plan = skill.rollout(k_goal=np.array([goal]), tau=tau, dt=dt)
+    tau_eff = float(skill.dmp.tau if tau is None else tau)
+    plan = skill.rollout(k_goal=np.array([goal]), tau=tau, dt=dt, duration=tau_eff + hold)
     return plan.t, plan.q, mapping.stiffness(plan.k[:, 0])
 
 
@@ -366,10 +369,10 @@ def predict_trial(obj: CuttingObject, skill: Any, mapping: Any, goal: float, *, 
     peak at first contact of the dynamic run.
     """
     arm = arm or LeftArm()
-    t, q, K = plan_cut(skill, mapping, goal)
-    dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, mapping=mapping, hold=hold,
+    t, q, K = plan_cut(skill, mapping, goal, hold=hold)
+    dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, mapping=mapping, hold=0.0,
                                  zeta=zeta)
-    qs = quasi_static_evolution(arm, obj, t, q, K, hold=hold)
+    qs = quasi_static_evolution(arm, obj, t, q, K, hold=0.0)
     st = quasi_static_cut(arm, obj, q[-1], K[-1], hold_x=True)
     return {
         "goal": float(goal), "success": bool(dyn["success"]), "final_depth_m": float(dyn["depth"]),
@@ -405,12 +408,13 @@ def constant_baselines(obj: CuttingObject, skill: Any, mapping: Any, *, arm: Lef
     demonstrated stiffness profile ``mean_t K(p(t))`` and ``k_max``; same outputs as
     :func:`predict_trial` (``goal`` is NaN, ``profile`` names the baseline)."""
     arm = arm or LeftArm()
-    t, q, K_demo = plan_cut(skill, mapping, float(skill.k_goal[0]))
+    t, q, K_demo = plan_cut(skill, mapping, float(skill.k_goal[0]), hold=hold)
+    n_demo = int(round(float(skill.dmp.tau) / float(t[1] - t[0]))) + 1
     rows = []
-    for name, k in (("constant k_min", mapping.k_min), ("constant demonstrated mean", K_demo.mean(axis=0)),
+    for name, k in (("constant k_min", mapping.k_min), ("constant demonstrated mean", K_demo[:n_demo].mean(axis=0)),
                     ("constant k_max", mapping.k_max)):
         dyn = simulate_impedance_cut(obj, np.asarray(k, dtype=float), trajectory=(t, q), arm=arm,
-                                     mapping=mapping, hold=hold, zeta=zeta)
+                                     mapping=mapping, hold=0.0, zeta=zeta)
         st = quasi_static_cut(arm, obj, q[-1], np.asarray(k, dtype=float), hold_x=True)
         rows.append({
             "profile": name, "goal": float("nan"), "k_joint": [float(x) for x in k],
@@ -487,13 +491,13 @@ def pattern_case(args: tuple[Any, ...]) -> dict[str, Any]:
     cases = (("demo", d, 0.65, True), ("hard", h, 0.65, False), ("hard", h, 0.8, False), ("hard", h, 0.9, True))
     holds = True
     for tag, obj, g, want in cases:
-        t, q, K = plan_cut(skill, m, g)
-        st = quasi_static_evolution(arm, obj, t, q, K, hold=hold)
+        t, q, K = plan_cut(skill, m, g, hold=hold)
+        st = quasi_static_evolution(arm, obj, t, q, K, hold=0.0)
         row[f"{tag}_{g}_margin"] = st.margin
         row[f"{tag}_{g}_static"] = st.success
         ok = st.success == want
         if dynamic:
-            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, mapping=m, hold=hold,
+            dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, mapping=m, hold=0.0,
                                          zeta=zeta)
             row[f"{tag}_{g}_dynamic"] = bool(dyn["success"])
             row[f"{tag}_{g}_depth_m"] = float(dyn["depth"])

@@ -460,10 +460,14 @@ class Experiment:
         mapping = load_mapping()
         obj = CuttingObject.load(self._object_path(self.cfg.trial_object))
         for r, f in zip(results, self.cfg.goal_files):
-            plan = skill.rollout(dt=0.01, **load_goal_file(f).rollout_kwargs())
+            kwargs = load_goal_file(f).rollout_kwargs()
+            tau = float(kwargs["tau"] or skill.dmp.tau)
+            # as long as the ROS trial was recorded: past tau the planner keeps stepping the DMP
+            # toward its goal (DONE), and so does this plan
+            plan = skill.rollout(dt=0.001, duration=max(r.duration_s, tau), **kwargs)
             K = mapping.stiffness(plan.k[:, 0]) if skill.n_stiffness == 1 else mapping.clamp(plan.k)
             dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(plan.t, plan.q), mapping=mapping,
-                                         hold=self.cfg.settle)
+                                         hold=0.0)
             r.offline_success, r.offline_final_depth_m = bool(dyn["success"]), float(dyn["depth"])
             self.report(f"offline prediction {r.label}: {'cut through' if r.offline_success else 'stalled'} at "
                         f"{1e3 * r.offline_final_depth_m:.1f} mm (ROS {1e3 * r.final_depth_m:.1f} mm, "

@@ -97,8 +97,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"{obj.name} ({obj.material.material_class}), {1e3 * obj.block.thickness:.0f} mm; "
           f"mapping {mapping.source}")
-    print("depth, peak Fz: 1 kHz simulation of the generalised plan; F/R, static mm: force balance at the "
-          "end posture; kerf: largest offset across the kerf; slip: slide along the edge")
+    print("depth, peak Fz: 1 kHz simulation of the generalised plan; F/R, static mm: its quasi-static "
+          "evolution (no inertia); kz: vertical endpoint stiffness, knife held in its kerf; kerf: largest "
+          "offset across the kerf; slip: slide along the edge")
     print(f"{'goal':>5} {'outcome':>12} {'depth mm':>9} {'peak Fz N':>10} {'F/R static':>11} "
           f"{'static mm':>10} {'kz N/m':>7} {'kerf mm':>8} {'slip mm':>8}")
     for r in trials:
