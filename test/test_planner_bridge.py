@@ -263,6 +263,22 @@ def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) 
             (["left_s0", "bogus"] + LEFT[2:], list(good)),  # unknown joint
             (LEFT, [1e9] * 7),                             # far outside the limits: clamped
         ]
+        # the bridge's best-effort reader may match our writer later than our writer matched it
+        # (samples sent before are dropped): send the first bad case until its status counts it
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from dmp_impedance.nodes.common import LATCHED_QOS
+        bridge: dict = {}
+        probe.node.create_subscription(DiagnosticStatus, "/impedance_bridge/status",
+                                       lambda m: bridge.update({kv.key: kv.value for kv in m.values}), LATCHED_QOS)
+
+        def rejected() -> bool:
+            hdr = Header(stamp=probe.node.get_clock().now().to_msg())
+            sp_pub.publish(JointTrajectory(header=hdr, joint_names=cases[0][0],
+                                           points=[JointTrajectoryPoint(positions=cases[0][1])]))
+            return int(bridge.get("rejected", 0)) > 0
+        probe.spin(20.0, until=rejected)
+        assert int(bridge.get("rejected", 0)) > 0, bridge
         for names, pos in cases * 3:
             hdr = Header(stamp=probe.node.get_clock().now().to_msg())
             sp_pub.publish(JointTrajectory(header=hdr, joint_names=names,
