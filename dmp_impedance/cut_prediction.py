@@ -182,8 +182,9 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
     gw = obj.fracture_force(0.0)
     pen = gw / obj.edge_stiffness
     dt = float(t[1] - t[0])
+    stride = max(1, int(round(0.01 / dt)))          # inertia-free: 10 ms between references is enough
     n_hold = int(round(hold / dt))
-    idx = np.r_[np.arange(len(t)), np.full(n_hold, len(t) - 1)]
+    idx = np.r_[np.arange(0, len(t), stride), [len(t) - 1], np.full(max(n_hold // stride, 1 if n_hold else 0), len(t) - 1)]
     cx, cy = b.center_xy
     hx, hy = 0.5 * b.size_xy[0], 0.5 * b.size_xy[1]
     front = b.top_z
