@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from dmp_impedance.baxter import LeftArm  # noqa: E402
 from dmp_impedance.physics import POSITION_MODE, TORQUE_MODE, ArmSimulator  # noqa: E402
+from dmp_impedance.cut_prediction import with_material  # noqa: E402
 from dmp_impedance.task import CuttingObject, CuttingTask, reference_cut  # noqa: E402
 
 
@@ -55,11 +56,14 @@ def physics_only(n: int = 4000, repeats: int = 7) -> dict[str, float]:
     sim.command_timeout = 0.0
     sim.command(TORQUE_MODE, np.full(7, 0.01))
     out["torque mode"] = _best(sim, n, repeats)
-    hard = CuttingObject.load("hard_object")
+    # the edge never cuts (huge toughness): edge contact, kerf wall and flank friction every step
+    hard = with_material(CuttingObject.load("hard_object"), toughness=1e9)
     _, q = reference_cut(arm, hard.motion)
     task = CuttingTask(hard, arm)
-    task.front_z = hard.block.top_z + 0.2            # tip always inside the (virtual) block
-    task._fc = 1e9                                   # noqa: SLF001 - elastic contact every step
+    tip = arm.fk(q[-1])[:3, 3]
+    task.front_z = tip[2] + 0.001                    # 1 mm indentation of the (virtual) block
+    task.engaged, task.kerf_y, task.kerf_x0 = True, tip[1], tip[0]
+    task.anchor[:] = (tip[0], tip[2])
     sim = ArmSimulator(arm, q0=q[-1], contact=task)
     sim.command_timeout = 0.0
     sim.command(TORQUE_MODE, np.zeros(7))

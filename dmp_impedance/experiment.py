@@ -531,9 +531,10 @@ class Experiment:
         thickness = results[0].thickness_m if results else None
         fig = plot_fig5(traces, self.out / "fig5_generalisation.png", thickness=thickness,
                         title=f"Generalised stiffness on {cfg.trial_object}: indicator, knife z, z force, depth",
-                        note=f"t = 0: plan start. Each trial runs the plan (tau) and then holds its end for "
-                             f"{cfg.settle:.1f} s. Stalled: the cut front did not advance for 0.5 s; the arm's "
-                             f"push no longer exceeds the material's resistance (toughness x edge + flank friction).")
+                        note=f"t = 0: plan start. Each trial runs the plan (tau); after it the planner keeps the DMP "
+                             f"converging to its goal for {cfg.settle:.1f} s more, then the trial ends. Stalled: the "
+                             f"cut front did not advance for 0.5 s: the arm's push no longer exceeds the material's "
+                             f"resistance (toughness x edge + flank friction).")
         summary = {
             "experiment": "demonstration -> training -> stiffness generalisation -> execution",
             "demo_object": cfg.demo_object, "trial_object": cfg.trial_object,

@@ -127,7 +127,8 @@ def test_publisher_to_estimator_over_dds(ros_env, collector, tmp_path):
         _check_k(mapping, c.k)
         ks = [stamp_ns(m.header.stamp) for m in c.k]
         assert all(b > a for a, b in zip(ks, ks[1:]))
-        assert np.array(c.k[-1].position)[0] > mapping.k_min[0] + 0.5 * (mapping.k_max[0] - mapping.k_min[0])
+        # the indicator passed 0.7: the (rate-limited) stiffness follows the mapping up there
+        assert np.array(c.k[-1].position)[0] > mapping.stiffness(0.65)[0] > 3.0 * mapping.k_min[0]
         # the stiffness of the last sample of a raw chunk is stamped with that sample's time
         last_raw = set((stamps + 19 * 500_000).tolist())
         assert len(last_raw & set(ks)) >= 30

@@ -380,8 +380,7 @@ def test_position_mode_cut_contact_wrench_and_task_state(tmp_path: Path) -> None
         touching = [(s, f) for s, f in forces if f > 0.0]
         assert touching, "the knife never touched the block"
         peak = max(f for _, f in touching)
-        m = obj.material
-        assert peak >= m.fracture_force                  # it had to exceed the fracture force to cut
+        assert peak >= obj.fracture_force()              # it had to exceed the fracture force G_c w to cut
         matched = [(f, wrench[s]) for s, f in touching if s in wrench]
         assert matched and all(abs(f - w) < 1e-9 for f, w in matched)
         ex.shutdown()
