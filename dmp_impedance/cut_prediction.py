@@ -1,26 +1,29 @@
-r"""Offline predictions of a cut with a joint impedance: the static equilibrium and the dynamics.
+r"""Offline predictions of a cut with a joint impedance: static balance, quasi-static evolution, dynamics.
 
-No ROS imports. Two models of the same experiment, which must agree on which goals cut:
+No ROS imports. The robot compensates gravity, so at rest the arm is a set of joint springs
+``tau = K (q_r - q)`` about the reference posture ``q_r``. With the tip held at a point ``p*``
+the posture and the contact force follow from the constrained minimum of the spring energy (the
+KKT conditions of the static balance ``J_v(q)^T f = K (q - q_r)``)::
 
-**Quasi-static** (:func:`quasi_static_cut`). The robot compensates gravity, so at rest the arm is
-a set of joint springs ``tau = K (q_r - q)`` about the final reference posture ``q_r``. Inside
-the kerf the blade is held at the kerf line ``(x_k, y_k)``; with the front at depth ``d`` the
-tip sits at ``z(d) = z_top - d - G_c w / k_e`` (the edge pressed just to the fracture force).
-The joint posture and the contact force follow from the constrained minimum of the spring
-energy (the KKT conditions of the static balance ``J_v(q)^T f = K (q - q_r)``)::
+    min_q 1/2 (q - q_r)^T K (q - q_r)   s.t.   p(q) = p*                    -> q*, f (3,)
 
-    min_q 1/2 (q - q_r)^T K (q - q_r)   s.t.   p(q) = (x_k, y_k, z(d))      -> q*, f (3,)
+solved by Gauss-Newton on the constraint (:func:`constrained_equilibrium`; exact at convergence,
+geometric stiffness included). ``f`` is the force of the block on the knife; the arm pushes
+down with ``f_z``. Three models of the same experiment build on it:
 
-solved by Gauss-Newton on the constraint (exact at convergence, geometric stiffness included).
-``f`` is the force of the block on the knife; the arm pushes down with ``F(d) = f_z``. The knife
-cuts on while ``F(d) > R(d) = G_c w + mu (2 p_c w d + |f_y|)``
-(:meth:`dmp_impedance.task.CuttingObject.resistance`). ``F`` falls and ``R`` grows with depth,
-so the stall depth is the root of ``F - R`` (bisection), and the knife cuts through iff
-``F(h) >= R(h)``; ``F(h) / R(h)`` is the force margin. The rate term of the toughness vanishes
-at a stall (v = 0), so it does not enter.
+* :func:`quasi_static_cut`, the **held-blade balance**: the knife held at its kerf entry
+  ``(x_k, y_k)`` with the front at depth ``d`` (tip at ``z_top - d - G_c w / k_e``); it cuts on
+  while ``F(d) = f_z > R(d) = G_c w + mu (2 p_c w d + |f_y|)``. ``F`` falls and ``R`` grows with
+  depth, so the stall depth is the root of ``F - R`` (bisection). Fast: the phase diagram and the
+  stiffness figures use it.
+* :func:`quasi_static_evolution`, **the static prediction**: the same contact mechanics as the
+  simulation without inertia, along the plan: the knife sticks while the contact carries the
+  force needed to hold it (edge up to ``G_c w``, flank friction inside its Coulomb cone) and
+  slides along the unbalanced force otherwise, so it also predicts the slide along the edge.
+* :func:`simulate_impedance_cut`, **the dynamics**: the bridge's joint impedance law in torque mode
+  at 1 kHz on :class:`~dmp_impedance.physics.ArmSimulator` with the cutting task in the loop.
 
-**Dynamic** (:func:`simulate_impedance_cut`): the joint impedance law in torque mode at 1 kHz on
-:class:`~dmp_impedance.physics.ArmSimulator` with the cutting task in the loop.
+The rate term of the toughness vanishes at a stall (v = 0), so the static models leave it out.
 """
 from __future__ import annotations
 
@@ -94,13 +97,9 @@ class StaticCut:
     kerf_offset_m: float          # |f_y| / k_w at the final depth
     edge_holds: bool              # |f_x| <= mu N: friction keeps the blade from sliding along x
 
-    def as_dict(self) -> dict[str, Any]:
-        return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in self.__dict__.items()}
-
 
 def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_joint: np.ndarray,
-                     kerf_xy: Sequence[float] | None = None, *, hold_x: bool = False,
-                     tol_m: float = 1e-5) -> StaticCut:
+                     kerf_xy: Sequence[float] | None = None, *, tol_m: float = 1e-5) -> StaticCut:
     """Static prediction of the cut for joint springs ``k_joint`` about the end posture ``q_end``.
 
     ``kerf_xy`` defaults to the tip's (x, y) at ``q_end`` (the reference cut is vertical). See
@@ -110,13 +109,12 @@ def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_join
     b, m = obj.block, obj.material
     xy = arm.fk(q_end)[:2, 3] if kerf_xy is None else np.asarray(kerf_xy, dtype=float)
     pen = obj.fracture_force(0.0) / obj.edge_stiffness
-    axes = (0, 1, 2) if hold_x else (1, 2)
     cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
     q_seed = [np.asarray(q_end, dtype=float)]
 
     def balance(d: float) -> tuple[float, float, np.ndarray]:
         target = np.array([xy[0], xy[1], b.top_z - d - pen])
-        q, f = constrained_equilibrium(arm, q_end, k, target, axes=axes, q0=q_seed[0])
+        q, f = constrained_equilibrium(arm, q_end, k, target, q0=q_seed[0])
         q_seed[0] = q
         cache[d] = (q, f)
         return float(f[2]), obj.resistance(d, float(f[1])), f
@@ -327,12 +325,6 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
     return out
 
 
-def endpoint_stiffness_z(arm: LeftArm, q: np.ndarray, k_joint: np.ndarray) -> float:
-    """Endpoint stiffness along base z with x, y free (1 / C_zz) [N/m]."""
-    return float(1.0 / arm.endpoint_compliance(q, np.asarray(k_joint, dtype=float))[2, 2])
-
-
-
 # --------------------------------------------------------------------------- trials offline
 def offline_skill(arm: LeftArm | None = None) -> Any:
     """The :class:`~dmp_impedance.dmp.ImpedanceDMP` of the built-in demonstration (as ``demo --offline``)."""
@@ -367,14 +359,14 @@ def predict_trial(obj: CuttingObject, skill: Any, mapping: Any, goal: float, *, 
     prediction (:func:`quasi_static_evolution`: ``static_*`` and its force ``margin``); the force
     balance with the blade held at its kerf entry (:func:`quasi_static_cut`: ``held_*``,
     ``k_z_held_n_per_m``); the largest kerf offset and along-edge slip, the effort and the force
-    peak at first contact of the dynamic run.
+    peak at first contact of the dynamic run; ``series`` (t, depth, force_z arrays) of the dynamic run.
     """
     arm = arm or LeftArm()
     t, q, K = plan_cut(skill, mapping, goal, hold=hold)
     dyn = simulate_impedance_cut(obj, k_profile=K, trajectory=(t, q), arm=arm, mapping=mapping, hold=0.0,
                                  zeta=zeta)
     qs = quasi_static_evolution(arm, obj, t, q, K, hold=0.0)
-    st = quasi_static_cut(arm, obj, q[-1], K[-1], hold_x=True)
+    st = quasi_static_cut(arm, obj, q[-1], K[-1])
     return {
         "goal": float(goal), "success": bool(dyn["success"]), "final_depth_m": float(dyn["depth"]),
         "peak_force_z_n": float(dyn["peak_force_z"]), "thickness_m": obj.block.thickness,
@@ -384,6 +376,7 @@ def predict_trial(obj: CuttingObject, skill: Any, mapping: Any, goal: float, *, 
         "k_z_held_n_per_m": st.k_z_held, "max_kerf_offset_m": float(dyn["max_kerf_offset"]),
         "max_edge_slip_m": float(dyn["max_edge_slip"]), "effort_nms": float(dyn["effort"]),
         "peak_force_first_contact_n": float(dyn["peak_force_first_contact"]),
+        "series": {"t": dyn["t"], "depth": dyn["depth_series"], "force_z": dyn["force"]},
     }
 
 
@@ -399,7 +392,7 @@ def phase_row(args: tuple[CuttingObject, Any, np.ndarray, np.ndarray, float]) ->
     obj, mapping, q_end, goals, toughness = args
     arm = LeftArm()
     o = with_material(obj, toughness=float(toughness))
-    res = [quasi_static_cut(arm, o, q_end, mapping.stiffness(float(g)), hold_x=True) for g in goals]
+    res = [quasi_static_cut(arm, o, q_end, mapping.stiffness(float(g))) for g in goals]
     return np.array([r.success for r in res]), np.array([r.final_depth_m for r in res])
 
 
@@ -416,7 +409,7 @@ def constant_baselines(obj: CuttingObject, skill: Any, mapping: Any, *, arm: Lef
                     ("constant k_max", mapping.k_max)):
         dyn = simulate_impedance_cut(obj, np.asarray(k, dtype=float), trajectory=(t, q), arm=arm,
                                      mapping=mapping, hold=0.0, zeta=zeta)
-        st = quasi_static_cut(arm, obj, q[-1], np.asarray(k, dtype=float), hold_x=True)
+        st = quasi_static_cut(arm, obj, q[-1], np.asarray(k, dtype=float))
         rows.append({
             "profile": name, "goal": float("nan"), "k_joint": [float(x) for x in k],
             "success": bool(dyn["success"]), "final_depth_m": float(dyn["depth"]),
@@ -424,6 +417,7 @@ def constant_baselines(obj: CuttingObject, skill: Any, mapping: Any, *, arm: Lef
             "peak_force_first_contact_n": float(dyn["peak_force_first_contact"]),
             "effort_nms": float(dyn["effort"]), "max_kerf_offset_m": float(dyn["max_kerf_offset"]),
             "max_edge_slip_m": float(dyn["max_edge_slip"]),
+            "series": {"t": dyn["t"], "depth": dyn["depth_series"], "force_z": dyn["force"]},
         })
     return rows
 

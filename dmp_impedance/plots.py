@@ -147,3 +147,27 @@ def plot_stiffness_ellipses(stiffness: dict[str, np.ndarray], path: str | Path, 
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_profiles_outcomes(rows: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray, bool]],
+                           path: str | Path, thickness: float, title: str = "") -> Path:
+    """Cut depth and vertical force over time, one line per ``(label, t, depth, force, success)``."""
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.6), sharex=True, constrained_layout=True)
+    for i, (label, t, depth, force, ok) in enumerate(rows):
+        ls = "-" if label.startswith("p =") else "--"
+        tag = f"{label} ({'cut through' if ok else 'stalled'})"
+        axes[0].plot(t, np.asarray(depth) * 1e3, ls, color=f"C{i}", label=tag, lw=1.5)
+        axes[1].plot(t, force, ls, color=f"C{i}", lw=1.2)
+    axes[0].axhline(thickness * 1e3, color="k", lw=1.0, ls=":")
+    axes[0].set_ylabel("cut depth [mm]")
+    axes[1].set_ylabel("z force [N]")
+    axes[1].set_xlabel("time from plan start [s]")
+    axes[0].legend(fontsize=7, loc="upper left")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        axes[0].set_title(title, fontsize=9)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

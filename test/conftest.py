@@ -61,3 +61,20 @@ def start_process(args: list[str], env: dict[str, str], log: Path) -> subprocess
     fh = open(log, "wb")  # noqa: SIM115 - closed with the process by the caller's fixture
     return subprocess.Popen(args, env=env, stdout=fh, stderr=subprocess.STDOUT,
                             start_new_session=True)
+
+
+# --------------------------------------------------------------------------- cutting task fixtures
+@pytest.fixture(scope="session")
+def hard():
+    """The trial object (config/objects/hard_object.yaml)."""
+    from dmp_impedance.task import CuttingObject
+
+    return CuttingObject.load("hard_object")
+
+
+@pytest.fixture(scope="session")
+def demo():
+    """The demonstration object (config/objects/demo_object.yaml)."""
+    from dmp_impedance.task import CuttingObject
+
+    return CuttingObject.load("demo_object")

@@ -24,22 +24,11 @@ from dmp_impedance.cut_prediction import (
     with_material,
 )
 from dmp_impedance.stiffness_map import load_mapping
-from dmp_impedance.task import CuttingObject
 
 
 @pytest.fixture(scope="module")
 def arm() -> LeftArm:
     return LeftArm()
-
-
-@pytest.fixture(scope="module")
-def hard() -> CuttingObject:
-    return CuttingObject.load("hard_object")
-
-
-@pytest.fixture(scope="module")
-def demo() -> CuttingObject:
-    return CuttingObject.load("demo_object")
 
 
 @pytest.fixture(scope="module")
@@ -66,11 +55,11 @@ def trials(hard, demo, skill, mapping, arm) -> dict:
 
 def test_depth_is_monotonic_in_stiffness_and_in_toughness(arm, hard, mapping, q_end) -> None:
     goals = np.linspace(0.3, 1.0, 8)
-    depth = [quasi_static_cut(arm, hard, q_end, mapping.stiffness(g), hold_x=True).final_depth_m for g in goals]
+    depth = [quasi_static_cut(arm, hard, q_end, mapping.stiffness(g)).final_depth_m for g in goals]
     assert np.all(np.diff(depth) >= -1e-9) and depth[0] < depth[-1]
     tough = np.geomspace(1.0, 300.0, 6)
     K = mapping.stiffness(0.9)
-    depth = [quasi_static_cut(arm, with_material(hard, toughness=float(g)), q_end, K, hold_x=True).final_depth_m
+    depth = [quasi_static_cut(arm, with_material(hard, toughness=float(g)), q_end, K).final_depth_m
              for g in tough]
     assert np.all(np.diff(depth) <= 1e-9) and depth[0] > depth[-1]
 
@@ -78,7 +67,7 @@ def test_depth_is_monotonic_in_stiffness_and_in_toughness(arm, hard, mapping, q_
 def test_static_stall_is_a_force_balance(arm, hard, mapping, q_end) -> None:
     """At the predicted stall depth the arm pushes with exactly the resistance there."""
     K = mapping.stiffness(0.65)
-    st = quasi_static_cut(arm, hard, q_end, K, hold_x=True)
+    st = quasi_static_cut(arm, hard, q_end, K)
     assert not st.success and 0.0 < st.final_depth_m < hard.block.thickness
     from dmp_impedance.cut_prediction import constrained_equilibrium
 

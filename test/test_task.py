@@ -18,16 +18,6 @@ def arm() -> LeftArm:
 
 
 @pytest.fixture(scope="module")
-def hard() -> CuttingObject:
-    return CuttingObject.load("hard_object")
-
-
-@pytest.fixture(scope="module")
-def demo() -> CuttingObject:
-    return CuttingObject.load("demo_object")
-
-
-@pytest.fixture(scope="module")
 def descent(arm, hard) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A kinematically prescribed vertical knife path (1 ms grid) down through the hard block."""
     t, Q = reference_cut(arm, hard.motion, dt=0.001)

@@ -30,6 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also run constant-stiffness baselines (k_min, demonstrated mean, k_max)")
     p.add_argument("--ellipses", type=Path, default=None, metavar="PNG",
                    help="also draw the endpoint stiffness ellipses (paper eq. 7) at the cut pose per goal")
+    p.add_argument("--figure", type=Path, default=None, metavar="PNG",
+                   help="draw depth and force over time of every trial (and baseline)")
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     p.set_defaults(func=run)
 
@@ -62,7 +64,7 @@ def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:  # noqa: ANN0
     ks = {}
     for label, k in ([("k_min", mapping.k_min)] + [(f"p = {g:.2f}", mapping.stiffness(g)) for g in goals]
                      + [("k_max", mapping.k_max)]):
-        st = quasi_static_cut(arm, obj, q_end, k, hold_x=True)
+        st = quasi_static_cut(arm, obj, q_end, k)
         # the force of the block on the knife, pressed to the bottom (held at the kerf entry)
         wrench = np.array([st.along_edge_force_n, st.lateral_force_n, st.force_available_n])
         Kx = arm.cartesian_stiffness(q_end, k, wrench=wrench)[:3, :3]
@@ -87,6 +89,17 @@ def run(args: argparse.Namespace) -> int:
     baselines = constant_baselines(obj, skill, mapping, hold=args.hold) if args.baselines else []
     if args.ellipses:
         draw_ellipses(args.ellipses, obj, skill, mapping, args.goals)
+    if args.figure:
+        from dmp_impedance.plots import plot_profiles_outcomes
+
+        rows = [(f"p = {r['goal']:.2f}", r) for r in trials] + [(r["profile"], r) for r in baselines]
+        plot_profiles_outcomes([(label, r["series"]["t"], r["series"]["depth"], r["series"]["force_z"],
+                                 r["success"]) for label, r in rows], args.figure, obj.block.thickness,
+                               title=f"{obj.name} ({obj.material.material_class}): generalised goals and "
+                                     f"constant-stiffness baselines (offline, 1 kHz)")
+        print(f"wrote {args.figure}")
+    for r in trials + baselines:
+        r.pop("series", None)
     if args.json:
         out = {"object": obj.name, "material_class": obj.material.material_class,
                "mapping": mapping.source, "trials": trials}
