@@ -77,6 +77,13 @@ def goal_problem(skill: ImpedanceDMP, joint_goal: Sequence[float], stiffness_goa
     return None
 
 
+#: every parameter dmp_planner declares (a goal file is its parameter file); test_goals checks this
+#: list against the node's declarations
+PLANNER_PARAMETERS = ("model_path", "demo_bag", "model_out", "stiffness_topic", "n_basis", "mapping_file",
+                      "goal_label", "joint_goal", "stiffness_goal", "tau", "setpoint_rate",
+                      "phase_stop_threshold", "phase_stop_gain", "state_timeout", "autostart", "use_sim_time")
+
+
 def load_goal_file(path: str | Path) -> Goal:
     """Read one goal parameter file (``dmp_planner: ros__parameters: ...`` or ``/**:``)."""
     p = Path(path)
@@ -92,6 +99,13 @@ def load_goal_file(path: str | Path) -> Goal:
     if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
         raise ValueError(f"{p}: expected '{NODE_KEY}: ros__parameters: ...'")
     params = section["ros__parameters"]
+    for key in params:
+        if key not in PLANNER_PARAMETERS:
+            import difflib  # noqa: PLC0415 - error path only
+
+            near = difflib.get_close_matches(str(key), PLANNER_PARAMETERS, n=1)
+            hint = f" (did you mean {near[0]}?)" if near else ""
+            raise ValueError(f"{p}: unknown parameter '{key}' for {NODE_KEY}{hint}")
     return Goal(
         label=str(params.get("goal_label", p.stem)),
         joint_goal=_floats(params.get("joint_goal", []), p, "joint_goal"),

@@ -231,6 +231,8 @@ class CuttingObject:
                 motion = ReferenceMotion(tuple(float(x) for x in r["xy"]), float(r["start_z"]),
                                          float(r["end_z"]), float(r["duration"]))
         except (KeyError, TypeError, ValueError) as exc:
+            if str(exc).startswith("object file"):          # an unknown key: already one line
+                raise ValueError(str(exc)) from None
             raise ValueError(f"object file {src}: missing or bad field ({exc})") from None
         obj = CuttingObject(str(d.get("name", Path(source).stem if source else "object")), block, material,
                             knife, motion, str(d.get("description", "")), source)

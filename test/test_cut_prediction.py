@@ -144,3 +144,18 @@ def test_predict_command_prints_the_promised_json() -> None:
     bad = subprocess.run([sys.executable, "-m", "dmp_impedance.cli", "predict", "--goals", "1.5"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1 and bad.stderr.count("\n") == 1 and "outside [0, 1]" in bad.stderr
+
+
+def test_demo_refuses_a_bad_object_file_before_any_work(tmp_path, hard) -> None:
+    import yaml
+
+    raw = yaml.safe_load(open(hard.source))
+    raw["material"]["friction_coefficent"] = raw["material"].pop("friction_coefficient")
+    bad = tmp_path / "typo.yaml"
+    bad.write_text(yaml.safe_dump(raw))
+    out = tmp_path / "demo"
+    res = subprocess.run([sys.executable, "-m", "dmp_impedance.cli", "demo", "--object", str(bad),
+                          "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1 and res.stderr.count("\n") == 1
+    assert "did you mean friction_coefficient?" in res.stderr
+    assert not out.exists()                       # nothing started: no logs, no bags

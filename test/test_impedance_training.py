@@ -144,3 +144,17 @@ def test_goal_files_in_config_are_valid_for_the_default_skill(arm: LeftArm) -> N
     assert "stiffness bounds" in goal_problem(skill, [], [1.5], 0.0)
     assert "finite" in goal_problem(skill, [], [float("nan")], 0.0)
     assert "tau" in goal_problem(skill, [], [], -1.0)
+
+
+def test_goal_file_rejects_an_unknown_key_with_the_closest_known_one(tmp_path) -> None:
+    from dmp_impedance.goals import PLANNER_PARAMETERS
+    from dmp_impedance.nodes.dmp_planner import DmpPlanner
+
+    assert set(PLANNER_PARAMETERS) == {p.name for p in DmpPlanner.PARAMS} | {"use_sim_time"}
+    bad = tmp_path / "typo.yaml"
+    bad.write_text("dmp_planner:\n  ros__parameters:\n    stiffness_goall: [0.9]\n")
+    with pytest.raises(ValueError, match=r"unknown parameter 'stiffness_goall' .*did you mean stiffness_goal\?"):
+        load_goal_file(bad)
+    bad.write_text("dmp_planner:\n  ros__parameters:\n    zzz: 1\n")
+    with pytest.raises(ValueError, match=r"unknown parameter 'zzz' for dmp_planner$"):
+        load_goal_file(bad)

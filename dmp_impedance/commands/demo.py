@@ -71,6 +71,12 @@ def run_experiment(args: argparse.Namespace) -> int:
     files = goal_files(args)
     for f in files:
         load_goal_file(f)  # fail early on a bad goal file
+    from dmp_impedance.stiffness_map import load_mapping
+    from dmp_impedance.task import CuttingObject
+
+    for obj in (args.object, args.demo_object):
+        CuttingObject.load(obj)  # fail early on a bad object file, before ~25 s of demonstration
+    load_mapping()
     if not (3.0 <= args.duration <= 120):
         raise CliError("--duration must be in [3, 120] s")
     console = Console(stderr=False)
