@@ -182,7 +182,7 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
     dt = float(t[1] - t[0])
     stride = max(1, int(round(0.01 / dt)))          # inertia-free: 10 ms between references is enough
     n_hold = int(round(hold / dt))
-    idx = np.r_[np.arange(0, len(t), stride), [len(t) - 1], np.full(max(n_hold // stride, 1 if n_hold else 0), len(t) - 1)]
+    idx = np.r_[np.arange(0, len(t), stride), [len(t) - 1], np.full(-(-n_hold // stride), len(t) - 1)]
     cx, cy = b.center_xy
     hx, hy = 0.5 * b.size_xy[0], 0.5 * b.size_xy[1]
     front = b.top_z
@@ -214,7 +214,7 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
             tx, tz = f[0], f[2] - f_e
             mu_n = mu * (2.0 * obj.flank_pressure * obj.edge_length * d_b + abs(f[1]))
             tn = math.hypot(tx, tz)
-            if tn <= mu_n or (f[2] <= gw and abs(tx) <= mu_n):
+            if tn <= mu_n:                            # the contact carries it: the knife sticks
                 break
             if f[2] <= gw:                            # edge not cutting: slide along the edge only
                 ux, uz = -math.copysign(1.0, tx), 0.0
