@@ -39,23 +39,20 @@ from .task import CuttingObject, CuttingTask, ReferenceMotion, reference_cut
 
 # --------------------------------------------------------------------------- static model
 def constrained_equilibrium(arm: LeftArm, q_ref: np.ndarray, k_joint: np.ndarray, target: np.ndarray,
-                            *, axes: Sequence[int] = (0, 1, 2), q0: np.ndarray | None = None,
-                            iterations: int = 60, tol: float = 1e-11) -> tuple[np.ndarray, np.ndarray]:
+                            *, q0: np.ndarray | None = None, iterations: int = 60,
+                            tol: float = 1e-11) -> tuple[np.ndarray, np.ndarray]:
     """Static posture of joint springs ``K`` about ``q_ref`` with the tip held at ``target`` [m].
 
-    Only the base ``axes`` of the tip position are held (the others are free: no force along
-    them). Returns ``(q, f)``: the joint angles [rad] and the force of the constraint on the tip
-    (base axes, zero along free axes) [N], with ``J_v(q)^T f = K (q - q_ref)``. Raises
-    ``ValueError`` if it does not converge.
+    Returns ``(q, f)``: the joint angles [rad] and the force of the constraint on the tip (base
+    axes) [N], with ``J_v(q)^T f = K (q - q_ref)``. Raises ``ValueError`` if it does not converge.
     """
     k = np.asarray(k_joint, dtype=float)
     kinv = 1.0 / k
-    rows = list(axes)
     q = np.array(q_ref if q0 is None else q0, dtype=float)
-    target = np.asarray(target, dtype=float)[rows]
+    target = np.asarray(target, dtype=float)
     for _ in range(iterations):
-        J = arm.jacobian(q)[rows]
-        p = arm.fk(q)[rows, 3]
+        J = arm.jacobian(q)[:3]
+        p = arm.fk(q)[:3, 3]
         JK = J * kinv                                      # J K^-1
         lam = np.linalg.solve(JK @ J.T, target - p - J @ (q_ref - q))
         q_new = q_ref + kinv * (J.T @ lam)
@@ -66,19 +63,23 @@ def constrained_equilibrium(arm: LeftArm, q_ref: np.ndarray, k_joint: np.ndarray
     else:
         if step > 1e-8:
             raise ValueError(f"static equilibrium did not converge (last step {step:.2e} rad)")
-    f = np.zeros(3)
-    f[rows] = np.linalg.lstsq(arm.jacobian(q)[rows].T, k * (q - q_ref), rcond=None)[0]
+    f = np.linalg.lstsq(arm.jacobian(q)[:3].T, k * (q - q_ref), rcond=None)[0]
     return q, f
 
 
+def translational_compliance(arm: LeftArm, q: np.ndarray, k_joint: np.ndarray) -> np.ndarray:
+    """``C = J_v K^-1 J_v^T`` (3x3) [m/N]: tip displacement per tip force, rotation free."""
+    J = arm.jacobian(q)[:3]
+    return (J / np.asarray(k_joint, dtype=float)) @ J.T
+
+
 def held_endpoint_stiffness(arm: LeftArm, q: np.ndarray, k_joint: np.ndarray) -> np.ndarray:
-    """Translational endpoint stiffness with the tip rotation free, ``(J_v K^-1 J_v^T)^-1`` (3x3) [N/m].
+    """Translational endpoint stiffness with the tip rotation free, ``C^-1`` (3x3) [N/m].
 
     Its zz entry is the vertical stiffness with x and y held (a knife in its kerf); ``1 / C_zz``
-    of the compliance ``C = J_v K^-1 J_v^T`` is the vertical stiffness with x, y free.
+    of the compliance (:func:`translational_compliance`) is the vertical stiffness with x, y free.
     """
-    J = arm.jacobian(q)[:3]
-    return np.linalg.inv((J / np.asarray(k_joint, dtype=float)) @ J.T)
+    return np.linalg.inv(translational_compliance(arm, q, k_joint))
 
 
 @dataclass(frozen=True)
@@ -91,11 +92,8 @@ class StaticCut:
     resistance_n: float           # R(h)
     margin: float                 # F(h) / R(h)
     k_z_held: float               # N/m, vertical stiffness with x, y held, at the end posture
-    k_z_free: float               # N/m, 1 / C_zz
     lateral_force_n: float        # f_y at the final depth
     along_edge_force_n: float     # f_x at the final depth
-    kerf_offset_m: float          # |f_y| / k_w at the final depth
-    edge_holds: bool              # |f_x| <= mu N: friction keeps the blade from sliding along x
 
 
 def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_joint: np.ndarray,
@@ -106,17 +104,14 @@ def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_join
     the module docstring for the equations.
     """
     k = np.asarray(k_joint, dtype=float)
-    b, m = obj.block, obj.material
+    b = obj.block
     xy = arm.fk(q_end)[:2, 3] if kerf_xy is None else np.asarray(kerf_xy, dtype=float)
     pen = obj.fracture_force(0.0) / obj.edge_stiffness
-    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
     q_seed = [np.asarray(q_end, dtype=float)]
 
     def balance(d: float) -> tuple[float, float, np.ndarray]:
         target = np.array([xy[0], xy[1], b.top_z - d - pen])
-        q, f = constrained_equilibrium(arm, q_end, k, target, q0=q_seed[0])
-        q_seed[0] = q
-        cache[d] = (q, f)
+        q_seed[0], f = constrained_equilibrium(arm, q_end, k, target, q0=q_seed[0])
         return float(f[2]), obj.resistance(d, float(f[1])), f
 
     F_h, R_h, f_h = balance(b.thickness)
@@ -137,15 +132,10 @@ def quasi_static_cut(arm: LeftArm, obj: CuttingObject, q_end: np.ndarray, k_join
                 else:
                     hi = mid
             d_final = lo
-    Kx = held_endpoint_stiffness(arm, q_end, k)
-    C = (arm.jacobian(q_end)[:3] / k) @ arm.jacobian(q_end)[:3].T
-    k_w = obj.wall_stiffness_per_depth * max(d_final, 1e-9)
-    mu_n = obj.friction_force(d_final, float(f_final[1]))
     return StaticCut(
         success=bool(F_h >= R_h), final_depth_m=float(d_final), force_available_n=F_h, resistance_n=R_h,
-        margin=F_h / R_h, k_z_held=float(Kx[2, 2]), k_z_free=float(1.0 / C[2, 2]),
+        margin=F_h / R_h, k_z_held=float(held_endpoint_stiffness(arm, q_end, k)[2, 2]),
         lateral_force_n=float(f_final[1]), along_edge_force_n=float(f_final[0]),
-        kerf_offset_m=float(abs(f_final[1]) / k_w), edge_holds=bool(abs(f_final[0]) <= mu_n),
     )
 
 
@@ -156,8 +146,6 @@ class QuasiStaticCut:
     success: bool
     final_depth_m: float
     edge_slip_m: float            # slide along the edge from the kerf entry
-    force_z_n: float              # push of the arm at the end
-    resistance_n: float           # R at the final depth
     margin: float                 # F(h) / R_eff(h) at the bottom, knife where it slid to
 
 
@@ -176,7 +164,6 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
     rate term and the stick spring's pre-sliding.
     """
     b = obj.block
-    mu = obj.material.friction_coefficient
     gw = obj.fracture_force(0.0)
     pen = gw / obj.edge_stiffness
     dt = float(t[1] - t[0])
@@ -190,7 +177,6 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
     p = arm.fk(q_ref[0])[:3, 3].copy()
     x0 = p[0]
     q_seed = q_ref[0]
-    f = np.zeros(3)
     for i in idx:
         qr, K = q_ref[i], k_profile[i]
         free = arm.fk(qr)[:3, 3]
@@ -212,7 +198,7 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
             d_b = min(max(b.top_z - p[2], 0.0), b.top_z - front)
             f_e = min(max(f[2], 0.0), gw)
             tx, tz = f[0], f[2] - f_e
-            mu_n = mu * (2.0 * obj.flank_pressure * obj.edge_length * d_b + abs(f[1]))
+            mu_n = obj.friction_force(d_b, float(f[1]))
             tn = math.hypot(tx, tz)
             if tn <= mu_n:                            # the contact carries it: the knife sticks
                 break
@@ -239,7 +225,6 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
         F_h = float(f_h[2])
         R_h = gw + math.sqrt(max(mu_n * mu_n - float(f_h[0]) ** 2, 0.0))
     return QuasiStaticCut(success=success, final_depth_m=float(d), edge_slip_m=float(p[0] - x0),
-                          force_z_n=float(f[2]), resistance_n=obj.resistance(d, float(f[1])),
                           margin=F_h / R_h if R_h == R_h else math.nan)
 
 
@@ -423,14 +408,12 @@ def constant_baselines(obj: CuttingObject, skill: Any, mapping: Any, *, arm: Lef
 
 
 # --------------------------------------------------------------------------- robustness
-#: (section, field, label) of every hand-chosen or cited value varied by the robustness table
-VARIED_PARAMETERS: tuple[tuple[str, str, str], ...] = (
-    ("material", "young_modulus", "E"), ("material", "toughness", "G_c"),
-    ("material", "friction_coefficient", "mu"), ("material", "toughness_rate_exponent", "n"),
-    ("material", "toughness_rate_reference", "v_0"), ("material", "damping_time", "tau_v"),
-    ("knife", "blade_thickness", "t_b"), ("block", "thickness", "h"), ("block", "edge", "w"),
-    ("block", "width", "2a"), ("mapping", "k_min", "k_min"), ("mapping", "k_max", "k_max"),
-    ("mapping", "p_min", "p_min"), ("control", "zeta", "zeta"),
+#: (section, field) of every hand-chosen or cited value varied by the robustness table
+VARIED_PARAMETERS: tuple[tuple[str, str], ...] = (
+    ("material", "young_modulus"), ("material", "toughness"), ("material", "friction_coefficient"),
+    ("material", "toughness_rate_exponent"), ("material", "toughness_rate_reference"),
+    ("material", "damping_time"), ("knife", "blade_thickness"), ("block", "thickness"), ("block", "edge"),
+    ("block", "width"), ("mapping", "k_min"), ("mapping", "k_max"), ("mapping", "p_min"), ("control", "zeta"),
 )
 
 
@@ -496,7 +479,6 @@ def pattern_case(args: tuple[Any, ...]) -> dict[str, Any]:
                                          zeta=zeta)
             row[f"{tag}_{g}_dynamic"] = bool(dyn["success"])
             row[f"{tag}_{g}_depth_m"] = float(dyn["depth"])
-            row[f"{tag}_{g}_kerf_offset_m"] = float(dyn["max_kerf_offset"])
             ok = ok and bool(dyn["success"]) == want
         holds = holds and ok
     row["pattern_holds"] = holds

@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from dmp_impedance.dmp import ImpedanceDMP
+from dmp_impedance.suggest import closest_hint
 
 NODE_KEY = "dmp_planner"
 
@@ -101,11 +102,7 @@ def load_goal_file(path: str | Path) -> Goal:
     params = section["ros__parameters"]
     for key in params:
         if key not in PLANNER_PARAMETERS:
-            import difflib  # noqa: PLC0415 - error path only
-
-            near = difflib.get_close_matches(str(key), PLANNER_PARAMETERS, n=1)
-            hint = f" (did you mean {near[0]}?)" if near else ""
-            raise ValueError(f"{p}: unknown parameter '{key}' for {NODE_KEY}{hint}")
+            raise ValueError(f"{p}: unknown parameter '{key}' for {NODE_KEY}{closest_hint(key, PLANNER_PARAMETERS)}")
     return Goal(
         label=str(params.get("goal_label", p.stem)),
         joint_goal=_floats(params.get("joint_goal", []), p, "joint_goal"),

@@ -31,6 +31,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
+from dmp_impedance.suggest import closest_hint
+
 MAPPING_FILE = "stiffness_mapping.yaml"
 MAPPING_VERSION = 1
 FORMS = ("linear", "tanh", "exponential")
@@ -215,11 +217,8 @@ class StiffnessMapping:
                  "k_safe", "max_rate", "safe_tau_s", "description"}
         unknown = sorted(set(data) - known)
         if unknown:
-            import difflib  # noqa: PLC0415 - error path only
-
-            near = difflib.get_close_matches(str(unknown[0]), sorted(known), n=1)
-            hint = f" (did you mean {near[0]}?)" if near else ""
-            raise ValueError(f"stiffness mapping {source}: unknown key '{unknown[0]}'{hint}")
+            raise ValueError(f"stiffness mapping {source}: unknown key '{unknown[0]}'"
+                             f"{closest_hint(unknown[0], known)}")
         try:
             names = tuple(str(n) for n in data["joint_names"])
             return cls(

@@ -51,6 +51,7 @@ import yaml
 
 from .baxter import LeftArm
 from .resources import config_path
+from .suggest import closest_hint
 
 STATE_FIELDS = ("depth", "progress", "success", "force_z", "front_z", "tip_z", "penetration",
                 "in_contact", "cutting", "stalled", "thickness", "peak_force_z",
@@ -58,18 +59,11 @@ STATE_FIELDS = ("depth", "progress", "success", "force_z", "front_z", "tip_z", "
 OBJECT_FILE_VERSION = 2
 
 
-def _closest(name: str, known: list[str]) -> str:
-    import difflib  # noqa: PLC0415 - only on the error path
-
-    near = difflib.get_close_matches(name, known, n=1)
-    return f" (did you mean {near[0]}?)" if near else ""
-
-
 def _check_keys(section: str, data: dict[str, Any], known: list[str], source: str) -> None:
     for key in data:
         if key not in known:
             raise ValueError(f"object file {source or '<dict>'}: unknown key '{section}{key}'"
-                             f"{_closest(str(key), known)}")
+                             f"{closest_hint(str(key), known)}")
 
 
 @dataclass(frozen=True)
@@ -287,6 +281,7 @@ class CuttingTask:
         m = obj.material
         self._mat = m
         self._w = obj.edge_length
+        self._gw0 = obj.fracture_force(0.0)           # G_c w, the quasi-static fracture force
         self._ke = obj.edge_stiffness
         self._kw_per_d = obj.wall_stiffness_per_depth
         self._pc2w = 2.0 * obj.flank_pressure * obj.edge_length
@@ -365,8 +360,9 @@ class CuttingTask:
             self._no_contact()
             return None
         over = abs(x - self._cx) <= self._hx and abs(y - self._cy) <= self._hy
-        blade_in = min(max(self._top - z, 0.0), self._top - self.front_z) if self.engaged else 0.0
-        if (pen <= 0.0 or not over) and blade_in <= 0.0:
+        # blade inside the kerf: the part of the knife below the top face, down to the front
+        d_b = min(max(self._top - z, 0.0), self._top - self.front_z) if self.engaged else 0.0
+        if (pen <= 0.0 or not over) and d_b <= 0.0:
             self.penetration = max(pen, 0.0)
             self._no_contact()
             if self.engaged and self._top - z <= 0.0:
@@ -384,7 +380,7 @@ class CuttingTask:
         # --- edge contact and crack growth
         self.cutting = False
         if pen > 0.0 and over:
-            f_frac = self.obj.fracture_force(-vz if vz < 0.0 else 0.0)
+            f_frac = self._mat.toughness_at(-vz if vz < 0.0 else 0.0) * self._w
             f_e = self._ke * pen
             if f_e > f_frac:
                 self.cutting = True
@@ -406,7 +402,7 @@ class CuttingTask:
         self.penetration = max(self.front_z - z, 0.0)
         # --- kerf: wall spring across, Coulomb friction (stick spring) along the kerf plane
         if self.engaged:
-            d_b = min(max(self._top - z, 0.0), self._top - self.front_z)
+            d_b = min(max(self._top - z, 0.0), self._top - self.front_z)    # the front may have moved
             if d_b > 0.0:
                 kw = self._kw_per_d * d_b
                 off = y - self.kerf_y
@@ -429,7 +425,8 @@ class CuttingTask:
                         tx, tz = tx * limit / mag, tz * limit / mag
                 fx += tx
                 fz += tz
-                self.resistance_now = self.obj.resistance(self._top - self.front_z, fy)
+                # R at the front's depth (CuttingObject.resistance, from the cached terms)
+                self.resistance_now = self._gw0 + self._mu * (self._pc2w * (self._top - self.front_z) + abs(fy))
                 if abs(off) > self.max_kerf_offset:
                     self.max_kerf_offset = abs(off)
                 slip = abs(x - self.kerf_x0)

@@ -14,6 +14,7 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import Sequence
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,19 +37,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def load_inputs(obj_name: str, mapping: Path | None, model: Path | None):  # noqa: ANN201 - tuple of models
-    """Object, mapping and skill, each validated (one-line ValueError on a bad file)."""
+def load_inputs(obj_names: Sequence[str], mapping: Path | None, model: Path | None):  # noqa: ANN201 - models
+    """``(objects, mapping, skill)``, each validated (one-line ValueError on a bad file); the skill
+    is loaded, or learned from the built-in demonstration, once."""
     from dmp_impedance.cut_prediction import offline_skill
     from dmp_impedance.dmp import ImpedanceDMP
     from dmp_impedance.stiffness_map import load_mapping
     from dmp_impedance.task import CuttingObject
 
-    obj = CuttingObject.load(obj_name)
+    objects = [CuttingObject.load(name) for name in obj_names]
     m = load_mapping(mapping)
     skill = ImpedanceDMP.load(model) if model is not None else offline_skill()
     if skill.n_joints != 7 or skill.n_stiffness != 1:
         raise ValueError(f"model {model}: needs 7 joints and one stiffness indicator")
-    return obj, m, skill
+    return objects, m, skill
 
 
 def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:  # noqa: ANN001 - models
@@ -84,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--goals: indicator {g} outside [0, 1]")
     if not (math.isfinite(args.hold) and 0.0 <= args.hold <= 30.0):
         raise CliError("--hold must be in [0, 30] s")
-    obj, mapping, skill = load_inputs(args.object, args.mapping, args.model)
+    (obj,), mapping, skill = load_inputs([args.object], args.mapping, args.model)
     trials = [predict_trial(obj, skill, mapping, g, hold=args.hold) for g in args.goals]
     baselines = constant_baselines(obj, skill, mapping, hold=args.hold) if args.baselines else []
     if args.ellipses:

@@ -42,11 +42,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.step) and 0.0 < args.step < 0.5) or not 1 <= args.jobs <= 16:
         raise CliError("--step must be in (0, 0.5), --jobs in [1, 16]")
-    hard, mapping, skill = load_inputs(args.object, args.mapping, None)
-    demo, _, _ = load_inputs(args.demo_object, args.mapping, None)
+    (hard, demo), mapping, skill = load_inputs([args.object, args.demo_object], args.mapping, None)
     dyn = not args.static_only
     cases = [(hard, demo, skill, mapping, "nominal", "nominal", 1.0, dyn, args.hold)]
-    for section, name, _label in VARIED_PARAMETERS:
+    for section, name in VARIED_PARAMETERS:
         for f in (1.0 - args.step, 1.0 + args.step):
             cases.append((hard, demo, skill, mapping, section, name, f, dyn, args.hold))
     rows = []

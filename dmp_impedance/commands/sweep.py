@@ -51,13 +51,12 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("need 0 <= p LO < HI <= 1 and 0 < toughness LO < HI")
     goals = np.linspace(lo, hi, args.goals)
     tough = np.geomspace(glo, ghi, args.toughness)
-    loaded = [load_inputs(o, args.mapping, None) for o in args.objects]
-    mapping, skill = loaded[0][1], loaded[0][2]
+    objects, mapping, skill = load_inputs(args.objects, args.mapping, None)
     _, q, _ = plan_cut(skill, mapping, 0.65)
     q_end = q[-1]
     panels, grid = [], {}
     with Progress(transient=False) as progress, ProcessPoolExecutor(args.jobs) as pool:
-        for obj, _, _ in loaded:
+        for obj in objects:
             task = progress.add_task(f"{obj.name}", total=len(tough))
             succ = np.zeros((len(tough), len(goals)), dtype=bool)
             depth = np.zeros((len(tough), len(goals)))
@@ -74,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
                               "own_toughness": obj.material.toughness}
     fig = plot_phase_diagram(panels, args.out, title="Where the joint impedance cuts through "
                              "(static force balance, knife held in its kerf)")
-    for obj, _, _ in loaded:
+    for obj in objects:
         g = grid[obj.name]
         need = []
         for i, G in enumerate(g["toughness"]):
