@@ -54,6 +54,8 @@ class ExperimentConfig:
     settle: float = 1.5
     seed: int = 1
     domain_id: int | None = None
+    #: deterministic lockstep simulation (dmp_impedance.lockstep); False: real time, as on Baxter
+    lockstep: bool = True
     exe_dir: Path | None = None          # where the console scripts are (default: next to python)
     #: executable name -> command prefix, e.g. {"fake_baxter": ["ip", "netns", "exec", "robot"]}
     #: (distributed runs, see benchmarks/distributed_demo.sh); default from $DMP_IMPEDANCE_NODE_PREFIX
@@ -220,6 +222,11 @@ class Observer:
         if not self.spin_until(ok, timeout, sup):
             raise RuntimeError(f"{what} not ready after {timeout:.0f} s: {missing[0]}")
 
+    def sim_time(self) -> float:
+        """Stamp of the newest task state [s] (sim time; NaN before one)."""
+        msg = self.last.get("task")
+        return math.nan if msg is None else msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
     def task_value(self, key: str) -> float:
         msg = self.last.get("task")
         if msg is None or key not in msg.name:
@@ -258,13 +265,24 @@ def _series(bag: Path, topic: str, names: Sequence[str] | None = None
     return np.asarray(t), names, np.vstack(rows)
 
 
-def analyse_trial(bag: Path, goal: Goal, goal_file: Path, t_start: float) -> TrialResult:
+def analyse_trial(bag: Path, goal: Goal, goal_file: Path, t_start: float,
+                  settle: float | None = None) -> TrialResult:
+    """Outcome of one trial bag; t = 0 at the plan's first setpoint. With ``settle``, the trial
+    ends ``settle`` s (sim time) after the plan's phase ran out (the first /dmp/progress of 1),
+    whatever was recorded after that (the recording stops at a wall-clock moment)."""
     tt, names, task = _series(bag, topics.TASK_STATE)
     if len(tt) == 0:
         raise RuntimeError(f"trial bag {bag} holds no {topics.TASK_STATE} messages")
     col = {n: i for i, n in enumerate(names)}
     tp, _, p = _series(bag, topics.PLAN_STIFFNESS_INDICATOR)
     t0 = tp[0] if len(tp) else t_start
+    if settle is not None:
+        tg, _, prog = _series(bag, topics.PLAN_PROGRESS, ["progress"])
+        done = tg[prog[:, 0] >= 1.0] if len(tg) else tg
+        if len(done):
+            end = done[0] + settle + 1e-6
+            tt, task = tt[tt <= end], task[tt <= end]
+            tp, p = tp[tp <= end], p[tp <= end]
     success = bool(task[-1, col["success"]] > 0.5)
     keep = tt - t0 >= -1.0          # 1 s before the plan starts, for the figures
     tt, task = tt[keep], task[keep]
@@ -400,17 +418,21 @@ class Experiment:
         bag = self._fresh_bag(f"trial_{goal_file.stem}")
         tag = goal_file.stem
         self._recorder(sup, bag, TRIAL_TOPICS, f"{tag}_bag_recorder")
+        lock = self._lockstep_args
         sup.start(f"{tag}_fake_baxter", [*_cmd(cfg, "fake_baxter"), "--ros-args",
                                         "-p", f"task_object:={self._object_path(cfg.trial_object)}",
-                                        "-p", f"initial_positions:={q0}"])
-        sup.start(f"{tag}_impedance_bridge", [*_cmd(cfg, "impedance_bridge")])
+                                        "-p", f"initial_positions:={q0}",
+                                        *lock("lockstep_peers:=[impedance_bridge]")])
+        sup.start(f"{tag}_impedance_bridge", [*_cmd(cfg, "impedance_bridge"), "--ros-args",
+                                             *lock("lockstep_upstream:=[dmp_planner]")])
         sup.start(f"{tag}_dmp_planner", [*_cmd(cfg, "dmp_planner"), "--ros-args", "-p", f"model_path:={model}",
-                                        "--params-file", str(goal_file)])
+                                        *lock(), "--params-file", str(goal_file)])
         obs.reset()
-        ready = obs.spin_until(lambda: obs.counts.get("joint_states", 0) > 10 and "plan_status" in obs.last,
-                               60.0, sup)
+        # the robot's and the planner's latched status (in lockstep the simulation waits at its
+        # first instant until the plan starts: there is no stream of joint states to count yet)
+        ready = obs.spin_until(lambda: "robot" in obs.last and "plan_status" in obs.last, 60.0, sup)
         if not ready:
-            raise RuntimeError("trial nodes did not come up (no joint states or planner status)")
+            raise RuntimeError("trial nodes did not come up (no robot state or planner status)")
         # every participant live before the plan starts: the bridge has joint states (its status),
         # the robot is enabled in position mode, the planner idle, the recorder subscribed to all
         obs.wait_ready(f"trial {tag}", lambda: self._trial_missing(obs, "WAITING"), 60.0, sup)
@@ -424,22 +446,23 @@ class Experiment:
             raise RuntimeError(f"dmp_planner refused to start: {msg}")
         # the bridge has fresh setpoints and stiffness and commands the robot in torque mode
         obs.wait_ready(f"trial {tag} execution", lambda: self._trial_missing(obs, "TRACKING"), 30.0, sup)
-        t0 = time.monotonic()
         tau = goal.tau if goal.tau > 0 else float(yaml.safe_load(model.read_text())["tau"])
         total = tau + cfg.settle
+        t0 = obs.sim_time()
 
         def finished() -> bool:
             st = obs.last.get("plan_status")
             return st is not None and st.message == "DONE"
 
-        obs.spin_until(finished, tau * 3 + 30.0, sup,
-                       tick=lambda: self.progress(goal.label or goal_file.stem,
-                                                  min(time.monotonic() - t0, total), total))
-        obs.spin_until(lambda: False, cfg.settle, sup,
-                       tick=lambda: self.progress(goal.label or goal_file.stem,
-                                                  min(time.monotonic() - t0, total), total))
+        def tick() -> None:
+            self.progress(goal.label or goal_file.stem, min(max(obs.sim_time() - t0, 0.0), total), total)
+        # sim time, not wall time: in lockstep the simulation runs as fast as the processes can
+        if not obs.spin_until(finished, tau * 10 + 60.0, sup, tick=tick):
+            raise RuntimeError(f"trial {tag}: the plan did not finish (planner {obs.last.get('plan_status')})")
+        t_done = obs.sim_time()
+        obs.spin_until(lambda: obs.sim_time() >= t_done + cfg.settle, cfg.settle * 10 + 30.0, sup, tick=tick)
         sup.stop_all()
-        result = analyse_trial(bag, goal, goal_file, t_start=0.0)
+        result = analyse_trial(bag, goal, goal_file, t_start=0.0, settle=cfg.settle)
         z = np.asarray(result.series["tip_z"])
         if len(z) == 0 or np.ptp(z) < 0.01:
             raise RuntimeError(f"trial {goal_file.name}: the arm did not move (knife height range "
@@ -472,6 +495,15 @@ class Experiment:
             self.report(f"offline prediction {r.label}: {'cut through' if r.offline_success else 'stalled'} at "
                         f"{1e3 * r.offline_final_depth_m:.1f} mm (ROS {1e3 * r.final_depth_m:.1f} mm, "
                         f"difference {1e3 * abs(r.offline_final_depth_m - r.final_depth_m):.2f} mm)")
+
+    def _lockstep_args(self, *params: str) -> list[str]:
+        """``-p`` arguments that put a node in lockstep (with ``params``), or [] in real time."""
+        if not self.cfg.lockstep:
+            return []
+        out = ["-p", "lockstep:=true"]
+        for p in params:
+            out += ["-p", p]
+        return out
 
     @staticmethod
     def _trial_missing(obs: Observer, bridge_state: str) -> str:

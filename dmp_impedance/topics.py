@@ -41,6 +41,7 @@ PLAN_PROGRESS = "/dmp/progress"
 BRIDGE_STATUS = "/impedance_bridge/status"
 TASK_STATE = "/task/state"
 CLOCK = "/clock"
+LOCKSTEP_GRANT = "/lockstep/grant"     # sensor_msgs/TimeReference (dmp_impedance.lockstep)
 # --- fake_baxter extras (Baxter names) ---------------------------------------------------
 JOINT_STATE_RATE = "/robot/joint_state_publish_rate"
 LEFT_SUPPRESS_CUFF = "/robot/limb/left/suppress_cuff_interaction"

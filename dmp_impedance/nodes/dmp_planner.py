@@ -18,6 +18,12 @@ and ``/dmp/progress``. Phase stopping: with the tracking error ``e = |q_d - q|_2
 ``/robot/joint_states``, the DMP receives ``max(0, e - phase_stop_threshold)`` and slows the
 shared phase by ``tau_eff = tau (1 + phase_stop_gain * that)``. After the phase has run out the
 final setpoint keeps being streamed (status DONE) until ``~/stop``.
+
+Lockstep (``lockstep: true``, with ``fake_baxter`` in lockstep; :mod:`dmp_impedance.lockstep`):
+no timer; each joint state is a tick, the plan steps on the ``setpoint_rate`` grid of sim time
+from the start instant, and after each tick the planner grants the simulation up to just before
+its next one. Until it is started it grants nothing: the simulation waits at its first instant,
+so the plan starts at a known sim time (start with ``~/start`` or ``autostart``).
 """
 from __future__ import annotations
 
@@ -30,6 +36,8 @@ import numpy as np
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
+from rclpy.clock_type import ClockType
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -38,7 +46,19 @@ from dmp_impedance import topics
 from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp import ImpedanceDMP
 from dmp_impedance.goals import goal_problem
-from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.lockstep import FOREVER_NS
+from dmp_impedance.nodes.common import (
+    LATCHED_QOS,
+    LOCKSTEP_QOS,
+    SENSOR_QOS,
+    STREAM_QOS,
+    LockstepLink,
+    lockstep_executor,
+    Param,
+    ParameterError,
+    ParamNode,
+    run_node,
+)
 from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
 from dmp_impedance.training import demonstration_from_bag, train
 
@@ -78,6 +98,8 @@ class DmpPlanner(ParamNode):
         Param("state_timeout", 0.5, "joint states older than this block ~/start and phase stopping",
               min=0.01, max=60.0, unit="s"),
         Param("autostart", False, "start executing as soon as a joint state arrives", read_only=True),
+        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): step on joint-state "
+              "ticks, grant the simulation up to the next setpoint", read_only=True),
     )
 
     def __init__(self) -> None:
@@ -99,16 +121,26 @@ class DmpPlanner(ParamNode):
         self.state = "IDLE"
         self.tracking_error = 0.0
         self._names = list(self.skill.joint_names)
-        self.pub_setpoint = self.create_publisher(JointTrajectory, topics.PLAN_SETPOINT, STREAM_QOS)
-        self.pub_stiffness = self.create_publisher(JointState, topics.PLAN_STIFFNESS, STREAM_QOS)
-        self.pub_indicator = self.create_publisher(JointState, topics.PLAN_STIFFNESS_INDICATOR, STREAM_QOS)
-        self.pub_progress = self.create_publisher(JointState, topics.PLAN_PROGRESS, STREAM_QOS)
+        self.lockstep = bool(self.params["lockstep"])
+        self._tick_ns = -1             # lockstep: the newest joint-state instant
+        self._next_ns = 0              # lockstep: the next instant of the setpoint grid
+        self._out_ns = 0               # lockstep: stamp of the newest setpoint published
+        out_qos = LOCKSTEP_QOS if self.lockstep else STREAM_QOS
+        self.pub_setpoint = self.create_publisher(JointTrajectory, topics.PLAN_SETPOINT, out_qos)
+        self.pub_stiffness = self.create_publisher(JointState, topics.PLAN_STIFFNESS, out_qos)
+        self.pub_indicator = self.create_publisher(JointState, topics.PLAN_STIFFNESS_INDICATOR, out_qos)
+        self.pub_progress = self.create_publisher(JointState, topics.PLAN_PROGRESS, out_qos)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.PLAN_STATUS, LATCHED_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, SENSOR_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states,
+                                 LOCKSTEP_QOS if self.lockstep else SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.period = 1.0 / self.params["setpoint_rate"]
-        self.timer = self.create_timer(self.period, self._on_timer)
+        self.period_ns = int(round(1e9 / self.params["setpoint_rate"]))
+        if self.lockstep:
+            self.link = LockstepLink(self)
+        else:
+            self.timer = self.create_timer(self.period, self._on_timer)
         self._last_tick: float | None = None
         self._K_prev: np.ndarray | None = None
         # preallocated messages
@@ -185,13 +217,37 @@ class DmpPlanner(ParamNode):
         if not np.isfinite(q).all():
             self.reject("joint_states", "non-finite joint positions")
             return
+        if self.lockstep:
+            t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if t_ns <= self._tick_ns:
+                return  # not newer than the tick in hand
+            self._tick_ns = t_ns
         self.q_meas = q
         self.q_meas_time = self._now()
         if self.params["autostart"] and self.state == "IDLE":
             self._start()
+        elif self.lockstep:
+            self._lockstep_tick()
+
+    def make_executor(self) -> Any:
+        return lockstep_executor() if self.lockstep else super().make_executor()
 
     def _now(self) -> float:
+        """[s]: the ROS clock, or in lockstep the newest joint-state instant."""
+        if self.lockstep:
+            return self._tick_ns * 1e-9
         return self.get_clock().now().nanoseconds * 1e-9
+
+    def _lockstep_tick(self) -> None:
+        """Lockstep: step the plan if the tick reached the setpoint grid, then grant up to the next."""
+        if self.running:
+            if self._tick_ns >= self._next_ns:
+                self._on_timer()
+                self._out_ns = self._tick_ns
+                self._next_ns += self.period_ns * max(1, (self._tick_ns - self._next_ns) // self.period_ns + 1)
+            self.link.grant(self._next_ns - 1, self._out_ns)
+        elif self.state != "IDLE":      # stopped or faulted: no longer part of the lockstep
+            self.link.grant(FOREVER_NS, self._out_ns)
 
     def _state_fresh(self) -> bool:
         return self.q_meas is not None and self._now() - self.q_meas_time <= self.params["state_timeout"]
@@ -210,6 +266,9 @@ class DmpPlanner(ParamNode):
         self._K_prev = None
         self._publish_status()
         self.get_logger().info(f"started: goal '{self.params['goal_label']}', tau {self._tau():.2f} s")
+        if self.lockstep:               # the first setpoint at the start instant
+            self._next_ns = self._tick_ns
+            self._lockstep_tick()
         return True, "started"
 
     def _on_start(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
@@ -221,6 +280,8 @@ class DmpPlanner(ParamNode):
         self.running = False
         self.state = "STOPPED" if was in ("RUNNING", "DONE") else self.state
         self._publish_status()
+        if self.lockstep:
+            self._lockstep_tick()
         resp.success, resp.message = True, f"stopped (was {was})"
         return resp
 
@@ -228,7 +289,10 @@ class DmpPlanner(ParamNode):
     def _on_timer(self) -> None:
         if not self.running:
             return
-        now_msg = self.get_clock().now()
+        if self.lockstep:
+            now_msg = Time(nanoseconds=self._tick_ns, clock_type=ClockType.ROS_TIME)
+        else:
+            now_msg = self.get_clock().now()
         now = now_msg.nanoseconds * 1e-9
         dt = self.period if self._last_tick is None else now - self._last_tick
         if dt <= 0.0:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import sys
 import threading
 import time
@@ -28,6 +29,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
+from rcl_interfaces.msg import ParameterType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
@@ -38,12 +40,16 @@ from std_srvs.srv import Trigger
 from dmp_impedance import topics
 from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.cdr import JointStateReader
+from dmp_impedance.lockstep import LOCKSTEP_EPOCH_NS
 from dmp_impedance.nodes.common import (
     LATCHED_QOS,
+    LOCKSTEP_QOS,
     SENSOR_QOS,
     STREAM_QOS,
     Param,
     SPIN_TIMEOUT_S,
+    LockstepLink,
+    lockstep_executor,
     ParamNode,
     name_native_thread,
     run_node,
@@ -68,6 +74,7 @@ VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=
                           durability=DurabilityPolicy.VOLATILE)
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
 _sum = np.add.reduce            # the ufunc itself: no Python-level wrapper on the 1 kHz path
+_STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
 
 def _check_object(value: str) -> str | None:
@@ -131,6 +138,17 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "scheduling", min=0, max=99, read_only=True),
         Param("max_lag", 0.1, "if the physics falls this far behind the wall clock it skips ahead "
               "(counted as overruns)", min=0.005, max=10.0, unit="s"),
+        Param("lockstep", False, "deterministic lockstep (dmp_impedance.lockstep): a step is computed only "
+              "once every peer in lockstep_peers has granted it and its commands have arrived; "
+              "/robot/joint_states and /clock every step (reliable, transient local), sim time from 1 s; "
+              "real_time_factor and max_lag do not apply. Default: real time, asynchronous like Baxter",
+              read_only=True),
+        Param("lockstep_peers", [], "lockstep: names of the nodes whose grants each step waits for, e.g. "
+              "[impedance_bridge] ([] = none: run as fast as possible)", read_only=True,
+              type=ParameterType.PARAMETER_STRING_ARRAY),
+        Param("lockstep_warn_after", 5.0, "lockstep: a step that waits this long is logged with what it "
+              "waits for (the run then only continues when that peer answers)", min=0.1, max=3600.0,
+              unit="s"),
     )
 
     def __init__(self) -> None:
@@ -149,7 +167,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._load_task(p["task_object"])
         self.stopped = False
         self.error = False
-        self.epoch_ns = time.time_ns()
+        self.lockstep = bool(p["lockstep"])
+        self.epoch_ns = LOCKSTEP_EPOCH_NS if self.lockstep else time.time_ns()
         self._index = {n: i for i, n in enumerate(topics.LEFT_JOINT_NAMES)}
         self._name_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}   # names -> (idx, mask)
         self._names_by_cdr: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}   # CDR name section -> same
@@ -164,7 +183,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._js_count = 0
         self._t_timeout = math.nan
         # publishers
-        self.pub_js = self.create_publisher(JointState, topics.JOINT_STATES, STREAM_QOS)
+        # lockstep: joint states and /clock are the ticks peers answer (reliable, transient local:
+        # a peer that matches late still gets the tick it must answer)
+        tick_qos = LOCKSTEP_QOS if self.lockstep else STREAM_QOS
+        self.pub_js = self.create_publisher(JointState, topics.JOINT_STATES, tick_qos)
         self.pub_pose = self.create_publisher(PoseStamped, topics.LEFT_ENDPOINT_POSE, STREAM_QOS)
         self.pub_twist = self.create_publisher(TwistStamped, topics.LEFT_ENDPOINT_TWIST, STREAM_QOS)
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.LEFT_ENDPOINT_WRENCH, STREAM_QOS)
@@ -173,7 +195,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.pub_enabled = self.create_publisher(Bool, topics.ROBOT_STATE_ENABLED, LATCHED_QOS)
         self.pub_task = self.create_publisher(JointState, topics.TASK_STATE, STREAM_QOS)
         self.pub_task_info = self.create_publisher(DiagnosticStatus, topics.TASK_INFO, LATCHED_QOS)
-        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, LOCKSTEP_QOS if self.lockstep else CLOCK_QOS)
         # subscriptions (latched-style inputs accept volatile and transient-local publishers)
         # The (up to 1 kHz) command stream is not handled by an executor: its subscription lives on
         # a hidden node that is never spun, and the physics thread takes the newest message before
@@ -182,8 +204,17 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         # one 1 ms later instead of holding it back until a reliable repair.
         self.command_node = rclpy.create_node("_fake_baxter_command", context=self.context,
                                               start_parameter_services=False, enable_rosout=False)
-        self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
-                                                              self._on_command, SENSOR_QOS)
+        # Lockstep: the physics thread spins the hidden node itself (it waits for the grants and
+        # commands of the step), commands reliable and transient local (none may be lost).
+        self._cmd_newest_ns = 0
+        if self.lockstep:
+            self._cmd_sub = self.command_node.create_subscription(
+                JointState, topics.LEFT_JOINT_COMMAND, self._on_raw_command, LOCKSTEP_QOS, raw=True)
+            self.link = LockstepLink(self, [n for n in p["lockstep_peers"] if n], publish=False,
+                                     sub_node=self.command_node)
+        else:
+            self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
+                                                                  self._on_command, SENSOR_QOS)
         self._sub_both(Float64, topics.LEFT_COMMAND_TIMEOUT, self._on_timeout)
         self._sub_both(Float64, topics.LEFT_SPEED_RATIO, self._on_speed_ratio)
         self._sub_both(Bool, topics.SET_SUPER_ENABLE, self._on_enable)
@@ -219,8 +250,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._steps_per_wake = int(self.params["steps_per_wake"])
         self._thread = threading.Thread(target=self._loop_guarded, name="physics", daemon=True)
         self._thread.start()
+        pacing = (f"lockstep with {list(self.link.book.grants) or 'no peers'}" if self.lockstep
+                  else f"rtf {p['real_time_factor']}")
         self.get_logger().info(
-            f"fake_baxter: left arm {self.arm.total_mass:.2f} kg, 1 kHz physics, rtf {p['real_time_factor']}, "
+            f"fake_baxter: left arm {self.arm.total_mass:.2f} kg, 1 kHz physics, {pacing}, "
             f"{'enabled' if self.sim.enabled else 'disabled'}, task: {p['task_object'] or 'none'}")
 
     # ------------------------------------------------------------------ helpers
@@ -413,7 +446,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     def _loop_guarded(self) -> None:
         """:meth:`_loop`; quiet when SIGINT/SIGTERM shut the context down under a publish."""
         try:
-            self._loop()
+            self._loop_lockstep() if self.lockstep else self._loop()
         except Exception:  # noqa: BLE001 - re-raised unless it is the shutdown race
             if self._running and self.context.ok():
                 raise
@@ -446,33 +479,89 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                 due = n0
             while sim.steps < due and self._running:
                 poll()
-                with lock:
-                    step()       # one step at a time so publications keep their sim stamp
-                    n = sim.steps
-                    pub = n % self._pub_every == 0
-                    if pub:
-                        snap = self._snapshot()
-                if pub:
-                    self._publish(n, snap)
-                if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
-                    self._clock_listeners = (self.params["publish_clock"]
-                                             and self.pub_clock.get_subscription_count() > 0)
-                if self._clock_listeners and n % self._clock_every == 0:
-                    self._clock_out.set_stamp(*self._stamp(n))
-                    self.pub_clock.publish(self._clock_out.payload())
-                if sim.timeouts != self._n_timeouts:
-                    self._n_timeouts = sim.timeouts
-                    self._t_timeout = sim.t
-                    self._state_dirty = True
-                if n % self._state_every == 0 or self._state_dirty:
-                    self._state_dirty = False
-                    self._publish_state(n)
+                self._advance(step)   # one step at a time so publications keep their sim stamp
             if now - rtf_t >= 1.0:
                 self.rtf_measured = (sim.steps - rtf_n) * sim.dt / (now - rtf_t)
                 rtf_t, rtf_n = now, sim.steps
             delay = t0 + (sim.steps + self._steps_per_wake - n0) * period - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+
+    def _advance(self, step: Any) -> None:
+        """One physics step (``step``: the simulator's step method) and the publications due at
+        its end (in lockstep, joint states and /clock after every step)."""
+        sim = self.sim
+        with self.lock:
+            step()
+            n = sim.steps
+            pub = n % self._pub_every == 0
+            if pub:
+                snap = self._snapshot()
+            elif self.lockstep:
+                snap = (sim.q.copy(), sim.qd.copy(), sim.tau_motor.copy())
+        if pub:
+            self._publish(n, snap)
+        elif self.lockstep:
+            self._publish_js(n, *snap)
+        if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
+            self._clock_listeners = (self.params["publish_clock"]
+                                     and self.pub_clock.get_subscription_count() > 0)
+        if self.lockstep or (self._clock_listeners and n % self._clock_every == 0):
+            self._publish_clock(n)
+        if sim.timeouts != self._n_timeouts:
+            self._n_timeouts = sim.timeouts
+            self._t_timeout = sim.t
+            self._state_dirty = True
+        if n % self._state_every == 0 or self._state_dirty:
+            self._state_dirty = False
+            self._publish_state(n)
+
+    def _publish_clock(self, n: int) -> None:
+        self._clock_out.set_stamp(*self._stamp(n))
+        self.pub_clock.publish(self._clock_out.payload())
+
+    def _loop_lockstep(self) -> None:
+        """Lockstep (:mod:`dmp_impedance.lockstep`): the step ``t_n -> t_(n+1)`` is computed once every
+        peer has granted ``t_n`` and the commands it announced have been taken; meanwhile this
+        thread spins the hidden node, which holds the command and grant subscriptions."""
+        name_native_thread()
+        executor = lockstep_executor(self.context)
+        executor.add_node(self.command_node)
+        sim, step, book = self.sim, self.sim._step, self.link.book  # noqa: SLF001
+        received = self._received_command_ns
+        with self.lock:
+            n = sim.steps
+            snap = self._snapshot()
+        self._publish(n, snap)        # the state of the first instant: the first tick
+        self._publish_clock(n)
+        self._publish_state(n)
+        waiting_since, warned = time.monotonic(), False
+        try:
+            while self._running:
+                t_ns = self.epoch_ns + sim.steps * 1_000_000
+                if book.ready(t_ns, received):
+                    self._advance(step)
+                    waiting_since, warned = time.monotonic(), False
+                    continue
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                if not warned and time.monotonic() - waiting_since > self.params["lockstep_warn_after"]:
+                    warned = True
+                    self.overruns += 1
+                    self.get_logger().warning(
+                        f"lockstep: the step at sim time {t_ns * 1e-9:.3f} s waits for "
+                        f"{'; '.join(book.waiting_for(t_ns, received))}")
+        finally:
+            executor.shutdown()
+
+    def _received_command_ns(self, _peer: str) -> int:
+        return self._cmd_newest_ns
+
+    def _on_raw_command(self, raw: bytes) -> None:
+        """Lockstep: one serialized joint command (taken by the physics thread's executor)."""
+        self._apply_raw_command(raw)
+        if len(raw) >= 12:
+            sec, nanosec = _STAMP.unpack_from(raw, 4)
+            self._cmd_newest_ns = max(self._cmd_newest_ns, sec * 1_000_000_000 + nanosec)
 
     def _poll_commands(self) -> None:
         """Take every pending joint command (oldest first) and apply it.
@@ -487,22 +576,25 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                 taken = handle.take_message(JointState, True)
             if taken is None:
                 return
-            raw = taken[0]
-            view = self._cmd_reader.read(raw)
-            resolved = None if view is None else self._names_by_cdr.get(view[0])
-            if resolved is not None:
-                self._command((), resolved, view[1], view[2], view[3])
-                continue
-            try:
-                msg = deserialize_message(raw, JointState)
-            except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
-                self.reject("malformed", f"joint command could not be deserialized: {exc}")
-                continue
-            self._on_command(msg)
-            if view is not None and len(self._names_by_cdr) < _NAME_CACHE_SIZE:
-                cached = self._name_cache.get(tuple(msg.name))
-                if cached is not None:
-                    self._names_by_cdr[view[0]] = cached
+            self._apply_raw_command(taken[0])
+
+    def _apply_raw_command(self, raw: bytes) -> None:
+        """Validate and apply one serialized joint command (see :meth:`_poll_commands`)."""
+        view = self._cmd_reader.read(raw)
+        resolved = None if view is None else self._names_by_cdr.get(view[0])
+        if resolved is not None:
+            self._command((), resolved, view[1], view[2], view[3])
+            return
+        try:
+            msg = deserialize_message(raw, JointState)
+        except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
+            self.reject("malformed", f"joint command could not be deserialized: {exc}")
+            return
+        self._on_command(msg)
+        if view is not None and len(self._names_by_cdr) < _NAME_CACHE_SIZE:
+            cached = self._name_cache.get(tuple(msg.name))
+            if cached is not None:
+                self._names_by_cdr[view[0]] = cached
 
     def _snapshot(self) -> tuple[np.ndarray, ...]:
         s = self.sim
@@ -511,18 +603,21 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         force = task.force.copy() if task is not None else np.zeros(3)
         return (s.q.copy(), s.qd.copy(), s.tau_motor.copy(), s.tau_gravity.copy(), force, tstate)
 
-    def _publish(self, n: int, snap: tuple[np.ndarray, ...]) -> None:
-        q, qd, tau, grav, force, tstate = snap
-        sec, nanosec = self._stamp(n)
+    def _publish_js(self, n: int, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> None:
         li = self._left_idx
         js = self._js_out
-        js.set_stamp(sec, nanosec)
+        js.set_stamp(*self._stamp(n))
         js.blocks[0][li] = q
         js.blocks[1][li] = qd
         js.blocks[2][li] = tau
         self.pub_js.publish(js.payload())
         self._js_wall[self._js_count % len(self._js_wall)] = time.monotonic()
         self._js_count += 1
+
+    def _publish(self, n: int, snap: tuple[np.ndarray, ...]) -> None:
+        q, qd, tau, grav, force, tstate = snap
+        sec, nanosec = self._stamp(n)
+        self._publish_js(n, q, qd, tau)
         arm = self._pub_arm
         # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
         # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)

@@ -33,6 +33,12 @@ arrives, with the stamps of that message and of the one before it (see
 QoS: the inputs are subscribed best-effort, keep-last (sensor data: only the newest sample
 matters, and a lost one must not hold back the next, as a reliable stream does until the
 repair); the torque commands are published reliable, keep-last 1 (see docs/QOS.md).
+
+Lockstep (``lockstep: true``, with ``fake_baxter`` in lockstep; :mod:`dmp_impedance.lockstep`):
+no control thread; each joint state is a tick: once the ``lockstep_upstream`` peers (e.g. the
+planner) have granted its instant and their announced setpoint and stiffness have arrived, the
+command for that instant is computed (stamped with it) and published, then granted. Every time
+in the law and the watchdogs is then sim time from message stamps, so a run is deterministic.
 """
 from __future__ import annotations
 
@@ -54,7 +60,10 @@ from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatc
 from dmp_impedance.nodes.common import (
     COMMAND_QOS,
     LATCHED_QOS,
+    LOCKSTEP_QOS,
     SENSOR_QOS,
+    LockstepLink,
+    lockstep_executor,
     Param,
     ParameterError,
     ParamNode,
@@ -93,6 +102,11 @@ class ImpedanceBridge(ParamNode):
               min=0.1, max=100.0, unit="Hz", read_only=True),
         Param("gap_log_threshold", 0.05, "an input receive gap longer than this is logged and counted",
               min=0.001, max=10.0, unit="s"),
+        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): one command per "
+              "joint state, computed once the lockstep_upstream peers granted its instant; control_rate "
+              "then is the physics rate", read_only=True),
+        Param("lockstep_upstream", [], "lockstep: peers whose setpoint/stiffness each tick waits for, e.g. "
+              "[dmp_planner]", type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True),
     )
 
     def __init__(self) -> None:
@@ -128,11 +142,21 @@ class ImpedanceBridge(ParamNode):
         self.state, self.reason = WAITING, "joint_states,setpoint,stiffness"
         self.holds = 0                # hold episodes entered (setpoint/stiffness stale)
         self.no_state_episodes = 0    # episodes of stale joint states after the first setpoint
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, SENSOR_QOS)
-        self.create_subscription(JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, SENSOR_QOS)
-        self.create_subscription(JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, SENSOR_QOS)
-        self.create_subscription(JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, SENSOR_QOS)
-        self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+        self.lockstep = bool(self.params["lockstep"])
+        self._tick_ns = -1            # lockstep: the instant being (or last) processed
+        self._pending_ns: int | None = None
+        self._sp_newest_ns = self._k_newest_ns = self._cmd_out_ns = 0
+        in_qos = LOCKSTEP_QOS if self.lockstep else SENSOR_QOS
+        for msg_type, topic, cb in ((JointState, topics.JOINT_STATES, self._on_state),
+                                    (JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint),
+                                    (JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness),
+                                    (JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness)):
+            # rclpy 7.1.6's EventsExecutor (lockstep) fails on callbacks that take the message
+            # info ("SystemError: null argument to internal routine"): none there
+            self.create_subscription(msg_type, topic, (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb,
+                                     in_qos)
+        self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND,
+                                         LOCKSTEP_QOS if self.lockstep else COMMAND_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS)
         self._status_lock = threading.Lock()     # the control thread and the timer both publish it
         self.create_timer(1.0 / self.params["status_rate"], self._publish_status)
@@ -145,11 +169,16 @@ class ImpedanceBridge(ParamNode):
         # executor; the shared state is plain numpy arrays replaced under a lock.
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        sys.setswitchinterval(5e-4)  # let the control thread take the GIL within 0.5 ms (default 5 ms)
         self._thread = threading.Thread(target=self._control_loop, name="impedance_control", daemon=True)
-        self._thread.start()
+        if self.lockstep:
+            self.link = LockstepLink(self, [n for n in self.params["lockstep_upstream"] if n],
+                                     on_grant=self._lockstep_try)
+        else:
+            sys.setswitchinterval(5e-4)  # let the control thread take the GIL within 0.5 ms (default 5 ms)
+            self._thread.start()
         self.get_logger().info(
-            f"mode {self.params['mode']}, {self.params['control_rate']:.0f} Hz, K in "
+            f"mode {self.params['mode']}, {'lockstep' if self.lockstep else f'{self.dt * 1e3:.3g} ms'} "
+            f"control period, K in "
             f"[{self.mapping.k_min.min():.1f}, {self.mapping.k_max.max():.1f}] N m/rad")
 
     def _make_law(self) -> JointImpedanceLaw:
@@ -170,8 +199,43 @@ class ImpedanceBridge(ParamNode):
                 self.law = self._make_law()
                 self.law.reset(k)
 
+    def make_executor(self) -> Any:
+        return lockstep_executor() if self.lockstep else super().make_executor()
+
     def _now(self) -> float:
+        """Time of the watchdogs [s]: the ROS clock, or in lockstep the instant being processed."""
+        if self.lockstep:
+            return self._tick_ns * 1e-9
         return self.get_clock().now().nanoseconds * 1e-9
+
+    # ------------------------------------------------------------------ lockstep
+    def _upstream_received(self, _peer: str) -> int:
+        """Stamp up to which both the setpoint and the stiffness stream have arrived [ns]."""
+        return min(self._sp_newest_ns, self._k_newest_ns)
+
+    def _lockstep_try(self) -> None:
+        """Process the pending tick if the upstream peers granted it (see the module docstring)."""
+        t = self._pending_ns
+        if t is None:
+            return
+        if not self.link.book.ready(t, self._upstream_received):
+            if self.state == WAITING:   # the status shows what is there (readiness checks)
+                self.state, self.reason = bridge_state(
+                    t * 1e-9 - self.t_state, t * 1e-9 - self.t_sp_rx, t * 1e-9 - self.t_k_rx,
+                    self.params["state_timeout"], self.params["setpoint_timeout"])
+            return
+        self._pending_ns = None
+        self._tick_ns = t
+        with self._lock:
+            payload, changed = self._on_timer()
+        if payload is not None:
+            self.pub.publish(payload)
+            self.commands_sent += 1
+            self._cmd_out_ns = t
+        if changed:
+            self._log_transition()
+            self._publish_status()
+        self.link.grant(t, self._cmd_out_ns)
 
     # ------------------------------------------------------------------ inputs
     def _indices(self, names: Any, key: str) -> list[int] | None:
@@ -202,13 +266,22 @@ class ImpedanceBridge(ParamNode):
         if np.any(q < POSITION_LOWER - 1.0) or np.any(q > POSITION_UPPER + 1.0) or np.any(np.abs(qd) > 100.0):
             self.reject("joint_states_range", "joint state > 1 rad beyond the joint limits or |qd| > 100 rad/s")
             return
-        now = self._now()
+        if self.lockstep:
+            t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if t_ns <= max(self._tick_ns, self._pending_ns or -1):
+                return  # not newer than the tick in hand
+            if self._pending_ns is not None:
+                self.reject("lockstep", "a joint state arrived before the previous tick was processed")
+            self._pending_ns = t_ns
+        now = _stamp_s(msg) if self.lockstep else self._now()
         with self._lock:
             self.q[:] = q
             self.qd[:] = qd
             self.t_state = now
             gap = self.watch["joint_states"].received(now, _stamp_s(msg), *_info_times(info))
         self._log_gap(gap)
+        if self.lockstep:
+            self._lockstep_try()
 
     def _on_setpoint(self, msg: JointTrajectory, info: Any) -> None:
         if not msg.points:
@@ -230,7 +303,7 @@ class ImpedanceBridge(ParamNode):
         if np.any(q < POSITION_LOWER) or np.any(q > POSITION_UPPER):
             self.reject("setpoint_limits", "setpoint outside the joint limits: clamped")
             np.clip(q, POSITION_LOWER, POSITION_UPPER, out=q)
-        now = self._now()
+        now = _stamp_s(msg) if self.lockstep else self._now()
         with self._lock:
             self.q_d[:] = q
             self.qd_d[:] = qd
@@ -239,6 +312,9 @@ class ImpedanceBridge(ParamNode):
             self.have_setpoint = True
             gap = self.watch["setpoint"].received(now, self.t_sp_stamp, *_info_times(info))
         self._log_gap(gap)
+        if self.lockstep:
+            self._sp_newest_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self._lockstep_try()
 
     def _stiffness(self, msg: JointState, key: str, info: Any) -> None:
         idx = self._indices(msg.name, key)
@@ -251,13 +327,16 @@ class ImpedanceBridge(ParamNode):
         if not np.isfinite(k).all():
             self.reject(key, "non-finite stiffness")
             return
-        now = self._now()
+        now = _stamp_s(msg) if self.lockstep else self._now()
         with self._lock:
             self.k_cmd[:] = k  # clamped and rate-limited by the law
             self.t_k_rx = now
             self.k_stamp = msg.header.stamp
             gap = self.watch["stiffness"].received(now, _stamp_s(msg), *_info_times(info))
         self._log_gap(gap)
+        if self.lockstep:
+            self._k_newest_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self._lockstep_try()
 
     def _log_gap(self, gap: Any) -> None:
         if gap is not None:
@@ -342,7 +421,9 @@ class ImpedanceBridge(ParamNode):
             self.reject("torque", "non-finite input to (or output of) the impedance law: not commanding")
             return None, changed
         cmd = self._cmd                   # serialized JointState written in place (nodes/templates.py)
-        if p["command_stamp"] == "input" and self.k_stamp is not None and self.state == TRACKING:
+        if self.lockstep:
+            cmd.set_stamp(*divmod(self._tick_ns, 1_000_000_000))
+        elif p["command_stamp"] == "input" and self.k_stamp is not None and self.state == TRACKING:
             cmd.set_stamp(self.k_stamp.sec, self.k_stamp.nanosec)
         else:
             cmd.set_stamp(*self.get_clock().now().seconds_nanoseconds())
