@@ -206,3 +206,25 @@ def test_position_controller_effort_saturates() -> None:
         sim.step()
         peak = max(peak, float(np.max(np.abs(sim.tau_motor - sim.tau_gravity) - EFFORT_LIMIT)))
     assert peak <= 1e-9
+
+
+def test_energy_is_a_pure_query_the_implicit_gains_stay() -> None:
+    """``energy()`` must not change the simulation: after a call the position-mode PD still runs
+    implicitly (armature ``armature0 + dt (C + dt K)``), so a run that calls it every step is
+    bit-identical to one that never does."""
+    target = NEUTRAL + 0.2
+    quiet, probed = ArmSimulator(LeftArm()), ArmSimulator(LeftArm())
+    for sim in (quiet, probed):
+        sim.command(POSITION_MODE, target)
+        sim.step(5)
+    armature = np.array(probed.model.armature)
+    rotor = np.array(LeftArm().model.armature)
+    assert np.all(armature > rotor) and armature.max() > 0.1   # the PD's implicit part
+    probed.energy()
+    np.testing.assert_array_equal(np.array(probed.model.armature), armature)
+    for _ in range(200):
+        quiet.step()
+        probed.step()
+        probed.energy()
+    np.testing.assert_array_equal(probed.q, quiet.q)
+    np.testing.assert_array_equal(probed.qd, quiet.qd)
