@@ -438,8 +438,16 @@ class ArmSimulator:
 
     # ------------------------------------------------------------------ energy (tests)
     def energy(self) -> float:
-        """Kinetic (with armature) + gravitational potential energy [J]."""
+        """Kinetic (with the rotor armature) + gravitational potential energy [J].
+
+        A pure query: the mass matrix is taken with the rotor armature alone, and the live
+        armature (rotor + the implicit ``dt (C + dt K)`` of the current gains) is put back, so
+        the next step integrates exactly as if this had not been called."""
+        live = self._armature.copy()
         self._armature[:] = self._armature0
-        M = pin.crba(self.model, self.data, self.q)
+        try:
+            M = pin.crba(self.model, self.data, self.q)
+        finally:
+            self._armature[:] = live
         M = np.triu(M) + np.triu(M, 1).T
         return float(0.5 * self.qd @ M @ self.qd + pin.computePotentialEnergy(self.model, self.data, self.q))
