@@ -38,9 +38,7 @@ import importlib.util
 import io
 import os
 import re
-import shutil
 import struct
-import time
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -1443,16 +1441,3 @@ def canonical_cdr(type_name: str, data: bytes) -> bytes:
         return bytes(ts.serialize_cdr(obj, full))
     raise BagError(f"CDR buffer of {len(data)} bytes is not a valid {full}")
 
-
-def wall_time_ns() -> int:
-    """Current wall-clock time [ns since the epoch] (log_time of messages written offline)."""
-    return time.time_ns()
-
-
-def remove_bag(path: str | os.PathLike[str]) -> None:
-    """Delete a bag directory written by this module (only bag files; refuses anything else)."""
-    p = Path(path)
-    if not p.is_dir():
-        raise BagError(f"{p}: not a bag directory")
-    prepare_bag_dir(p, overwrite=True)
-    shutil.rmtree(p)

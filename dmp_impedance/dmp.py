@@ -462,10 +462,6 @@ class DMP:
         self._gain_index = np.array([pairs.index((k, d)) for k, d in zip(self.K, self.D)])
         self._group_dims = [np.flatnonzero(self._gain_index == i) for i in range(len(pairs))]
 
-    @property
-    def is_fitted(self) -> bool:
-        return self.weights is not None
-
     def _require_fit(self) -> None:
         if self.weights is None:
             raise RuntimeError("the DMP is not fitted: call fit() or load a model first")
@@ -732,11 +728,6 @@ class DMP:
         st = self._online_state()
         st.advance(dt, error)
         return st.y, st.yd, st.ydd
-
-    @property
-    def online_phase(self) -> float:
-        """Current phase ``s`` of online execution."""
-        return self._online_state().s
 
     # ------------------------------------------------------------------ model file
     def to_dict(self) -> dict[str, Any]:

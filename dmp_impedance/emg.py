@@ -510,8 +510,6 @@ def calibrate_levels(data: np.ndarray, fs: float, channel_names: Sequence[str] |
 
 
 # =============================================================================== estimator
-LEVELS = ("OK", "WARMUP", "DEGRADED", "STALE", "FAULT")
-_LEVEL_RANK = {name: i for i, name in enumerate(("OK", "DEGRADED", "WARMUP", "STALE", "FAULT"))}
 
 
 @dataclass

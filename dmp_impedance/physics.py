@@ -98,7 +98,6 @@ class ArmSimulator:
         self.steps = 0
         self.enabled = True
         self.mode = POSITION_MODE
-        self.gravity_on = True            # model gravity in the plant (always on for Baxter)
         # commands (full vectors; the node merges partial commands)
         self.q_cmd = self.q.copy()
         self.v_cmd = np.zeros(n)

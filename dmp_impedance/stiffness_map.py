@@ -244,18 +244,9 @@ class StiffnessMapping:
 
 def default_mapping_path() -> Path:
     """``config/stiffness_mapping.yaml`` of the installed package (or the source tree)."""
-    return config_file(MAPPING_FILE)
-
-
-def config_file(name: str) -> Path:
-    """``resources.config_path(name)``, falling back to the source tree's ``config/`` when the
-    ament index cannot be queried (``AMENT_PREFIX_PATH`` unset raises ``OSError`` there)."""
     from dmp_impedance.resources import config_path  # noqa: PLC0415 - keep import light
 
-    try:
-        return config_path(name)
-    except OSError:
-        return Path(__file__).resolve().parent.parent / "config" / name
+    return config_path(MAPPING_FILE)
 
 
 def load_mapping(path: str | Path | None = None) -> StiffnessMapping:

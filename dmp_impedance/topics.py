@@ -23,7 +23,6 @@ LEFT_JOINT_NAMES = (
 RIGHT_JOINT_NAMES = (
     "right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2",
 )
-HEAD_JOINT_NAMES = ("head_pan",)
 
 # --- internal streams ------------------------------------------------------------------
 EMG_RAW = "/emg/raw"

@@ -68,9 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def filter_settings(params_file: str | None) -> dict[str, Any]:
     """Envelope settings from a stiffness_estimator parameter file (missing keys: defaults)."""
     from dmp_impedance.cli import CliError  # noqa: PLC0415
-    from dmp_impedance.stiffness_map import config_file  # noqa: PLC0415
+    from dmp_impedance.resources import config_path  # noqa: PLC0415
 
-    path = Path(params_file) if params_file else config_file("stiffness_estimator.yaml")
+    path = Path(params_file) if params_file else config_path("stiffness_estimator.yaml")
     settings = dict(FILTER_DEFAULTS)
     if not path.exists():
         if params_file:
