@@ -59,7 +59,8 @@ except ImportError:  # still pinned through the environment variables above
     threadpool_info = None
     threadpool_limits = None
 
-from dmp_impedance.dmp import DMP, ImpedanceDMP  # noqa: E402
+from dmp_impedance.dmp.dmp import DMP  # noqa: E402
+from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -154,7 +155,7 @@ def ours_dmp(t, Y, formulation: str = "pastor", positions_only: bool = False) ->
 
     def prep():
         dmp.reset()
-        state["y"] = dmp._online_state().y
+        state["y"] = dmp.online.y
 
     def once():
         return dmp.step(DT)
@@ -467,7 +468,7 @@ def profile_ours(t, q, k, Y) -> str:
     ydd = np.gradient(yd, tt, axis=0, edge_order=2)
     g, y0 = Y[-1], Y[0]
     F = tau * tau * ydd + dmp.D * tau * yd - dmp.K * (g - Y)
-    Tg = F / dmp.K + (g - y0) * dmp._gate(s_demo)[:, None]
+    Tg = F / dmp.K + (g - y0) * dmp.goal_gate(s_demo)[:, None]
     A, XtT = dmp.basis.normal_equations(s_demo, Tg)
     table("DMP.fit, 14-D, 10 001 samples", {
         "whole DMP.fit": lambda: dmp.fit(t, Y),
@@ -481,7 +482,7 @@ def profile_ours(t, q, k, Y) -> str:
             np.gradient(Y, DT, axis=0, edge_order=2), DT, axis=0, edge_order=2),
         "forcing target, in place (F / K + (g - y0) gamma(s))": lambda: (
             tau * tau / dmp.K * ydd + dmp.D * tau / dmp.K * yd + (Y - g) + np.multiply.outer(
-                dmp._gate(s_demo), g - y0)),
+                dmp.goal_gate(s_demo), g - y0)),
         "input validation + range": lambda: (dmp._demos(t, Y), np.ptp(Y.T, axis=1)),
         "Cholesky factor + solve": lambda: scipy.linalg.cho_solve(
             scipy.linalg.cho_factor(A + 1e-10 * np.eye(N_BASIS), lower=True, check_finite=False),
@@ -493,7 +494,7 @@ def profile_ours(t, q, k, Y) -> str:
     tr_t = np.arange(n + 1) * DT
     s_r = np.exp(-dmp.alpha_s * tr_t / tau)
     Fr = dmp._forcing(s_r, dmp.goal, dmp.y0, transposed=True)
-    import dmp_impedance.dmp as core
+    from dmp_impedance.dmp.discretization import expm_spring_damper
     Kg, Dg = dmp._gain_groups[0]
     a_ = np.array([1.0, -1.9, 0.9])
     b_ = np.array([0.0, 1e-3, 1e-3])
@@ -503,7 +504,7 @@ def profile_ours(t, q, k, Y) -> str:
             lambda: dmp._forcing(s_r, dmp.goal, dmp.y0, transposed=True),
         "(dense, for comparison) basis.features(s) on the rollout grid": lambda: dmp.basis.features(s_r),
         "1 x scipy.signal.lfilter over (14, 10002)": lambda: scipy.signal.lfilter(b_, a_, Fr, axis=-1),
-        "homogeneous response exp(A t) sequences": lambda: core._expm_spring_damper(Kg, Dg, tr_t / tau),
+        "homogeneous response exp(A t) sequences": lambda: expm_spring_damper(Kg, Dg, tr_t / tau),
         "one elementwise pass a * X + Y over (14, 10001)": lambda: 2.0 * Fr + Fr,
         "(layout) the same pass with a per-dimension row vector over (10001, 14)":
             (lambda Ft=np.ascontiguousarray(Fr.T): dmp.K * Ft + Ft),
@@ -524,7 +525,7 @@ def profile_ours(t, q, k, Y) -> str:
     n_steps = len(t) - 1
     dmp.reset()
     skill.reset()
-    st = dmp._online_state()
+    st = dmp.online
     xin = np.linspace(-5.0, 0.0, N_BASIS)
     xbuf = np.empty(N_BASIS)
     table("One online step (DMP.step, 14-D; ImpedanceDMP.step adds the stiffness decoding)", {

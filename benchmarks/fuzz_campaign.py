@@ -482,7 +482,7 @@ class Stats:
 def build_model(path: Path, duration: float = 4.0) -> Path:
     """A small trajectory + indicator skill from the synthetic cut demonstration."""
     from dmp_impedance.demonstration import CutDemonstration
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     t, q, p = CutDemonstration(duration=duration, t_rest=0.3).sample(100.0)
     ImpedanceDMP(7, 1, 30, joint_names=LEFT).fit(t, q, p).save(path)

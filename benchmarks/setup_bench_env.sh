@@ -49,7 +49,7 @@ fi
 stamp="$venv/.bench-installed"
 want="$( (cat requirements.txt constraints.txt "$here/setup_bench_env.sh"; printf '%s\n' "${BENCH_PKGS[@]}") | sha256sum | cut -d' ' -f1)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] &&
-  "$venv/bin/python" -c 'import movement_primitives.dmp_fast, pydmps, dmp_impedance.dmp' 2>/dev/null; then
+  "$venv/bin/python" -c 'import movement_primitives.dmp_fast, pydmps, dmp_impedance.dmp.dmp' 2>/dev/null; then
   echo "[setup_bench_env] $venv is up to date" >&2
   exit 0
 fi
@@ -71,7 +71,7 @@ if ! "$venv/bin/python" -c 'import movement_primitives.dmp_fast' 2>/dev/null; th
     "the benchmark will use its pure-Python rk4/euler step functions" >&2
 fi
 "$venv/bin/python" - <<'EOF'
-import numpy, scipy, movement_primitives, pydmps, dmp_impedance.dmp
+import numpy, scipy, movement_primitives, pydmps, dmp_impedance.dmp.dmp
 try:
     import movement_primitives.dmp_fast  # noqa: F401
     fast = "yes"

@@ -312,9 +312,9 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
 
 # --------------------------------------------------------------------------- trials offline
 def offline_skill(arm: LeftArm | None = None) -> Any:
-    """The :class:`~dmp_impedance.dmp.ImpedanceDMP` of the built-in demonstration (as ``demo --offline``)."""
+    """The :class:`~dmp_impedance.dmp.impedance_dmp.ImpedanceDMP` of the built-in demonstration (as ``demo --offline``)."""
     from .demonstration import CutDemonstration  # noqa: PLC0415 - heavy, only when asked
-    from .dmp import ImpedanceDMP  # noqa: PLC0415
+    from .dmp.impedance_dmp import ImpedanceDMP  # noqa: PLC0415
 
     arm = arm or LeftArm()
     t, q, p = CutDemonstration().sample(1000.0, arm)

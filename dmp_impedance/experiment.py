@@ -452,7 +452,7 @@ class Experiment:
     def offline_check(self, model: Path, results: Sequence[TrialResult]) -> None:
         """Run each trial's plan in the offline simulation and record its outcome beside the ROS one."""
         from dmp_impedance.cut_prediction import simulate_impedance_cut
-        from dmp_impedance.dmp import ImpedanceDMP
+        from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
         from dmp_impedance.stiffness_map import load_mapping
         from dmp_impedance.task import CuttingObject
 

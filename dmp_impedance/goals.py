@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
-from dmp_impedance.dmp import ImpedanceDMP
+from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 from dmp_impedance.suggest import closest_hint
 
 NODE_KEY = "dmp_planner"

@@ -1,4 +1,4 @@
-r"""From a recorded demonstration bag to a learned :class:`~dmp_impedance.dmp.ImpedanceDMP`.
+r"""From a recorded demonstration bag to a learned :class:`~dmp_impedance.dmp.impedance_dmp.ImpedanceDMP`.
 
 No rclpy import: messages are read with :func:`dmp_impedance.bag.read_messages` and decoded with
 the pure-Python ``rosbags`` CDR deserializer.
@@ -32,7 +32,7 @@ import scipy.signal
 
 from dmp_impedance import topics
 from dmp_impedance.bag import BagError, read_messages
-from dmp_impedance.dmp import ImpedanceDMP
+from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
 SPEED_THRESHOLD = 0.02   # rad/s, motion detection on |qd|_2
 MARGIN_S = 0.3           # s of rest kept before and after the motion

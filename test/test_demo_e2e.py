@@ -35,7 +35,7 @@ def children_on_domain(domain: int) -> list[int]:
 
 def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> None:
     from dmp_impedance.bag import bag_info, read_messages
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     out = tmp_path / "demo"
     domain = int(ros_env["ROS_DOMAIN_ID"])

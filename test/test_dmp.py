@@ -9,7 +9,10 @@ import pytest
 import yaml
 from scipy.integrate import solve_ivp
 
-from dmp_impedance.dmp import DMP, MODEL_VERSION, ImpedanceDMP, _foh_coefficients
+from dmp_impedance.dmp.discretization import foh_coefficients as _foh_coefficients
+from dmp_impedance.dmp.dmp import DMP
+from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
+from dmp_impedance.dmp.model_file import MODEL_VERSION
 from scipy.linalg import expm
 
 
@@ -111,7 +114,7 @@ def test_positions_only_rollout_equals_full_rollout() -> None:
 
 @pytest.mark.parametrize("n_basis, overlap", [(10, 0.5), (50, 0.5), (50, 0.1), (50, 0.8), (200, 0.5)])
 def test_banded_basis_equals_dense(n_basis: int, overlap: float) -> None:
-    from dmp_impedance.dmp import Basis
+    from dmp_impedance.dmp.basis import Basis
     basis = Basis.equidistant_in_time(n_basis, math.log(100.0), overlap)
     if n_basis >= 50:
         assert 0 < basis.band_width < n_basis        # the band is actually used

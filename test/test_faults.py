@@ -55,7 +55,7 @@ def make_model(path: Path) -> Path:
     """A small trajectory + stiffness skill (the built-in cut, 4 s) saved to ``path``."""
     from dmp_impedance.baxter import LeftArm
     from dmp_impedance.demonstration import CutDemonstration
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     t, q, p = CutDemonstration(duration=4.0, t_rest=0.3).sample(200.0, LeftArm())
     ImpedanceDMP(7, 1, 30, joint_names=LEFT).fit(t, q, p).save(path)

@@ -130,7 +130,7 @@ def test_goal_files_in_config_are_valid_for_the_default_skill(arm: LeftArm) -> N
     from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
 
     t, q, p = CutDemonstration().sample(100.0, arm)
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     skill = ImpedanceDMP(7, 1, 50).fit(t, q, p)
     labels = []

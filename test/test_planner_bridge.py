@@ -19,7 +19,7 @@ LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_
 def model_file(tmp_path_factory) -> Path:
     from dmp_impedance.baxter import LeftArm
     from dmp_impedance.demonstration import CutDemonstration
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     t, q, p = CutDemonstration(duration=4.0, t_rest=0.3).sample(200.0, LeftArm())
     path = tmp_path_factory.mktemp("model") / "model.yaml"
@@ -118,7 +118,7 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
     from std_srvs.srv import Trigger
 
     from dmp_impedance.baxter import EFFORT_LIMIT
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
     from dmp_impedance.stiffness_map import load_mapping
 
     doc = yaml.safe_load(model_file.read_text())

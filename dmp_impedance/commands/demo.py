@@ -136,7 +136,7 @@ def run_offline(args: argparse.Namespace) -> int:
     from dmp_impedance.baxter import LeftArm, POSITION_LOWER, POSITION_UPPER
     from dmp_impedance.goals import Goal, goal_problem, load_goal_file
     from dmp_impedance.demonstration import CutDemonstration
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
     from dmp_impedance.plots import Trace, plot_fig5
 
     out: Path = args.out

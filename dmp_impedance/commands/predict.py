@@ -41,7 +41,7 @@ def load_inputs(obj_names: Sequence[str], mapping: Path | None, model: Path | No
     """``(objects, mapping, skill)``, each validated (one-line ValueError on a bad file); the skill
     is loaded, or learned from the built-in demonstration, once."""
     from dmp_impedance.cut_prediction import offline_skill
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
     from dmp_impedance.stiffness_map import load_mapping
     from dmp_impedance.task import CuttingObject
 
