@@ -1,7 +1,7 @@
 """Benchmark of the bag writer and of the bag_recorder node (issue 3, item 6).
 
 1. Write speed: the same pre-serialized messages (7-joint JointState at 1 kHz interleaved with
-   20x4 EMG chunks at 100 Hz, clean CDR) written by :class:`dmp_impedance.bag.BagWriter` and by
+   20x4 EMG chunks at 100 Hz, clean CDR) written by :class:`dmp_impedance.bags.writer.BagWriter` and by
    ``rosbags``' Writer (MCAP storage, v9), uncompressed and zstd; median of ``--repeat`` runs.
 2. Recorder throughput: a plain rclpy publisher process (RELIABLE, KEEP_LAST 1000) sends
    JointState at a given rate plus EMG chunks at 100 Hz to a ``bag_recorder`` process for
@@ -90,7 +90,7 @@ print(json.dumps({"counts": counts, "acked": acked, "elapsed": elapsed, "max_lat
 def _messages(n: int) -> list[tuple[str, str, int, int, bytes]]:
     from sensor_msgs.msg import Image, JointState
 
-    from dmp_impedance.bag import encode
+    from dmp_impedance.wire.serialization import encode
 
     names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
     t0 = time.time_ns()
@@ -118,7 +118,9 @@ def bench_write(n: int, repeat: int) -> list[dict]:
     from rosbags.rosbag2 import Writer as RosbagsWriter
     from rosbags.typesys import Stores, get_typestore
 
-    from dmp_impedance.bag import BagWriter, OfferedQos
+    from dmp_impedance.bags.qos import OfferedQos
+
+    from dmp_impedance.bags.writer import BagWriter
 
     msgs = _messages(n)
     ts = get_typestore(Stores.ROS2_JAZZY)
@@ -230,7 +232,7 @@ def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
             rec.wait()
     line = [x for x in pub.stdout.splitlines() if x.startswith("{")]
     res = json.loads(line[-1]) if line else {"error": pub.stderr[-500:]}
-    from dmp_impedance.bag import bag_info
+    from dmp_impedance.bags.reader import bag_info
 
     info = bag_info(out)
     counts = {t.name: t.message_count for t in info.topics}

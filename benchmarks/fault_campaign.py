@@ -264,7 +264,7 @@ class Campaign:
                   # no command stamped after the bridge's "joint states stale" line (same clock)
                   still=lambda: m.cmd_stamp <= log_stamps(self.bridge_log(), STALE_STATES)[-1])
         # bag recorder: kill, reindex, restart into a new bag
-        from dmp_impedance.bag import bag_info, read_messages
+        from dmp_impedance.bags.reader import bag_info, read_messages
 
         bag = self.out / "bag_1"
         st.kill("bag_recorder")
@@ -332,7 +332,7 @@ class Campaign:
 
     # -- 3. full disk
     def full_disk(self) -> None:
-        from dmp_impedance.bag import bag_info, read_messages
+        from dmp_impedance.bags.reader import bag_info, read_messages
 
         if self.full_dir is None:
             self.results["full_disk"] = {"skipped": "no tmpfs given (--full-dir)"}

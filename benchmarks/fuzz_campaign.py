@@ -1174,7 +1174,7 @@ class Harness:
         for f in s.service_failures:
             s.violation(f"parameter service: {f}")
         try:
-            from dmp_impedance.bag import read_messages
+            from dmp_impedance.bags.reader import read_messages
             n = sum(1 for _ in read_messages(self.work / "bag"))
             s.recovery["bag_messages"] = n
             if n == 0:

@@ -242,7 +242,7 @@ def run(args: argparse.Namespace) -> dict:
                          "slope_mb_per_10min": float(slope)}
     result["rss"] = slopes
     if args.soak:
-        from dmp_impedance.bag import bag_info
+        from dmp_impedance.bags.reader import bag_info
 
         info = bag_info(out / "soak_bag")
         rec = {t.name: t.message_count for t in info.topics}
@@ -263,7 +263,7 @@ def recorder_loss(bag: Path, publisher_log: Path, chunk_period_ns: int) -> dict:
     import re
     import struct
 
-    from dmp_impedance.bag import read_messages
+    from dmp_impedance.bags.reader import read_messages
 
     stamps = []
     for _topic, _type, _log, data in read_messages(bag, ["/emg/raw"]):

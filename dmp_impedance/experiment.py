@@ -239,7 +239,7 @@ def _series(bag: Path, topic: str, names: Sequence[str] | None = None
     columns are ``names`` (default: those of the first message), looked up by name."""
     from rosbags.typesys import Stores, get_typestore
 
-    from dmp_impedance.bag import read_messages
+    from dmp_impedance.bags.reader import read_messages
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     t, rows = [], []

@@ -1,6 +1,6 @@
 r"""From a recorded demonstration bag to a learned :class:`~dmp_impedance.dmp.impedance_dmp.ImpedanceDMP`.
 
-No rclpy import: messages are read with :func:`dmp_impedance.bag.read_messages` and decoded with
+No rclpy import: messages are read with :func:`dmp_impedance.bags.reader.read_messages` and decoded with
 the pure-Python ``rosbags`` CDR deserializer.
 
 Steps (all documented thresholds are arguments of :func:`demonstration_from_bag`):
@@ -31,7 +31,8 @@ import numpy as np
 import scipy.signal
 
 from dmp_impedance import topics
-from dmp_impedance.bag import BagError, read_messages
+from dmp_impedance.bags.errors import BagError
+from dmp_impedance.bags.reader import read_messages
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
 SPEED_THRESHOLD = 0.02   # rad/s, motion detection on |qd|_2

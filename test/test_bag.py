@@ -1,4 +1,4 @@
-"""Unit tests of dmp_impedance.bag / msgdefs (no ROS graph; rclpy only as a serializer).
+"""Unit tests of dmp_impedance.bags / wire.msgdefs (no ROS graph; rclpy only as a serializer).
 
 Independent judges: the ``rosbags`` Reader + Jazzy type store and the ``mcap`` Python reader.
 """
@@ -24,8 +24,15 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
 from rosbags.typesys import Stores, get_typestore
 
-from dmp_impedance import bag as B
-from dmp_impedance import cli, msgdefs
+from dmp_impedance.bags.errors import BagError
+from dmp_impedance.bags.metadata import validate_metadata
+from dmp_impedance.bags.qos import INFINITE_NSEC, INFINITE_SEC, OfferedQos
+from dmp_impedance.bags.reader import bag_info, read_decoded, read_messages
+from dmp_impedance.bags.reindex import reindex
+from dmp_impedance.bags.writer import BagWriter
+from dmp_impedance.wire.serialization import _rclpy_type_name, decode, encode
+from dmp_impedance import cli
+from dmp_impedance.wire import msgdefs
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Image, JointState
@@ -62,23 +69,23 @@ def _messages(n: int = 400) -> list[tuple[str, str, int, int, bytes, object]]:
                         velocity=[0.5] * 7)  # effort=[]: the padding trap
         js.header.stamp.sec, js.header.stamp.nanosec = divmod(T0 + i * 1_000_000, 10**9)
         out.append(("/robot/joint_states", JS, T0 + i * 1_000_000 + 50_000, T0 + i * 1_000_000,
-                    B.encode(js), js))
+                    encode(js), js))
         if i % 10 == 0:
             arr = rng.standard_normal((20, 4))
             img = Image(height=20, width=4, encoding="64FC1", step=32, data=arr.tobytes())
             img.header.frame_id = "emg"
             out.append(("/emg/raw", IMG, T0 + i * 1_000_000 + 70_000, T0 + i * 1_000_000 + 1,
-                        B.encode(img), img))
+                        encode(img), img))
     st = DiagnosticStatus(name="robot", values=[KeyValue(key="enabled", value="true")])
     out.append(("/robot/state", "diagnostic_msgs/msg/DiagnosticStatus", T0 + 10**9,
-                T0 + 10**9, B.encode(st), st))
+                T0 + 10**9, encode(st), st))
     return out
 
 
 def _write(path: Path, msgs, **kw) -> Path:
-    reliable = B.OfferedQos(reliability="reliable")
-    latched = B.OfferedQos(reliability="reliable", durability="transient_local")
-    with B.BagWriter(path, **kw) as w:
+    reliable = OfferedQos(reliability="reliable")
+    latched = OfferedQos(reliability="reliable", durability="transient_local")
+    with BagWriter(path, **kw) as w:
         for topic, type_name, *_ in msgs:
             w.add_topic(topic, type_name,
                         qos_profiles=[latched if topic == "/robot/state" else reliable])
@@ -132,28 +139,28 @@ def test_schema_dependency_order_is_depth_first_sorted_once():
 def test_encode_trims_rclpy_padding_and_rosbags_accepts():
     js = JointState(name=["a", "b"], position=[1.0, 2.0], velocity=[0.0, 0.0])
     raw = serialize_message(js)
-    clean = B.encode(js)
+    clean = encode(js)
     assert len(raw) == len(clean) + 4  # trailing junk after the empty effort[]
-    assert clean == B.encode(js) == bytes(TS.serialize_cdr(TS.deserialize_cdr(clean, JS), JS))
+    assert clean == encode(js) == bytes(TS.serialize_cdr(TS.deserialize_cdr(clean, JS), JS))
     with pytest.raises(Exception):
         TS.deserialize_cdr(raw, JS)
     back = TS.deserialize_cdr(clean, JS)
     assert list(back.position) == [1.0, 2.0] and len(back.effort) == 0
     assert deserialize_message(clean, JointState) == js
     full = Float64(data=3.5)
-    assert B.encode(full) == serialize_message(full)
+    assert encode(full) == serialize_message(full)
     for m in (Float64MultiArray(), JointState(position=[1.0], velocity=[], effort=[2.0]),
               WrenchStamped(), DiagnosticStatus(), Image(data=b"")):
-        data = B.encode(m)  # every reader accepts it and it decodes to the same message
-        ty = B._rclpy_type_name(m)
+        data = encode(m)  # every reader accepts it and it decodes to the same message
+        ty = _rclpy_type_name(m)
         TS.deserialize_cdr(data, ty)
         assert deserialize_message(data, type(m)) == m
     for mask in range(16):  # every empty/non-empty combination of JointState's sequences
         f = [bool(mask & (1 << k)) for k in range(4)]
         m = JointState(name=["a"] * f[0], position=[1.0] * f[1], velocity=[2.0] * f[2],
                        effort=[3.0] * f[3])
-        TS.deserialize_cdr(B.encode(m), JS)
-        assert deserialize_message(B.encode(m), JointState) == m
+        TS.deserialize_cdr(encode(m), JS)
+        assert deserialize_message(encode(m), JointState) == m
 
 
 # --------------------------------------------------------------------------- writer/readers
@@ -184,7 +191,7 @@ def test_bag_layout_and_mcap_records(demo_bag, msgs):
     assert sum(isinstance(r, Message) for r in records) == len(msgs)
     assert isinstance(records[-1], Footer) and records[-1].summary_crc != 0
     embedded = yaml.safe_load(meta[0].metadata["serialized_metadata"])
-    assert B.validate_metadata({"rosbag2_bagfile_information": embedded}) == []
+    assert validate_metadata({"rosbag2_bagfile_information": embedded}) == []
 
 
 def test_rosbags_reader_and_typestore_read_every_message(demo_bag, msgs):
@@ -210,21 +217,21 @@ def test_rosbags_reader_and_typestore_read_every_message(demo_bag, msgs):
 
 
 def test_read_messages_and_decode(demo_bag, msgs):
-    got = list(B.read_messages(demo_bag))
+    got = list(read_messages(demo_bag))
     assert [tuple(m) for m in got] == [(t, ty, log, d) for t, ty, log, _p, d, _ in msgs]
-    only = list(B.read_messages(demo_bag, topics=["/emg/raw"]))
+    only = list(read_messages(demo_bag, topics=["/emg/raw"]))
     assert len(only) == sum(1 for m in msgs if m[0] == "/emg/raw")
     topic, ty, _t, data = only[3]
-    img = B.decode(ty, data)
+    img = decode(ty, data)
     assert isinstance(img, Image) and (img.height, img.width, img.encoding) == (20, 4, "64FC1")
     assert np.frombuffer(bytes(img.data), np.float64).reshape(20, 4).shape == (20, 4)
-    decoded = list(B.read_decoded(demo_bag / "demo_0.mcap", topics=["/robot/joint_states"]))
+    decoded = list(read_decoded(demo_bag / "demo_0.mcap", topics=["/robot/joint_states"]))
     assert [m.position[0] for _, m, _ in decoded] == [float(i) for i in range(len(decoded))]
 
 
 def test_metadata_yaml_has_what_rosbag2_needs(demo_bag, msgs):
     doc = yaml.safe_load((demo_bag / "metadata.yaml").read_text())
-    assert B.validate_metadata(doc) == []
+    assert validate_metadata(doc) == []
     m = doc["rosbag2_bagfile_information"]
     assert m["version"] == 9 and m["storage_identifier"] == "mcap"
     assert m["relative_file_paths"] == ["demo_0.mcap"]
@@ -248,7 +255,7 @@ def test_metadata_yaml_has_what_rosbag2_needs(demo_bag, msgs):
     del bad["rosbag2_bagfile_information"]["files"]
     bad["rosbag2_bagfile_information"]["topics_with_message_count"][0]["topic_metadata"][
         "offered_qos_profiles"] = "- history: 3"
-    problems = B.validate_metadata(bad)
+    problems = validate_metadata(bad)
     assert any("files" in p for p in problems) and any("offered_qos" in p for p in problems)
 
 
@@ -278,19 +285,19 @@ def test_background_writer_thread_gives_the_same_bag(tmp_path, msgs):
 def test_writer_refuses_to_overwrite(tmp_path, msgs):
     path = _write(tmp_path / "b", msgs[:5])
     before = (path / "b_0.mcap").read_bytes()
-    with pytest.raises(B.BagError, match="already exists"):
-        B.BagWriter(path)
+    with pytest.raises(BagError, match="already exists"):
+        BagWriter(path)
     assert (path / "b_0.mcap").read_bytes() == before
     _write(path, msgs[:2], overwrite=True)
-    assert len(list(B.read_messages(path))) == 2
+    assert len(list(read_messages(path))) == 2
     other = tmp_path / "notabag"
     other.mkdir()
     (other / "precious.txt").write_text("x")
-    with pytest.raises(B.BagError, match="not a bag directory"):
-        B.BagWriter(other, overwrite=True)
+    with pytest.raises(BagError, match="not a bag directory"):
+        BagWriter(other, overwrite=True)
     assert (other / "precious.txt").exists()
-    with pytest.raises(B.BagError, match="parent directory"):
-        B.BagWriter(tmp_path / "missing" / "bag")
+    with pytest.raises(BagError, match="parent directory"):
+        BagWriter(tmp_path / "missing" / "bag")
 
 
 # --------------------------------------------------------------------------- other writers
@@ -351,14 +358,14 @@ def _humble_bag(path: Path, msgs, version: int) -> Path:
 @pytest.mark.parametrize("version", [5, 6, 7, 8])
 def test_reads_older_rosbag2_bags(tmp_path, msgs, version):
     path = _humble_bag(tmp_path / f"old{version}", msgs, version)
-    assert B.validate_metadata(yaml.safe_load((path / "metadata.yaml").read_text())) == []
-    got = list(B.read_messages(path))
+    assert validate_metadata(yaml.safe_load((path / "metadata.yaml").read_text())) == []
+    got = list(read_messages(path))
     assert [m.data for m in got] == [m[4] for m in msgs]
-    info = B.bag_info(path)
+    info = bag_info(path)
     assert info.metadata_version == version and info.message_count == len(msgs)
     q = info.topic("/robot/joint_states").offered_qos_profiles[0]
     assert (q.history, q.reliability, q.durability) == ("unknown", "reliable", "volatile")
-    assert q.deadline == (B.INFINITE_SEC, B.INFINITE_NSEC)  # Foxy-style infinity mapped
+    assert q.deadline == (INFINITE_SEC, INFINITE_NSEC)  # Foxy-style infinity mapped
 
 
 def test_reads_rosbags_written_bags_v8_and_v9(tmp_path, msgs):
@@ -373,11 +380,11 @@ def test_reads_rosbags_written_bags_v8_and_v9(tmp_path, msgs):
                     conns[topic] = w.add_connection(topic, type_name, typestore=TS,
                                                     offered_qos_profiles=[qos])
                 w.write(conns[topic], log, data)
-        assert [m.data for m in B.read_messages(path)] == [m[4] for m in msgs]
-        info = B.bag_info(path)
+        assert [m.data for m in read_messages(path)] == [m[4] for m in msgs]
+        info = bag_info(path)
         assert info.metadata_version == version
         assert info.topic("/emg/raw").offered_qos_profiles[0].history == "keep_last"
-        assert [m.data for m in B.read_messages(info.files[0])] == [m[4] for m in msgs]  # bare
+        assert [m.data for m in read_messages(info.files[0])] == [m[4] for m in msgs]  # bare
 
 
 def test_reads_file_compressed_bag(tmp_path, msgs):
@@ -393,18 +400,18 @@ def test_reads_file_compressed_bag(tmp_path, msgs):
     m["relative_file_paths"] = ["fz_0.mcap.zstd"]
     m["compression_format"], m["compression_mode"] = "zstd", "FILE"
     (path / "metadata.yaml").write_text(yaml.safe_dump(meta))
-    assert [x.data for x in B.read_messages(path)] == [x[4] for x in msgs]
-    assert B.bag_info(path).message_count == len(msgs)
+    assert [x.data for x in read_messages(path)] == [x[4] for x in msgs]
+    assert bag_info(path).message_count == len(msgs)
 
 
 def test_bare_mcap_and_directory_without_metadata(demo_bag, msgs, tmp_path):
     bare = tmp_path / "bare.mcap"
     shutil.copy(demo_bag / "demo_0.mcap", bare)
-    assert len(list(B.read_messages(bare))) == len(msgs)
-    info = B.bag_info(bare)
+    assert len(list(read_messages(bare))) == len(msgs)
+    info = bag_info(bare)
     assert info.metadata_version is None and info.message_count == len(msgs)
     (demo_bag / "metadata.yaml").unlink()
-    assert len(list(B.read_messages(demo_bag))) == len(msgs)
+    assert len(list(read_messages(demo_bag))) == len(msgs)
 
 
 def test_split_bag_is_merged_in_time_order(tmp_path, msgs):
@@ -414,11 +421,11 @@ def test_split_bag_is_merged_in_time_order(tmp_path, msgs):
     split.mkdir()
     shutil.copy(a / "a_0.mcap", split / "split_0.mcap")
     shutil.copy(b / "b_0.mcap", split / "split_1.mcap")
-    assert [m.data for m in B.read_messages(split)] == [m[4] for m in msgs]
-    report = B.reindex(split)
+    assert [m.data for m in read_messages(split)] == [m[4] for m in msgs]
+    report = reindex(split)
     assert report.message_count == len(msgs) and not any(r for _, _, r in report.files)
-    assert B.bag_info(split).metadata_version == 9
-    assert B.validate_metadata(yaml.safe_load((split / "metadata.yaml").read_text())) == []
+    assert bag_info(split).metadata_version == 9
+    assert validate_metadata(yaml.safe_load((split / "metadata.yaml").read_text())) == []
 
 
 # --------------------------------------------------------------------------- errors
@@ -451,8 +458,8 @@ def test_unreadable_paths_and_formats_name_the_file(tmp_path, demo_bag):
     shutil.copy(demo_bag / "demo_0.mcap", gone / "other.mcap")
     cases["listed"] = (gone, "listed in metadata.yaml but missing")
     for key, (path, needle) in cases.items():
-        for fn in (lambda p: list(B.read_messages(p)), B.bag_info):
-            with pytest.raises(B.BagError) as exc:
+        for fn in (lambda p: list(read_messages(p)), bag_info):
+            with pytest.raises(BagError) as exc:
                 fn(path)
             text = str(exc.value)
             assert needle in text, (key, text)
@@ -466,10 +473,10 @@ def test_truncated_and_corrupt_files(tmp_path, msgs):
     cut = tmp_path / "cut"
     shutil.copytree(path, cut)
     (cut / "t_0.mcap").write_bytes(data[: len(data) // 2])
-    with pytest.raises(B.BagError, match=r"t_0\.mcap: truncated.*bag reindex"):
-        list(B.read_messages(cut))
-    with pytest.raises(B.BagError, match="truncated"):
-        B.bag_info(cut)
+    with pytest.raises(BagError, match=r"t_0\.mcap: truncated.*bag reindex"):
+        list(read_messages(cut))
+    with pytest.raises(BagError, match="truncated"):
+        bag_info(cut)
     bad = tmp_path / "bad"
     shutil.copytree(path, bad)
     raw = bytearray(data)
@@ -478,8 +485,8 @@ def test_truncated_and_corrupt_files(tmp_path, msgs):
     mid = first_chunk.chunk_start_offset + first_chunk.chunk_length // 2
     raw[mid: mid + 64] = bytes(64)
     (bad / "t_0.mcap").write_bytes(bytes(raw))
-    with pytest.raises(B.BagError, match=r"t_0\.mcap: corrupt"):
-        list(B.read_messages(bad))
+    with pytest.raises(BagError, match=r"t_0\.mcap: corrupt"):
+        list(read_messages(bad))
 
 
 def test_reindex_recovers_every_finished_chunk(tmp_path, msgs):
@@ -492,11 +499,11 @@ def test_reindex_recovers_every_finished_chunk(tmp_path, msgs):
     cut_at = target.chunk_start_offset + target.chunk_length + target.message_index_length + 17
     (path / "metadata.yaml").unlink()
     (path / "k_0.mcap").write_bytes(data[:cut_at])
-    report = B.reindex(path)
+    report = reindex(path)
     assert report.files == [("k_0.mcap", report.message_count, True)]
     with open(tmp_path / "k" / "k_0.mcap.truncated", "rb") as f:
         assert f.read() == data[:cut_at]
-    got = list(B.read_messages(path))
+    got = list(read_messages(path))
     # the messages of the chunks finished before the cut, in order, nothing else
     with open(tmp_path / "k" / "k_0.mcap", "rb") as f:
         n_expected = make_reader(f).get_summary().statistics.message_count
@@ -551,4 +558,4 @@ def test_cli_bag_reindex(bag_cli, demo_bag, capsys):
     (demo_bag / "metadata.yaml").unlink()
     assert bag_cli(["bag", "reindex", str(demo_bag)]) == 0
     assert "demo_0.mcap: 441 messages, ok" in capsys.readouterr().out
-    assert B.bag_info(demo_bag).metadata_version == 9
+    assert bag_info(demo_bag).metadata_version == 9

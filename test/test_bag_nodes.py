@@ -21,7 +21,13 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 
 from conftest import _next_domain, executable, start_process
-from dmp_impedance import bag as B
+from dmp_impedance.bags.errors import BagError
+from dmp_impedance.bags.metadata import validate_metadata
+from dmp_impedance.bags.qos import OfferedQos
+from dmp_impedance.bags.reader import bag_info, read_messages
+from dmp_impedance.bags.reindex import reindex
+from dmp_impedance.bags.writer import BagWriter
+from dmp_impedance.wire.serialization import decode
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 JS_TOPIC = "/robot/joint_states"
@@ -210,9 +216,9 @@ def test_zero_loss_1khz_joint_states_and_emg_chunks(recorded):
     bag = recorded["bag"]
     counts = {}
     positions, emg_means = [], []
-    for topic, type_name, log_ns, data in B.read_messages(bag):
+    for topic, type_name, log_ns, data in read_messages(bag):
         counts[topic] = counts.get(topic, 0) + 1
-        msg = B.decode(type_name, data)
+        msg = decode(type_name, data)
         if topic == JS_TOPIC:
             positions.append(msg.position[0])
         else:
@@ -253,7 +259,7 @@ def test_recorded_bag_is_read_by_rosbags_and_mcap(recorded):
             m += 1
     assert m == 11000
     doc = yaml.safe_load((bag / "metadata.yaml").read_text())
-    assert B.validate_metadata(doc) == []
+    assert validate_metadata(doc) == []
     info = doc["rosbag2_bagfile_information"]
     assert info["version"] == 9 and info["message_count"] == 11000
     assert info["relative_file_paths"] == ["demo_0.mcap"]
@@ -267,13 +273,13 @@ def test_play_then_record_again_gives_identical_payloads(recorded, procs, tmp_pa
                                     "-p", "wait_for_subscribers:=1"])
     assert wait_exit(player, 60.0) == 0, player.log.read_text()
     assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
-    first = list(B.read_messages(recorded["bag"]))
-    second = list(B.read_messages(again))
+    first = list(read_messages(recorded["bag"]))
+    second = list(read_messages(again))
     for topic in (JS_TOPIC, EMG_TOPIC):
         a = [m.data for m in first if m.topic == topic]
         b = [m.data for m in second if m.topic == topic]
         assert len(a) == len(b) and a == b, topic
-    info = B.bag_info(again)
+    info = bag_info(again)
     assert {t.name: t.type for t in info.topics} == {
         JS_TOPIC: "sensor_msgs/msg/JointState", EMG_TOPIC: "sensor_msgs/msg/Image"}
 
@@ -285,13 +291,13 @@ def test_sigterm_finalizes(procs, tmp_path):
     assert res["acked"]
     assert stop(rec, signal.SIGTERM) == 0, rec.log.read_text()
     assert (tmp_path / "term" / "metadata.yaml").exists()
-    assert B.bag_info(tmp_path / "term").topic(JS_TOPIC).message_count == res["counts"]["js"] == 500
+    assert bag_info(tmp_path / "term").topic(JS_TOPIC).message_count == res["counts"]["js"] == 500
 
 
 def test_max_duration_shuts_down_and_finalizes(procs, tmp_path):
     rec = procs.recorder(tmp_path / "timed", "max_duration:=1.5", "topics:=[/rosout]")
     assert wait_exit(rec, 30.0) == 0, rec.log.read_text()
-    info = B.bag_info(tmp_path / "timed")
+    info = bag_info(tmp_path / "timed")
     assert info.metadata_version == 9
     assert [t.name for t in info.topics] in ([], ["/rosout"])
 
@@ -305,11 +311,11 @@ def test_sigkill_then_reindex_recovers_up_to_last_chunk(procs, tmp_path):
     stop(rec, signal.SIGKILL)
     res = publisher_result(pub)
     assert not (out / "metadata.yaml").exists()
-    with pytest.raises(B.BagError, match="reindex"):
-        list(B.read_messages(out))
-    report = B.reindex(out)
+    with pytest.raises(BagError, match="reindex"):
+        list(read_messages(out))
+    report = reindex(out)
     assert report.files[0][2] is True  # repaired
-    got = [B.decode(t, d).position[0] for _, t, _, d in B.read_messages(out)]
+    got = [decode(t, d).position[0] for _, t, _, d in read_messages(out)]
     assert 0 < len(got) < res["counts"]["js"]
     assert got == [float(i) for i in range(len(got))]  # a clean prefix: nothing lost inside
     with RosbagsReader(out) as r:
@@ -318,7 +324,7 @@ def test_sigkill_then_reindex_recovers_up_to_last_chunk(procs, tmp_path):
 
 def test_recorder_refuses_to_overwrite(procs, tmp_path):
     out = tmp_path / "exists"
-    with B.BagWriter(out) as w:
+    with BagWriter(out) as w:
         w.add_topic("/x", "std_msgs/msg/Float64")
         w.write("/x", 1, bytes([0, 1, 0, 0]) + bytes(8))
     before = {p.name: p.read_bytes() for p in out.iterdir()}
@@ -335,10 +341,10 @@ def _small_bag(path: Path, t0: int = 1_797_000_000_000_000_000) -> Path:
     from rclpy.serialization import serialize_message
     from std_msgs.msg import Float64
 
-    with B.BagWriter(path) as w:
+    with BagWriter(path) as w:
         for topic in ("/a", "/c"):
             w.add_topic(topic, "std_msgs/msg/Float64",
-                        qos_profiles=[B.OfferedQos(reliability="reliable")])
+                        qos_profiles=[OfferedQos(reliability="reliable")])
         for i in range(100):
             for topic in ("/a", "/c"):
                 w.write(topic, t0 + i * 10_000_000, serialize_message(Float64(data=float(i))))
@@ -405,7 +411,7 @@ def test_recorder_with_use_sim_time_follows_the_player_clock(procs, tmp_path):
         "-p", "clock:=100.0", "-p", "wait_for_subscribers:=1", "-p", "delay:=0.5"])
     assert wait_exit(player, 30.0) == 0, player.log.read_text()
     assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
-    logs = [m.log_time_ns for m in B.read_messages(out)]
+    logs = [m.log_time_ns for m in read_messages(out)]
     assert len(logs) == 100
     assert t0 - 1_000_000_000 <= logs[0] and logs[-1] <= t0 + 2_000_000_000  # bag time
 
@@ -443,7 +449,7 @@ def test_config_files_load(procs, tmp_path, listener):
                                   str(config_path("bag_recorder.yaml")), "-p",
                                   f"output:={tmp_path / 'cfg'}", "-p", "max_duration:=1.0"])
     assert wait_exit(rec, 30.0) == 0, rec.log.read_text()
-    assert B.bag_info(tmp_path / "cfg").metadata_version == 9
+    assert bag_info(tmp_path / "cfg").metadata_version == 9
     bag = _small_bag(tmp_path / "small")
     player = procs.start("player_cfg", [
         executable("bag_player"), "--ros-args", "--params-file", str(config_path("bag_player.yaml")),
@@ -455,9 +461,9 @@ def test_config_files_load(procs, tmp_path, listener):
 
 def test_reading_needs_no_rclpy(tmp_path):
     bag = _small_bag(tmp_path / "small")
-    code = ("import sys; from dmp_impedance import bag; "
-            f"n = sum(1 for _ in bag.read_messages({str(bag)!r})); "
-            "info = bag.bag_info(" + repr(str(bag)) + "); "
+    code = ("import sys; from dmp_impedance.bags.reader import bag_info, read_messages; "
+            f"n = sum(1 for _ in read_messages({str(bag)!r})); "
+            "info = bag_info(" + repr(str(bag)) + "); "
             "print(n, info.message_count, 'rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split() == ["200", "200", "False"], out.stderr

@@ -1,4 +1,4 @@
-"""dmp_impedance.cdr against rclpy's own (de)serialization: the reference for every byte."""
+"""dmp_impedance.wire.cdr against rclpy's own (de)serialization: the reference for every byte."""
 from __future__ import annotations
 
 import numpy as np
@@ -12,9 +12,9 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from dmp_impedance.bag import encode
-from dmp_impedance.cdr import JointStateReader, MessageTemplate
-from dmp_impedance.nodes.templates import joint_state_template, stamped_template
+from dmp_impedance.wire.serialization import encode
+from dmp_impedance.wire.cdr import JointStateReader, MessageTemplate
+from dmp_impedance.wire.templates import joint_state_template, stamped_template
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 _text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)

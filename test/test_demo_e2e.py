@@ -34,7 +34,7 @@ def children_on_domain(domain: int) -> list[int]:
 
 
 def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> None:
-    from dmp_impedance.bag import bag_info, read_messages
+    from dmp_impedance.bags.reader import bag_info, read_messages
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     out = tmp_path / "demo"
@@ -77,7 +77,7 @@ def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> 
 
 
 def test_ctrl_c_stops_every_child_and_leaves_a_complete_bag(ros_env: dict, tmp_path: Path) -> None:
-    from dmp_impedance.bag import bag_info
+    from dmp_impedance.bags.reader import bag_info
 
     out = tmp_path / "demo"
     domain = int(ros_env["ROS_DOMAIN_ID"])

@@ -61,7 +61,8 @@ def test_calibrate_npy_needs_rate_and_errors(recording, tmp_path, capsys):
 
 def test_calibrate_from_bag(recording, tmp_path):
     pytest.importorskip("rclpy")
-    from dmp_impedance.bag import BagWriter, encode
+    from dmp_impedance.bags.writer import BagWriter
+    from dmp_impedance.wire.serialization import encode
     from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image
 
     bag_dir = tmp_path / "demo_bag"

@@ -286,7 +286,7 @@ def test_inf_velocity_rejected(robot) -> None:
 
 
 def test_commands_read_in_place_are_checked_like_the_first(robot) -> None:
-    """Once a name list is validated, its commands are read from the CDR bytes (dmp_impedance.cdr):
+    """Once a name list is validated, its commands are read from the CDR bytes (dmp_impedance.wire.cdr):
     the same names with NaN, a wrong length or two modes must still be refused, valid ones applied."""
     probe, _ = robot
     reset_arm(probe)

@@ -533,7 +533,7 @@ def test_kill_fake_baxter_bridge_stops_commanding_then_restart(faults) -> None:
 
 
 def test_kill_recorder_bag_reindex_recovers(faults) -> None:
-    from dmp_impedance.bag import bag_info, read_messages
+    from dmp_impedance.bags.reader import bag_info, read_messages
 
     stack, mon, logs = faults
     bag = logs / "bag_1"
@@ -574,7 +574,7 @@ FULL_DISK_LIMIT = 1_000_000
 
 
 def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -> None:
-    from dmp_impedance.bag import bag_info, read_messages
+    from dmp_impedance.bags.reader import bag_info, read_messages
 
     stack, mon, logs = faults
     bag = logs / "bag_full"

@@ -135,7 +135,8 @@ def test_package_never_evaluates_file_or_parameter_content_as_code() -> None:
 
 
 def test_type_names_from_bags_never_import_arbitrary_modules() -> None:
-    from dmp_impedance.bag import BagError, message_class
+    from dmp_impedance.bags.errors import BagError
+    from dmp_impedance.wire.message_types import message_class
 
     for name in ("this/msg/X", "antigravity/msg/X", "os/path/X", "json/msg/X"):
         already = name.split("/")[0] in sys.modules

@@ -4,7 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmp_impedance.bag import BagWriter, encode
+from dmp_impedance.bags.writer import BagWriter
+
+from dmp_impedance.wire.serialization import encode
 from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, LeftArm
 from dmp_impedance.demonstration import CutDemonstration
 from dmp_impedance.goals import goal_problem, load_goal_file

@@ -10,7 +10,10 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 
-from dmp_impedance import bag as bagmod
+from dmp_impedance.bags.errors import BagError
+from dmp_impedance.bags.metadata import METADATA_FILE
+from dmp_impedance.bags.reader import BagInfo, bag_info
+from dmp_impedance.bags.reindex import reindex
 
 
 def _size(n: int) -> str:
@@ -28,7 +31,7 @@ def _stamp(ns: int) -> str:
     return f"{t.strftime('%b %d %Y %H:%M:%S')}.{(ns // 1_000_000) % 1000:03d} UTC ({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})"
 
 
-def format_info(info: bagmod.BagInfo) -> str:
+def format_info(info: BagInfo) -> str:
     """Text in the layout of ``ros2 bag info``."""
     pad = 19
     lines = []
@@ -61,8 +64,8 @@ def format_info(info: bagmod.BagInfo) -> str:
 
 def run_info(args: argparse.Namespace) -> int:
     try:
-        info = bagmod.bag_info(args.path)
-    except bagmod.BagError as exc:
+        info = bag_info(args.path)
+    except BagError as exc:
         from dmp_impedance.cli import CliError  # noqa: PLC0415 - avoid an import cycle
 
         raise CliError(str(exc)) from None
@@ -72,15 +75,15 @@ def run_info(args: argparse.Namespace) -> int:
 
 def run_reindex(args: argparse.Namespace) -> int:
     try:
-        report = bagmod.reindex(args.path)
-    except bagmod.BagError as exc:
+        report = reindex(args.path)
+    except BagError as exc:
         from dmp_impedance.cli import CliError  # noqa: PLC0415
 
         raise CliError(str(exc)) from None
     for name, count, repaired in report.files:
         state = "repaired (original kept as .truncated)" if repaired else "ok"
         print(f"{name}: {count} messages, {state}")
-    print(f"wrote {report.bag_dir / bagmod.METADATA_FILE} ({report.message_count} messages)")
+    print(f"wrote {report.bag_dir / METADATA_FILE} ({report.message_count} messages)")
     return 0
 
 

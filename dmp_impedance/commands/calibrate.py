@@ -102,7 +102,7 @@ def read_bag_stream(path: str, topic: str = DEFAULT_TOPIC) -> tuple[np.ndarray, 
     from diagnostic_msgs.msg import DiagnosticStatus  # noqa: PLC0415
     from sensor_msgs.msg import Image  # noqa: PLC0415
 
-    from dmp_impedance.bag import read_messages  # noqa: PLC0415
+    from dmp_impedance.bags.reader import read_messages  # noqa: PLC0415
     from dmp_impedance.nodes.emg_msgs import StreamInfo, image_layout_error, image_to_chunk, stamp_ns  # noqa: PLC0415
 
     chunks: dict[int, np.ndarray] = {}
@@ -138,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     names_arg = [n.strip() for n in args.channel_names.split(",")] if args.channel_names else None
     if src.is_dir() or src.suffix.lower() == ".mcap":
         try:
-            from dmp_impedance.bag import BagError  # noqa: PLC0415
+            from dmp_impedance.bags.errors import BagError  # noqa: PLC0415
         except ImportError:  # pragma: no cover
             BagError = ValueError  # type: ignore[misc,assignment]  # noqa: N806
         try:

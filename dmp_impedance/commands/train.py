@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from dmp_impedance import topics
-from dmp_impedance.bag import BagError
+from dmp_impedance.bags.errors import BagError
 
 
 def register(sub: argparse._SubParsersAction) -> None:

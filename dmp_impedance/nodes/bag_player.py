@@ -24,7 +24,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 
 from dmp_impedance import topics as T
-from dmp_impedance.bag import BagError, BagInfo, OfferedQos, bag_info, message_class, read_messages
+from dmp_impedance.bags.errors import BagError
+from dmp_impedance.bags.qos import OfferedQos
+from dmp_impedance.bags.reader import BagInfo, bag_info, read_messages
+from dmp_impedance.wire.message_types import message_class
 from dmp_impedance.nodes.common import Param, ParameterError, ParamNode, run_node
 
 

@@ -32,7 +32,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
-from dmp_impedance.bag import BagError, BagWriter, OfferedQos, message_class
+from dmp_impedance.bags.errors import BagError
+
+from dmp_impedance.bags.qos import OfferedQos
+
+from dmp_impedance.bags.writer import BagWriter
+
+from dmp_impedance.wire.message_types import message_class
 from dmp_impedance.nodes.common import SPIN_TIMEOUT_S, Param, ParameterError, ParamNode, run_node
 
 

@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 
 from dmp_impedance import topics
 from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
-from dmp_impedance.cdr import JointStateReader
+from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.nodes.common import (
     LATCHED_QOS,
     SENSOR_QOS,
@@ -48,7 +48,7 @@ from dmp_impedance.nodes.common import (
     name_native_thread,
     run_node,
 )
-from dmp_impedance.nodes.templates import joint_state_template, stamped_template
+from dmp_impedance.wire.templates import joint_state_template, stamped_template
 from dmp_impedance.physics import (
     MODE_NAMES,
     POSITION_MODE,

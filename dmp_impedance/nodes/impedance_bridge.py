@@ -61,7 +61,7 @@ from dmp_impedance.nodes.common import (
     name_native_thread,
     run_node,
 )
-from dmp_impedance.nodes.templates import joint_state_template
+from dmp_impedance.wire.templates import joint_state_template
 from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
 

@@ -1,6 +1,6 @@
 """Serialized-message templates for the nodes' 1 kHz / 100 Hz outgoing streams.
 
-A :class:`dmp_impedance.cdr.MessageTemplate` is built from a message serialized with sentinel
+A :class:`dmp_impedance.wire.cdr.MessageTemplate` is built from a message serialized with sentinel
 values (random float64 blocks and a sentinel stamp) by rclpy and re-encoded canonically by
 rosbags, so the byte layout comes from those serializers, not from here; a node then only writes
 new values in place and publishes the bytes (``Publisher.publish`` accepts serialized ``bytes``).
@@ -16,8 +16,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from dmp_impedance import topics
-from dmp_impedance.bag import encode
-from dmp_impedance.cdr import MessageTemplate
+from dmp_impedance.wire.serialization import encode
+from dmp_impedance.wire.cdr import MessageTemplate
 
 __all__ = ["joint_state_template", "stamped_template"]
 
@@ -32,7 +32,7 @@ def _sentinels(*sizes: int) -> list[np.ndarray]:
 
 def _with_stamp(msg: Any) -> bytes:
     """``msg`` with the sentinel stamp as exact, deterministic CDR bytes (rclpy's serialization
-    re-encoded canonically by :func:`dmp_impedance.bag.encode`: rmw_serialize leaves unused bytes
+    re-encoded canonically by :func:`dmp_impedance.wire.serialization.encode`: rmw_serialize leaves unused bytes
     after empty sequences, which strict readers such as rosbags refuse, and arbitrary padding)."""
     stamp = msg.clock if isinstance(msg, Clock) else msg.header.stamp
     stamp.sec, stamp.nanosec = _SENTINEL_STAMP
