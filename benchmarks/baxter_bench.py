@@ -29,10 +29,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from dmp_impedance.baxter import LeftArm  # noqa: E402
-from dmp_impedance.physics import POSITION_MODE, TORQUE_MODE, ArmSimulator  # noqa: E402
+from dmp_impedance.robot.baxter import LeftArm  # noqa: E402
+from dmp_impedance.robot.physics import POSITION_MODE, TORQUE_MODE, ArmSimulator  # noqa: E402
 from dmp_impedance.cut_prediction import with_material  # noqa: E402
-from dmp_impedance.task import CuttingObject, CuttingTask, reference_cut  # noqa: E402
+from dmp_impedance.robot.task import CuttingObject, CuttingTask, reference_cut  # noqa: E402
 
 
 def _best(sim: ArmSimulator, n: int, repeats: int) -> float:

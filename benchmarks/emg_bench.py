@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from dmp_impedance.emg import EnvelopeFilter, StiffnessEstimator  # noqa: E402
 from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg  # noqa: E402
-from dmp_impedance.stiffness_map import load_mapping  # noqa: E402
+from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
 
 FS = 2000.0
 CH = 8

@@ -88,7 +88,7 @@ class CampaignMonitor(Monitor):
         self.w_est_states[st] = self.w_est_states.get(st, 0) + 1
 
     def window(self) -> dict[str, Any]:
-        from dmp_impedance.baxter import EFFORT_LIMIT
+        from dmp_impedance.robot.baxter import EFFORT_LIMIT
 
         age = np.asarray(self.w_age) * 1e3
         return {
@@ -230,7 +230,7 @@ class Campaign:
 
     def kills(self) -> None:
         m, st = self.mon, self.stack
-        from dmp_impedance.stiffness_map import load_mapping
+        from dmp_impedance.robot.stiffness_map import load_mapping
 
         k_safe = load_mapping(None).k_safe
         restart_plan = lambda: (self.spin(120.0, lambda: m.plan_status == "IDLE"), m.start_plan(60.0))  # noqa: E731

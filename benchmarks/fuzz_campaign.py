@@ -18,7 +18,7 @@ limited to localhost), starts the plan, and then, from an in-process rclpy node:
 
 while a monitor checks every command of the ``impedance_bridge`` on
 ``/robot/limb/left/joint_command`` (TORQUE mode: 7 finite efforts within
-``dmp_impedance.baxter.EFFORT_LIMIT``) and the other nodes' outputs (finite joint states,
+``dmp_impedance.robot.baxter.EFFORT_LIMIT``) and the other nodes' outputs (finite joint states,
 setpoints and stiffness within the mapping's bounds). Messages the fuzzer itself sends on shared
 topics carry ``header.frame_id`` starting with ``fuzz``; the monitor judges every message that
 does not (conservative: an untagged fuzz message would be judged too, never the reverse).
@@ -188,7 +188,7 @@ class Messages:
         from builtin_interfaces.msg import Duration
         from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-        from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
+        from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
         g, r = self.g, self.g.r
         m = JointTrajectory()
         set_stamp(m.header, g.stamp())
@@ -645,8 +645,8 @@ class Harness:
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from dmp_impedance.baxter import EFFORT_LIMIT
-        from dmp_impedance.stiffness_map import load_mapping
+        from dmp_impedance.robot.baxter import EFFORT_LIMIT
+        from dmp_impedance.robot.stiffness_map import load_mapping
 
         self.rclpy = rclpy
         self.ctx = rclpy.Context()

@@ -48,8 +48,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, URDF_DAMPING, LeftArm  # noqa: E402
-from dmp_impedance.physics import TORQUE_MODE, ArmSimulator  # noqa: E402
+from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, URDF_DAMPING, LeftArm  # noqa: E402
+from dmp_impedance.robot.physics import TORQUE_MODE, ArmSimulator  # noqa: E402
 
 DT = 1e-3
 K_OTHER = np.array([10.0, 15.0, 5.0, 5.0, 3.0, 2.0, 1.5])    # Rethink defaults, N m/rad
@@ -81,11 +81,11 @@ def postures() -> dict[str, np.ndarray]:
     global POSTURE_SOURCE
     arm = LeftArm()
     try:
-        from dmp_impedance.task import CuttingObject, reference_cut
+        from dmp_impedance.robot.task import CuttingObject, reference_cut
         obj = CuttingObject.load("hard_object")
         _, q = reference_cut(arm, obj.motion)
         cut, mid = q[-1].copy(), q[len(q) // 2].copy()
-        POSTURE_SOURCE = "computed now with dmp_impedance.task.reference_cut(hard_object)"
+        POSTURE_SOURCE = "computed now with dmp_impedance.robot.task.reference_cut(hard_object)"
     except Exception as exc:  # the task module / object files may be mid-edit
         cut, mid = np.array(_CUT_9CE77F1), np.array(_MID_9CE77F1)
         POSTURE_SOURCE = (f"reference_cut failed in this checkout ({type(exc).__name__}: {exc}); "

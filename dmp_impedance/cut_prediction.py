@@ -21,7 +21,7 @@ down with ``f_z``. Three models of the same experiment build on it:
   force needed to hold it (edge up to ``G_c w``, flank friction inside its Coulomb cone) and
   slides along the unbalanced force otherwise, so it also predicts the slide along the edge.
 * :func:`simulate_impedance_cut`, **the dynamics**: the bridge's joint impedance law in torque mode
-  at 1 kHz on :class:`~dmp_impedance.physics.ArmSimulator` with the cutting task in the loop.
+  at 1 kHz on :class:`~dmp_impedance.robot.physics.ArmSimulator` with the cutting task in the loop.
 
 The rate term of the toughness vanishes at a stall (v = 0), so the static models leave it out.
 """
@@ -33,8 +33,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .baxter import LeftArm
-from .task import CuttingObject, CuttingTask, ReferenceMotion, reference_cut
+from dmp_impedance.robot.baxter import LeftArm
+from dmp_impedance.robot.task import CuttingObject, CuttingTask, ReferenceMotion, reference_cut
 
 
 # --------------------------------------------------------------------------- static model
@@ -235,13 +235,13 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
                            arm: LeftArm | None = None, mapping: Any = None, zeta: float = 0.7,
                            hold: float = 2.0, dt_ref: float = 0.01,
                            first_contact_window: float = 0.3) -> dict[str, Any]:
-    """Offline cut with the bridge's joint impedance law in TORQUE mode on :class:`~dmp_impedance.physics.ArmSimulator`.
+    """Offline cut with the bridge's joint impedance law in TORQUE mode on :class:`~dmp_impedance.robot.physics.ArmSimulator`.
 
-    Every 1 ms the law of ``impedance_bridge`` (:class:`~dmp_impedance.impedance.JointImpedanceLaw`:
+    Every 1 ms the law of ``impedance_bridge`` (:class:`~dmp_impedance.robot.impedance.JointImpedanceLaw`:
     ``tau = clip(K (q_d - q) + D (qd_d - qd), +-tau_max)``, ``D = 2 zeta sqrt(K M_jj(q))`` with
     ``M_jj`` refreshed every 10 ms, ``K`` rate-limited and clamped by ``mapping``, default
     config/stiffness_mapping.yaml) is applied with the robot's gravity compensation, along
-    :func:`~dmp_impedance.task.reference_cut` of ``motion`` (default: the object's) followed by
+    :func:`~dmp_impedance.robot.task.reference_cut` of ``motion`` (default: the object's) followed by
     ``hold`` s at the end, or along ``trajectory = (t, q)`` (uniform grid, any step that is a
     multiple of 1 ms; ``hold`` is appended too). ``k_joint`` (7,) constant, or ``k_profile``
     (N, 7) on the reference grid (the last row is held); the law starts at the first row.
@@ -251,10 +251,10 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
     ``max_edge_slip`` [m], ``peak_force_first_contact`` (largest F_z within ``first_contact_window``
     s of the first contact) [N], ``effort`` = sum_j int |tau_j| dt of the impedance torque [N m s].
     """
-    from .baxter import EFFORT_LIMIT  # noqa: PLC0415
-    from .impedance import JointImpedanceLaw  # noqa: PLC0415
-    from .physics import TORQUE_MODE, ArmSimulator  # noqa: PLC0415 - avoid a cycle at import
-    from .stiffness_map import load_mapping  # noqa: PLC0415
+    from dmp_impedance.robot.baxter import EFFORT_LIMIT  # noqa: PLC0415
+    from dmp_impedance.robot.impedance import JointImpedanceLaw  # noqa: PLC0415
+    from dmp_impedance.robot.physics import TORQUE_MODE, ArmSimulator  # noqa: PLC0415 - avoid a cycle at import
+    from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: PLC0415
 
     arm = arm or LeftArm()
     if trajectory is not None:
@@ -439,7 +439,7 @@ def varied_mapping(mapping: Any, section: str, name: str, factor: float) -> Any:
     """``mapping`` with ``k_min``/``k_max`` (all joints) or ``p_min`` scaled by ``factor``."""
     if section != "mapping":
         return mapping
-    from .stiffness_map import StiffnessMapping  # noqa: PLC0415
+    from dmp_impedance.robot.stiffness_map import StiffnessMapping  # noqa: PLC0415
 
     d = mapping.to_dict()
     if name == "p_min":

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from dmp_impedance.baxter import NEUTRAL, LeftArm
+from dmp_impedance.robot.baxter import NEUTRAL, LeftArm
 
 
 def min_jerk(x: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ chunks gives exactly the same numbers as processing it at once):
    ``method="mean"``: ``c_g = mean_{i in g} a_i`` (Osu-Gomi sum index, scaled to [0,1]);
    ``method="min"``: ``c_g = min_{i in g} a_i`` (rises only with genuine co-contraction);
 8. indicator ``p = sum_g w_g c_g / sum_g w_g`` over the valid groups, in [0, 1];
-9. ``K = mapping(p)`` (see :mod:`dmp_impedance.stiffness_map`), clamped and rate-limited.
+9. ``K = mapping(p)`` (see :mod:`dmp_impedance.robot.stiffness_map`), clamped and rate-limited.
 
 The filters use ``scipy.signal`` second-order sections. For speed the hot path calls scipy's
 compiled ``_sosfilt`` kernel directly (state layout ``(n_channels, n_sections, 2)``), which is what
@@ -38,7 +38,7 @@ import numpy as np
 import scipy.signal as sig
 import yaml
 
-from dmp_impedance.stiffness_map import StiffnessMapping
+from dmp_impedance.robot.stiffness_map import StiffnessMapping
 
 try:  # compiled kernel of scipy.signal.sosfilt (in place, x: (n_signals, n), zi: (n_signals, n_sec, 2))
     from scipy.signal._sosfilt import _sosfilt as _sosfilt_kernel

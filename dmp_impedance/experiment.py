@@ -323,7 +323,7 @@ class Experiment:
 
     # ------------------------------------------------------------------ phases
     def demonstrate(self, sup: Supervisor, obs: Observer) -> Path:
-        from dmp_impedance.baxter import LeftArm
+        from dmp_impedance.robot.baxter import LeftArm
         from dmp_impedance.demonstration import CutDemonstration
 
         cfg = self.cfg
@@ -453,8 +453,8 @@ class Experiment:
         """Run each trial's plan in the offline simulation and record its outcome beside the ROS one."""
         from dmp_impedance.cut_prediction import simulate_impedance_cut
         from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
-        from dmp_impedance.stiffness_map import load_mapping
-        from dmp_impedance.task import CuttingObject
+        from dmp_impedance.robot.stiffness_map import load_mapping
+        from dmp_impedance.robot.task import CuttingObject
 
         skill = ImpedanceDMP.load(model)
         mapping = load_mapping()

@@ -67,7 +67,7 @@ def start_process(args: list[str], env: dict[str, str], log: Path) -> subprocess
 @pytest.fixture(scope="session")
 def hard():
     """The trial object (config/objects/hard_object.yaml)."""
-    from dmp_impedance.task import CuttingObject
+    from dmp_impedance.robot.task import CuttingObject
 
     return CuttingObject.load("hard_object")
 
@@ -75,6 +75,6 @@ def hard():
 @pytest.fixture(scope="session")
 def demo():
     """The demonstration object (config/objects/demo_object.yaml)."""
-    from dmp_impedance.task import CuttingObject
+    from dmp_impedance.robot.task import CuttingObject
 
     return CuttingObject.load("demo_object")

@@ -1,10 +1,10 @@
-"""Independent checks of the Baxter left-arm model (dmp_impedance.baxter): no ROS."""
+"""Independent checks of the Baxter left-arm model (dmp_impedance.robot.baxter): no ROS."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from dmp_impedance.baxter import (
+from dmp_impedance.robot.baxter import (
     EFFORT_LIMIT,
     JOINT_NAMES,
     NEUTRAL,

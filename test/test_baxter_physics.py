@@ -1,11 +1,11 @@
-"""The 1 kHz integrator and Baxter's joint controller (dmp_impedance.physics): no ROS."""
+"""The 1 kHz integrator and Baxter's joint controller (dmp_impedance.robot.physics): no ROS."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from dmp_impedance.baxter import EFFORT_LIMIT, NEUTRAL, POSITION_UPPER, VELOCITY_LIMIT, LeftArm
-from dmp_impedance.physics import (
+from dmp_impedance.robot.baxter import EFFORT_LIMIT, NEUTRAL, POSITION_UPPER, VELOCITY_LIMIT, LeftArm
+from dmp_impedance.robot.physics import (
     POSITION_MODE,
     TORQUE_MODE,
     VELOCITY_MODE,

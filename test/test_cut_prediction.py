@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from dmp_impedance.baxter import LeftArm
+from dmp_impedance.robot.baxter import LeftArm
 from dmp_impedance.cut_prediction import (
     constant_baselines,
     offline_skill,
@@ -23,7 +23,7 @@ from dmp_impedance.cut_prediction import (
     simulate_impedance_cut,
     with_material,
 )
-from dmp_impedance.stiffness_map import load_mapping
+from dmp_impedance.robot.stiffness_map import load_mapping
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,7 @@ from dmp_impedance.emg_source import (
     save_recording,
     shwedyk_sos,
 )
-from dmp_impedance.stiffness_map import StiffnessMapping, load_mapping, mapping_for_joints
+from dmp_impedance.robot.stiffness_map import StiffnessMapping, load_mapping, mapping_for_joints
 
 FS = 2000.0
 NAMES4 = ["biceps", "triceps", "flexor", "extensor"]

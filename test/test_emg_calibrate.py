@@ -7,7 +7,7 @@ import pytest
 from dmp_impedance.cli import main as cli_main
 from dmp_impedance.emg import Calibration, StiffnessEstimator, calibrate_levels
 from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg, save_recording
-from dmp_impedance.stiffness_map import load_mapping
+from dmp_impedance.robot.stiffness_map import load_mapping
 
 FS = 2000.0
 NAMES = ["biceps", "triceps", "forearm_flexor", "forearm_extensor"]

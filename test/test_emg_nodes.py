@@ -19,7 +19,7 @@ from dmp_impedance.emg import Calibration  # noqa: E402
 from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg  # noqa: E402
 from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS  # noqa: E402
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns  # noqa: E402
-from dmp_impedance.stiffness_map import load_mapping  # noqa: E402
+from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -25,9 +25,9 @@ from std_srvs.srv import Trigger
 
 from conftest import _next_domain, executable, start_process
 from dmp_impedance import topics
-from dmp_impedance.baxter import NEUTRAL, LeftArm
+from dmp_impedance.robot.baxter import NEUTRAL, LeftArm
 from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
-from dmp_impedance.task import CuttingObject, reference_cut
+from dmp_impedance.robot.task import CuttingObject, reference_cut
 
 LEFT = list(topics.LEFT_JOINT_NAMES)
 

@@ -53,7 +53,7 @@ LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_
 # =========================================================================== helpers
 def make_model(path: Path) -> Path:
     """A small trajectory + stiffness skill (the built-in cut, 4 s) saved to ``path``."""
-    from dmp_impedance.baxter import LeftArm
+    from dmp_impedance.robot.baxter import LeftArm
     from dmp_impedance.demonstration import CutDemonstration
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
@@ -72,7 +72,7 @@ class Monitor:
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from dmp_impedance.baxter import EFFORT_LIMIT
+        from dmp_impedance.robot.baxter import EFFORT_LIMIT
         from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
@@ -483,7 +483,7 @@ def test_kill_estimator_bridge_holds_with_safe_stiffness_then_restart(faults) ->
 
 
 def test_kill_emg_publisher_estimator_stale_k_to_safe_then_recovers(faults) -> None:
-    from dmp_impedance.stiffness_map import load_mapping
+    from dmp_impedance.robot.stiffness_map import load_mapping
 
     stack, mon, _ = faults
     k_safe = load_mapping(None).k_safe

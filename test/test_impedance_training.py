@@ -7,12 +7,12 @@ import pytest
 from dmp_impedance.bags.writer import BagWriter
 
 from dmp_impedance.wire.serialization import encode
-from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, LeftArm
+from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, LeftArm
 from dmp_impedance.demonstration import CutDemonstration
 from dmp_impedance.goals import goal_problem, load_goal_file
-from dmp_impedance.impedance import JointImpedanceLaw
+from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.resources import config_path
-from dmp_impedance.stiffness_map import load_mapping
+from dmp_impedance.robot.stiffness_map import load_mapping
 from dmp_impedance.training import demonstration_from_bag, motion_window, train
 
 
@@ -129,7 +129,7 @@ def test_motion_window_rejects_a_still_demonstration() -> None:
 
 
 def test_goal_files_in_config_are_valid_for_the_default_skill(arm: LeftArm) -> None:
-    from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
+    from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
 
     t, q, p = CutDemonstration().sample(100.0, arm)
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP

@@ -17,7 +17,7 @@ LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory) -> Path:
-    from dmp_impedance.baxter import LeftArm
+    from dmp_impedance.robot.baxter import LeftArm
     from dmp_impedance.demonstration import CutDemonstration
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
@@ -117,9 +117,9 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
     import yaml
     from std_srvs.srv import Trigger
 
-    from dmp_impedance.baxter import EFFORT_LIMIT
+    from dmp_impedance.robot.baxter import EFFORT_LIMIT
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
-    from dmp_impedance.stiffness_map import load_mapping
+    from dmp_impedance.robot.stiffness_map import load_mapping
 
     doc = yaml.safe_load(model_file.read_text())
     q0, q_goal = doc["demo_start"]["q"], np.array(doc["demo_goal"]["q"])
@@ -202,7 +202,7 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from dmp_impedance.nodes.common import STREAM_QOS
-    from dmp_impedance.stiffness_map import load_mapping
+    from dmp_impedance.robot.stiffness_map import load_mapping
 
     mapping = load_mapping()
     bridge = start_process([executable("impedance_bridge"), "--ros-args", "-p", "mode:=tele",
@@ -238,7 +238,7 @@ def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) 
     from std_msgs.msg import Header
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from dmp_impedance.baxter import EFFORT_LIMIT, NEUTRAL
+    from dmp_impedance.robot.baxter import EFFORT_LIMIT, NEUTRAL
     from dmp_impedance.nodes.common import STREAM_QOS
 
     procs = [

@@ -1,4 +1,4 @@
-"""The cutting task (dmp_impedance.task): contact mechanics, checked against closed forms."""
+"""The cutting task (dmp_impedance.robot.task): contact mechanics, checked against closed forms."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import yaml
 
-from dmp_impedance.baxter import LeftArm
+from dmp_impedance.robot.baxter import LeftArm
 from dmp_impedance.cut_prediction import constrained_equilibrium, held_endpoint_stiffness, with_material
-from dmp_impedance.task import CuttingObject, CuttingTask, reference_cut
+from dmp_impedance.robot.task import CuttingObject, CuttingTask, reference_cut
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +198,7 @@ def test_reset_gives_a_fresh_block(arm, hard) -> None:
 
 
 def test_state_fields_are_finite_and_named(arm, hard, descent) -> None:
-    from dmp_impedance.task import STATE_FIELDS
+    from dmp_impedance.robot.task import STATE_FIELDS
 
     t, Q, Qd = descent
     task = CuttingTask(hard, arm)

@@ -71,8 +71,8 @@ def run_experiment(args: argparse.Namespace) -> int:
     files = goal_files(args)
     for f in files:
         load_goal_file(f)  # fail early on a bad goal file
-    from dmp_impedance.stiffness_map import load_mapping
-    from dmp_impedance.task import CuttingObject
+    from dmp_impedance.robot.stiffness_map import load_mapping
+    from dmp_impedance.robot.task import CuttingObject
 
     for obj in (args.object, args.demo_object):
         CuttingObject.load(obj)  # fail early on a bad object file, before ~25 s of demonstration
@@ -133,7 +133,7 @@ def run_experiment(args: argparse.Namespace) -> int:
 def run_offline(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from dmp_impedance.baxter import LeftArm, POSITION_LOWER, POSITION_UPPER
+    from dmp_impedance.robot.baxter import LeftArm, POSITION_LOWER, POSITION_UPPER
     from dmp_impedance.goals import Goal, goal_problem, load_goal_file
     from dmp_impedance.demonstration import CutDemonstration
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP

@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
+    from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
     from dmp_impedance.cli import CliError
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
     from dmp_impedance.goals import goal_problem, load_goal_file

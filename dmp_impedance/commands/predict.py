@@ -42,8 +42,8 @@ def load_inputs(obj_names: Sequence[str], mapping: Path | None, model: Path | No
     is loaded, or learned from the built-in demonstration, once."""
     from dmp_impedance.cut_prediction import offline_skill
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
-    from dmp_impedance.stiffness_map import load_mapping
-    from dmp_impedance.task import CuttingObject
+    from dmp_impedance.robot.stiffness_map import load_mapping
+    from dmp_impedance.robot.task import CuttingObject
 
     objects = [CuttingObject.load(name) for name in obj_names]
     m = load_mapping(mapping)
@@ -57,7 +57,7 @@ def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:  # noqa: ANN0
     """Endpoint stiffness (eq. 7, CCT with the contact force at the bottom) at the cut pose per goal."""
     import numpy as np
 
-    from dmp_impedance.baxter import LeftArm
+    from dmp_impedance.robot.baxter import LeftArm
     from dmp_impedance.cut_prediction import plan_cut, quasi_static_cut
     from dmp_impedance.plots import plot_stiffness_ellipses
 

@@ -35,11 +35,11 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dmp_impedance import topics
-from dmp_impedance.baxter import POSITION_LOWER, POSITION_UPPER
+from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 from dmp_impedance.goals import goal_problem
 from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
-from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
+from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from dmp_impedance.training import demonstration_from_bag, train
 
 DOUBLES = ParameterType.PARAMETER_DOUBLE_ARRAY

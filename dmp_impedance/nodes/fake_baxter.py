@@ -36,7 +36,7 @@ from std_msgs.msg import Bool, Empty, Float64, UInt16
 from std_srvs.srv import Trigger
 
 from dmp_impedance import topics
-from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
+from dmp_impedance.robot.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.nodes.common import (
     LATCHED_QOS,
@@ -49,7 +49,7 @@ from dmp_impedance.nodes.common import (
     run_node,
 )
 from dmp_impedance.wire.templates import joint_state_template, stamped_template
-from dmp_impedance.physics import (
+from dmp_impedance.robot.physics import (
     MODE_NAMES,
     POSITION_MODE,
     TORQUE_MODE,
@@ -57,7 +57,7 @@ from dmp_impedance.physics import (
     ArmSimulator,
     PhysicsParams,
 )
-from dmp_impedance.task import STATE_FIELDS, CuttingObject, CuttingTask
+from dmp_impedance.robot.task import STATE_FIELDS, CuttingObject, CuttingTask
 
 #: the 17 names of the real robot's /robot/joint_states, alphabetical
 ALL_JOINTS = tuple(sorted(("head_nod", "head_pan", "torso_t0") + topics.LEFT_JOINT_NAMES + topics.RIGHT_JOINT_NAMES))

@@ -48,8 +48,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dmp_impedance import topics
-from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
-from dmp_impedance.impedance import JointImpedanceLaw
+from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
+from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
 from dmp_impedance.nodes.common import (
     COMMAND_QOS,
@@ -62,7 +62,7 @@ from dmp_impedance.nodes.common import (
     run_node,
 )
 from dmp_impedance.wire.templates import joint_state_template
-from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
+from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
 
 

@@ -30,7 +30,7 @@ from dmp_impedance.nodes.emg_msgs import (
     stamp_ns,
     time_msg,
 )
-from dmp_impedance.stiffness_map import load_mapping
+from dmp_impedance.robot.stiffness_map import load_mapping
 
 
 #: diagnostic_msgs level of each estimator state

@@ -18,7 +18,7 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64
 
 from dmp_impedance import topics
-from dmp_impedance.baxter import JOINT_NAMES, LeftArm
+from dmp_impedance.robot.baxter import JOINT_NAMES, LeftArm
 from dmp_impedance.demonstration import CutDemonstration
 from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
 

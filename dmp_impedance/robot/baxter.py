@@ -22,7 +22,7 @@ Conventions
   diagonal of :meth:`LeftArm.mass_matrix` and used by :meth:`LeftArm.forward_dynamics`. It is not
   a published figure: 0.01 kg m^2 per joint by default (keeps the 0.35 kg wrist stable at 1 kHz).
   Joint viscous damping (URDF 0.7 N m s/rad) is a plant property applied by
-  :mod:`dmp_impedance.physics`, not part of ``forward_dynamics``.
+  :mod:`dmp_impedance.robot.physics`, not part of ``forward_dynamics``.
 
 Conservative congruence transformation (paper eq. 7, Chen & Kao)
 ----------------------------------------------------------------

@@ -11,7 +11,7 @@ Control law (per joint ``j``, every control period ``dt``)::
 included), refreshed every ``inertia_period`` control cycles. Gravity is not in the law: Baxter
 (and ``fake_baxter``) add gravity compensation to torque-mode commands while enabled. The
 stiffness bounds, rate limit and safe stiffness come from the one mapping file
-(``config/stiffness_mapping.yaml``, :mod:`dmp_impedance.stiffness_map`).
+(``config/stiffness_mapping.yaml``, :mod:`dmp_impedance.robot.stiffness_map`).
 
 Safety: any non-finite input makes :meth:`JointImpedanceLaw.torque` return ``None`` (the caller
 must not command); the torque is always finite and within ``[-tau_max, tau_max]``.
@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from dmp_impedance.stiffness_map import StiffnessMapping
+from dmp_impedance.robot.stiffness_map import StiffnessMapping
 
 
 class JointImpedanceLaw:

@@ -49,9 +49,9 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from .baxter import LeftArm
-from .resources import config_path
-from .suggest import closest_hint
+from dmp_impedance.robot.baxter import LeftArm
+from dmp_impedance.resources import config_path
+from dmp_impedance.suggest import closest_hint
 
 STATE_FIELDS = ("depth", "progress", "success", "force_z", "front_z", "tip_z", "penetration",
                 "in_contact", "cutting", "stalled", "thickness", "peak_force_z",
@@ -259,7 +259,7 @@ class CuttingObject:
 
 
 class CuttingTask:
-    """The cutting block as a :class:`dmp_impedance.physics.ContactModel`.
+    """The cutting block as a :class:`dmp_impedance.robot.physics.ContactModel`.
 
     ``joint_torque`` is called once per physics step; it advances the cut front and the friction
     anchor and returns ``J_v^T F`` (or ``None`` without contact). Read the outcome from
