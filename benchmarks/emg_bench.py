@@ -31,8 +31,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from dmp_impedance.emg import EnvelopeFilter, StiffnessEstimator  # noqa: E402
-from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg  # noqa: E402
+from dmp_impedance.emg.estimator import StiffnessEstimator  # noqa: E402
+from dmp_impedance.emg.filters import EnvelopeFilter  # noqa: E402
+from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg  # noqa: E402
 from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
 
 FS = 2000.0

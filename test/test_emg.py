@@ -9,19 +9,11 @@ import scipy.signal as sig
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dmp_impedance.emg import (
-    Calibration,
-    CoContraction,
-    EnvelopeFilter,
-    HealthConfig,
-    StiffnessEstimator,
-    calibrate_levels,
-    detect_segments,
-    envelope,
-    normalize,
-    parse_pairs,
-)
-from dmp_impedance.emg_source import (
+from dmp_impedance.emg.calibration import Calibration, calibrate_levels, detect_segments
+from dmp_impedance.emg.cocontraction import CoContraction, normalize, parse_pairs
+from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
+from dmp_impedance.emg.filters import EnvelopeFilter, envelope
+from dmp_impedance.emg.sources import (
     ActivationProfile,
     FileSource,
     Pacer,

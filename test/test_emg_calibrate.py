@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from dmp_impedance.cli import main as cli_main
-from dmp_impedance.emg import Calibration, StiffnessEstimator, calibrate_levels
-from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg, save_recording
+from dmp_impedance.emg.calibration import Calibration, calibrate_levels
+from dmp_impedance.emg.estimator import StiffnessEstimator
+from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg, save_recording
 from dmp_impedance.robot.stiffness_map import load_mapping
 
 FS = 2000.0

@@ -15,8 +15,8 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from sensor_msgs.msg import Image, JointState  # noqa: E402
 
-from dmp_impedance.emg import Calibration  # noqa: E402
-from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg  # noqa: E402
+from dmp_impedance.emg.calibration import Calibration  # noqa: E402
+from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg  # noqa: E402
 from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS  # noqa: E402
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns  # noqa: E402
 from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
@@ -247,7 +247,7 @@ def test_help_and_bad_parameters(ros_env, tmp_path):
 
 
 def test_file_source_replay(ros_env, collector, tmp_path):
-    from dmp_impedance.emg_source import save_recording
+    from dmp_impedance.emg.sources import save_recording
 
     x = np.random.default_rng(0).standard_normal((1000, 2))
     save_recording(tmp_path / "rec.npz", x, 1000.0, ["flexor", "extensor"])

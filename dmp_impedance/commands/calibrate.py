@@ -2,12 +2,12 @@
 
 INPUT is a bag (directory or ``.mcap``) holding the raw stream (``/emg/raw`` Image 64FC1 chunks
 and the latched ``/emg/raw/info``), or a recording file (``.npz``, ``.npy``, ``.csv``; see
-:func:`dmp_impedance.emg_source.load_recording`). The recording needs a relaxed rest segment and
+:func:`dmp_impedance.emg.sources.load_recording`). The recording needs a relaxed rest segment and
 one or more maximal co-contraction segments; give their times (s from the first sample) with
 ``--rest T0:T1`` and ``--mvc T0:T1`` (repeatable) or let them be detected. The envelope
 settings come from the estimator's parameter file (``config/stiffness_estimator.yaml`` by
 default, ``--params-file`` to choose another) so the levels match what the estimator computes.
-The levels are computed by the pure function :func:`dmp_impedance.emg.calibrate_levels`.
+The levels are computed by the pure function :func:`dmp_impedance.emg.calibration.calibrate_levels`.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from dmp_impedance.emg import calibrate_levels
+from dmp_impedance.emg.calibration import calibrate_levels
 
 DEFAULT_TOPIC = "/emg/raw"
 
@@ -130,7 +130,7 @@ def read_bag_stream(path: str, topic: str = DEFAULT_TOPIC) -> tuple[np.ndarray, 
 
 def run(args: argparse.Namespace) -> int:
     from dmp_impedance.cli import CliError  # noqa: PLC0415
-    from dmp_impedance.emg_source import load_recording  # noqa: PLC0415
+    from dmp_impedance.emg.sources import load_recording  # noqa: PLC0415
 
     src = Path(args.input)
     if not src.exists():

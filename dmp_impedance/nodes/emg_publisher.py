@@ -2,7 +2,7 @@
 
 Publishes ``/emg/raw`` (sensor_msgs/Image 64FC1 chunks, STREAM_QOS) and the latched
 ``/emg/raw/info`` (diagnostic_msgs/DiagnosticStatus: rate, channel names, pairs, units).
-Pacing is drift-free (:class:`dmp_impedance.emg_source.Pacer`): chunk stamps are computed from
+Pacing is drift-free (:class:`dmp_impedance.emg.sources.Pacer`): chunk stamps are computed from
 the start time and the sample index, and a chunk is sent once its last sample "was acquired".
 """
 from __future__ import annotations
@@ -14,8 +14,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import Image
 
 from dmp_impedance import topics
-from dmp_impedance.emg import format_pairs, parse_pairs
-from dmp_impedance.emg_source import (
+from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
+from dmp_impedance.emg.sources import (
     ActivationProfile,
     FileSource,
     Pacer,

@@ -4,7 +4,7 @@ Subscribes ``/emg/raw`` (Image 64FC1 chunks) and its latched ``/emg/raw/info``; 
 publishes ``/emg/envelope`` (same layout and stamp), ``/stiffness/indicator`` and
 ``/stiffness/joint`` (JointState, stamp = time of the chunk's last sample); and the latched
 ``/stiffness/status`` (DiagnosticStatus, OK / WARMUP / DEGRADED / STALE / FAULT with the reasons).
-All algorithms are in :class:`dmp_impedance.emg.StiffnessEstimator`; this node only wires them.
+All algorithms are in :class:`dmp_impedance.emg.estimator.StiffnessEstimator`; this node only wires them.
 """
 from __future__ import annotations
 
@@ -19,7 +19,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import Image, JointState
 
 from dmp_impedance import topics
-from dmp_impedance.emg import Calibration, HealthConfig, StiffnessEstimator, format_pairs, parse_pairs
+from dmp_impedance.emg.calibration import Calibration
+from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
+from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
 from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
 from dmp_impedance.nodes.emg_msgs import (
     StreamInfo,
