@@ -138,46 +138,73 @@ class StiffnessEstimator:
     def process_chunk(self, stamp_ns: int, data: np.ndarray) -> EstimatorOutput | None:
         """Process one chunk; ``None`` when it was dropped (duplicate / out of order, counted).
 
-        Raises ``ValueError`` for a wrong shape (the caller rejects the message).
+        Raises ``ValueError`` for a wrong shape (the caller rejects the message). The steps, in
+        order: sequence checks, clock, stamp rate, sanitising, flat line, envelope, stiffness,
+        status. Each works on the whole chunk (numpy, no per-sample Python).
         """
         data = np.asarray(data, dtype=float)
         if data.ndim != 2 or data.shape[1] != self.n_channels or data.shape[0] < 1:
             self.counts["bad_layout"] += 1
             raise ValueError(f"chunk shape {data.shape}, expected (n>=1, {self.n_channels})")
-        h = self.health
         n = data.shape[0]
         stamp_ns = int(stamp_ns)
-        # ---- sequence: duplicates, out of order, gaps, restarts
-        if self._last_first_ns is not None:
-            if stamp_ns <= self._last_first_ns:
-                if self._last_first_ns - stamp_ns > h.backjump_reset_s * 1e9:
-                    self.counts["restarts"] += 1
-                    self._reset_stream(stamp_ns)
-                    self._event("stream restarted (stamps jumped back): filters reset", stamp_ns + int(h.event_hold_s * 1e9))
-                else:
-                    key = "duplicates" if stamp_ns == self._last_first_ns else "out_of_order"
-                    self.counts[key] += 1
-                    self._event(f"{key.replace('_', '-')} chunk(s) dropped",
-                                self._last_first_ns + int(h.event_hold_s * 1e9))
-                    return None
+        if not self._accept_sequence(stamp_ns):
+            return None
+        end_ns = self._advance_clock(stamp_ns, n)
+        self._check_rate(stamp_ns, n)
+        xt = self._sanitise(data, end_ns)
+        self._check_flat_line(xt, end_ns)
+        env_t = self._envelope(xt, end_ns)
+        valid, nonfinite = self._valid_channels(end_ns)
+        level, reasons = self._update_stiffness(env_t, valid, n / self.fs, end_ns)
+        reasons += self._status_reasons(valid, nonfinite, end_ns)
+        if level == "OK" and reasons:
+            level = "DEGRADED"
+        self.level, self.reasons = level, reasons
+        return EstimatorOutput(stamp_ns=end_ns, p=self.p, k=self.k.copy(), level=level, reasons=reasons,
+                               group_indices=self.group_indices.copy(), envelope=env_t.T,
+                               channel_valid=valid)
+
+    # -- the steps of process_chunk ------------------------------------------------------
+    def _accept_sequence(self, stamp_ns: int) -> bool:
+        """Duplicates and out-of-order chunks are dropped (False); a stamp jump back of more than
+        ``backjump_reset_s`` is a restarted stream, a gap above ``gap_reset_s`` resets the
+        filters, smaller gaps are bridged; all flagged."""
+        h = self.health
+        if self._last_first_ns is None:
+            return True
+        if stamp_ns <= self._last_first_ns:
+            if self._last_first_ns - stamp_ns > h.backjump_reset_s * 1e9:
+                self.counts["restarts"] += 1
+                self._reset_stream(stamp_ns)
+                self._event("stream restarted (stamps jumped back): filters reset", stamp_ns + int(h.event_hold_s * 1e9))
+                return True
+            key = "duplicates" if stamp_ns == self._last_first_ns else "out_of_order"
+            self.counts[key] += 1
+            self._event(f"{key.replace('_', '-')} chunk(s) dropped",
+                        self._last_first_ns + int(h.event_hold_s * 1e9))
+            return False
+        delta = stamp_ns - self._next_ns
+        if delta > 0.5 * self._period_ns:
+            gap_s = delta / 1e9
+            if gap_s > h.gap_reset_s:
+                self.counts["gap_resets"] += 1
+                self._reset_stream(stamp_ns)
+                self._event(f"gap of {gap_s * 1e3:.0f} ms: filters reset",
+                            stamp_ns + int(h.event_hold_s * 1e9))
             else:
-                delta = stamp_ns - self._next_ns
-                if delta > 0.5 * self._period_ns:
-                    gap_s = delta / 1e9
-                    if gap_s > h.gap_reset_s:
-                        self.counts["gap_resets"] += 1
-                        self._reset_stream(stamp_ns)
-                        self._event(f"gap of {gap_s * 1e3:.0f} ms: filters reset",
-                                    stamp_ns + int(h.event_hold_s * 1e9))
-                    else:
-                        self.counts["gaps_bridged"] += 1
-                        self._event("gap(s) <= %.0f ms bridged" % (h.gap_reset_s * 1e3),
-                                    stamp_ns + int(h.event_hold_s * 1e9))
-                elif delta < -0.5 * self._period_ns:
-                    self.counts["overlaps"] += 1
-                    self._event("overlapping chunk stamps", stamp_ns + int(h.event_hold_s * 1e9))
+                self.counts["gaps_bridged"] += 1
+                self._event("gap(s) <= %.0f ms bridged" % (h.gap_reset_s * 1e3),
+                            stamp_ns + int(h.event_hold_s * 1e9))
+        elif delta < -0.5 * self._period_ns:
+            self.counts["overlaps"] += 1
+            self._event("overlapping chunk stamps", stamp_ns + int(h.event_hold_s * 1e9))
+        return True
+
+    def _advance_clock(self, stamp_ns: int, n: int) -> int:
+        """Record the accepted chunk's stamps; returns the time of its last sample [ns]."""
         if self._warm_from_start:
-            self._warm_until = stamp_ns + int(h.warmup_s * 1e9)
+            self._warm_until = stamp_ns + int(self.health.warmup_s * 1e9)
             self._warm_from_start = False
         self._last_first_ns = stamp_ns
         self._next_ns = stamp_ns + int(round(n * self._period_ns))
@@ -185,7 +212,11 @@ class StiffnessEstimator:
         self._now_ns = end_ns
         self.counts["chunks"] += 1
         self.counts["samples"] += n
-        # ---- stamp rate vs configured rate
+        return end_ns
+
+    def _check_rate(self, stamp_ns: int, n: int) -> None:
+        """Flag stamps whose rate over ``rate_window_s`` disagrees with the configured ``fs``."""
+        h = self.health
         if self._rate_t0 is None:
             self._rate_t0, self._rate_samples = stamp_ns, 0
         else:
@@ -198,66 +229,83 @@ class StiffnessEstimator:
                                 stamp_ns + int(h.rate_window_s * 1e9))
                 self._rate_t0, self._rate_samples = stamp_ns, 0
         self._rate_samples += n
-        # ---- sanitise, non-finite, clipping
+
+    def _sanitise(self, data: np.ndarray, end_ns: int) -> np.ndarray:
+        """Sanitised chunk ``(n_channels, n)``; excludes channels with too many non-finite
+        samples and flags clipping (``full_scale``)."""
+        h = self.health
+        n = data.shape[0]
         xt, bad = self.filter.sanitize(data)
-        hold = int(h.invalid_hold_s * 1e9)
         if bad.any():
             self.counts["nonfinite_samples"] += int(bad.sum())
             frac_bad = bad / n
             over = frac_bad > h.nonfinite_fraction
-            self._nonfinite_until[over] = end_ns + hold
+            self._nonfinite_until[over] = end_ns + int(h.invalid_hold_s * 1e9)
             self._event("non-finite samples sanitised", end_ns + int(h.event_hold_s * 1e9))
         if h.full_scale > 0:
             clipped = (np.abs(xt) >= 0.999 * h.full_scale).sum(axis=1) / n > h.clip_fraction
             if clipped.any():
                 self.counts["saturated_chunks"] += 1
                 self._saturated_until[clipped] = end_ns + int(h.event_hold_s * 1e9)
-        # ---- flat line (electrode off): rolling std and peak-to-peak on the sanitised raw signal
+        return xt
+
+    def _check_flat_line(self, xt: np.ndarray, end_ns: int) -> None:
+        """Electrode off: rolling std and peak-to-peak on the sanitised raw signal."""
+        h = self.health
+        n = xt.shape[1]
         self._push_ring(xt)
-        if self._ring_fill >= self._ptp_len:
-            flat = self._recent_flat()
-            self._since_std += n
-            if self._ring_fill >= self._ring_len and self._since_std >= self._ptp_len:
-                self._since_std = 0
-                r = self._ring - self._ring.mean(axis=1, keepdims=True)
-                self._std_flat = np.sqrt(np.einsum("ij,ij->i", r, r) / self._ring_len) <= self._flat_thr
-            if self._ring_fill >= self._ring_len:
-                flat |= self._std_flat
-            if flat.any():
-                newly = flat & (self._flat_until < end_ns)
-                self.counts["flat_events"] += int(newly.sum())
-                self._flat_until[flat] = end_ns + hold
-        # ---- envelope, state guard
+        if self._ring_fill < self._ptp_len:
+            return
+        flat = self._recent_flat()
+        self._since_std += n
+        if self._ring_fill >= self._ring_len and self._since_std >= self._ptp_len:
+            self._since_std = 0
+            r = self._ring - self._ring.mean(axis=1, keepdims=True)
+            self._std_flat = np.sqrt(np.einsum("ij,ij->i", r, r) / self._ring_len) <= self._flat_thr
+        if self._ring_fill >= self._ring_len:
+            flat |= self._std_flat
+        if flat.any():
+            newly = flat & (self._flat_until < end_ns)
+            self.counts["flat_events"] += int(newly.sum())
+            self._flat_until[flat] = end_ns + int(h.invalid_hold_s * 1e9)
+
+    def _envelope(self, xt: np.ndarray, end_ns: int) -> np.ndarray:
+        """Envelope ``(n_channels, n)``; a non-finite filter state resets the stream (zeros)."""
         env_t = self.filter.process_sanitized(xt)
         if not self.filter.state_finite():
             self.counts["state_resets"] += 1
             self._reset_stream(end_ns)
             env_t = np.zeros_like(env_t)
-            self._event("non-finite filter state: reset", end_ns + int(h.event_hold_s * 1e9))
-        env = env_t.T
+            self._event("non-finite filter state: reset", end_ns + int(self.health.event_hold_s * 1e9))
+        return env_t
+
+    def _valid_channels(self, end_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(valid, nonfinite)`` channel masks at ``end_ns``."""
+        nonfinite = self._nonfinite_until >= end_ns
+        flat_now = self._flat_until >= end_ns
+        return ~(nonfinite | flat_now), nonfinite
+
+    def _update_stiffness(self, env_t: np.ndarray, valid: np.ndarray, dt: float,
+                          end_ns: int) -> tuple[str, list[str]]:
+        """Activation of the last sample -> indicator p -> K (held while warming up, ramped to
+        ``k_safe`` without a usable group); returns the level and its reasons."""
         act = (env_t[:, -1] - self.rest) * self._inv_span
         act[~(act >= 0.0)] = 0.0  # also NaN
         np.minimum(act, 1.0, out=act)
-        act = act[None, :]
-        nonfinite = self._nonfinite_until >= end_ns
-        flat_now = self._flat_until >= end_ns
-        valid = ~(nonfinite | flat_now)
-        p_all, gidx = self.cocon.indicator(act, valid)
+        p_all, gidx = self.cocon.indicator(act[None, :], valid)
         self.group_indices = gidx[-1]
-        dt = n / self.fs
-        reasons: list[str] = []
-        level = "OK"
         if p_all is None:
-            level = "FAULT"
-            reasons.append("no usable channel group")
             self.k = self.mapping.toward_safe(self.k, dt)
-        else:
-            self.p = float(p_all[-1])
-            if end_ns < self._warm_until:
-                level = "WARMUP"
-                reasons.append("filters settling after (re)start; K held")
-            else:
-                self.k = self.mapping.rate_limit(self.k, self.mapping.stiffness_scalar(self.p), dt)
+            return "FAULT", ["no usable channel group"]
+        self.p = float(p_all[-1])
+        if end_ns < self._warm_until:
+            return "WARMUP", ["filters settling after (re)start; K held"]
+        self.k = self.mapping.rate_limit(self.k, self.mapping.stiffness_scalar(self.p), dt)
+        return "OK", []
+
+    def _status_reasons(self, valid: np.ndarray, nonfinite: np.ndarray, end_ns: int) -> list[str]:
+        """Excluded and saturated channels, then the transient events still held at ``end_ns``."""
+        reasons: list[str] = []
         if not valid.all():
             for i in np.flatnonzero(~valid):
                 why = "non-finite samples" if nonfinite[i] else "flat line (electrode off?)"
@@ -272,11 +320,7 @@ class StiffnessEstimator:
                     reasons.append(reason)
                 else:
                     del self._events[reason]
-        if level == "OK" and reasons:
-            level = "DEGRADED"
-        self.level, self.reasons = level, reasons
-        return EstimatorOutput(stamp_ns=end_ns, p=self.p, k=self.k.copy(), level=level, reasons=reasons,
-                               group_indices=self.group_indices.copy(), envelope=env, channel_valid=valid)
+        return reasons
 
     def activation(self, env: np.ndarray) -> np.ndarray:
         """Normalised activations ``(n, n_channels)`` in [0, 1] of an envelope block."""
