@@ -30,9 +30,13 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
+  <!-- rosbags: the Jazzy type store behind canonical CDR and the message templates (run time);
+       the tests also use it as an independent bag reader -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-rich</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-rosbags-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -140,3 +140,81 @@ def test_node_and_subscriber_exchange_messages_over_dds(ros_env: dict, tmp_path:
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, (tmp_path / "emg_publisher.log").read_text()
+
+
+# --------------------------------------------------------------------------- declared dependencies
+#: import name -> (distribution in requirements.txt, rosdep key in package.xml <exec_depend>)
+THIRD_PARTY = {
+    "numpy": ("numpy", "python3-numpy"),
+    "scipy": ("scipy", "python3-scipy"),
+    "yaml": ("PyYAML", "python3-yaml"),
+    "matplotlib": ("matplotlib", "python3-matplotlib"),
+    "zstandard": ("zstandard", "python3-zstandard"),
+    "lz4": ("lz4", "python3-lz4"),
+    "mcap": ("mcap", "python3-mcap-pip"),
+    "rosbags": ("rosbags", "python3-rosbags-pip"),
+    "rich": ("rich", "python3-rich"),
+    "pinocchio": ("pin", "pinocchio"),        # the PyPI wheel is 'pin' (cmeel layout)
+}
+#: ROS packages: on a ROS install each is its own <exec_depend>; in the virtual environment they
+#: come from the two ROS 2 Jazzy meta wheels of requirements.txt (their pinned closure, one
+#: 'ros-<name>' wheel per package, is in constraints.txt)
+ROS_WHEELS = {
+    "rclpy": "ros-jazzy-rclpy", "ament_index_python": "ros-jazzy-rclpy",
+    "builtin_interfaces": "ros-jazzy-rclpy", "rcl_interfaces": "ros-jazzy-rclpy",
+    "rosgraph_msgs": "ros-jazzy-rclpy",
+    **{name: "ros-jazzy-common-interfaces" for name in (
+        "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs", "trajectory_msgs")},
+}
+
+
+def package_imports() -> set[str]:
+    """Top-level names of every absolute import in the package's .py files (lazy ones too)."""
+    names: set[str] = set()
+    for path in (ROOT / "dmp_impedance").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module.split(".")[0])
+    return names - set(sys.stdlib_module_names) - {"dmp_impedance"}
+
+
+def requirement_names(path: Path) -> set[str]:
+    out = set()
+    for line in path.read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if line:
+            out.add(line.split("[")[0].split("==")[0].strip().lower().replace("_", "-"))
+    return out
+
+
+def test_every_third_party_import_is_declared() -> None:
+    import xml.etree.ElementTree as ET
+
+    exec_depends = {e.text.strip() for e in ET.parse(ROOT / "package.xml").getroot().iter("exec_depend")}
+    required = requirement_names(ROOT / "requirements.txt")
+    pinned = requirement_names(ROOT / "constraints.txt")
+    imports = package_imports()
+    unknown = imports - set(THIRD_PARTY) - set(ROS_WHEELS)
+    assert not unknown, f"third-party imports missing from THIRD_PARTY/ROS_WHEELS: {sorted(unknown)}"
+    for name in sorted(imports):
+        if name in THIRD_PARTY:
+            dist, key = THIRD_PARTY[name]
+            assert dist.lower() in required, f"import {name}: {dist} missing from requirements.txt"
+            assert key in exec_depends, f"import {name}: <exec_depend>{key}</exec_depend> missing"
+        else:
+            assert ROS_WHEELS[name] in required, f"import {name}: {ROS_WHEELS[name]} not in requirements.txt"
+            assert f"ros-{name.replace('_', '-')}" in pinned, f"import {name}: no pinned ros-* wheel"
+            assert name in exec_depends, f"import {name}: <exec_depend>{name}</exec_depend> missing"
+
+
+def test_dependency_table_names_the_installed_distributions() -> None:
+    """The table is checked against what provides each module here (not just trusted)."""
+    from importlib.metadata import packages_distributions
+
+    provided = packages_distributions()
+    for name, (dist, _) in THIRD_PARTY.items():
+        if name == "pinocchio":   # cmeel wheels install outside site-packages' top level
+            continue
+        assert dist in provided.get(name, []), (name, provided.get(name))
