@@ -88,7 +88,7 @@ class CampaignMonitor(Monitor):
         self.w_est_states[st] = self.w_est_states.get(st, 0) + 1
 
     def window(self) -> dict[str, Any]:
-        from dmp_impedance.baxter import EFFORT_LIMIT
+        from dmp_impedance.robot.baxter import EFFORT_LIMIT
 
         age = np.asarray(self.w_age) * 1e3
         return {
@@ -230,7 +230,7 @@ class Campaign:
 
     def kills(self) -> None:
         m, st = self.mon, self.stack
-        from dmp_impedance.stiffness_map import load_mapping
+        from dmp_impedance.robot.stiffness_map import load_mapping
 
         k_safe = load_mapping(None).k_safe
         restart_plan = lambda: (self.spin(120.0, lambda: m.plan_status == "IDLE"), m.start_plan(60.0))  # noqa: E731
@@ -264,7 +264,7 @@ class Campaign:
                   # no command stamped after the bridge's "joint states stale" line (same clock)
                   still=lambda: m.cmd_stamp <= log_stamps(self.bridge_log(), STALE_STATES)[-1])
         # bag recorder: kill, reindex, restart into a new bag
-        from dmp_impedance.bag import bag_info, read_messages
+        from dmp_impedance.bags.reader import bag_info, read_messages
 
         bag = self.out / "bag_1"
         st.kill("bag_recorder")
@@ -332,7 +332,7 @@ class Campaign:
 
     # -- 3. full disk
     def full_disk(self) -> None:
-        from dmp_impedance.bag import bag_info, read_messages
+        from dmp_impedance.bags.reader import bag_info, read_messages
 
         if self.full_dir is None:
             self.results["full_disk"] = {"skipped": "no tmpfs given (--full-dir)"}

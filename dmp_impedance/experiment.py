@@ -246,7 +246,7 @@ def _series(bag: Path, topic: str, names: Sequence[str] | None = None
     columns are ``names`` (default: those of the first message), looked up by name."""
     from rosbags.typesys import Stores, get_typestore
 
-    from dmp_impedance.bag import read_messages
+    from dmp_impedance.bags.reader import read_messages
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     t, rows = [], []
@@ -341,7 +341,7 @@ class Experiment:
 
     # ------------------------------------------------------------------ phases
     def demonstrate(self, sup: Supervisor, obs: Observer) -> Path:
-        from dmp_impedance.baxter import LeftArm
+        from dmp_impedance.robot.baxter import LeftArm
         from dmp_impedance.demonstration import CutDemonstration
 
         cfg = self.cfg
@@ -475,9 +475,9 @@ class Experiment:
     def offline_check(self, model: Path, results: Sequence[TrialResult]) -> None:
         """Run each trial's plan in the offline simulation and record its outcome beside the ROS one."""
         from dmp_impedance.cut_prediction import simulate_impedance_cut
-        from dmp_impedance.dmp import ImpedanceDMP
-        from dmp_impedance.stiffness_map import load_mapping
-        from dmp_impedance.task import CuttingObject
+        from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
+        from dmp_impedance.robot.stiffness_map import load_mapping
+        from dmp_impedance.robot.task import CuttingObject
 
         skill = ImpedanceDMP.load(model)
         mapping = load_mapping()

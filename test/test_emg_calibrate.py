@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from dmp_impedance.cli import main as cli_main
-from dmp_impedance.emg import Calibration, StiffnessEstimator, calibrate_levels
-from dmp_impedance.emg_source import ActivationProfile, SyntheticEmg, save_recording
-from dmp_impedance.stiffness_map import load_mapping
+from dmp_impedance.emg.calibration import Calibration, calibrate_levels
+from dmp_impedance.emg.estimator import StiffnessEstimator
+from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg, save_recording
+from dmp_impedance.robot.stiffness_map import load_mapping
 
 FS = 2000.0
 NAMES = ["biceps", "triceps", "forearm_flexor", "forearm_extensor"]
@@ -61,7 +62,8 @@ def test_calibrate_npy_needs_rate_and_errors(recording, tmp_path, capsys):
 
 def test_calibrate_from_bag(recording, tmp_path):
     pytest.importorskip("rclpy")
-    from dmp_impedance.bag import BagWriter, encode
+    from dmp_impedance.bags.writer import BagWriter
+    from dmp_impedance.wire.serialization import encode
     from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image
 
     bag_dir = tmp_path / "demo_bag"

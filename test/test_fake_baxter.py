@@ -25,9 +25,9 @@ from std_srvs.srv import Trigger
 
 from conftest import _next_domain, executable, start_process
 from dmp_impedance import topics
-from dmp_impedance.baxter import NEUTRAL, LeftArm
+from dmp_impedance.robot.baxter import NEUTRAL, LeftArm
 from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
-from dmp_impedance.task import CuttingObject, reference_cut
+from dmp_impedance.robot.task import CuttingObject, reference_cut
 
 LEFT = list(topics.LEFT_JOINT_NAMES)
 
@@ -286,7 +286,7 @@ def test_inf_velocity_rejected(robot) -> None:
 
 
 def test_commands_read_in_place_are_checked_like_the_first(robot) -> None:
-    """Once a name list is validated, its commands are read from the CDR bytes (dmp_impedance.cdr):
+    """Once a name list is validated, its commands are read from the CDR bytes (dmp_impedance.wire.cdr):
     the same names with NaN, a wrong length or two modes must still be refused, valid ones applied."""
     probe, _ = robot
     reset_arm(probe)

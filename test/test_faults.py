@@ -53,9 +53,9 @@ LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_
 # =========================================================================== helpers
 def make_model(path: Path) -> Path:
     """A small trajectory + stiffness skill (the built-in cut, 4 s) saved to ``path``."""
-    from dmp_impedance.baxter import LeftArm
+    from dmp_impedance.robot.baxter import LeftArm
     from dmp_impedance.demonstration import CutDemonstration
-    from dmp_impedance.dmp import ImpedanceDMP
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     t, q, p = CutDemonstration(duration=4.0, t_rest=0.3).sample(200.0, LeftArm())
     ImpedanceDMP(7, 1, 30, joint_names=LEFT).fit(t, q, p).save(path)
@@ -72,7 +72,7 @@ class Monitor:
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from dmp_impedance.baxter import EFFORT_LIMIT
+        from dmp_impedance.robot.baxter import EFFORT_LIMIT
         from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
@@ -483,7 +483,7 @@ def test_kill_estimator_bridge_holds_with_safe_stiffness_then_restart(faults) ->
 
 
 def test_kill_emg_publisher_estimator_stale_k_to_safe_then_recovers(faults) -> None:
-    from dmp_impedance.stiffness_map import load_mapping
+    from dmp_impedance.robot.stiffness_map import load_mapping
 
     stack, mon, _ = faults
     k_safe = load_mapping(None).k_safe
@@ -533,7 +533,7 @@ def test_kill_fake_baxter_bridge_stops_commanding_then_restart(faults) -> None:
 
 
 def test_kill_recorder_bag_reindex_recovers(faults) -> None:
-    from dmp_impedance.bag import bag_info, read_messages
+    from dmp_impedance.bags.reader import bag_info, read_messages
 
     stack, mon, logs = faults
     bag = logs / "bag_1"
@@ -574,7 +574,7 @@ FULL_DISK_LIMIT = 1_000_000
 
 
 def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -> None:
-    from dmp_impedance.bag import bag_info, read_messages
+    from dmp_impedance.bags.reader import bag_info, read_messages
 
     stack, mon, logs = faults
     bag = logs / "bag_full"

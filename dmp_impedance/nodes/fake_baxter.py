@@ -1,8 +1,8 @@
 """``fake_baxter``: simulated Baxter with left-arm rigid-body dynamics behind Baxter's topics.
 
-Physics (:mod:`dmp_impedance.physics`) runs in its own thread at a fixed 1 kHz step, paced
+Physics (:mod:`dmp_impedance.robot.physics`) runs in its own thread at a fixed 1 kHz step, paced
 against the wall clock times ``real_time_factor``; the optional cutting task
-(:mod:`dmp_impedance.task`) runs inside that loop. Every outgoing stamp is simulation time
+(:mod:`dmp_impedance.robot.task`) runs inside that loop. Every outgoing stamp is simulation time
 (``epoch + steps * dt``, epoch = wall clock at start), also published on ``/clock`` so nodes
 started with ``use_sim_time:=true`` follow the simulation at any real-time factor.
 
@@ -38,9 +38,9 @@ from std_msgs.msg import Bool, Empty, Float64, UInt16
 from std_srvs.srv import Trigger
 
 from dmp_impedance import topics
-from dmp_impedance.baxter import NEUTRAL, URDF_DAMPING, LeftArm
-from dmp_impedance.cdr import JointStateReader
 from dmp_impedance.lockstep import LOCKSTEP_EPOCH_NS
+from dmp_impedance.robot.baxter import NEUTRAL, URDF_DAMPING, LeftArm
+from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.nodes.common import (
     LATCHED_QOS,
     LOCKSTEP_QOS,
@@ -54,8 +54,8 @@ from dmp_impedance.nodes.common import (
     name_native_thread,
     run_node,
 )
-from dmp_impedance.nodes.templates import joint_state_template, stamped_template
-from dmp_impedance.physics import (
+from dmp_impedance.wire.templates import joint_state_template, stamped_template
+from dmp_impedance.robot.physics import (
     MODE_NAMES,
     POSITION_MODE,
     TORQUE_MODE,
@@ -63,7 +63,7 @@ from dmp_impedance.physics import (
     ArmSimulator,
     PhysicsParams,
 )
-from dmp_impedance.task import STATE_FIELDS, CuttingObject, CuttingTask
+from dmp_impedance.robot.task import STATE_FIELDS, CuttingObject, CuttingTask
 
 #: the 17 names of the real robot's /robot/joint_states, alphabetical
 ALL_JOINTS = tuple(sorted(("head_nod", "head_pan", "torso_t0") + topics.LEFT_JOINT_NAMES + topics.RIGHT_JOINT_NAMES))
@@ -227,7 +227,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.create_subscription(Empty, topics.SET_SUPER_STOP, self._on_stop, VOLATILE_QOS)
         self.create_service(Trigger, topics.SIM_RESET, self._srv_sim_reset)
         self.create_service(Trigger, topics.TASK_RESET, self._srv_task_reset)
-        # outgoing streams as serialized templates (nodes/templates.py): values written in place
+        # outgoing streams as serialized templates (dmp_impedance.wire.templates): values written in place
         right = np.zeros(len(ALL_JOINTS))
         for n, v in _RIGHT_NEUTRAL.items():
             right[ALL_JOINTS.index(n)] = v

@@ -2,7 +2,7 @@
 
 At ``control_rate`` (default 1 kHz, as Baxter's torque examples) it computes, from the latest
 ``/robot/joint_states`` and setpoint, ``tau = K (q_d - q) + D (qd_d - qd)`` (see
-:mod:`dmp_impedance.impedance`: stiffness clamped to the mapping's ``[k_min, k_max]`` and
+:mod:`dmp_impedance.robot.impedance`: stiffness clamped to the mapping's ``[k_min, k_max]`` and
 rate-limited, ``D = 2 zeta sqrt(K M_jj)``, torque clamped to the effort limits) and publishes it
 on ``/robot/limb/left/joint_command`` as a JointState with only ``effort`` filled (TORQUE mode).
 
@@ -54,8 +54,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from dmp_impedance import topics
-from dmp_impedance.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
-from dmp_impedance.impedance import JointImpedanceLaw
+from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
+from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
 from dmp_impedance.nodes.common import (
     COMMAND_QOS,
@@ -70,8 +70,8 @@ from dmp_impedance.nodes.common import (
     name_native_thread,
     run_node,
 )
-from dmp_impedance.nodes.templates import joint_state_template
-from dmp_impedance.stiffness_map import load_mapping, mapping_for_joints
+from dmp_impedance.wire.templates import joint_state_template
+from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
 
 
@@ -420,7 +420,7 @@ class ImpedanceBridge(ParamNode):
         if tau is None or not np.isfinite(tau).all():
             self.reject("torque", "non-finite input to (or output of) the impedance law: not commanding")
             return None, changed
-        cmd = self._cmd                   # serialized JointState written in place (nodes/templates.py)
+        cmd = self._cmd                   # serialized JointState written in place (dmp_impedance.wire.templates)
         if self.lockstep:
             cmd.set_stamp(*divmod(self._tick_ns, 1_000_000_000))
         elif p["command_stamp"] == "input" and self.k_stamp is not None and self.state == TRACKING:

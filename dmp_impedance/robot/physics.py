@@ -36,7 +36,7 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
-from .baxter import EFFORT_LIMIT, N_JOINTS, POSITION_LOWER, POSITION_UPPER, URDF_DAMPING, VELOCITY_LIMIT, LeftArm
+from dmp_impedance.robot.baxter import EFFORT_LIMIT, N_JOINTS, POSITION_LOWER, POSITION_UPPER, URDF_DAMPING, VELOCITY_LIMIT, LeftArm
 
 POSITION_MODE = 1
 VELOCITY_MODE = 2
@@ -98,7 +98,6 @@ class ArmSimulator:
         self.steps = 0
         self.enabled = True
         self.mode = POSITION_MODE
-        self.gravity_on = True            # model gravity in the plant (always on for Baxter)
         # commands (full vectors; the node merges partial commands)
         self.q_cmd = self.q.copy()
         self.v_cmd = np.zeros(n)
@@ -438,8 +437,16 @@ class ArmSimulator:
 
     # ------------------------------------------------------------------ energy (tests)
     def energy(self) -> float:
-        """Kinetic (with armature) + gravitational potential energy [J]."""
+        """Kinetic (with the rotor armature) + gravitational potential energy [J].
+
+        A pure query: the mass matrix is taken with the rotor armature alone, and the live
+        armature (rotor + the implicit ``dt (C + dt K)`` of the current gains) is put back, so
+        the next step integrates exactly as if this had not been called."""
+        live = self._armature.copy()
         self._armature[:] = self._armature0
-        M = pin.crba(self.model, self.data, self.q)
+        try:
+            M = pin.crba(self.model, self.data, self.q)
+        finally:
+            self._armature[:] = live
         M = np.triu(M) + np.triu(M, 1).T
         return float(0.5 * self.qd @ M @ self.qd + pin.computePotentialEnergy(self.model, self.data, self.q))
