@@ -138,9 +138,9 @@ class Observer:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import Image, JointState
+        from sensor_msgs.msg import Image, JointState, TimeReference
 
-        from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
+        from dmp_impedance.nodes.common import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
@@ -157,7 +157,6 @@ class Observer:
                 self.counts[name] = self.counts.get(name, 0) + 1
             return cb
 
-        self.node.create_subscription(JointState, topics.JOINT_STATES, keep("joint_states"), SENSOR_QOS)
         self.node.create_subscription(JointState, topics.TASK_STATE, keep("task"), SENSOR_QOS)
         self.node.create_subscription(DiagnosticStatus, topics.PLAN_STATUS, keep("plan_status"), LATCHED_QOS)
         self.node.create_subscription(JointState, topics.PLAN_PROGRESS, keep("progress"), SENSOR_QOS)
@@ -165,6 +164,26 @@ class Observer:
         self.node.create_subscription(Image, topics.EMG_RAW, keep("emg"), SENSOR_QOS)
         self.node.create_subscription(DiagnosticStatus, topics.BRIDGE_STATUS, keep("bridge"), LATCHED_QOS)
         self.node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE, keep("robot"), LATCHED_QOS)
+        # lockstep grants: the recorder's tells how far it has recorded (its output stamp)
+        self.recorded_ns = -1
+        self.node.create_subscription(TimeReference, topics.LOCKSTEP_GRANT, self._on_grant, LOCKSTEP_QOS)
+
+    def _on_grant(self, msg: Any) -> None:
+        if msg.source == "bag_recorder":
+            self.recorded_ns = max(self.recorded_ns, msg.time_ref.sec * 1_000_000_000 + msg.time_ref.nanosec)
+
+    def wait_recorded(self, t_s: float, sup: Supervisor, timeout: float = 60.0) -> None:
+        """Lockstep: spin until the recorder has recorded the joint state of sim time ``t_s``."""
+        if not self.spin_until(lambda: self.recorded_ns >= round(t_s * 1e9) - 500, timeout, sup):
+            raise RuntimeError(f"the recorder did not record up to sim time {t_s:.3f} s within {timeout:.0f} s "
+                               f"(recorded up to {self.recorded_ns * 1e-9:.3f} s)")
+
+    def paused_at(self) -> float:
+        """Lockstep: sim time [s] at which fake_baxter waits for a peer (NaN while it runs)."""
+        vals = self.status_values("robot")
+        if not vals.get("lockstep_waiting_for"):
+            return math.nan
+        return float(vals["stamp_s"])
 
     def reset(self) -> None:
         self.last.clear()
@@ -336,8 +355,9 @@ class Experiment:
         return path
 
     def _recorder(self, sup: Supervisor, bag: Path, topic_list: Sequence[str], name: str) -> None:
+        lock = ["-p", f"lockstep_tick_topic:={topics.JOINT_STATES}"] if self.cfg.lockstep else []
         sup.start(name, [*_cmd(self.cfg, "bag_recorder"), "--ros-args", "-p", f"output:={bag}",
-                         "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2"])
+                         "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2", *lock])
 
     # ------------------------------------------------------------------ phases
     def demonstrate(self, sup: Supervisor, obs: Observer) -> Path:
@@ -355,16 +375,24 @@ class Experiment:
                    comments="", fmt="%.6f")
         bag = self._fresh_bag("demonstration")
         self._recorder(sup, bag, DEMO_TOPICS, "demo_bag_recorder")
+        lock = self._lockstep_args
+        # lockstep: the tutor is the robot's one commander; the sEMG stream is paced by the
+        # simulation (the tutor waits for it, the estimator processes every chunk of it)
         sup.start("demo_fake_baxter", [*_cmd(cfg, "fake_baxter"), "--ros-args",
                                        "-p", f"task_object:={self._object_path(cfg.demo_object)}",
-                                       "-p", f"initial_positions:={q_start.tolist()}"])
-        sup.start("demo_stiffness_estimator", [*_cmd(cfg, "stiffness_estimator")])
+                                       "-p", f"initial_positions:={q_start.tolist()}",
+                                       *lock("lockstep_peers:=[teleop_demonstrator]",
+                                             "lockstep_observers:=[stiffness_estimator,bag_recorder]")])
+        sup.start("demo_stiffness_estimator", [*_cmd(cfg, "stiffness_estimator"), "--ros-args", *lock()])
         teleop = sup.start("demo_teleop", [*_cmd(cfg, "teleop_demonstrator"), "--ros-args",
-                                           "-p", f"duration:={demo.duration}", "-p", f"t_rest:={demo.t_rest}"],
+                                           "-p", f"duration:={demo.duration}", "-p", f"t_rest:={demo.t_rest}",
+                                           *lock()],
                            expect_exit=True)
         obs.reset()
-        if not obs.spin_until(lambda: obs.counts.get("joint_states", 0) > 10, 60.0, sup):
-            raise RuntimeError("fake_baxter publishes no joint states")
+        # fake_baxter is up (its latched state; no 1 kHz joint-state stream to this process: on
+        # two cores every subscriber of it costs the control loop)
+        if not obs.spin_until(lambda: "robot" in obs.last, 60.0, sup):
+            raise RuntimeError("fake_baxter does not come up (no /robot/state)")
         # the recorder subscribed to every demonstration topic published so far (the sEMG topics
         # appear with emg_publisher, which itself waits for its subscribers, the recorder included)
         obs.wait_ready("demonstration recorder", lambda: ", ".join(
@@ -373,13 +401,22 @@ class Experiment:
         # teleoperation stand-in, the recorder and this observer all subscribe: one time origin
         sup.start("demo_emg_publisher", [*_cmd(cfg, "emg_publisher"), "--ros-args",
                                          "-p", f"profile_file:={profile}", "-p", "profile_loop:=false",
-                                         "-p", f"seed:={cfg.seed}", "-p", "wait_for_subscribers:=4"])
-        t0 = time.monotonic()
+                                         "-p", f"seed:={cfg.seed}", "-p", "wait_for_subscribers:=4", *lock()])
         total = demo.duration + 1.0
-        done = obs.spin_until(lambda: teleop.proc.poll() is not None, total + 60.0, sup,
-                              tick=lambda: self.progress("demonstration", min(time.monotonic() - t0, total), total))
+        t0 = math.nan
+
+        def tick() -> None:
+            nonlocal t0
+            if math.isnan(t0):
+                t0 = obs.sim_time()
+            self.progress("demonstration", min(max(obs.sim_time() - t0, 0.0), total) if t0 == t0 else 0.0, total)
+        done = obs.spin_until(lambda: teleop.proc.poll() is not None, total * 10 + 60.0, sup, tick=tick)
         if not done or teleop.proc.returncode != 0:
             raise RuntimeError(f"the demonstration did not finish:\n{teleop.tail()}")
+        if cfg.lockstep:   # the simulation waits for the tutor, who left: wait until all is recorded
+            if not obs.spin_until(lambda: obs.paused_at() == obs.paused_at(), 30.0, sup):
+                raise RuntimeError("fake_baxter did not stop after the demonstration (lockstep)")
+            obs.wait_recorded(obs.paused_at(), sup)
         obs.spin_until(lambda: False, 0.5, sup)
         depth, ok = obs.task_value("depth"), obs.task_value("success")
         self.report(f"demonstration recorded: cut depth {1e3 * depth:.1f} mm on {cfg.demo_object} "
@@ -422,7 +459,8 @@ class Experiment:
         sup.start(f"{tag}_fake_baxter", [*_cmd(cfg, "fake_baxter"), "--ros-args",
                                         "-p", f"task_object:={self._object_path(cfg.trial_object)}",
                                         "-p", f"initial_positions:={q0}",
-                                        *lock("lockstep_peers:=[impedance_bridge]")])
+                                        *lock("lockstep_peers:=[impedance_bridge]",
+                                              "lockstep_observers:=[bag_recorder]")])
         sup.start(f"{tag}_impedance_bridge", [*_cmd(cfg, "impedance_bridge"), "--ros-args",
                                              *lock("lockstep_upstream:=[dmp_planner]")])
         sup.start(f"{tag}_dmp_planner", [*_cmd(cfg, "dmp_planner"), "--ros-args", "-p", f"model_path:={model}",
@@ -461,6 +499,8 @@ class Experiment:
             raise RuntimeError(f"trial {tag}: the plan did not finish (planner {obs.last.get('plan_status')})")
         t_done = obs.sim_time()
         obs.spin_until(lambda: obs.sim_time() >= t_done + cfg.settle, cfg.settle * 10 + 30.0, sup, tick=tick)
+        if cfg.lockstep:   # the analysis window (settle s after the plan's end) is in the bag
+            obs.wait_recorded(t_done + cfg.settle, sup)
         sup.stop_all()
         result = analyse_trial(bag, goal, goal_file, t_start=0.0, settle=cfg.settle)
         z = np.asarray(result.series["tip_z"])
@@ -500,7 +540,7 @@ class Experiment:
         """``-p`` arguments that put a node in lockstep (with ``params``), or [] in real time."""
         if not self.cfg.lockstep:
             return []
-        out = ["-p", "lockstep:=true"]
+        out = ["-p", "lockstep:=true", "-p", "use_sim_time:=true"]
         for p in params:
             out += ["-p", p]
         return out

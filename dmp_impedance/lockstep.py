@@ -16,9 +16,11 @@ Protocol (sim time in integer nanoseconds; ``t_n = epoch + n dt``, dt = 1 ms):
   of the newest message it published that a consumer must have before acting on ``until``
   (0 = none); ``source`` = the peer's name.
 * The master computes the step ``t_n -> t_(n+1)`` (applying the joint commands stamped ``<= t_n``)
-  only when, for every peer it waits for, ``until >= t_n`` and the newest joint command it has
-  taken is stamped ``>= output`` (a grant and the data it announces travel on different topics,
-  so either may arrive first).
+  only when, for every peer it waits for, ``until >= t_n`` and, for a peer that commands the
+  robot, the newest joint command it has taken is stamped ``>= output`` (a grant and the data it
+  announces travel on different topics, so either may arrive first). *Observers* are peers whose
+  grant alone counts: nodes that must not fall behind the simulation without commanding it
+  (the sEMG estimator, whose input queue would otherwise overflow under load).
 * A peer may itself wait for **upstream** peers before acting on a tick, with the same rule on
   the upstream's data (``impedance_bridge`` waits for ``dmp_planner``'s setpoints).
 
@@ -35,8 +37,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-#: "no limit": the grant of a peer that has left the protocol (e.g. the tutor after the demonstration)
-FOREVER_NS = 2**63 - 1
+#: "no limit": the grant of a peer that has left the protocol (e.g. the tutor after the demonstration);
+#: the largest builtin_interfaces/Time (int32 seconds)
+FOREVER_NS = (2**31 - 1) * 1_000_000_000 + 999_999_999
 #: the sim time at which a lockstep run starts [ns] (1 s rather than 0: stamps of 0 read as "unset"
 #: in parts of ROS, e.g. a ROS clock that has not received /clock yet)
 LOCKSTEP_EPOCH_NS = 1_000_000_000
@@ -54,8 +57,10 @@ class Grant:
 class GrantBook:
     """The newest grant of each of a fixed set of peers, and the readiness test of the protocol."""
 
-    def __init__(self, peers: Iterable[str]) -> None:
-        self.grants = {str(p): Grant() for p in peers}
+    def __init__(self, peers: Iterable[str], observers: Iterable[str] = ()) -> None:
+        self.grants = {str(p): Grant() for p in [*peers, *observers]}
+        #: the peers whose announced output the readiness test ignores
+        self.observers = frozenset(str(p) for p in observers)
 
     def __bool__(self) -> bool:
         return bool(self.grants)
@@ -76,7 +81,7 @@ class GrantBook:
         """Whether every peer has granted ``t_ns`` and its announced output has been received
         (``received_ns(peer)``: stamp of the newest message taken from that peer's outputs)."""
         for peer, g in self.grants.items():
-            if g.until_ns < t_ns or (g.output_ns and received_ns(peer) < g.output_ns):
+            if g.until_ns < t_ns or (g.output_ns and peer not in self.observers and received_ns(peer) < g.output_ns):
                 return False
         return True
 
@@ -86,7 +91,7 @@ class GrantBook:
         for peer, g in self.grants.items():
             if g.until_ns < t_ns:
                 out.append(f"{peer} (no grant for this step{'' if g.count else '; none received yet'})")
-            elif g.output_ns and received_ns(peer) < g.output_ns:
+            elif g.output_ns and peer not in self.observers and received_ns(peer) < g.output_ns:
                 out.append(f"{peer} (its output stamped {g.output_ns} ns not received yet)")
         return out
 

@@ -9,9 +9,12 @@ Steps (all documented thresholds are arguments of :func:`demonstration_from_bag`
    (``sensor_msgs/JointState``) and the stiffness stream of ``stiffness_estimator`` (the
    indicator ``/stiffness/indicator`` or per-joint ``/stiffness/joint``, ``JointState`` named
    vectors, values in ``position``), each on its **header stamp** (source time) — unless the
-   two sources' clocks disagree by more than 50 ms (median stamp-to-receive offset; e.g. a
-   simulator running behind the wall clock), then both on the recorder's receive time.
-2. One time grid at ``rate_hz`` (default: the joint-state rate) over the overlap of both
+   two sources' clocks disagree by more than 50 ms (the median difference of their
+   stamp-to-receive offsets at the same source time, so a simulation clock that runs faster or
+   slower than the wall clock is one clock; e.g. a skewed host), then both on the recorder's
+   receive time.
+2. One time grid at ``rate_hz`` (default: the joint-state rate, at most 100 Hz: the smoothing
+   below keeps nothing above 8 Hz, and a 1 kHz stream would only multiply the fit's samples) over the overlap of both
    streams; joints are interpolated linearly, stiffness linearly (stamps pair exactly when the
    streams share a clock).
 3. Zero-phase low-pass (Butterworth, ``filtfilt``; offline, so no lag) before differentiation:
@@ -39,6 +42,7 @@ SPEED_THRESHOLD = 0.02   # rad/s, motion detection on |qd|_2
 MARGIN_S = 0.3           # s of rest kept before and after the motion
 SMOOTH_HZ = 8.0          # Hz, zero-phase low-pass of the joints before fitting
 CLOCK_SKEW_LIMIT_S = 0.05  # s, larger stamp-clock disagreement -> align on receive times
+MAX_RATE_HZ = 100.0        # Hz, default grid rate at most (step 2)
 STIFFNESS_SMOOTH_HZ = 1.0  # Hz, zero-phase low-pass of the stiffness (sEMG envelope fluctuations)
 
 
@@ -150,14 +154,14 @@ def demonstration_from_bag(
     # One time base. Header stamps pair exactly when both sources share a clock; a simulator
     # that fell behind the wall clock (sim time) or a skewed host does not: then both streams
     # are put on the recorder's receive clock instead (off by the transport latency, ~ms).
-    skew = float(np.median(lq - tq) - np.median(lk - tk))
+    skew = float(np.median((lk - tk) - np.interp(tk, tq, lq - tq)))
     if abs(skew) > CLOCK_SKEW_LIMIT_S:
         tq, tk = _monotonic(lq), _monotonic(lk)
     start, end = max(tq[0], tk[0]), min(tq[-1], tk[-1])
     if end - start <= 0:
         raise ValueError(f"{path}: {joint_topic} and {stiffness_topic} do not overlap in time")
     if rate_hz is None:
-        rate_hz = 1.0 / float(np.median(np.diff(tq)))
+        rate_hz = min(MAX_RATE_HZ, 1.0 / float(np.median(np.diff(tq))))
     n = int(np.floor((end - start) * rate_hz)) + 1
     t = start + np.arange(n) / rate_hz
     qg = np.column_stack([np.interp(t, tq, q[:, j]) for j in range(q.shape[1])])

@@ -6,6 +6,11 @@ config/goals/cut_{demo,firm,hard}.yaml: 0.65 demonstrated, 0.8, 0.9) -> executio
 torque mode on a new, harder object -> summary table, summary.json, figures, model and bags in
 --out. Every node runs as its own process on an isolated ROS domain.
 
+The simulation runs in deterministic lockstep (docs/LOCKSTEP.md): it advances only when the
+nodes that command the robot have answered each step, so two runs give the same numbers bit for
+bit whatever the load. --realtime runs it against the wall clock instead, asynchronous like
+Baxter (the results then vary slightly with timing).
+
 --offline skips ROS: it learns the built-in demonstration arrays directly and only plans.
 """
 from __future__ import annotations
@@ -40,6 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="length of the demonstration incl. 1 s rest before and after the motion [s] (9)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID for all nodes (default: a free-ish id from the process id)")
+    p.add_argument("--realtime", action="store_true",
+                   help="simulate against the wall clock (asynchronous, like Baxter) instead of in lockstep")
     p.add_argument("--offline", action="store_true", help="no ROS: learn the built-in arrays and plan only")
     p.set_defaults(func=run)
 
@@ -81,7 +88,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         raise CliError("--duration must be in [3, 120] s")
     console = Console(stderr=False)
     cfg = ExperimentConfig(out=args.out, goal_files=files, demo_object=args.demo_object,
-                           trial_object=args.object, demo_duration=args.duration, domain_id=args.domain_id)
+                           trial_object=args.object, demo_duration=args.duration, domain_id=args.domain_id,
+                           lockstep=not args.realtime)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), console=console, transient=True) as progress:
         tasks: dict[str, int] = {}

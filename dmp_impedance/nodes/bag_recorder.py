@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import fnmatch
 import re
+import struct
 import sys
 import time
 from pathlib import Path
@@ -39,7 +40,9 @@ from dmp_impedance.bags.qos import OfferedQos
 from dmp_impedance.bags.writer import BagWriter
 
 from dmp_impedance.wire.message_types import message_class
-from dmp_impedance.nodes.common import SPIN_TIMEOUT_S, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.common import SPIN_TIMEOUT_S, LockstepLink, Param, ParameterError, ParamNode, run_node
+
+_STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
 
 def _check_regex(value: str) -> str | None:
@@ -99,6 +102,12 @@ class BagRecorder(ParamNode):
         Param("batch_period", 0.002, "pause between executor wake-ups so that messages are "
               "taken in batches (lower CPU at high rates; must stay well below "
               "qos_depth / message rate)", min=0.0, max=0.1, unit="s", read_only=True),
+        Param("lockstep_tick_topic", "", "lockstep (dmp_impedance.lockstep): after recording each message of "
+              "this topic (e.g. /robot/joint_states) grant its stamp + lockstep_lookahead, so that a "
+              "simulation that lists this node as an observer never runs away from the recording "
+              "('' = not a lockstep peer)", read_only=True),
+        Param("lockstep_lookahead", 0.5, "lockstep: how far the simulation may run ahead of the recording",
+              min=0.0, max=5.0, unit="s", read_only=True),
     ]
 
     def __init__(self) -> None:
@@ -124,6 +133,8 @@ class BagRecorder(ParamNode):
         if p["max_duration"] > 0:
             self._stop_timer = self._timer(p["max_duration"], self._stop)
         self.get_logger().info(f"recording to {self.output} (topics {p['topics']})")
+        self._tick_topic = p["lockstep_tick_topic"]
+        self.link = LockstepLink(self) if self._tick_topic else None
         self._discover()
 
     def _timer(self, period_s: float, callback: Any) -> Any:
@@ -201,7 +212,7 @@ class BagRecorder(ParamNode):
         cid = self.writer.add_topic(topic, type_name, qos_profiles=offers,
                                     type_hash=sorted(hashes)[0] if hashes else None)
         self._offers[topic] = offers
-        callback = self._make_callback(cid, cls)
+        callback = self._make_callback(cid, cls, tick=topic == self._tick_topic)
         events = SubscriptionEventCallbacks(
             incompatible_qos=lambda e, t=topic: self.get_logger().warning(
                 f"{t}: incompatible QoS with a publisher (policy {e.last_policy_kind})"))
@@ -213,8 +224,9 @@ class BagRecorder(ParamNode):
             f"recording {topic} [{type_name}] ({qos.reliability.name.lower()}, "
             f"{qos.durability.name.lower()}, depth {qos.depth})")
 
-    def _make_callback(self, cid: int, cls: type) -> Any:
+    def _make_callback(self, cid: int, cls: type, tick: bool = False) -> Any:
         write = self.writer.add_message  # (channel, log_ns, data, publish_ns)
+        link, lookahead_ns = self.link, int(self.params["lockstep_lookahead"] * 1e9)
         drain = int(self.params["max_drain"])
         sim = self._sim_time
         clock = self.get_clock()
@@ -231,9 +243,13 @@ class BagRecorder(ParamNode):
                     got = handle.take_message(cls, True)
                     if got is None:
                         break
-                    d, i = got
+                    data, i = got
                     t = clock.now().nanoseconds if sim else i["received_timestamp"]
-                    write(cid, t, d, i["source_timestamp"])
+                    write(cid, t, data, i["source_timestamp"])
+            if tick and link is not None and len(data) >= 12:   # recorded up to this stamp
+                sec, nanosec = _STAMP.unpack_from(data, 4)
+                stamp = sec * 1_000_000_000 + nanosec
+                link.grant(stamp + lookahead_ns, stamp)
 
         callback.sub = None  # type: ignore[attr-defined]
         return callback

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import signal
+import struct
 import sys
 import threading
 import time
@@ -51,6 +52,7 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+from rclpy.serialization import serialize_message
 from rclpy.utilities import remove_ros_args
 
 from dmp_impedance.resources import apply_dds_profile
@@ -241,6 +243,8 @@ class ParamNode(Node):
         super().__init__(node_name or self.NODE_NAME, **kwargs)
         self._specs = {p.name: p for p in self.PARAMS}
         self.rejections: Counter[str] = Counter()
+        #: set by the node when its work is done: run_node's loop ends and the process exits 0
+        self.finished = False
         self.parameter_rejections = 0
         self._last_log: dict[str, float] = {}
         try:
@@ -360,8 +364,17 @@ def name_native_thread() -> None:
         pass
 
 
-def install_shutdown_signals() -> None:
+#: set by SIGINT/SIGTERM when the spin loop of :func:`run_node` ends the node itself (see below)
+STOP_REQUESTED = threading.Event()
+
+
+def install_shutdown_signals(graceful: bool = False) -> None:
     """SIGINT and SIGTERM shut the default rclpy context down, from the main thread.
+
+    With ``graceful``, a signal only sets :data:`STOP_REQUESTED`: :func:`run_node`'s loop ends
+    at its next wake-up, closes the node and then shuts the context down, so no callback ever
+    runs on a context that is gone (rclpy's EventsExecutor, used in lockstep, logs such a
+    callback's failure as FATAL instead of raising it to the loop).
 
     rclpy's own handlers (``SignalHandlerOptions.ALL``) run in a separate C++ thread that
     triggers every executor's SIGINT guard condition. When a spin loop ends because the context
@@ -373,7 +386,9 @@ def install_shutdown_signals() -> None:
     next timeout (:data:`SPIN_TIMEOUT_S`). A second signal during shutdown is ignored.
     """
     def shutdown(signum: int, _frame: Any) -> None:
-        rclpy.try_shutdown()
+        STOP_REQUESTED.set()
+        if not graceful:
+            rclpy.try_shutdown()
 
     signal.signal(signal.SIGINT, shutdown)
     signal.signal(signal.SIGTERM, shutdown)
@@ -398,7 +413,7 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         return 2
     apply_dds_profile()   # the package's Fast DDS profile unless the user chose one
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    install_shutdown_signals()
+    install_shutdown_signals(graceful=spin is None)
     node: ParamNode | None = None
     code = 0
     try:
@@ -408,7 +423,7 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         else:
             executor = node.make_executor() if threads <= 1 else MultiThreadedExecutor(threads)
             executor.add_node(node)
-            while node.context.ok():
+            while node.context.ok() and not (node.finished or STOP_REQUESTED.is_set()):
                 try:
                     executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
                 except (KeyboardInterrupt, ExternalShutdownException):
@@ -441,6 +456,11 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
 
 
 # --------------------------------------------------------------------------- lockstep
+_TIME = struct.Struct("<iI")                    # builtin_interfaces/Time in CDR (little-endian)
+_U32 = struct.Struct("<I")
+_SENTINEL_UNTIL = (0x5EC0_0001, 0x1A2B_3C4D)    # distinct values that occur nowhere else
+_SENTINEL_OUTPUT = (0x5EC0_0002, 0x2B3C_4D5E)
+
 def lockstep_executor(context: Any = None) -> Any:
     """The executor of lockstep nodes: rclpy's EventsExecutor (C++ event queue).
 
@@ -462,28 +482,46 @@ class LockstepLink:
     that waits for the grants.
     """
 
-    def __init__(self, node: Node, upstream: Sequence[str] = (), *, publish: bool = True,
-                 sub_node: Node | None = None, on_grant: Callable[[], None] | None = None) -> None:
+    def __init__(self, node: Node, upstream: Sequence[str] = (), *, observers: Sequence[str] = (),
+                 publish: bool = True, sub_node: Node | None = None,
+                 on_grant: Callable[[], None] | None = None) -> None:
         from sensor_msgs.msg import TimeReference
 
         from dmp_impedance import topics
         from dmp_impedance.lockstep import GrantBook
 
         self.name = node.get_name()
-        self.book = GrantBook(upstream)
+        self.book = GrantBook(upstream, observers)
         self.on_grant = on_grant
         self.granted_ns = -1
-        self._msg = TimeReference(source=self.name)
-        self._msg.header.frame_id = self.name
+        # the grant as serialized bytes with its two stamps written in place (publishing bytes
+        # costs a fraction of converting a message object, and a grant goes out every step)
+        sample = TimeReference(source=self.name)
+        sample.header.frame_id = self.name
+        sample.header.stamp.sec, sample.header.stamp.nanosec = _SENTINEL_UNTIL
+        sample.time_ref.sec, sample.time_ref.nanosec = _SENTINEL_OUTPUT
+        self._buf = bytearray(serialize_message(sample))
+        self._until_at = self._buf.find(_TIME.pack(*_SENTINEL_UNTIL))
+        self._output_at = self._buf.find(_TIME.pack(*_SENTINEL_OUTPUT))
+        if min(self._until_at, self._output_at) < 0:
+            raise RuntimeError("lockstep grant template: stamps not found in the serialized sample")
         self.pub = node.create_publisher(TimeReference, topics.LOCKSTEP_GRANT, GRANT_QOS) if publish else None
         if self.book:
             (sub_node or node).create_subscription(TimeReference, topics.LOCKSTEP_GRANT, self._on_grant,
-                                                   LOCKSTEP_QOS)
+                                                   LOCKSTEP_QOS, raw=True)
 
-    def _on_grant(self, msg: Any) -> None:
-        until = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        output = msg.time_ref.sec * 1_000_000_000 + msg.time_ref.nanosec
-        if self.book.update(msg.source, until, output) and self.on_grant is not None:
+    def _on_grant(self, raw: bytes) -> None:
+        """A grant as CDR bytes: header.stamp (until), frame_id, time_ref (output), source."""
+        try:
+            sec, nanosec = _TIME.unpack_from(raw, 4)
+            r = (12 + _U32.unpack_from(raw, 12)[0] + 3) & ~3      # after frame_id, aligned to 4
+            out_sec, out_nanosec = _TIME.unpack_from(raw, 4 + r)
+            length = _U32.unpack_from(raw, 12 + r)[0]
+            source = raw[16 + r:15 + r + length].decode()
+        except (struct.error, UnicodeDecodeError):
+            return   # not a grant of this protocol
+        if (self.book.update(source, sec * 1_000_000_000 + nanosec, out_sec * 1_000_000_000 + out_nanosec)
+                and self.on_grant is not None):
             self.on_grant()
 
     def grant(self, until_ns: int, output_ns: int = 0) -> None:
@@ -491,8 +529,7 @@ class LockstepLink:
         if self.pub is None or until_ns <= self.granted_ns:
             return
         self.granted_ns = until_ns
-        m = self._msg
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(until_ns), 1_000_000_000)
-        m.time_ref.sec, m.time_ref.nanosec = divmod(int(output_ns), 1_000_000_000)
-        self.pub.publish(m)
+        _TIME.pack_into(self._buf, self._until_at, *divmod(int(until_ns), 1_000_000_000))
+        _TIME.pack_into(self._buf, self._output_at, *divmod(int(output_ns), 1_000_000_000))
+        self.pub.publish(bytes(self._buf))
 

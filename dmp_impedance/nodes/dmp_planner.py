@@ -28,6 +28,7 @@ so the plan starts at a known sim time (start with ``~/start`` or ``autostart``)
 from __future__ import annotations
 
 import math
+import struct
 import sys
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
 from rclpy.clock_type import ClockType
+from rclpy.serialization import deserialize_message
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -63,6 +65,7 @@ from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from dmp_impedance.training import demonstration_from_bag, train
 
 DOUBLES = ParameterType.PARAMETER_DOUBLE_ARRAY
+_STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
 
 def _path_check(value: str) -> str | None:
@@ -131,8 +134,12 @@ class DmpPlanner(ParamNode):
         self.pub_indicator = self.create_publisher(JointState, topics.PLAN_STIFFNESS_INDICATOR, out_qos)
         self.pub_progress = self.create_publisher(JointState, topics.PLAN_PROGRESS, out_qos)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.PLAN_STATUS, LATCHED_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states,
-                                 LOCKSTEP_QOS if self.lockstep else SENSOR_QOS)
+        if self.lockstep:   # bytes: only the stamp is read at every tick, the message at setpoint ticks
+            self._js_raw: bytes | None = None
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states_raw, LOCKSTEP_QOS,
+                                     raw=True)
+        else:
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/stop", self._on_stop)
         self.period = 1.0 / self.params["setpoint_rate"]
@@ -217,17 +224,37 @@ class DmpPlanner(ParamNode):
         if not np.isfinite(q).all():
             self.reject("joint_states", "non-finite joint positions")
             return
-        if self.lockstep:
-            t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            if t_ns <= self._tick_ns:
-                return  # not newer than the tick in hand
-            self._tick_ns = t_ns
         self.q_meas = q
         self.q_meas_time = self._now()
+        if self.params["autostart"] and self.state == "IDLE" and not self.lockstep:
+            self._start()
+
+    def _on_joint_states_raw(self, raw: bytes) -> None:
+        """Lockstep: a joint state is a tick (its stamp); it is deserialized only when used."""
+        if len(raw) < 12:
+            self.reject("joint_states", "truncated joint state")
+            return
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
+        t_ns = sec * 1_000_000_000 + nanosec
+        if t_ns <= self._tick_ns:
+            return  # not newer than the tick in hand
+        self._tick_ns = t_ns
+        self._js_raw = raw
         if self.params["autostart"] and self.state == "IDLE":
             self._start()
-        elif self.lockstep:
+        else:
             self._lockstep_tick()
+
+    def _take_js(self) -> None:
+        """Lockstep: the measured state from the newest tick's message (if not yet read)."""
+        if self._js_raw is not None:
+            raw, self._js_raw = self._js_raw, None
+            try:
+                msg = deserialize_message(raw, JointState)
+            except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
+                self.reject("joint_states", f"joint state could not be deserialized: {exc}")
+                return
+            self._on_joint_states(msg)
 
     def make_executor(self) -> Any:
         return lockstep_executor() if self.lockstep else super().make_executor()
@@ -242,9 +269,10 @@ class DmpPlanner(ParamNode):
         """Lockstep: step the plan if the tick reached the setpoint grid, then grant up to the next."""
         if self.running:
             if self._tick_ns >= self._next_ns:
-                self._on_timer()
+                self._take_js()
                 self._out_ns = self._tick_ns
                 self._next_ns += self.period_ns * max(1, (self._tick_ns - self._next_ns) // self.period_ns + 1)
+                self._on_timer()    # grants as soon as the setpoint and the stiffness are out
             self.link.grant(self._next_ns - 1, self._out_ns)
         elif self.state != "IDLE":      # stopped or faulted: no longer part of the lockstep
             self.link.grant(FOREVER_NS, self._out_ns)
@@ -254,6 +282,8 @@ class DmpPlanner(ParamNode):
 
     # ------------------------------------------------------------------ services
     def _start(self) -> tuple[bool, str]:
+        if self.lockstep:
+            self._take_js()
         if not self._state_fresh():
             return False, "no fresh /robot/joint_states: cannot start from the measured state"
         g = self._goal_kwargs()
@@ -329,6 +359,8 @@ class DmpPlanner(ParamNode):
         self._k.position = [float(v) for v in K]
         self._k.velocity = [float(v) for v in kd]
         self.pub_stiffness.publish(self._k)
+        if self.lockstep:   # the bridge may go on: what follows is for monitors and recorders
+            self.link.grant(self._next_ns - 1, self._out_ns)
         if self.indicator_model:
             self._p.header.stamp = stamp
             self._p.position = [float(out.k[0])]

@@ -4,13 +4,20 @@ Publishes ``/emg/raw`` (sensor_msgs/Image 64FC1 chunks, STREAM_QOS) and the latc
 ``/emg/raw/info`` (diagnostic_msgs/DiagnosticStatus: rate, channel names, pairs, units).
 Pacing is drift-free (:class:`dmp_impedance.emg.sources.Pacer`): chunk stamps are computed from
 the start time and the sample index, and a chunk is sent once its last sample "was acquired".
+
+Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): paced by the ticks of ``/clock``;
+the stream starts at the first tick at which ``wait_for_subscribers`` are matched (until then the
+simulation waits), and after each tick the publisher grants the simulation up to just before the
+next chunk is due.
 """
 from __future__ import annotations
 
+import struct
 import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 
 from dmp_impedance import topics
@@ -24,11 +31,23 @@ from dmp_impedance.emg.sources import (
     default_channel_names,
     load_recording,
 )
-from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.lockstep import FOREVER_NS
+from dmp_impedance.nodes.common import (
+    LATCHED_QOS,
+    LOCKSTEP_QOS,
+    STREAM_QOS,
+    LockstepLink,
+    Param,
+    ParameterError,
+    ParamNode,
+    lockstep_executor,
+    run_node,
+)
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image
 from rcl_interfaces.msg import ParameterType
 
 DBL_ARRAY = ParameterType.PARAMETER_DOUBLE_ARRAY
+_TIME = struct.Struct("<iI")   # builtin_interfaces/Time right after the 4-byte CDR encapsulation
 
 
 def _check_profile_times(v: Any) -> str | None:
@@ -102,20 +121,32 @@ class EmgPublisher(ParamNode):
         Param("frame_id", "emg", "header.frame_id of the chunks"),
         Param("wait_for_subscribers", 0, "start streaming only once this many /emg/raw subscribers matched "
               "(0 = start at once)", min=0, max=100),
+        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): paced by /clock "
+              "ticks, grants the simulation up to the next chunk", read_only=True),
     ]
 
     def __init__(self) -> None:
         super().__init__()
         self._build_source()
-        self.pub = self.create_publisher(Image, topics.EMG_RAW, STREAM_QOS)
+        self.lockstep = bool(self.params["lockstep"])
+        self.pub = self.create_publisher(Image, topics.EMG_RAW, LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
         self.info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_RAW_INFO, LATCHED_QOS)
         self.info_pub.publish(self.info.to_msg(self.NODE_NAME))
         self.sent_chunks = 0
         self.pacer: Pacer | None = None
-        self._start_if_ready()
+        self._tick_ns = -1
+        self._out_ns = 0
+        self.exhausted = False
         period = self.params["chunk_size"] / self.fs
-        # wake at twice the chunk rate: a chunk leaves at most half a chunk after its last sample
-        self.timer = self.create_timer(min(period / 2.0, 0.025), self._on_timer)
+        if self.lockstep:
+            self.link = LockstepLink(self)
+            self.create_subscription(Clock, topics.CLOCK, self._on_clock_raw, LOCKSTEP_QOS, raw=True)
+            # re-check the subscribers while the simulation waits at its first tick for this stream
+            self.timer = self.create_timer(0.01, self._lockstep_tick, clock=self._wall_clock())
+        else:
+            self._start_if_ready()
+            # wake at twice the chunk rate: a chunk leaves at most half a chunk after its last sample
+            self.timer = self.create_timer(min(period / 2.0, 0.025), self._on_timer)
         self._skipped_logged = 0
         self.get_logger().info(
             f"{self.source_kind} sEMG: {self.n_channels} ch {', '.join(self.names)} at {self.fs:g} Hz, "
@@ -171,25 +202,60 @@ class EmgPublisher(ParamNode):
                                source=self.source_kind)
 
     # ------------------------------------------------------------------ streaming
+    def make_executor(self) -> Any:
+        return lockstep_executor() if self.lockstep else super().make_executor()
+
+    def _wall_clock(self) -> Any:
+        from rclpy.clock import Clock as RosClock
+        from rclpy.clock_type import ClockType
+
+        return RosClock(clock_type=ClockType.STEADY_TIME)
+
+    def _now_ns(self) -> int:
+        return self._tick_ns if self.lockstep else self.get_clock().now().nanoseconds
+
     def _start_if_ready(self) -> bool:
         if self.pacer is None and self.pub.get_subscription_count() >= self.params["wait_for_subscribers"]:
-            self.pacer = Pacer(self.fs, self.params["chunk_size"], self.get_clock().now().nanoseconds,
-                               self.params["max_burst_chunks"])
+            # lockstep: no burst limit (the simulation waits for every chunk: none is ever late)
+            self.pacer = Pacer(self.fs, self.params["chunk_size"], self._now_ns(),
+                               2**62 if self.lockstep else self.params["max_burst_chunks"])
         return self.pacer is not None
+
+    def _on_clock_raw(self, raw: bytes) -> None:
+        """Lockstep: a /clock tick (CDR: the Time right after the encapsulation header)."""
+        sec, nanosec = _TIME.unpack_from(raw, 4)
+        t_ns = sec * 1_000_000_000 + nanosec
+        if t_ns > self._tick_ns:
+            self._tick_ns = t_ns
+            self._lockstep_tick()
+
+    def _lockstep_tick(self) -> None:
+        """Lockstep: send the chunks due at this tick, then grant up to just before the next is due."""
+        if self._tick_ns < 0 or not self._start_if_ready():
+            return
+        if self.timer is not None:
+            self.timer.cancel()   # started: the ticks pace the stream from now on
+            self.timer = None
+        self._on_timer()
+        until = FOREVER_NS if self.exhausted else self.pacer.stamp_ns(self.pacer.next_index + 1) - 1
+        self.link.grant(until, self._out_ns)
 
     def _on_timer(self) -> None:
         if not self._start_if_ready():
             return
-        now = self.get_clock().now().nanoseconds
+        now = self._now_ns()
         chunk = self.pacer.chunk  # not params["chunk_size"]: the stamps use the start-up size (changes need a restart)
         for k in self.pacer.due(now):
             data = self.src.generate(chunk)
             if data.shape[0] == 0:
                 if getattr(self.src, "exhausted", False):
                     self.get_logger().info("end of recording reached (file_loop false)")
-                    self.timer.cancel()
+                    self.exhausted = True
+                    if self.timer is not None:
+                        self.timer.cancel()
                 return
             self.pub.publish(chunk_to_image(data, self.pacer.stamp_ns(k), self.params["frame_id"]))
+            self._out_ns = self.pacer.stamp_ns(k)
             self.sent_chunks += 1
         if self.pacer.skipped > self._skipped_logged:
             self.get_logger().warning(f"publisher stalled: skipped {self.pacer.skipped - self._skipped_logged} "

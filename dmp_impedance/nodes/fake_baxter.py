@@ -72,6 +72,7 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
                        durability=DurabilityPolicy.VOLATILE)
 VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+LOCKSTEP_REPORT_S = 0.05       # lockstep: a step that waits this long (wall) is reported in /robot/state
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
 _sum = np.add.reduce            # the ufunc itself: no Python-level wrapper on the 1 kHz path
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
@@ -143,8 +144,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "/robot/joint_states and /clock every step (reliable, transient local), sim time from 1 s; "
               "real_time_factor and max_lag do not apply. Default: real time, asynchronous like Baxter",
               read_only=True),
-        Param("lockstep_peers", [], "lockstep: names of the nodes whose grants each step waits for, e.g. "
-              "[impedance_bridge] ([] = none: run as fast as possible)", read_only=True,
+        Param("lockstep_peers", [], "lockstep: the nodes that command the robot: each step waits for their "
+              "grant and the commands it announces, e.g. [impedance_bridge] ([] and no observers: run as "
+              "fast as possible)", read_only=True, type=ParameterType.PARAMETER_STRING_ARRAY),
+        Param("lockstep_observers", [], "lockstep: nodes whose grant each step also waits for, without "
+              "commanding (e.g. [stiffness_estimator])", read_only=True,
               type=ParameterType.PARAMETER_STRING_ARRAY),
         Param("lockstep_warn_after", 5.0, "lockstep: a step that waits this long is logged with what it "
               "waits for (the run then only continues when that peer answers)", min=0.1, max=3600.0,
@@ -187,13 +191,15 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         # a peer that matches late still gets the tick it must answer)
         tick_qos = LOCKSTEP_QOS if self.lockstep else STREAM_QOS
         self.pub_js = self.create_publisher(JointState, topics.JOINT_STATES, tick_qos)
-        self.pub_pose = self.create_publisher(PoseStamped, topics.LEFT_ENDPOINT_POSE, STREAM_QOS)
-        self.pub_twist = self.create_publisher(TwistStamped, topics.LEFT_ENDPOINT_TWIST, STREAM_QOS)
-        self.pub_wrench = self.create_publisher(WrenchStamped, topics.LEFT_ENDPOINT_WRENCH, STREAM_QOS)
-        self.pub_grav = self.create_publisher(JointState, topics.LEFT_GRAVITY_TORQUES, STREAM_QOS)
+        # (lockstep: every stream transient local, so a recorder that matched during the wait at the
+        # first instant gets the messages of that instant too)
+        self.pub_pose = self.create_publisher(PoseStamped, topics.LEFT_ENDPOINT_POSE, tick_qos)
+        self.pub_twist = self.create_publisher(TwistStamped, topics.LEFT_ENDPOINT_TWIST, tick_qos)
+        self.pub_wrench = self.create_publisher(WrenchStamped, topics.LEFT_ENDPOINT_WRENCH, tick_qos)
+        self.pub_grav = self.create_publisher(JointState, topics.LEFT_GRAVITY_TORQUES, tick_qos)
         self.pub_state = self.create_publisher(DiagnosticStatus, topics.ROBOT_STATE, LATCHED_QOS)
         self.pub_enabled = self.create_publisher(Bool, topics.ROBOT_STATE_ENABLED, LATCHED_QOS)
-        self.pub_task = self.create_publisher(JointState, topics.TASK_STATE, STREAM_QOS)
+        self.pub_task = self.create_publisher(JointState, topics.TASK_STATE, tick_qos)
         self.pub_task_info = self.create_publisher(DiagnosticStatus, topics.TASK_INFO, LATCHED_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, LOCKSTEP_QOS if self.lockstep else CLOCK_QOS)
         # subscriptions (latched-style inputs accept volatile and transient-local publishers)
@@ -207,10 +213,12 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         # Lockstep: the physics thread spins the hidden node itself (it waits for the grants and
         # commands of the step), commands reliable and transient local (none may be lost).
         self._cmd_newest_ns = 0
+        self.lockstep_waiting = ""     # lockstep: what the current step waits for, once reported
         if self.lockstep:
             self._cmd_sub = self.command_node.create_subscription(
                 JointState, topics.LEFT_JOINT_COMMAND, self._on_raw_command, LOCKSTEP_QOS, raw=True)
-            self.link = LockstepLink(self, [n for n in p["lockstep_peers"] if n], publish=False,
+            self.link = LockstepLink(self, [n for n in p["lockstep_peers"] if n],
+                                     observers=[n for n in p["lockstep_observers"] if n], publish=False,
                                      sub_node=self.command_node)
         else:
             self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
@@ -535,16 +543,24 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._publish(n, snap)        # the state of the first instant: the first tick
         self._publish_clock(n)
         self._publish_state(n)
-        waiting_since, warned = time.monotonic(), False
+        waiting_since, warned, reported = time.monotonic(), False, False
         try:
             while self._running:
                 t_ns = self.epoch_ns + sim.steps * 1_000_000
                 if book.ready(t_ns, received):
                     self._advance(step)
                     waiting_since, warned = time.monotonic(), False
+                    if reported:
+                        reported, self.lockstep_waiting = False, ""
+                        self._state_dirty = True
                     continue
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-                if not warned and time.monotonic() - waiting_since > self.params["lockstep_warn_after"]:
+                waited = time.monotonic() - waiting_since
+                if not reported and waited > LOCKSTEP_REPORT_S:   # tell monitors where it waits
+                    reported = True
+                    self.lockstep_waiting = ", ".join(book.waiting_for(t_ns, received))
+                    self._publish_state(sim.steps)
+                if not warned and waited > self.params["lockstep_warn_after"]:
                     warned = True
                     self.overruns += 1
                     self.get_logger().warning(
@@ -671,6 +687,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             "real_time_factor_measured": round(self.rtf_measured, 3), "overruns": self.overruns,
             "joint_states_jitter_p99_ms": round(self.joint_states_jitter_p99() * 1e3, 3),
             "effort_saturations": s.saturations, "joint_limit_steps": s.wall_hits,
+            "stamp_s": "{}.{:09d}".format(*self._stamp(n)),   # header stamp of this step's messages
+            "lockstep": self.lockstep, "lockstep_waiting_for": self.lockstep_waiting,
         }
         st.values = [KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
                      for k, v in vals.items()]

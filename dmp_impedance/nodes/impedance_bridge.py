@@ -43,6 +43,7 @@ in the law and the watchdogs is then sim time from message stamps, so a run is d
 from __future__ import annotations
 
 import math
+import struct
 import sys
 import threading
 import time
@@ -70,9 +71,13 @@ from dmp_impedance.nodes.common import (
     name_native_thread,
     run_node,
 )
+from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.templates import joint_state_template
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
+from rclpy.serialization import deserialize_message
+
+_STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
 
 class ImpedanceBridge(ParamNode):
@@ -147,8 +152,13 @@ class ImpedanceBridge(ParamNode):
         self._pending_ns: int | None = None
         self._sp_newest_ns = self._k_newest_ns = self._cmd_out_ns = 0
         in_qos = LOCKSTEP_QOS if self.lockstep else SENSOR_QOS
-        for msg_type, topic, cb in ((JointState, topics.JOINT_STATES, self._on_state),
-                                    (JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint),
+        if self.lockstep:   # the tick: read in place (dmp_impedance.wire.cdr), no message object
+            self._js_reader = JointStateReader()
+            self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_state_raw, in_qos, raw=True)
+        else:
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, in_qos)
+        for msg_type, topic, cb in ((JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint),
                                     (JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness),
                                     (JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness)):
             # rclpy 7.1.6's EventsExecutor (lockstep) fails on callbacks that take the message
@@ -220,9 +230,12 @@ class ImpedanceBridge(ParamNode):
             return
         if not self.link.book.ready(t, self._upstream_received):
             if self.state == WAITING:   # the status shows what is there (readiness checks)
+                reason = self.reason
                 self.state, self.reason = bridge_state(
                     t * 1e-9 - self.t_state, t * 1e-9 - self.t_sp_rx, t * 1e-9 - self.t_k_rx,
                     self.params["state_timeout"], self.params["setpoint_timeout"])
+                if self.reason != reason:   # (the status timer runs on sim time, which waits too)
+                    self._publish_status()
             return
         self._pending_ns = None
         self._tick_ns = t
@@ -257,8 +270,28 @@ class ImpedanceBridge(ParamNode):
         if len(msg.position) != len(names) or len(msg.velocity) != len(names):
             self.reject("joint_states", "position/velocity lengths differ from name length")
             return
-        q = np.asarray(msg.position)[idx]
-        qd = np.asarray(msg.velocity)[idx]
+        self._accept_state(np.asarray(msg.position)[idx], np.asarray(msg.velocity)[idx], msg.header.stamp.sec,
+                           msg.header.stamp.nanosec, info)
+
+    def _on_state_raw(self, raw: bytes) -> None:
+        """Lockstep: a joint state as bytes; a name list seen before is not parsed again."""
+        view = self._js_reader.read(raw)
+        known = None if view is None else self._js_index.get(view[0])
+        if known is None or len(view[1]) != known[1] or len(view[2]) != known[1]:
+            try:
+                msg = deserialize_message(raw, JointState)
+            except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
+                self.reject("joint_states", f"joint state could not be deserialized: {exc}")
+                return
+            self._on_state(msg, None)
+            if view is not None and self._state_index is not None and self._state_index[0] == tuple(msg.name):
+                self._js_index[view[0]] = (np.array(self._state_index[1]), len(msg.name))
+            return
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
+        self._accept_state(view[1][known[0]], view[2][known[0]], sec, nanosec, None)
+
+    def _accept_state(self, q: np.ndarray, qd: np.ndarray, sec: int, nanosec: int, info: Any) -> None:
+        """Validate and record one joint state (joint order of the bridge)."""
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self.reject("joint_states", "non-finite joint state")
             return
@@ -266,19 +299,20 @@ class ImpedanceBridge(ParamNode):
         if np.any(q < POSITION_LOWER - 1.0) or np.any(q > POSITION_UPPER + 1.0) or np.any(np.abs(qd) > 100.0):
             self.reject("joint_states_range", "joint state > 1 rad beyond the joint limits or |qd| > 100 rad/s")
             return
+        stamp = sec + 1e-9 * nanosec
         if self.lockstep:
-            t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            t_ns = sec * 1_000_000_000 + nanosec
             if t_ns <= max(self._tick_ns, self._pending_ns or -1):
                 return  # not newer than the tick in hand
             if self._pending_ns is not None:
                 self.reject("lockstep", "a joint state arrived before the previous tick was processed")
             self._pending_ns = t_ns
-        now = _stamp_s(msg) if self.lockstep else self._now()
+        now = stamp if self.lockstep else self._now()
         with self._lock:
             self.q[:] = q
             self.qd[:] = qd
             self.t_state = now
-            gap = self.watch["joint_states"].received(now, _stamp_s(msg), *_info_times(info))
+            gap = self.watch["joint_states"].received(now, stamp, *_info_times(info))
         self._log_gap(gap)
         if self.lockstep:
             self._lockstep_try()

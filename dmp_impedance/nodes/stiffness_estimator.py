@@ -5,6 +5,12 @@ publishes ``/emg/envelope`` (same layout and stamp), ``/stiffness/indicator`` an
 ``/stiffness/joint`` (JointState, stamp = time of the chunk's last sample); and the latched
 ``/stiffness/status`` (DiagnosticStatus, OK / WARMUP / DEGRADED / STALE / FAULT with the reasons).
 All algorithms are in :class:`dmp_impedance.emg.estimator.StiffnessEstimator`; this node only wires them.
+
+Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): a peer downstream of the stream's
+publisher ``lockstep_upstream``: once it has processed every chunk that publisher announced, it
+grants what the publisher granted plus ``lockstep_lookahead`` (an observer of the simulation: it
+must only never fall far enough behind for its input queue to overflow). The stream is then
+paced by the simulation, so the stale watchdog (a wall-clock silence) does not apply.
 """
 from __future__ import annotations
 
@@ -22,7 +28,17 @@ from dmp_impedance import topics
 from dmp_impedance.emg.calibration import Calibration
 from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
-from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.common import (
+    LATCHED_QOS,
+    LOCKSTEP_QOS,
+    STREAM_QOS,
+    LockstepLink,
+    Param,
+    ParameterError,
+    ParamNode,
+    lockstep_executor,
+    run_node,
+)
 from dmp_impedance.nodes.emg_msgs import (
     StreamInfo,
     image_layout_error,
@@ -134,6 +150,11 @@ class StiffnessEstimatorNode(ParamNode):
         Param("event_hold_s", 1.0, "transient events (gaps, drops, clipping) are reported this long",
               min=0.0, max=60.0, unit="s"),
         Param("stale_s", 0.1, "no data this long -> STALE, K ramps to k_safe", min=0.01, max=10.0, unit="s"),
+        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): grant the "
+              "simulation up to where the stream has been processed", read_only=True),
+        Param("lockstep_upstream", "emg_publisher", "lockstep: the node that publishes /emg/raw", read_only=True),
+        Param("lockstep_lookahead", 0.2, "lockstep: how far the simulation may run ahead of the chunks "
+              "processed (the input queue holds 100 chunks)", min=0.0, max=0.9, unit="s", read_only=True),
         Param("publish_envelope", True, "publish /emg/envelope chunks"),
         Param("status_period_s", 0.1, "status publication period (also on every state change)",
               min=0.01, max=10.0, unit="s"),
@@ -150,7 +171,10 @@ class StiffnessEstimatorNode(ParamNode):
         self.env_pub = self.create_publisher(Image, topics.EMG_ENVELOPE, STREAM_QOS)
         self.env_info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_ENVELOPE_INFO, LATCHED_QOS)
         self.p_pub = self.create_publisher(JointState, topics.STIFFNESS_INDICATOR, STREAM_QOS)
-        self.k_pub = self.create_publisher(JointState, topics.STIFFNESS_JOINT, STREAM_QOS)
+        self.lockstep = bool(self.params["lockstep"])
+        self._rx_ns = self._out_ns = 0    # lockstep: newest chunk received, newest output published
+        self.k_pub = self.create_publisher(JointState, topics.STIFFNESS_JOINT,
+                                           LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, topics.STIFFNESS_DIAGNOSTICS, LATCHED_QOS)
         self.est: StiffnessEstimator | None = None
         self.info: StreamInfo | None = None
@@ -172,7 +196,9 @@ class StiffnessEstimatorNode(ParamNode):
             self._configure(StreamInfo(self.params["sample_rate_hz"], _csv_names(self.params["channel_names"]),
                                        self.params["pairs"], source="parameters"))
         self.create_subscription(DiagnosticStatus, topics.EMG_RAW_INFO, self._on_info, LATCHED_QOS)
-        self.create_subscription(Image, topics.EMG_RAW, self._on_raw, STREAM_QOS)
+        self.create_subscription(Image, topics.EMG_RAW, self._on_raw, LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
+        if self.lockstep:
+            self.link = LockstepLink(self, [self.params["lockstep_upstream"]], on_grant=self._lockstep_try)
         self.create_timer(0.01, self._on_timer)
         self._publish_status(force=True)
 
@@ -287,7 +313,27 @@ class StiffnessEstimatorNode(ParamNode):
             return
         self._configure(info)
 
+    def make_executor(self) -> Any:
+        return lockstep_executor() if self.lockstep else super().make_executor()
+
+    def _received(self, _peer: str) -> int:
+        return self._rx_ns
+
+    def _lockstep_try(self) -> None:
+        """Lockstep: grant what the stream's publisher granted once its announced chunks are in."""
+        g = self.link.book.grants[self.params["lockstep_upstream"]]
+        if g.until_ns >= 0 and self.link.book.ready(g.until_ns, self._received):
+            self.link.grant(g.until_ns + int(self.params["lockstep_lookahead"] * 1e9), self._out_ns)
+
     def _on_raw(self, msg: Image) -> None:
+        if self.lockstep:
+            self._rx_ns = max(self._rx_ns, stamp_ns(msg.header.stamp))
+            self._on_chunk(msg)
+            self._lockstep_try()
+        else:
+            self._on_chunk(msg)
+
+    def _on_chunk(self, msg: Image) -> None:
         t0 = time.perf_counter()
         est = self.est
         if est is None:
@@ -309,6 +355,7 @@ class StiffnessEstimatorNode(ParamNode):
             self.reject("sequence", "duplicate or out-of-order chunk dropped")
             return
         self.k, self.p = out.k, out.p
+        self._out_ns = out.stamp_ns
         self._publish_values(out.stamp_ns, out.p, out.group_indices, out.k)  # K first: lowest latency
         if self.params["publish_envelope"]:
             env = self._env_msg
@@ -347,7 +394,7 @@ class StiffnessEstimatorNode(ParamNode):
         dt = now - self._last_tick
         self._last_tick = now
         silent = math.inf if self._last_rx is None else now - self._last_rx
-        if silent > self.params["stale_s"]:
+        if silent > self.params["stale_s"] and not self.lockstep:
             if self.est is not None:
                 out = self.est.stale(dt, silent)
                 self.k, self.p = out.k, out.p

@@ -8,21 +8,41 @@ minimum-jerk timing), at ``rate`` Hz. It sets the position-mode speed ratio to
 ``speed_ratio`` first. With ``start_topic`` set (default ``/emg/raw``) it starts on the first
 message there, so the motion and the synthetic sEMG activation profile share one time origin.
 When the motion is over it keeps commanding the final pose for ``hold`` s and exits (code 0).
+
+Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): it commands on the ``rate`` grid of
+``/clock`` ticks (commands stamped with their instant), waits at each tick for the grant of the
+start topic's publisher ``lockstep_upstream`` (so it knows whether the stream has started), and
+grants the simulation up to just before its next command; when it exits, the simulation waits.
 """
 from __future__ import annotations
 
+import struct
 import sys
+from typing import Any
 
 import numpy as np
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64
 
 from dmp_impedance import topics
 from dmp_impedance.robot.baxter import JOINT_NAMES, LeftArm
 from dmp_impedance.demonstration import CutDemonstration
-from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.common import (
+    COMMAND_QOS,
+    LATCHED_QOS,
+    LOCKSTEP_QOS,
+    STREAM_QOS,
+    LockstepLink,
+    Param,
+    ParameterError,
+    ParamNode,
+    lockstep_executor,
+    run_node,
+)
 
 _D = CutDemonstration()
+_TIME = struct.Struct("<iI")   # builtin_interfaces/Time right after the 4-byte CDR encapsulation
 
 
 class TeleopDemonstrator(ParamNode):
@@ -42,6 +62,10 @@ class TeleopDemonstrator(ParamNode):
               "('' = start at once)", read_only=True),
         Param("hold", 0.5, "keep commanding the final pose this long, then exit", min=0.0, max=60.0, unit="s",
               read_only=True),
+        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): command on /clock "
+              "ticks, grant the simulation up to the next command", read_only=True),
+        Param("lockstep_upstream", "emg_publisher", "lockstep: the peer that publishes start_topic ('' = none)",
+              read_only=True),
     )
 
     def __init__(self) -> None:
@@ -56,30 +80,77 @@ class TeleopDemonstrator(ParamNode):
             self.q = self.demo.joint_trajectory(self.t, LeftArm())
         except ValueError as exc:
             raise ParameterError(str(exc)) from None
-        self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+        self.lockstep = bool(p["lockstep"])
+        self._tick_ns = -1
+        self._next_ns = -1          # lockstep: instant of the next command
+        self._start_rx_ns = 0       # lockstep: stamp of the newest start_topic message received
+        self._out_ns = 0            # lockstep: stamp of the newest command
+        self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND,
+                                         LOCKSTEP_QOS if self.lockstep else COMMAND_QOS)
         self.pub_ratio = self.create_publisher(Float64, topics.LEFT_SPEED_RATIO, LATCHED_QOS)
         self.pub_ratio.publish(Float64(data=float(p["speed_ratio"])))
         self.t0: float | None = None
         self.done = False
+        self._cmd = JointState(name=list(JOINT_NAMES))
         if p["start_topic"]:
-            self.sub = self.create_subscription(Image, p["start_topic"], self._on_start_msg, STREAM_QOS)
+            self.sub = self.create_subscription(Image, p["start_topic"], self._on_start_msg,
+                                                LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
         else:
             self.t0 = self._now()
-        self.create_timer(1.0 / p["rate"], self._on_timer)
+        if self.lockstep:
+            upstream = [p["lockstep_upstream"]] if p["lockstep_upstream"] and p["start_topic"] else []
+            self.link = LockstepLink(self, upstream, on_grant=self._lockstep_tick)
+            self.period_ns = int(round(1e9 / p["rate"]))
+            self.create_subscription(Clock, topics.CLOCK, self._on_clock_raw, LOCKSTEP_QOS, raw=True)
+        else:
+            self.create_timer(1.0 / p["rate"], self._on_timer)
         self.get_logger().info(f"demonstration: {self.demo.duration:.1f} s cut at x={self.demo.x}, "
                                f"y={self.demo.y}, z {self.demo.z_start} -> {self.demo.z_end} m")
 
+    def make_executor(self) -> Any:
+        return lockstep_executor() if self.lockstep else super().make_executor()
+
     def _now(self) -> float:
+        if self.lockstep:
+            return self._tick_ns * 1e-9
         return self.get_clock().now().nanoseconds * 1e-9
 
+    def _on_clock_raw(self, raw: bytes) -> None:
+        sec, nanosec = _TIME.unpack_from(raw, 4)
+        t_ns = sec * 1_000_000_000 + nanosec
+        if t_ns > self._tick_ns:
+            self._tick_ns = t_ns
+            if self._next_ns < 0:
+                self._next_ns = t_ns      # the first command at the first tick
+            self._lockstep_tick()
+
+    def _start_received(self, _peer: str) -> int:
+        return self._start_rx_ns
+
+    def _lockstep_tick(self) -> None:
+        """Lockstep: command if the tick reached the command grid (once the start topic's publisher
+        granted it: whether the stream started is then known), then grant up to the next command."""
+        t = self._tick_ns
+        if t < 0 or self.done or not self.link.book.ready(t, self._start_received):
+            return
+        if t >= self._next_ns:
+            self._next_ns += self.period_ns * ((t - self._next_ns) // self.period_ns + 1)
+            self._on_timer()
+            if self.done:
+                return
+        self.link.grant(self._next_ns - 1, self._out_ns)
+
     def _on_start_msg(self, msg: Image) -> None:
+        if self.lockstep:
+            self._start_rx_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if self.t0 is None:
             # the stream's own time origin (stamp of its first sample), not the arrival time:
             # a late delivery must not shift the motion against the sEMG activation profile
             stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             self.t0 = stamp if abs(stamp - self._now()) < 5.0 else self._now()
             self.get_logger().info(f"first message on {self.params['start_topic']}: demonstration starts")
-            self.destroy_subscription(self.sub)  # only the start signal was needed
+            if not self.lockstep:   # (lockstep: the subscription stays, it tells the stream's progress)
+                self.destroy_subscription(self.sub)  # only the start signal was needed
 
     def _on_timer(self) -> None:
         if self.t0 is None:
@@ -91,17 +162,19 @@ class TeleopDemonstrator(ParamNode):
         if elapsed > self.demo.duration + self.params["hold"] and not self.done:
             self.done = True
             self.get_logger().info("demonstration finished")
-            raise SystemExit(0)
+            self.finished = True    # run_node's loop ends: exit code 0
 
     def _send(self, q: np.ndarray) -> None:
-        self.pub.publish(JointState(name=list(JOINT_NAMES), position=[float(v) for v in q]))
+        cmd = self._cmd
+        cmd.position = [float(v) for v in q]
+        if self.lockstep:
+            cmd.header.stamp.sec, cmd.header.stamp.nanosec = divmod(self._tick_ns, 1_000_000_000)
+            self._out_ns = self._tick_ns
+        self.pub.publish(cmd)
 
 
 def main(argv: list[str] | None = None) -> None:
-    try:
-        sys.exit(run_node(TeleopDemonstrator, argv))
-    except SystemExit as exc:
-        sys.exit(exc.code)
+    sys.exit(run_node(TeleopDemonstrator, argv))
 
 
 if __name__ == "__main__":
