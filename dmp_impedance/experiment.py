@@ -41,6 +41,11 @@ TRIAL_TOPICS = [topics.JOINT_STATES, topics.TASK_STATE, topics.LEFT_JOINT_COMMAN
                 topics.PLAN_STIFFNESS_INDICATOR, topics.PLAN_PROGRESS, topics.PLAN_STATUS]
 
 
+#: lockstep: the ticks are the joint states (every step), so /clock (the ROS time of every other
+#: node) need not be: every 10 ms spares each node 900 callbacks a second
+FB_CLOCK = "clock_period:=0.01"
+
+
 @dataclass
 class ExperimentConfig:
     """What to run. Objects are names in ``config/objects/`` or YAML paths."""
@@ -138,9 +143,9 @@ class Observer:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import Image, JointState, TimeReference
+        from sensor_msgs.msg import Image, JointState
 
-        from dmp_impedance.nodes.common import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
+        from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
@@ -164,19 +169,26 @@ class Observer:
         self.node.create_subscription(Image, topics.EMG_RAW, keep("emg"), SENSOR_QOS)
         self.node.create_subscription(DiagnosticStatus, topics.BRIDGE_STATUS, keep("bridge"), LATCHED_QOS)
         self.node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE, keep("robot"), LATCHED_QOS)
-        # lockstep grants: the recorder's tells how far it has recorded (its output stamp)
-        self.recorded_ns = -1
-        self.node.create_subscription(TimeReference, topics.LOCKSTEP_GRANT, self._on_grant, LOCKSTEP_QOS)
-
-    def _on_grant(self, msg: Any) -> None:
-        if msg.source == "bag_recorder":
-            self.recorded_ns = max(self.recorded_ns, msg.time_ref.sec * 1_000_000_000 + msg.time_ref.nanosec)
 
     def wait_recorded(self, t_s: float, sup: Supervisor, timeout: float = 60.0) -> None:
-        """Lockstep: spin until the recorder has recorded the joint state of sim time ``t_s``."""
-        if not self.spin_until(lambda: self.recorded_ns >= round(t_s * 1e9) - 500, timeout, sup):
-            raise RuntimeError(f"the recorder did not record up to sim time {t_s:.3f} s within {timeout:.0f} s "
-                               f"(recorded up to {self.recorded_ns * 1e-9:.3f} s)")
+        """Lockstep: spin until the recorder has recorded the joint state of sim time ``t_s`` (the
+        output stamp of its grants; subscribed only meanwhile: the bridge grants at 1 kHz)."""
+        from sensor_msgs.msg import TimeReference
+
+        from dmp_impedance.nodes.common import LOCKSTEP_QOS
+
+        recorded = [-1]
+
+        def on_grant(msg: Any) -> None:
+            if msg.source == "bag_recorder":
+                recorded[0] = max(recorded[0], msg.time_ref.sec * 1_000_000_000 + msg.time_ref.nanosec)
+        sub = self.node.create_subscription(TimeReference, topics.LOCKSTEP_GRANT, on_grant, LOCKSTEP_QOS)
+        try:
+            if not self.spin_until(lambda: recorded[0] >= round(t_s * 1e9) - 500, timeout, sup):
+                raise RuntimeError(f"the recorder did not record up to sim time {t_s:.3f} s within "
+                                   f"{timeout:.0f} s (recorded up to {recorded[0] * 1e-9:.3f} s)")
+        finally:
+            self.node.destroy_subscription(sub)
 
     def paused_at(self) -> float:
         """Lockstep: sim time [s] at which fake_baxter waits for a peer (NaN while it runs)."""
@@ -381,7 +393,7 @@ class Experiment:
         sup.start("demo_fake_baxter", [*_cmd(cfg, "fake_baxter"), "--ros-args",
                                        "-p", f"task_object:={self._object_path(cfg.demo_object)}",
                                        "-p", f"initial_positions:={q_start.tolist()}",
-                                       *lock("lockstep_peers:=[teleop_demonstrator]",
+                                       *lock(FB_CLOCK, "lockstep_peers:=[teleop_demonstrator]",
                                              "lockstep_observers:=[stiffness_estimator,bag_recorder]")])
         sup.start("demo_stiffness_estimator", [*_cmd(cfg, "stiffness_estimator"), "--ros-args", *lock()])
         teleop = sup.start("demo_teleop", [*_cmd(cfg, "teleop_demonstrator"), "--ros-args",
@@ -459,7 +471,7 @@ class Experiment:
         sup.start(f"{tag}_fake_baxter", [*_cmd(cfg, "fake_baxter"), "--ros-args",
                                         "-p", f"task_object:={self._object_path(cfg.trial_object)}",
                                         "-p", f"initial_positions:={q0}",
-                                        *lock("lockstep_peers:=[impedance_bridge]",
+                                        *lock(FB_CLOCK, "lockstep_peers:=[impedance_bridge]",
                                               "lockstep_observers:=[bag_recorder]")])
         sup.start(f"{tag}_impedance_bridge", [*_cmd(cfg, "impedance_bridge"), "--ros-args",
                                              *lock("lockstep_upstream:=[dmp_planner]")])
@@ -540,7 +552,7 @@ class Experiment:
         """``-p`` arguments that put a node in lockstep (with ``params``), or [] in real time."""
         if not self.cfg.lockstep:
             return []
-        out = ["-p", "lockstep:=true", "-p", "use_sim_time:=true"]
+        out = ["-p", "lockstep:=true", "-p", "use_sim_time:=true"]   # every node on /clock
         for p in params:
             out += ["-p", p]
         return out

@@ -43,6 +43,7 @@ from dmp_impedance.wire.message_types import message_class
 from dmp_impedance.nodes.common import SPIN_TIMEOUT_S, LockstepLink, Param, ParameterError, ParamNode, run_node
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
+LOCKSTEP_GRANT_PERIOD_S = 0.02  # s (wall): the recorder's grants, when it has recorded new ticks
 
 
 def _check_regex(value: str) -> str | None:
@@ -135,6 +136,9 @@ class BagRecorder(ParamNode):
         self.get_logger().info(f"recording to {self.output} (topics {p['topics']})")
         self._tick_topic = p["lockstep_tick_topic"]
         self.link = LockstepLink(self) if self._tick_topic else None
+        self._recorded_ns = -1
+        if self.link is not None:   # at most 50 grants/s (the tick stream is 1 kHz)
+            self._timer(LOCKSTEP_GRANT_PERIOD_S, self._grant)
         self._discover()
 
     def _timer(self, period_s: float, callback: Any) -> Any:
@@ -224,9 +228,13 @@ class BagRecorder(ParamNode):
             f"recording {topic} [{type_name}] ({qos.reliability.name.lower()}, "
             f"{qos.durability.name.lower()}, depth {qos.depth})")
 
+    def _grant(self) -> None:
+        """Lockstep: grant the newest recorded tick + lookahead; announce the tick as output."""
+        if self.link is not None and self._recorded_ns >= 0:
+            self.link.grant(self._recorded_ns + int(self.params["lockstep_lookahead"] * 1e9), self._recorded_ns)
+
     def _make_callback(self, cid: int, cls: type, tick: bool = False) -> Any:
         write = self.writer.add_message  # (channel, log_ns, data, publish_ns)
-        link, lookahead_ns = self.link, int(self.params["lockstep_lookahead"] * 1e9)
         drain = int(self.params["max_drain"])
         sim = self._sim_time
         clock = self.get_clock()
@@ -246,10 +254,9 @@ class BagRecorder(ParamNode):
                     data, i = got
                     t = clock.now().nanoseconds if sim else i["received_timestamp"]
                     write(cid, t, data, i["source_timestamp"])
-            if tick and link is not None and len(data) >= 12:   # recorded up to this stamp
+            if tick and len(data) >= 12:   # recorded up to this stamp (granted by a timer)
                 sec, nanosec = _STAMP.unpack_from(data, 4)
-                stamp = sec * 1_000_000_000 + nanosec
-                link.grant(stamp + lookahead_ns, stamp)
+                self._recorded_ns = sec * 1_000_000_000 + nanosec
 
         callback.sub = None  # type: ignore[attr-defined]
         return callback

@@ -5,7 +5,7 @@ Publishes ``/emg/raw`` (sensor_msgs/Image 64FC1 chunks, STREAM_QOS) and the latc
 Pacing is drift-free (:class:`dmp_impedance.emg.sources.Pacer`): chunk stamps are computed from
 the start time and the sample index, and a chunk is sent once its last sample "was acquired".
 
-Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): paced by the ticks of ``/clock``;
+Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): paced by the ticks (joint-state stamps);
 the stream starts at the first tick at which ``wait_for_subscribers`` are matched (until then the
 simulation waits), and after each tick the publisher grants the simulation up to just before the
 next chunk is due.
@@ -17,8 +17,7 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, JointState
 
 from dmp_impedance import topics
 from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
@@ -121,8 +120,8 @@ class EmgPublisher(ParamNode):
         Param("frame_id", "emg", "header.frame_id of the chunks"),
         Param("wait_for_subscribers", 0, "start streaming only once this many /emg/raw subscribers matched "
               "(0 = start at once)", min=0, max=100),
-        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): paced by /clock "
-              "ticks, grants the simulation up to the next chunk", read_only=True),
+        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): paced by the "
+              "joint-state ticks, grants the simulation up to the next chunk", read_only=True),
     ]
 
     def __init__(self) -> None:
@@ -140,7 +139,8 @@ class EmgPublisher(ParamNode):
         period = self.params["chunk_size"] / self.fs
         if self.lockstep:
             self.link = LockstepLink(self)
-            self.create_subscription(Clock, topics.CLOCK, self._on_clock_raw, LOCKSTEP_QOS, raw=True)
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_tick_raw, LOCKSTEP_QOS,
+                                     raw=True)   # the ticks: joint states (every step; /clock may be sparser)
             # re-check the subscribers while the simulation waits at its first tick for this stream
             self.timer = self.create_timer(0.01, self._lockstep_tick, clock=self._wall_clock())
         else:
@@ -221,8 +221,8 @@ class EmgPublisher(ParamNode):
                                2**62 if self.lockstep else self.params["max_burst_chunks"])
         return self.pacer is not None
 
-    def _on_clock_raw(self, raw: bytes) -> None:
-        """Lockstep: a /clock tick (CDR: the Time right after the encapsulation header)."""
+    def _on_tick_raw(self, raw: bytes) -> None:
+        """Lockstep: a tick, the stamp of a joint state (CDR: right after the encapsulation header)."""
         sec, nanosec = _TIME.unpack_from(raw, 4)
         t_ns = sec * 1_000_000_000 + nanosec
         if t_ns > self._tick_ns:

@@ -141,7 +141,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "(counted as overruns)", min=0.005, max=10.0, unit="s"),
         Param("lockstep", False, "deterministic lockstep (dmp_impedance.lockstep): a step is computed only "
               "once every peer in lockstep_peers has granted it and its commands have arrived; "
-              "/robot/joint_states and /clock every step (reliable, transient local), sim time from 1 s; "
+              "/robot/joint_states every step (the ticks; reliable, transient local), /clock at clock_period, sim "
+              "time from 1 s; "
               "real_time_factor and max_lag do not apply. Default: real time, asynchronous like Baxter",
               read_only=True),
         Param("lockstep_peers", [], "lockstep: the nodes that command the robot: each step waits for their "
@@ -514,7 +515,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
             self._clock_listeners = (self.params["publish_clock"]
                                      and self.pub_clock.get_subscription_count() > 0)
-        if self.lockstep or (self._clock_listeners and n % self._clock_every == 0):
+        if (self.lockstep or self._clock_listeners) and n % self._clock_every == 0:
             self._publish_clock(n)
         if sim.timeouts != self._n_timeouts:
             self._n_timeouts = sim.timeouts

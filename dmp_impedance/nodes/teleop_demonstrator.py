@@ -10,7 +10,7 @@ message there, so the motion and the synthetic sEMG activation profile share one
 When the motion is over it keeps commanding the final pose for ``hold`` s and exits (code 0).
 
 Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): it commands on the ``rate`` grid of
-``/clock`` ticks (commands stamped with their instant), waits at each tick for the grant of the
+the ticks (joint-state stamps) (commands stamped with their instant), waits at each tick for the grant of the
 start topic's publisher ``lockstep_upstream`` (so it knows whether the stream has started), and
 grants the simulation up to just before its next command; when it exits, the simulation waits.
 """
@@ -21,7 +21,6 @@ import sys
 from typing import Any
 
 import numpy as np
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64
 
@@ -62,7 +61,7 @@ class TeleopDemonstrator(ParamNode):
               "('' = start at once)", read_only=True),
         Param("hold", 0.5, "keep commanding the final pose this long, then exit", min=0.0, max=60.0, unit="s",
               read_only=True),
-        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): command on /clock "
+        Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): command on joint-state "
               "ticks, grant the simulation up to the next command", read_only=True),
         Param("lockstep_upstream", "emg_publisher", "lockstep: the peer that publishes start_topic ('' = none)",
               read_only=True),
@@ -101,7 +100,8 @@ class TeleopDemonstrator(ParamNode):
             upstream = [p["lockstep_upstream"]] if p["lockstep_upstream"] and p["start_topic"] else []
             self.link = LockstepLink(self, upstream, on_grant=self._lockstep_tick)
             self.period_ns = int(round(1e9 / p["rate"]))
-            self.create_subscription(Clock, topics.CLOCK, self._on_clock_raw, LOCKSTEP_QOS, raw=True)
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_tick_raw, LOCKSTEP_QOS,
+                                     raw=True)   # the ticks: joint states (every step; /clock may be sparser)
         else:
             self.create_timer(1.0 / p["rate"], self._on_timer)
         self.get_logger().info(f"demonstration: {self.demo.duration:.1f} s cut at x={self.demo.x}, "
@@ -115,7 +115,7 @@ class TeleopDemonstrator(ParamNode):
             return self._tick_ns * 1e-9
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_clock_raw(self, raw: bytes) -> None:
+    def _on_tick_raw(self, raw: bytes) -> None:
         sec, nanosec = _TIME.unpack_from(raw, 4)
         t_ns = sec * 1_000_000_000 + nanosec
         if t_ns > self._tick_ns:
