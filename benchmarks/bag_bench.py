@@ -161,7 +161,7 @@ def bench_write(n: int, repeat: int) -> list[dict]:
         return dt, size
 
     def plain_mcap(compression: str) -> tuple[float, int]:
-        from mcap.writer import CompressionType, Writer  # noqa: PLC0415
+        from mcap.writer import CompressionType, Writer
 
         path = tmp / f"mcap_{compression}.mcap"
         t = time.perf_counter()

@@ -86,7 +86,7 @@ def thread_cpu_seconds(pid: int) -> dict[str, float]:
     out: dict[str, float] = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
-            name, secs = _stat_cpu(open(f"/proc/{pid}/task/{tid}/stat").read())
+            name, secs = _stat_cpu(Path(f"/proc/{pid}/task/{tid}/stat").read_text())
         except OSError:
             continue
         out[name] = out.get(name, 0.0) + secs
@@ -94,13 +94,13 @@ def thread_cpu_seconds(pid: int) -> dict[str, float]:
 
 
 def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dict[str, float]:
-    import rclpy  # noqa: PLC0415
-    from diagnostic_msgs.msg import DiagnosticStatus  # noqa: PLC0415
-    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
-    from sensor_msgs.msg import JointState  # noqa: PLC0415
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
 
-    from dmp_impedance import topics  # noqa: PLC0415
-    from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS  # noqa: PLC0415
+    from dmp_impedance import topics
+    from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
 
     domain = str(random.randrange(200, 232))
     env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -113,7 +113,7 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
     node = rclpy.create_node("baxter_bench", context=ctx)
     recv: list[float] = []
     state: dict[str, str] = {}
-    node.create_subscription(JointState, topics.JOINT_STATES, lambda m: recv.append(time.monotonic()), STREAM_QOS)
+    node.create_subscription(JointState, topics.JOINT_STATES, lambda _m: recv.append(time.monotonic()), STREAM_QOS)
     node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE,
                              lambda m: state.update({kv.key: kv.value for kv in m.values}), LATCHED_QOS)
     pub = node.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)

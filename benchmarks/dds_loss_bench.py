@@ -89,7 +89,8 @@ def child_sub(kind: str, seconds: float) -> None:
     t = [a for a, _ in rx]
     gaps = sorted((b - a for a, b in zip(t, t[1:])), reverse=True)
     seqs = [s for _, s in rx]
-    print(json.dumps({"kind": kind, "received": len(rx), "lost": (seqs[-1] - seqs[0] + 1 - len(set(seqs))) if seqs else 0,
+    lost = (seqs[-1] - seqs[0] + 1 - len(set(seqs))) if seqs else 0
+    print(json.dumps({"kind": kind, "received": len(rx), "lost": lost,
                       "gaps_ms_top": [round(g * 1e3, 1) for g in gaps[:25]]}))
 
 
@@ -110,8 +111,8 @@ def run_profile(profile: Path, seconds: float, rate: float) -> dict:
     t_end = time.monotonic() + seconds - 3.0
     while time.monotonic() < t_end:
         t0 = time.monotonic()
-        sh(f"tc filter add dev lo ingress protocol ip prio 1 u32 match ip protocol 17 0xff "
-           f"action mirred egress redirect dev dmpdrop")
+        sh("tc filter add dev lo ingress protocol ip prio 1 u32 match ip protocol 17 0xff "
+           "action mirred egress redirect dev dmpdrop")
         time.sleep(WINDOW_S)
         sh("tc filter del dev lo ingress")
         windows.append(time.monotonic() - t0)

@@ -259,7 +259,7 @@ def mp_dmp(t, Y, step_function: str, smooth_scaling: bool) -> Candidate:
                      notes="ridge via pinv (lambda=0), overlap 0.8, alpha_z = ln 100")
 
 
-def pydmps_dmp(t, Y) -> Candidate:
+def pydmps_dmp(t, Y) -> Candidate:  # noqa: ARG001 - the candidates' common signature
     from pydmps.dmp_discrete import DMPs_discrete
 
     # pydmps runs in normalised time (run_time = 1): dt = 1 ms / 10 s; tau argument = 1

@@ -234,7 +234,7 @@ def main() -> int:
     load1 = os.getloadavg()
     cpu = "unknown"
     try:
-        for line in open("/proc/cpuinfo", encoding="utf-8"):
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
             if line.startswith("model name"):
                 cpu = line.split(":", 1)[1].strip()
                 break
@@ -248,12 +248,14 @@ def main() -> int:
         "- workload: synthetic sEMG, 8 channels x 2 kHz, 20-sample chunks (100 Hz); default filter chain "
         "(band-pass 20-450 Hz order 4, 50 Hz notch, |x|, 50 ms moving average, 2 Hz low-pass order 2)", "",
         "## Offline throughput", "",
-        "| path | time for %.0f s of data | x real time | per 20-sample chunk (median / best run) | target |" % off["seconds"],
+        f"| path | time for {off['seconds']:.0f} s of data | x real time | per 20-sample chunk (median / best run) "
+        "| target |",
         "|---|---|---|---|---|",
         f"| `EnvelopeFilter.process`, whole array | {off['whole_s'] * 1e3:.1f} ms | {off['whole_x_realtime']:.0f}x | "
         f"- | >= 200x |",
         f"| `EnvelopeFilter.process`, 20-sample chunks | {off['chunked_s'] * 1e3:.0f} ms | "
-        f"{off['chunked_x_realtime']:.0f}x | {off['chunked_us_per_chunk']:.1f} / {off['chunked_best_us_per_chunk']:.1f} us "
+        f"{off['chunked_x_realtime']:.0f}x | {off['chunked_us_per_chunk']:.1f} / "
+        f"{off['chunked_best_us_per_chunk']:.1f} us "
         f"| <= 100 us |",
         f"| `StiffnessEstimator.process_chunk` (filter + health checks + p + K) | {off['estimator_s'] * 1e3:.0f} ms | "
         f"{off['estimator_x_realtime']:.0f}x | {off['estimator_us_per_chunk']:.1f} / "
@@ -261,7 +263,8 @@ def main() -> int:
         "", "## Node over DDS (bench publisher -> `stiffness_estimator` -> bench subscriber)", "",
         f"- {lat['chunks']} chunks of 8 x 20 samples at 100 Hz, {lat['received']} matched `/stiffness/joint` outputs, "
         f"final state {lat['state']}",
-        f"- latency publish -> `/stiffness/joint` received: p50 {lat['lat_p50_ms']:.2f} ms, p99 {lat['lat_p99_ms']:.2f} ms, "
+        f"- latency publish -> `/stiffness/joint` received: p50 {lat['lat_p50_ms']:.2f} ms, "
+        f"p99 {lat['lat_p99_ms']:.2f} ms, "
         f"max {lat['lat_max_ms']:.2f} ms (target p99 <= 5 ms)",
         f"- per-chunk processing in the node callback (unpack, estimator, publish envelope + p + K), last 2000 "
         f"chunks: p50 {lat['proc_us_p50']:.0f} us, p99 {lat['proc_us_p99']:.0f} us, max {lat['proc_us_max']:.0f} us",

@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import platform
-import re
 import subprocess
 import sys
 import time
@@ -98,7 +97,8 @@ class CampaignMonitor(Monitor):
             "max_abs_qd": round(self.w_qd, 3),
             "peak": {"ratio": round(self.w_peak[0], 3), "joint": LEFT[self.w_peak[1]] if self.w_peak[1] >= 0 else "",
                      "t_s": round(self.w_peak[2], 2)},
-            "cmd_age_ms": ({"p50": round(float(np.percentile(age, 50)), 1), "p99": round(float(np.percentile(age, 99)), 1),
+            "cmd_age_ms": ({"p50": round(float(np.percentile(age, 50)), 1),
+                            "p99": round(float(np.percentile(age, 99)), 1),
                             "max": round(float(age.max()), 1)} if len(age) else None),
             "estimator_states": dict(self.w_est_states), "robot_modes": dict(self.w_modes),
         }
@@ -310,7 +310,8 @@ class Campaign:
         log1 = self.bridge_log()
         row = {"fault": label, "kind": kind, "seconds": seconds, "error": err,
                "bridge_hold_episodes": log1.count(HOLD) - holds0, "bridge_resumed": log1.count(BACK) - backs0,
-               "estimator_gap_events": int(m.estimator.get("gap_resets", 0)) + int(m.estimator.get("gaps_bridged", 0)) - g0,
+               "estimator_gap_events": (int(m.estimator.get("gap_resets", 0))
+                                        + int(m.estimator.get("gaps_bridged", 0)) - g0),
                "recovered": recovered, **during}
         print(f"[faults] {label}: holds {row['bridge_hold_episodes']}, est {row['estimator_states']}, age "
               f"{row['cmd_age_ms']}, bounded {row['bounded']}, recovered {recovered} {err}", flush=True)
@@ -337,7 +338,7 @@ class Campaign:
         if self.full_dir is None:
             self.results["full_disk"] = {"skipped": "no tmpfs given (--full-dir)"}
             return
-        st, m = self.stack, self.mon
+        st = self.stack
         full = self.full_dir / "bag_full"
         ref = self.out / "bag_ref"
         st.argv["rec_ref"] = restarted_recorder_argv(st.argv["bag_recorder"], ref)
@@ -401,7 +402,8 @@ def markdown(res: dict[str, Any]) -> str:
     out = [f"- date: {res['date']}", f"- machine: {res['machine']}", f"- campaign wall time: {res['wall_time_s']} s",
            f"- `tc netem`: {res.get('netem', '?')}", "",
            "### Node kills (SIGKILL during a torque-mode execution, then restart)", "",
-           "| node killed | expected | degraded as expected | bounded torque | max \\|tau\\|/limit | max \\|qd\\| [rad/s] "
+           "| node killed | expected | degraded as expected | bounded torque | max \\|tau\\|/limit "
+           "| max \\|qd\\| [rad/s] "
            "| recovered after restart | time to recover |",
            "|---|---|---|---|---|---|---|---|"]
     for r in res["kills"]:
@@ -449,7 +451,8 @@ def main() -> int:
                 setattr(c, ph, lambda: None)
     load0 = os.getloadavg()[0]
     res = c.run()
-    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
+    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                if ln.startswith("model name")), "?")
     res["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     res["machine"] = f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Linux {platform.release()}, load average " \
                      f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (other sessions' runs included)"

@@ -1268,7 +1268,7 @@ def main(argv: list[str] | None = None) -> int:
         print(render_report(json.loads(a.report.read_text())))
         return 0
     sys.path.insert(0, str(ROOT / "test"))
-    from conftest import executable, start_process  # noqa: PLC0415
+    from conftest import executable, start_process
 
     a.out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)

@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -156,7 +155,8 @@ class Probe:
             self.q_hold = list(self.q)
         self.sp.publish(self.JointTrajectory(header=Header(stamp=self.node.get_clock().now().to_msg()),
                                              joint_names=LEFT,
-                                             points=[JointTrajectoryPoint(positions=self.q_hold, velocities=[0.0] * 7)]))
+                                             points=[JointTrajectoryPoint(positions=self.q_hold,
+                                                                          velocities=[0.0] * 7)]))
 
     def spin_for(self, seconds: float, every=None, period: float = 0.02) -> None:
         end = time.monotonic() + seconds

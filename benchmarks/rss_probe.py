@@ -53,7 +53,7 @@ def child(args: argparse.Namespace) -> None:
     out = Path(args.out)
     if args.tracemalloc:
         tracemalloc.start(args.frames)
-    from dmp_impedance.nodes import fake_baxter  # noqa: E402 - after tracemalloc.start
+    from dmp_impedance.nodes import fake_baxter
 
     libc = ctypes.CDLL("libc.so.6")
 
@@ -68,11 +68,13 @@ def child(args: argparse.Namespace) -> None:
         def dumper() -> None:
             time.sleep(args.baseline)
             base = tracemalloc.take_snapshot()
-            flt = (tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, "<frozen importlib._bootstrap>"))
+            flt = (tracemalloc.Filter(False, tracemalloc.__file__),
+                   tracemalloc.Filter(False, "<frozen importlib._bootstrap>"))
             base = base.filter_traces(flt)
             t0 = time.monotonic()
             with open(out / "tracemalloc.txt", "w") as f:
-                f.write(f"baseline at {args.baseline:.0f} s: traced {tracemalloc.get_traced_memory()[0] / 1e6:.3f} MB\n")
+                traced = tracemalloc.get_traced_memory()[0] / 1e6
+                f.write(f"baseline at {args.baseline:.0f} s: traced {traced:.3f} MB\n")
                 f.flush()
                 while True:
                     time.sleep(args.trace_every)
@@ -126,7 +128,7 @@ def run(args: argparse.Namespace) -> dict:
            "--trace-every", str(args.trace_every), "--frames", str(args.frames)]
     if args.tracemalloc:
         cmd.append("--tracemalloc")
-    log = open(out / "fake_baxter.log", "w")
+    log = open(out / "fake_baxter.log", "w")  # noqa: SIM115 - the child's log, open while it runs
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
     rclpy.init(domain_id=args.domain)
     node = rclpy.create_node("rss_probe")

@@ -48,8 +48,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, URDF_DAMPING, LeftArm  # noqa: E402
-from dmp_impedance.robot.physics import TORQUE_MODE, ArmSimulator  # noqa: E402
+from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, URDF_DAMPING, LeftArm
+from dmp_impedance.robot.physics import TORQUE_MODE, ArmSimulator
 
 DT = 1e-3
 K_OTHER = np.array([10.0, 15.0, 5.0, 5.0, 3.0, 2.0, 1.5])    # Rethink defaults, N m/rad
@@ -86,7 +86,7 @@ def postures() -> dict[str, np.ndarray]:
         _, q = reference_cut(arm, obj.motion)
         cut, mid = q[-1].copy(), q[len(q) // 2].copy()
         POSTURE_SOURCE = "computed now with dmp_impedance.robot.task.reference_cut(hard_object)"
-    except Exception as exc:  # the task module / object files may be mid-edit
+    except Exception as exc:  # noqa: BLE001 - the task module / object files may be mid-edit
         cut, mid = np.array(_CUT_9CE77F1), np.array(_MID_9CE77F1)
         POSTURE_SOURCE = (f"reference_cut failed in this checkout ({type(exc).__name__}: {exc}); "
                           "using the postures it gives at commit 9ce77f1")
@@ -189,13 +189,13 @@ def bisect(q_d: np.ndarray, j: int, zeta: float, delay: int, e0: float, iters: i
             hi = mid
             last_unstable = r["reason"]
     res = {"k": 10 ** lo, "k_hi": 10 ** hi, "why_above": last_unstable, "flag": ""}
-    if lo == math.log10(K_LO):                    # never stable above K_LO: check K_LO itself
-        if not run(q_d, j, K_LO, zeta, delay, e0)["stable"]:
-            res["flag"] = "<"
-    if hi == math.log10(K_HI) and e0 * K_HI >= float(np.min(EFFORT_LIMIT)):   # never unstable
-        if run(q_d, j, K_HI, zeta, delay, e0)["stable"]:
-            res["flag"] = ">"
-            res["k"] = K_HI
+    # never stable above K_LO: check K_LO itself
+    if lo == math.log10(K_LO) and not run(q_d, j, K_LO, zeta, delay, e0)["stable"]:
+        res["flag"] = "<"
+    if (hi == math.log10(K_HI) and e0 * K_HI >= float(np.min(EFFORT_LIMIT))   # never unstable
+            and run(q_d, j, K_HI, zeta, delay, e0)["stable"]):
+        res["flag"] = ">"
+        res["k"] = K_HI
     return res
 
 
@@ -341,12 +341,12 @@ def main() -> None:
     print(f"Source: {POSTURE_SOURCE}.\n")
     hdr = ["posture"] + SHORT + ["tip xyz [m]"]
     rows = []
-    for name, q in P.items():
+    for q in P.values():
         rows.append([f"{v:.4f}" for v in q] + [" ".join(f"{v:.3f}" for v in arm.fk(q)[:3, 3])])
     print(table(list(P), hdr, rows))
     print("\nM_jj (armature 0.01 included) and 1/(M^-1)_jj [kg m^2]:\n")
     rows = []
-    for name, q in P.items():
+    for q in P.values():
         M = arm.mass_matrix(q)
         rows.append([f"{a:.4f} / {b:.4f}" for a, b in zip(np.diag(M), 1 / np.diag(np.linalg.inv(M)))])
     print(table(list(P), ["posture"] + SHORT, rows))
@@ -445,7 +445,6 @@ def main() -> None:
 
     # ---- bounds and the proposal
     tau = EFFORT_LIMIT
-    meas = np.array([S["small", "cut", j, 0.7, 1]["k"] for j in range(7)])
     meas_min = np.array([min(S["small", p, j, 0.7, 1]["k"] for p in P) for j in range(7)])
     cs = {T: 2 * B_PHYS / T for T in (1e-3, 1e-2)}
     meas2 = np.array([min(S["small", p, j, 0.7, 2]["k"] for p in P) for j in range(7)])
@@ -496,7 +495,8 @@ def main() -> None:
           + ", ".join(f"{s} {v:.2f}" for s, v in zip(SHORT, zphys)))
 
     # ---- simulator verification at k_max (all joints at once, offsets on all joints)
-    print("\n## Simulator check at k_max, zeta 0.7, all joints at once (every joint offset by +-0.02 rad; 1e-6 rad at 4 k_max)\n")
+    print("\n## Simulator check at k_max, zeta 0.7, all joints at once "
+          "(every joint offset by +-0.02 rad; 1e-6 rad at 4 k_max)\n")
     for name in P:
         Md = np.diag(arm.mass_matrix(P[name]))
         res = []

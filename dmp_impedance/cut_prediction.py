@@ -235,7 +235,8 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
                            arm: LeftArm | None = None, mapping: Any = None, zeta: float = 0.7,
                            hold: float = 2.0, dt_ref: float = 0.01,
                            first_contact_window: float = 0.3) -> dict[str, Any]:
-    """Offline cut with the bridge's joint impedance law in TORQUE mode on :class:`~dmp_impedance.robot.physics.ArmSimulator`.
+    """Offline cut with the bridge's joint impedance law in TORQUE mode on
+    :class:`~dmp_impedance.robot.physics.ArmSimulator`.
 
     Every 1 ms the law of ``impedance_bridge`` (:class:`~dmp_impedance.robot.impedance.JointImpedanceLaw`:
     ``tau = clip(K (q_d - q) + D (qd_d - qd), +-tau_max)``, ``D = 2 zeta sqrt(K M_jj(q))`` with
@@ -312,7 +313,8 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
 
 # --------------------------------------------------------------------------- trials offline
 def offline_skill(arm: LeftArm | None = None) -> Any:
-    """The :class:`~dmp_impedance.dmp.impedance_dmp.ImpedanceDMP` of the built-in demonstration (as ``demo --offline``)."""
+    """The :class:`~dmp_impedance.dmp.impedance_dmp.ImpedanceDMP` of the built-in demonstration
+    (as ``demo --offline``)."""
     from .demonstration import CutDemonstration  # noqa: PLC0415 - heavy, only when asked
     from .dmp.impedance_dmp import ImpedanceDMP  # noqa: PLC0415
 
@@ -424,7 +426,8 @@ def varied_object(obj: CuttingObject, section: str, name: str, factor: float) ->
     if section == "material":
         return with_material(obj, **{name: getattr(obj.material, name) * factor})
     if section == "knife":
-        return dataclasses.replace(obj, knife=dataclasses.replace(obj.knife, **{name: getattr(obj.knife, name) * factor}))
+        knife = dataclasses.replace(obj.knife, **{name: getattr(obj.knife, name) * factor})
+        return dataclasses.replace(obj, knife=knife)
     if section == "block":
         b = obj.block
         if name == "thickness":

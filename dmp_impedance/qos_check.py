@@ -35,9 +35,7 @@ def compatible(pub: Endpoint, sub: Endpoint) -> bool:
     """Whether the subscription ``sub`` matches the publisher ``pub`` (reliability, durability)."""
     if sub.reliability == "reliable" and pub.reliability != "reliable":
         return False
-    if sub.durability == "transient_local" and pub.durability != "transient_local":
-        return False
-    return True
+    return not (sub.durability == "transient_local" and pub.durability != "transient_local")
 
 
 def unmatched_pairs(pubs: Iterable[Endpoint], subs: Iterable[Endpoint]) -> list[tuple[Endpoint, str]]:

@@ -27,7 +27,7 @@ class Child:
     proc: subprocess.Popen
     log: Path
     expect_exit: bool = False
-    _fh: object = field(default=None, repr=False)
+    log_file: object = field(default=None, repr=False)
 
     def tail(self, n_bytes: int = 3000) -> str:
         try:
@@ -102,10 +102,10 @@ class Supervisor:
 
     @staticmethod
     def _reap(child: Child) -> None:
-        fh = child._fh
+        fh = child.log_file
         if fh is not None:
             fh.close()  # type: ignore[attr-defined]
-            child._fh = None
+            child.log_file = None
 
     def __enter__(self) -> "Supervisor":
         return self

@@ -142,7 +142,7 @@ def test_encode_trims_rclpy_padding_and_rosbags_accepts():
     clean = encode(js)
     assert len(raw) == len(clean) + 4  # trailing junk after the empty effort[]
     assert clean == encode(js) == bytes(TS.serialize_cdr(TS.deserialize_cdr(clean, JS), JS))
-    with pytest.raises(Exception):
+    with pytest.raises(Exception):  # noqa: B017 - any error of the strict reader will do
         TS.deserialize_cdr(raw, JS)
     back = TS.deserialize_cdr(clean, JS)
     assert list(back.position) == [1.0, 2.0] and len(back.effort) == 0

@@ -216,7 +216,7 @@ def test_zero_loss_1khz_joint_states_and_emg_chunks(recorded):
     bag = recorded["bag"]
     counts = {}
     positions, emg_means = [], []
-    for topic, type_name, log_ns, data in read_messages(bag):
+    for topic, type_name, _log_ns, data in read_messages(bag):
         counts[topic] = counts.get(topic, 0) + 1
         msg = decode(type_name, data)
         if topic == JS_TOPIC:
@@ -240,7 +240,7 @@ def test_recorded_bag_is_read_by_rosbags_and_mcap(recorded):
             assert conn.ext.serialization_format == "cdr"
             q = conn.ext.offered_qos_profiles[0]
             assert q.reliability.name == "RELIABLE" and q.durability.name == "VOLATILE"
-        for conn, t, data in r.messages():
+        for conn, _t, data in r.messages():
             TS.deserialize_cdr(data, conn.msgtype)  # strict: rejects junk padding
             n += 1
     assert n == 11000

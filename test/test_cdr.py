@@ -156,7 +156,7 @@ def test_templates_write_exactly_what_rclpy_serializes():
     _check_template(wrench, ws, rng)
 
     clock = stamped_template(Clock())
-    _check_template(clock, lambda s, n, v: Clock(clock=Time(sec=s, nanosec=n)), rng)
+    _check_template(clock, lambda s, n, _v: Clock(clock=Time(sec=s, nanosec=n)), rng)
 
 
 def test_template_refuses_a_sentinel_it_cannot_place():

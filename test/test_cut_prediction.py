@@ -10,6 +10,8 @@ import json
 import subprocess
 import sys
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -149,7 +151,7 @@ def test_predict_command_prints_the_promised_json() -> None:
 def test_demo_refuses_a_bad_object_file_before_any_work(tmp_path, hard) -> None:
     import yaml
 
-    raw = yaml.safe_load(open(hard.source))
+    raw = yaml.safe_load(Path(hard.source).read_text())
     raw["material"]["friction_coefficent"] = raw["material"].pop("friction_coefficient")
     bad = tmp_path / "typo.yaml"
     bad.write_text(yaml.safe_dump(raw))

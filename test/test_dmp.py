@@ -275,7 +275,9 @@ def test_step_reproduces_rollout() -> None:
     qs, ks, qdds = [], [], []
     for _ in range(len(t) - 1):
         out = skill.step(1e-3)
-        qs.append(out.q.copy()); ks.append(out.k.copy()); qdds.append(out.qdd.copy())
+        qs.append(out.q.copy())
+        ks.append(out.k.copy())
+        qdds.append(out.qdd.copy())
     assert np.max(np.abs(np.array(qs) - plan.q[1:])) < 1e-9
     assert np.max(np.abs(np.array(ks) - plan.k[1:])) < 1e-9
     assert np.max(np.abs(np.array(qdds) - plan.qdd[1:])) < 1e-6
@@ -402,13 +404,16 @@ def test_load_rejects_bad_files(tmp_path) -> None:
 def test_bad_inputs_raise_value_errors_naming_the_problem() -> None:
     t, q = joint_demo(n=2001, n_joints=2)
     d = DMP(2)
-    bad = q.copy(); bad[10, 1] = np.nan
+    bad = q.copy()
+    bad[10, 1] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         d.fit(t, bad)
-    tb = t.copy(); tb[5] = np.inf
+    tb = t.copy()
+    tb[5] = np.inf
     with pytest.raises(ValueError, match="NaN/inf"):
         d.fit(tb, q)
-    tb = t.copy(); tb[100] = tb[99]
+    tb = t.copy()
+    tb[100] = tb[99]
     with pytest.raises(ValueError, match="strictly increasing"):
         d.fit(tb, q)
     with pytest.raises(ValueError, match="shape"):

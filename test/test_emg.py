@@ -554,7 +554,8 @@ def test_recording_roundtrip(tmp_path, ext):
     x = np.random.default_rng(0).standard_normal((500, 3))
     path = tmp_path / f"r{ext}"
     save_recording(path, x, FS, ["a", "b", "c"])
-    rec = load_recording(path, fs=FS if ext == ".npy" else None, channel_names=["a", "b", "c"] if ext == ".npy" else None)
+    npy = ext == ".npy"
+    rec = load_recording(path, fs=FS if npy else None, channel_names=["a", "b", "c"] if npy else None)
     assert rec.fs == pytest.approx(FS) and rec.channel_names == ["a", "b", "c"]
     np.testing.assert_allclose(rec.data, x, rtol=1e-8)
     src = FileSource(rec, loop=True)

@@ -50,10 +50,12 @@ class Probe(Node):
         self.task: list[JointState] = []
         self.clock: list[float] = []
         self.state: dict[str, str] = {}
-        for typ, topic, store in ((JointState, topics.JOINT_STATES, self.js), (PoseStamped, topics.LEFT_ENDPOINT_POSE, self.pose),
+        for typ, topic, store in ((JointState, topics.JOINT_STATES, self.js),
+                                  (PoseStamped, topics.LEFT_ENDPOINT_POSE, self.pose),
                                   (TwistStamped, topics.LEFT_ENDPOINT_TWIST, self.twist),
                                   (WrenchStamped, topics.LEFT_ENDPOINT_WRENCH, self.wrench),
-                                  (JointState, topics.LEFT_GRAVITY_TORQUES, self.grav), (JointState, topics.TASK_STATE, self.task)):
+                                  (JointState, topics.LEFT_GRAVITY_TORQUES, self.grav),
+                                  (JointState, topics.TASK_STATE, self.task)):
             self.create_subscription(typ, topic, lambda m, s=store: self._add(s, m), STREAM_QOS)
         self.create_subscription(DiagnosticStatus, topics.ROBOT_STATE, self._on_state, LATCHED_QOS)
         self.create_subscription(Clock, topics.CLOCK, lambda m: self.clock.append(m.clock.sec + m.clock.nanosec * 1e-9),
@@ -301,7 +303,7 @@ def test_commands_read_in_place_are_checked_like_the_first(robot) -> None:
                            ("mode", dict(effort=[0.0] * 7, position=[0.0] * 7))):
         before = probe.rejected(reason)
         probe.send(LEFT, **fields)
-        assert probe.wait(lambda: probe.rejected(reason) >= before + 1, 10), (reason, probe.state)
+        assert probe.wait(lambda r=reason, b=before: probe.rejected(r) >= b + 1, 10), (reason, probe.state)
     a1 = accepted()
     assert a1 == a0 + 1
     probe.send(LEFT, effort=[0.0] * 7)

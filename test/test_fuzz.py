@@ -19,7 +19,7 @@ import pytest
 from conftest import executable, start_process
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-import fuzz_campaign as fc  # noqa: E402
+import fuzz_campaign as fc
 
 # ~55 s on an idle 2-core machine; the module fixture runs inside the first test's time budget
 pytestmark = pytest.mark.timeout(600)

@@ -28,7 +28,7 @@ def make_law(arm: LeftArm, **kw) -> JointImpedanceLaw:
 def test_law_is_pd_with_rate_limited_clamped_stiffness(arm: LeftArm) -> None:
     law = make_law(arm, damping_ratio=0.7)
     m = law.mapping
-    q = np.zeros(7); qd = np.full(7, 0.1); q_d = np.full(7, 0.01); qd_d = np.zeros(7)
+    q, qd, q_d, qd_d = np.zeros(7), np.full(7, 0.1), np.full(7, 0.01), np.zeros(7)
     law.reset(m.k_min)
     tau = law.torque(q, qd, q_d, qd_d, m.k_max * 10, dt=1e-3).copy()
     # one step of the rate limit from k_min toward (clamped) k_max
@@ -48,7 +48,8 @@ def test_law_torque_limits_and_non_finite_inputs(arm: LeftArm) -> None:
     big = law.torque(np.zeros(7), np.zeros(7), np.full(7, 1e6), np.full(7, 1e6), law.mapping.k_max, 1e-3)
     np.testing.assert_allclose(np.abs(big), EFFORT_LIMIT)
     for bad in (np.nan, np.inf, -np.inf):
-        v = np.zeros(7); v[3] = bad
+        v = np.zeros(7)
+        v[3] = bad
         assert law.torque(v, np.zeros(7), np.zeros(7), np.zeros(7), law.mapping.k_max, 1e-3) is None
         assert law.torque(np.zeros(7), np.zeros(7), np.zeros(7), np.zeros(7), v, 1e-3) is None
     # extrapolation of the setpoint along qd_d is bounded
@@ -75,7 +76,8 @@ def write_demo_bag(path, t, q, p, t0: float = 100.0, idle: float = 1.5, joint_cl
         for i, ti in enumerate(tt):
             stamp = builtin_interfaces.msg.Time(sec=int(t0 + ti), nanosec=int(((t0 + ti) % 1) * 1e9))
             tj = t0 + ti - joint_clock_lag          # a simulator whose clock fell behind
-            pos = np.zeros(len(names)); pos[idx] = qq[i]
+            pos = np.zeros(len(names))
+            pos[idx] = qq[i]
             js = JointState(name=names, position=pos.tolist(), velocity=[0.0] * len(names),
                             effort=[0.0] * len(names))
             js.header.stamp = builtin_interfaces.msg.Time(sec=int(tj), nanosec=int((tj % 1) * 1e9))

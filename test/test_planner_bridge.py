@@ -191,7 +191,8 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
     finally:
         probe.close()
         codes = stop(procs)
-    assert codes == [0, 0, 0], [(tmp_path / f).read_text()[-2000:] for f in ("fake_baxter.log", "bridge.log", "planner.log")]
+    logs = ("fake_baxter.log", "bridge.log", "planner.log")
+    assert codes == [0, 0, 0], [(tmp_path / f).read_text()[-2000:] for f in logs]
     assert "holding position with safe stiffness" in (tmp_path / "bridge.log").read_text()
 
 

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
@@ -36,7 +38,7 @@ def test_object_files_load_and_bad_files_are_rejected(tmp_path, hard, demo) -> N
     bad.write_text(yaml.safe_dump({"version": 2, "block": {"center_xy": [0, 0]}, "material": {}}))
     with pytest.raises(ValueError, match="missing or bad field"):
         CuttingObject.load(str(bad))
-    raw = yaml.safe_load(open(hard.source))
+    raw = yaml.safe_load(Path(hard.source).read_text())
     neg = {**raw, "material": {**raw["material"], "toughness": -1.0}}
     bad.write_text(yaml.safe_dump(neg))
     with pytest.raises(ValueError, match="toughness"):

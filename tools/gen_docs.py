@@ -8,14 +8,14 @@ import importlib
 import sys
 from pathlib import Path
 
+from dmp_impedance.nodes.common import _TYPE_NAMES, ParamNode
+
 NODES = ["fake_baxter", "emg_publisher", "stiffness_estimator", "dmp_planner", "impedance_bridge",
          "bag_recorder", "bag_player", "teleop_demonstrator"]
 OUT = Path(__file__).resolve().parent.parent / "docs" / "PARAMETERS.md"
 
 
 def render() -> str:
-    from dmp_impedance.nodes.common import ParamNode, _TYPE_NAMES
-
     lines = ["# Node parameters", "",
              "Generated from the nodes' parameter declarations by `tools/gen_docs.py`; `<executable> --help`",
              "prints the same. Set them with `--ros-args -p name:=value` or `--params-file file.yaml`",
@@ -25,7 +25,8 @@ def render() -> str:
         cls = next(v for v in vars(mod).values()
                    if isinstance(v, type) and issubclass(v, ParamNode) and v is not ParamNode
                    and v.__module__ == mod.__name__)
-        lines += [f"## {name} (node `{cls.NODE_NAME}`)", "", "| parameter | type | default | unit | range / choices | description |",
+        lines += [f"## {name} (node `{cls.NODE_NAME}`)", "",
+                  "| parameter | type | default | unit | range / choices | description |",
                   "|---|---|---|---|---|---|"]
         for p in cls.PARAMS:
             rng = ""

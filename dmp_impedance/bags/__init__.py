@@ -15,7 +15,8 @@ compression (zstd by default), a full summary with statistics and indexes, and a
 ``rosbag2`` metadata record holding the complete serialized bag metadata.
 
 Writing (:class:`~dmp_impedance.bags.writer.BagWriter`) takes already-serialized CDR bytes; recording nodes hand over
-the bytes exactly as they came off the wire. :func:`dmp_impedance.wire.serialization.encode` turns an rclpy message into clean
+the bytes exactly as they came off the wire. :func:`dmp_impedance.wire.serialization.encode` turns an
+rclpy message into clean
 CDR (``rclpy.serialization.serialize_message`` leaves junk padding after trailing empty
 ``float64[]`` sequences, which ``rosbags`` rejects).
 

@@ -103,7 +103,7 @@ def open_mcap(path: Path) -> BinaryIO:
             raise BagError(f"{path}: decompressed content is not an MCAP file")
         return io.BytesIO(data)
     sniff(path)
-    return open(path, "rb")  # noqa: SIM115 - closed by the caller
+    return open(path, "rb")
 
 
 def check_footer(path: Path, f: BinaryIO) -> None:
@@ -194,7 +194,7 @@ def _iter_file(path: Path, topics: set[str] | None) -> Iterator[BagMessage]:
             raise
         except (McapError, EOFError, ValueError, KeyError, OSError, MemoryError) as exc:
             raise BagError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
-        except Exception as exc:  # zstd/lz4 decompression errors have their own types
+        except Exception as exc:  # noqa: BLE001 - zstd/lz4 decompression errors have their own types
             raise BagError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
     finally:
         f.close()

@@ -28,7 +28,8 @@ def _size(n: int) -> str:
 
 def _stamp(ns: int) -> str:
     t = _dt.datetime.fromtimestamp(ns / 1e9, tz=_dt.timezone.utc)
-    return f"{t.strftime('%b %d %Y %H:%M:%S')}.{(ns // 1_000_000) % 1000:03d} UTC ({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})"
+    return (f"{t.strftime('%b %d %Y %H:%M:%S')}.{(ns // 1_000_000) % 1000:03d} UTC "
+            f"({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})")
 
 
 def format_info(info: BagInfo) -> str:
@@ -66,7 +67,7 @@ def run_info(args: argparse.Namespace) -> int:
     try:
         info = bag_info(args.path)
     except BagError as exc:
-        from dmp_impedance.cli import CliError  # noqa: PLC0415 - avoid an import cycle
+        from dmp_impedance.cli import CliError
 
         raise CliError(str(exc)) from None
     print(format_info(info))
@@ -77,7 +78,7 @@ def run_reindex(args: argparse.Namespace) -> int:
     try:
         report = reindex(args.path)
     except BagError as exc:
-        from dmp_impedance.cli import CliError  # noqa: PLC0415
+        from dmp_impedance.cli import CliError
 
         raise CliError(str(exc)) from None
     for name, count, repaired in report.files:

@@ -12,6 +12,7 @@ The levels are computed by the pure function :func:`dmp_impedance.emg.calibratio
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -67,8 +68,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def filter_settings(params_file: str | None) -> dict[str, Any]:
     """Envelope settings from a stiffness_estimator parameter file (missing keys: defaults)."""
-    from dmp_impedance.cli import CliError  # noqa: PLC0415
-    from dmp_impedance.resources import config_path  # noqa: PLC0415
+    from dmp_impedance.cli import CliError
+    from dmp_impedance.resources import config_path
 
     path = Path(params_file) if params_file else config_path("stiffness_estimator.yaml")
     settings = dict(FILTER_DEFAULTS)
@@ -98,12 +99,12 @@ def read_bag_stream(path: str, topic: str = DEFAULT_TOPIC) -> tuple[np.ndarray, 
     Returns ``(data, sample_rate_hz or None, channel_names or None)`` (rate and names from the
     latched ``<topic>/info`` when it was recorded).
     """
-    from rclpy.serialization import deserialize_message  # noqa: PLC0415
-    from diagnostic_msgs.msg import DiagnosticStatus  # noqa: PLC0415
-    from sensor_msgs.msg import Image  # noqa: PLC0415
+    from rclpy.serialization import deserialize_message
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from sensor_msgs.msg import Image
 
-    from dmp_impedance.bags.reader import read_messages  # noqa: PLC0415
-    from dmp_impedance.nodes.emg_msgs import StreamInfo, image_layout_error, image_to_chunk, stamp_ns  # noqa: PLC0415
+    from dmp_impedance.bags.reader import read_messages
+    from dmp_impedance.nodes.emg_msgs import StreamInfo, image_layout_error, image_to_chunk, stamp_ns
 
     chunks: dict[int, np.ndarray] = {}
     info: StreamInfo | None = None
@@ -111,10 +112,8 @@ def read_bag_stream(path: str, topic: str = DEFAULT_TOPIC) -> tuple[np.ndarray, 
     bad = 0
     for t, type_name, _, data in read_messages(path, topics=[topic, topic + "/info"]):
         if t == topic + "/info" and type_name.endswith("DiagnosticStatus"):
-            try:
+            with contextlib.suppress(ValueError):
                 info = StreamInfo.from_msg(deserialize_message(data, DiagnosticStatus))
-            except ValueError:
-                pass
         elif t == topic and type_name.endswith("Image"):
             msg = deserialize_message(data, Image)
             if image_layout_error(msg, width) is not None:
@@ -129,8 +128,8 @@ def read_bag_stream(path: str, topic: str = DEFAULT_TOPIC) -> tuple[np.ndarray, 
 
 
 def run(args: argparse.Namespace) -> int:
-    from dmp_impedance.cli import CliError  # noqa: PLC0415
-    from dmp_impedance.emg.sources import load_recording  # noqa: PLC0415
+    from dmp_impedance.cli import CliError
+    from dmp_impedance.emg.sources import load_recording
 
     src = Path(args.input)
     if not src.exists():
@@ -138,9 +137,9 @@ def run(args: argparse.Namespace) -> int:
     names_arg = [n.strip() for n in args.channel_names.split(",")] if args.channel_names else None
     if src.is_dir() or src.suffix.lower() == ".mcap":
         try:
-            from dmp_impedance.bags.errors import BagError  # noqa: PLC0415
+            from dmp_impedance.bags.errors import BagError
         except ImportError:  # pragma: no cover
-            BagError = ValueError  # type: ignore[misc,assignment]  # noqa: N806
+            BagError = ValueError  # type: ignore[misc,assignment]
         try:
             data, fs, names = read_bag_stream(str(src), args.topic)
         except BagError as exc:

@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def load_inputs(obj_names: Sequence[str], mapping: Path | None, model: Path | None):  # noqa: ANN201 - models
+def load_inputs(obj_names: Sequence[str], mapping: Path | None, model: Path | None):
     """``(objects, mapping, skill)``, each validated (one-line ValueError on a bad file); the skill
     is loaded, or learned from the built-in demonstration, once."""
     from dmp_impedance.cut_prediction import offline_skill
@@ -53,7 +53,7 @@ def load_inputs(obj_names: Sequence[str], mapping: Path | None, model: Path | No
     return objects, m, skill
 
 
-def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:  # noqa: ANN001 - models
+def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:
     """Endpoint stiffness (eq. 7, CCT with the contact force at the bottom) at the cut pose per goal."""
     import numpy as np
 
@@ -120,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
     for r in trials:
         print(f"{r['goal']:>5.2f} {'cut through' if r['success'] else 'stalled':>12} "
               f"{1e3 * r['final_depth_m']:>9.1f} {r['peak_force_z_n']:>10.2f} {r['margin']:>11.3f} "
-              f"{1e3 * r['static_final_depth_m']:>10.1f} {r['k_z_held_n_per_m']:>7.0f} {1e3 * r['max_kerf_offset_m']:>8.2f} {1e3 * r['max_edge_slip_m']:>8.1f}")
+              f"{1e3 * r['static_final_depth_m']:>10.1f} {r['k_z_held_n_per_m']:>7.0f}"
+              f" {1e3 * r['max_kerf_offset_m']:>8.2f} {1e3 * r['max_edge_slip_m']:>8.1f}")
     if baselines:
         print(f"{'baseline':<27} {'outcome':>12} {'depth mm':>9} {'F at contact N':>15} {'effort N m s':>13}")
         for r in baselines:

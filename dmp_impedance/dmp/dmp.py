@@ -204,7 +204,9 @@ class DMP:
         demos = self._demos(t, Y)
         y0s, gs, taus, ranges = [], [], [], []
         for ti, Yi in demos:
-            y0s.append(Yi[0]); gs.append(Yi[-1]); taus.append(ti[-1] - ti[0])
+            y0s.append(Yi[0])
+            gs.append(Yi[-1])
+            taus.append(ti[-1] - ti[0])
             Yt = np.ascontiguousarray(Yi.T)  # reductions along rows are ~4x faster
             ranges.append(Yt.max(axis=1) - Yt.min(axis=1))
         y0m, gm, rng = np.mean(y0s, axis=0), np.mean(gs, axis=0), np.max(ranges, axis=0)

@@ -94,7 +94,8 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
-def detect_segments(env: np.ndarray, fs: float, min_len_s: float = 1.0) -> tuple[tuple[float, float], list[tuple[float, float]]]:
+def detect_segments(env: np.ndarray, fs: float,
+                    min_len_s: float = 1.0) -> tuple[tuple[float, float], list[tuple[float, float]]]:
     """Find the rest segment and the maximal co-contraction segments in an envelope (N, n_ch).
 
     The channel-mean envelope is scaled between its 5th and 99th percentiles; samples above

@@ -116,7 +116,8 @@ class CoContraction:
             return act @ avg_t
         return np.where(use, act[..., None, :], np.inf).min(axis=-1)
 
-    def indicator(self, act: np.ndarray, channel_valid: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+    def indicator(self, act: np.ndarray,
+                  channel_valid: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
         """``(p, group_indices)``; ``p`` has shape ``act.shape[:-1]`` in [0, 1] or is None (no usable group)."""
         valid = np.ones(self.n_channels, bool) if channel_valid is None else np.asarray(channel_valid, bool)
         idx = self.indices(act, valid)

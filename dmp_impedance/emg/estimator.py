@@ -177,7 +177,8 @@ class StiffnessEstimator:
             if self._last_first_ns - stamp_ns > h.backjump_reset_s * 1e9:
                 self.counts["restarts"] += 1
                 self._reset_stream(stamp_ns)
-                self._event("stream restarted (stamps jumped back): filters reset", stamp_ns + int(h.event_hold_s * 1e9))
+                self._event("stream restarted (stamps jumped back): filters reset",
+                            stamp_ns + int(h.event_hold_s * 1e9))
                 return True
             key = "duplicates" if stamp_ns == self._last_first_ns else "out_of_order"
             self.counts[key] += 1

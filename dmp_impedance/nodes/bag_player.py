@@ -23,7 +23,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from dmp_impedance import topics as T
+from dmp_impedance import topics
 from dmp_impedance.bags.errors import BagError
 from dmp_impedance.bags.qos import OfferedQos
 from dmp_impedance.bags.reader import BagInfo, bag_info, read_messages
@@ -124,7 +124,7 @@ class BagPlayer(ParamNode):
             self.selected.append(t.name)
         if not self.selected:
             raise ParameterError(f"{p['bag']}: no topic of the bag matches {p['topics']}")
-        self.clock_pub = (self.create_publisher(Clock, T.CLOCK, 10) if p["clock"] > 0 else None)
+        self.clock_pub = (self.create_publisher(Clock, topics.CLOCK, 10) if p["clock"] > 0 else None)
         self.published = 0
         self.get_logger().info(
             f"playing {p['bag']} ({self.info.message_count} messages, "

@@ -36,7 +36,8 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
-from dmp_impedance.robot.baxter import EFFORT_LIMIT, N_JOINTS, POSITION_LOWER, POSITION_UPPER, URDF_DAMPING, VELOCITY_LIMIT, LeftArm
+from dmp_impedance.robot.baxter import (EFFORT_LIMIT, N_JOINTS, POSITION_LOWER, POSITION_UPPER, URDF_DAMPING,
+                                        VELOCITY_LIMIT, LeftArm)
 
 POSITION_MODE = 1
 VELOCITY_MODE = 2

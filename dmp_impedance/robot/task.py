@@ -346,7 +346,7 @@ class CuttingTask:
             self.cutting = False
             self.force[:] = 0.0
 
-    def joint_torque(self, q: np.ndarray, qd: np.ndarray, t: float, dt: float) -> np.ndarray | None:
+    def joint_torque(self, q: np.ndarray, qd: np.ndarray, t: float, dt: float) -> np.ndarray | None:  # noqa: ARG002 - the physics.ContactModel signature
         """Contact torques J_v^T F at (q, qd) [N m]; advances the cut. See the module docstring."""
         self.t = t
         model, data = self.model, self.data

@@ -48,8 +48,8 @@ class JointStateReader:
 
     ``name_section`` is the ``name`` sequence's bytes without alignment padding (count, then each
     length and characters): equal exactly when two messages name the same joints in the same
-    order, so it serves as a cache key for an already validated name list. The arrays are read-only float64 views into the
-    buffer (valid while it lives).
+    order, so it serves as a cache key for an already validated name list. The arrays are read-only
+    float64 views into the buffer (valid while it lives).
 
     A steady stream costs three comparisons: after a full read of a message with at most one
     non-empty array, its *layout* is remembered (total length and every byte but the stamp and
@@ -134,8 +134,8 @@ class MessageTemplate:
     sentinel's little-endian bytes must occur exactly once in ``sample`` (use values no other
     field has, e.g. random ones); their offsets are where :meth:`set_stamp` and
     :attr:`blocks` write. ``blocks`` are writable float64 views into the buffer, zero (and the
-    stamp 0) until written: assign in place (``t.blocks[0][:] = q``), then publish :meth:`payload`. Everything else in the message (names,
-    frame_id, lengths) stays as in the sample.
+    stamp 0) until written: assign in place (``t.blocks[0][:] = q``), then publish :meth:`payload`.
+    Everything else in the message (names, frame_id, lengths) stays as in the sample.
     """
 
     __slots__ = ("_buf", "_stamp_at", "blocks")

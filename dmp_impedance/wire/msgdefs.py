@@ -138,7 +138,7 @@ def _from_files(root: str) -> str:
 
 
 @functools.lru_cache(maxsize=1)
-def _typestore():  # pragma: no cover - only used when the .msg files are missing
+def jazzy_typestore():  # pragma: no cover - only used when the .msg files are missing
     from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
 
     return get_typestore(Stores.ROS2_JAZZY)
@@ -158,8 +158,8 @@ def message_definition(type_name: str) -> tuple[str, str]:
     except DefinitionNotFound:
         pass
     try:
-        text, _ = _typestore().generate_msgdef(full, ros_version=2)
-    except Exception as exc:  # rosbags raises its own TypesysError
+        text, _ = jazzy_typestore().generate_msgdef(full, ros_version=2)
+    except Exception as exc:  # noqa: BLE001 - rosbags raises its own TypesysError
         raise DefinitionNotFound(f"no message definition for {full}: {exc}") from None
     return "ros2msg", text
 
@@ -178,6 +178,6 @@ def type_hash(type_name: str) -> str:
         except (OSError, ValueError, KeyError):
             pass
     try:
-        return str(_typestore().hash_rihs01(full))
+        return str(jazzy_typestore().hash_rihs01(full))
     except Exception:  # noqa: BLE001 - unknown type: the hash is optional in the bag
         return ""

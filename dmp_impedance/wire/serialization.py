@@ -47,9 +47,8 @@ def _has_empty_sequence(msg: Any) -> bool:
                 return True
             if "/" in typ and any(_has_empty_sequence(v) for v in value):
                 return True
-        elif "/" in typ and "[" in typ:  # fixed array of messages
-            if any(_has_empty_sequence(v) for v in value):
-                return True
+        elif "/" in typ and "[" in typ and any(_has_empty_sequence(v) for v in value):  # fixed array of messages
+            return True
     return False
 
 
@@ -65,7 +64,7 @@ def canonical_cdr(type_name: str, data: bytes) -> bytes:
     trailing bytes if needed) and encoded again, which gives deterministic bytes identical to
     what ``rosbags`` and ``mcap_ros2`` write. Field values are unchanged.
     """
-    ts = msgdefs._typestore()
+    ts = msgdefs.jazzy_typestore()
     full = msgdefs.normalize_type_name(type_name)
     for cut in range(0, min(len(data), 8) + 1):
         try:
