@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # One entry point for a fresh machine (Debian/Ubuntu x86_64, Python >= 3.11, no ROS):
 #   bash tools/run.sh demo [ARGS...]   install everything, then run the main job
-#   bash tools/run.sh test [ARGS...]   install everything, then run the whole test suite
+#   bash tools/run.sh test [ARGS...]   install everything, run the static gates (tools/gates.sh:
+#                                      ruff, mypy; seconds), then the whole test suite
 # Installing is idempotent: a virtual environment `.venv` at the checkout root gets the pinned
 # requirements (ROS 2 Jazzy wheels included) and this package in editable mode; it is redone
-# only when requirements.txt, constraints.txt or setup.py change.
+# only when requirements.txt, constraints.txt or setup.py change. `test` and `install` also
+# install the pinned gate tools of requirements-dev.txt (ruff, mypy).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -54,6 +56,16 @@ install_deps() {
   echo "$want" >"$stamp"
 }
 
+install_dev_deps() {
+  local stamp="$venv/.dmp_impedance-dev-installed"
+  local want
+  want="$(cat requirements-dev.txt | sha256sum | cut -d' ' -f1)"
+  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then return 0; fi
+  echo "[run.sh] installing the pinned gate tools (requirements-dev.txt) ..." >&2
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps -r requirements-dev.txt
+  echo "$want" >"$stamp"
+}
+
 cmd="${1:-}"
 case "$cmd" in
   demo|test|install) shift ;;
@@ -62,10 +74,13 @@ esac
 
 ensure_venv
 install_deps
+if [ "$cmd" != demo ]; then install_dev_deps; fi
 export PATH="$venv/bin:$PATH"
 export MPLBACKEND=Agg
 case "$cmd" in
   install) echo "[run.sh] environment ready: $venv" ;;
   demo) exec "$venv/bin/dmp-impedance" demo "$@" ;;
-  test) exec "$venv/bin/python" -m pytest "$@" ;;
+  test)
+    bash "$root/tools/gates.sh" || { echo "[run.sh] a static gate failed: tests not run" >&2; exit 1; }
+    exec "$venv/bin/python" -m pytest "$@" ;;
 esac

@@ -3,12 +3,12 @@ which argument and why)."""
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 
-def as_finite_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
+def as_finite_array(name: str, value: npt.ArrayLike, ndim: int | None = None) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -21,7 +21,7 @@ def as_finite_array(name: str, value: Any, ndim: int | None = None) -> np.ndarra
     return arr
 
 
-def as_positive(name: str, value: Any) -> float:
+def as_positive(name: str, value: float) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -31,7 +31,7 @@ def as_positive(name: str, value: Any) -> float:
     return v
 
 
-def as_vector(name: str, value: Any, n: int) -> np.ndarray:
+def as_vector(name: str, value: npt.ArrayLike, n: int) -> np.ndarray:
     arr = as_finite_array(name, value)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))

@@ -207,7 +207,7 @@ class BagRecorder(ParamNode):
                 f"{t}: incompatible QoS with a publisher (policy {e.last_policy_kind})"))
         sub = self.create_subscription(cls, topic, callback, qos, raw=True,
                                        event_callbacks=events)
-        callback.sub = sub  # type: ignore[attr-defined]
+        callback.sub = sub
         self._subs[topic] = sub
         self.get_logger().info(
             f"recording {topic} [{type_name}] ({qos.reliability.name.lower()}, "

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import numpy.typing as npt
 import yaml
 
 from dmp_impedance.suggest import closest_hint
@@ -38,7 +39,7 @@ MAPPING_VERSION = 1
 FORMS = ("linear", "tanh", "exponential")
 
 
-def _vec(value: Any, n: int, name: str) -> np.ndarray:
+def _vec(value: npt.ArrayLike, n: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
@@ -113,13 +114,13 @@ class StiffnessMapping:
         return len(self.joint_names)
 
     # ------------------------------------------------------------------ equations
-    def normalised(self, p: Any) -> np.ndarray:
+    def normalised(self, p: npt.ArrayLike) -> np.ndarray:
         """``p_hat = clip((p - p_min) / (p_max - p_min), 0, 1)``; NaN maps to 0."""
         p = np.asarray(p, dtype=float)
         ph = np.clip((p - self.p_min) / (self.p_max - self.p_min), 0.0, 1.0)
         return np.where(np.isfinite(ph), ph, 0.0)
 
-    def shape(self, p: Any) -> np.ndarray:
+    def shape(self, p: npt.ArrayLike) -> np.ndarray:
         """Shape function ``s(p) in [0, 1]``: shape S for linear/tanh, S + (n_joints,) for exponential."""
         ph = self.normalised(p)
         if self.form == "tanh":
@@ -130,7 +131,7 @@ class StiffnessMapping:
             return np.where(r > 1.0, (np.exp(ph[..., None] * self._log_ratio) - 1.0) / span, ph[..., None])
         return ph
 
-    def stiffness(self, p: Any) -> np.ndarray:
+    def stiffness(self, p: npt.ArrayLike) -> np.ndarray:
         """Joint stiffness for indicator ``p`` (scalar or array of shape S) -> shape S + (n_joints,)."""
         if self.form == "exponential":
             k = self.k_min * np.exp(self.normalised(p)[..., None] * self._log_ratio)
@@ -147,7 +148,7 @@ class StiffnessMapping:
         s = math.tanh(0.5 * self.tanh_b * ph) / math.tanh(0.5 * self.tanh_b) if self.form == "tanh" else ph
         return np.minimum(self.k_min + (self.k_max - self.k_min) * s, self.k_max)
 
-    def indicator(self, k: Any) -> np.ndarray:
+    def indicator(self, k: npt.ArrayLike) -> np.ndarray:
         """Inverse map: per-joint stiffness (..., n_joints) -> indicator p (..., n_joints).
 
         Joints whose range is zero give ``p_min``.
@@ -165,7 +166,7 @@ class StiffnessMapping:
             s = 2.0 / self.tanh_b * np.arctanh(np.clip(s * math.tanh(0.5 * self.tanh_b), 0.0, 1.0 - 1e-16))
         return self.p_min + (self.p_max - self.p_min) * s
 
-    def clamp(self, k: Any) -> np.ndarray:
+    def clamp(self, k: npt.ArrayLike) -> np.ndarray:
         """Clamp stiffness to ``[k_min, k_max]``; non-finite entries become ``k_safe``."""
         k = np.asarray(k, dtype=float)
         if not np.isfinite(k).all():
