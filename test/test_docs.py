@@ -42,14 +42,53 @@ def test_node_parameter_files_name_declared_parameters_with_valid_values() -> No
     assert checked > 30
 
 
-def test_readme_names_every_executable_and_topic() -> None:
+def test_interface_page_names_every_executable_and_topic() -> None:
     from dmp_impedance import topics
 
-    readme = (ROOT / "README.md").read_text()
+    page = (ROOT / "docs" / "ROS_INTERFACE.md").read_text()
     for exe in ("fake_baxter", "emg_publisher", "stiffness_estimator", "dmp_planner", "impedance_bridge",
                 "bag_recorder", "bag_player", "teleop_demonstrator", "dmp-impedance"):
-        assert f"`{exe}`" in readme, exe
+        assert f"`{exe}`" in page, exe
     for name, value in vars(topics).items():
         if name.isupper() and isinstance(value, str) and value.startswith("/"):
-            assert f"`{value}" in readme, f"topic {value} missing from the README interface table"
+            assert f"`{value}" in page, f"topic {value} missing from the interface table of docs/ROS_INTERFACE.md"
+
+
+def test_readme_is_the_newcomers_page() -> None:
+    readme = (ROOT / "README.md").read_text()
     assert "bash tools/run.sh demo" in readme and "bash tools/run.sh test" in readme
+    assert len(readme.splitlines()) <= 300, "README.md is for newcomers: reference material goes to docs/"
+    for page in ("ROS_INTERFACE", "BAGS", "SEMG", "FAKE_BAXTER", "DMP", "RELIABILITY", "BENCHMARKS", "DECISIONS",
+                 "LOCKSTEP"):
+        assert f"](docs/{page}.md" in readme, f"README.md does not link docs/{page}.md"
+
+
+def _anchor(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading: lower case, punctuation dropped, spaces -> '-'."""
+    text = heading.strip().lower()
+    return "".join(c for c in text if c.isalnum() or c in " -_").replace(" ", "-")
+
+
+def _links(path):
+    import re
+
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)   # no links inside code blocks
+    return re.findall(r"\]\(([^)\s]+)\)", text)
+
+
+def test_every_link_from_the_readme_and_docs_resolves() -> None:
+    """Every relative link of README.md and docs/*.md names an existing file (and heading)."""
+    checked = 0
+    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for link in _links(doc):
+            if "://" in link or link.startswith("mailto:"):
+                continue
+            target, _, anchor = link.partition("#")
+            path = (doc.parent / target).resolve() if target else doc
+            assert path.exists(), f"{doc.relative_to(ROOT)}: link {link} -> {target} does not exist"
+            if anchor and path.suffix == ".md":
+                anchors = {_anchor(line.lstrip("#")) for line in path.read_text().splitlines()
+                           if line.startswith("#")}
+                assert anchor in anchors, f"{doc.relative_to(ROOT)}: link {link}: no heading #{anchor}"
+            checked += 1
+    assert checked > 15
