@@ -1,20 +1,18 @@
-"""Shared pytest fixtures.
+"""Shared pytest fixtures, on top of ``dmp_impedance.testing`` (domains, processes, probe node).
 
 Every test that starts ROS nodes runs on its own DDS domain with discovery limited to this
 host, so parallel runs (and other sessions on the machine) never cross-talk.
 """
 from __future__ import annotations
 
-import itertools
-import os
-import random
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
 from dmp_impedance.resources import apply_dds_profile
+from dmp_impedance.testing import processes
+from dmp_impedance.testing.ros_env import isolated_env, next_domain
 
 # Every ROS process of the tests (this one's in-process nodes and every child, which inherit the
 # environment) runs with the package's Fast DDS profile, as the nodes do by default; set before
@@ -23,11 +21,10 @@ apply_dds_profile()
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent
-_domains = itertools.count(random.Random(os.getpid()).randrange(0, 80))
-
-
-def _next_domain() -> int:
-    return 20 + next(_domains) % 80  # 20..99: clear of the default domain 0 and of the demo (100..199)
+# kept for test_faults.py / test_demo_e2e.py (lockstep branch), which import them from here
+executable = processes.executable
+start_process = processes.start_process
+_next_domain = next_domain
 
 
 @pytest.fixture
@@ -36,31 +33,12 @@ def ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
 
     The fixture also applies it to this process (for in-process rclpy contexts).
     """
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(_next_domain())
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    env["PYTHONUNBUFFERED"] = "1"
+    env = isolated_env()
     env["MPLBACKEND"] = "Agg"
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         monkeypatch.setenv(key, env[key])
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
     return env
-
-
-def executable(name: str) -> str:
-    """Path of one of the package's console scripts in the active environment."""
-    path = VENV_BIN / name
-    if not path.exists():
-        raise FileNotFoundError(f"console script {name} not installed in {VENV_BIN}")
-    return str(path)
-
-
-def start_process(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
-    """Start a node process with stdout+stderr to ``log`` (read it when a test fails)."""
-    fh = open(log, "wb")  # noqa: SIM115 - closed with the process by the caller's fixture
-    return subprocess.Popen(args, env=env, stdout=fh, stderr=subprocess.STDOUT,
-                            start_new_session=True)
 
 
 # --------------------------------------------------------------------------- cutting task fixtures

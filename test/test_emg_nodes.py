@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import executable, start_process
+from dmp_impedance.testing.processes import executable, start_process
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -20,6 +20,7 @@ from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg  # noqa: E
 from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS  # noqa: E402
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns  # noqa: E402
 from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
+from dmp_impedance.testing.probe import ProbeNode  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -35,13 +36,11 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
-class Collector:
-    """Test-side rclpy node recording everything the EMG pipeline publishes."""
+class Collector(ProbeNode):
+    """The shared probe node recording everything the EMG pipeline publishes."""
 
     def __init__(self) -> None:
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node("emg_test_collector", context=self.ctx)
+        super().__init__("emg_test_collector")
         self.raw: list[Image] = []
         self.env: list[Image] = []
         self.p: list[JointState] = []
@@ -55,27 +54,12 @@ class Collector:
         n.create_subscription(JointState, "/stiffness/joint", self.k.append, STREAM_QOS)
         n.create_subscription(DiagnosticStatus, "/stiffness/status", self.status.append, LATCHED_QOS)
         n.create_subscription(DiagnosticStatus, "/emg/raw/info", self.info.append, LATCHED_QOS)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(n)
-
-    def spin_until(self, cond, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.02)
-            if cond():
-                return True
-        return False
 
     def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
+        self.spin(seconds)
 
     def last_status(self) -> dict[str, str]:
         return {v.key: v.value for v in self.status[-1].values} if self.status else {}
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.ctx)
 
 
 @pytest.fixture

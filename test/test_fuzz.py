@@ -16,10 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from conftest import executable, start_process
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-import fuzz_campaign as fc
+from dmp_impedance.testing.fuzz.harness import Harness
+from dmp_impedance.testing.fuzz.messages import TOPICS
+from dmp_impedance.testing.fuzz.values import NODES, REJECTING_NODES
+from dmp_impedance.testing.processes import executable, start_process
+from dmp_impedance.testing.ros_env import isolated_env
 
 # ~55 s on an idle 2-core machine; the module fixture runs inside the first test's time budget
 pytestmark = pytest.mark.timeout(600)
@@ -35,17 +36,10 @@ STARTUP_SUBSET = (
 
 
 @pytest.fixture(scope="module")
-def campaign(tmp_path_factory) -> fc.Harness:
-    import os
-
-    from conftest import _next_domain
-
-    env = dict(os.environ)
-    env.update({"ROS_DOMAIN_ID": str(_next_domain()), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                "PYTHONUNBUFFERED": "1"})
-    env.pop("ROS_LOCALHOST_ONLY", None)
+def campaign(tmp_path_factory) -> Harness:
+    env = isolated_env()
     work = tmp_path_factory.mktemp("fuzz")
-    h = fc.Harness(env, work, start_process, executable, seed=12345)
+    h = Harness(env, work, start_process, executable, seed=12345)
     h.start_nodes()
     try:
         h.open()
@@ -72,11 +66,11 @@ def campaign(tmp_path_factory) -> fc.Harness:
 
 def test_every_topic_and_parameter_was_fuzzed(campaign) -> None:
     s = campaign.stats
-    for spec in fc.TOPICS:
+    for spec in TOPICS:
         assert s.topic_cases[spec.topic] > 0, spec.topic
     assert sum(s.topic_cases.values()) > 2000
     nodes = {k.split("/")[0] for k in s.param_tried}
-    assert nodes == set(fc.NODES)
+    assert nodes == set(NODES)
     # every declared parameter of every node (+ use_sim_time) got cases, most of them rejected
     assert len(s.param_tried) >= 120
     assert all(n >= 5 for n in s.param_tried.values())
@@ -101,7 +95,7 @@ def test_bad_input_is_rejected_with_a_reason_and_logged(campaign) -> None:
     s = campaign.stats
     assert s.param_no_reason == []
     assert s.service_failures == []
-    for node in fc.REJECTING_NODES:
+    for node in REJECTING_NODES:
         assert s.rejection_lines[node] > 0, node
 
 
@@ -116,7 +110,7 @@ def test_recovery_clean_shutdown_and_readable_bag(campaign) -> None:
     s = campaign.stats
     assert s.recovery["planner_restarted"]
     assert s.recovery["bridge_commands_after_recovery"] > 100
-    assert s.exit_codes == {n: 0 for n in fc.NODES}
+    assert s.exit_codes == {n: 0 for n in NODES}
     assert s.recovery["bag_messages"] > 1000
     assert s.violations == []
 

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import executable, start_process
+from dmp_impedance.testing.probe import ProbeNode
+from dmp_impedance.testing.processes import executable, start_process
 
 LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
 
@@ -27,23 +28,16 @@ def model_file(tmp_path_factory) -> Path:
     return path
 
 
-class Probe:
-    """In-process rclpy node on the test's domain: subscriptions, service and parameter clients."""
+class Probe(ProbeNode):
+    """The shared probe node on the test's domain, watching the command path."""
 
     def __init__(self, domain: int) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
         from dmp_impedance.nodes.common import STREAM_QOS
 
-        self.rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node("probe", context=self.context)
-        self.ex = SingleThreadedExecutor(context=self.context)
-        self.ex.add_node(self.node)
+        super().__init__("probe", domain)
         self.states: list[tuple[float, np.ndarray]] = []
         self.commands: list[np.ndarray] = []
         self.setpoints: list[np.ndarray] = []
@@ -63,40 +57,6 @@ class Probe:
     def _on_state(self, m) -> None:
         names = list(m.name)
         self.states.append((time.monotonic(), np.array([m.position[names.index(j)] for j in LEFT])))
-
-    def spin(self, seconds: float, until=None) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.02)
-            if until is not None and until():
-                return
-
-    def call(self, srv_type, name: str, request, timeout: float = 20.0):
-        cli = self.node.create_client(srv_type, name)
-        assert cli.wait_for_service(timeout_sec=timeout), f"service {name} not available"
-        fut = cli.call_async(request)
-        self.ex.spin_until_future_complete(fut, timeout_sec=timeout)
-        assert fut.done(), f"{name} did not answer"
-        return fut.result()
-
-    def set_params(self, node: str, **values):
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
-        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-        return self.call(SetParameters, f"/{node}/set_parameters", req).results
-
-    def get_params(self, node: str, *names: str) -> list:
-        from rcl_interfaces.srv import GetParameters
-        from rclpy.parameter import parameter_value_to_python
-
-        res = self.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=list(names)))
-        return [parameter_value_to_python(v) for v in res.values]
-
-    def close(self) -> None:
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.context)
 
 
 def stop(procs: list[subprocess.Popen]) -> list[int]:
