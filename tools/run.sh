@@ -42,11 +42,16 @@ ensure_venv() {
   fi
 }
 
+# stale STAMP FILE...: true (and the new hash in $want) when FILEs changed since STAMP was written
+stale() {
+  local stamp="$1"; shift
+  want="$(cat "$@" | sha256sum | cut -d' ' -f1)"
+  ! { [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; }
+}
+
 install_deps() {
   local stamp="$venv/.dmp_impedance-installed"
-  local want
-  want="$(cat requirements.txt constraints.txt setup.py package.xml | sha256sum | cut -d' ' -f1)"
-  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then return 0; fi
+  stale "$stamp" requirements.txt constraints.txt setup.py package.xml || return 0
   echo "[run.sh] installing pinned dependencies into $venv ..." >&2
   "$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade "pip==25.3" \
     "setuptools==68.1.2" "wheel==0.45.1"
@@ -58,9 +63,7 @@ install_deps() {
 
 install_dev_deps() {
   local stamp="$venv/.dmp_impedance-dev-installed"
-  local want
-  want="$(cat requirements-dev.txt | sha256sum | cut -d' ' -f1)"
-  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then return 0; fi
+  stale "$stamp" requirements-dev.txt || return 0
   echo "[run.sh] installing the pinned gate tools (requirements-dev.txt) ..." >&2
   "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps -r requirements-dev.txt
   echo "$want" >"$stamp"
