@@ -1,6 +1,8 @@
 """The fuzz messages: one builder per subscribed message type, and the topics they go to."""
 from __future__ import annotations
 
+import importlib
+
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -207,6 +209,6 @@ def _noop(_msg: Any) -> None:
 
 def _import(type_name: str) -> type:
     mod, cls = type_name.rsplit(".", 1)
-    return getattr(__import__(mod, fromlist=[cls]), cls)
+    return getattr(importlib.import_module(mod), cls)
 
 
