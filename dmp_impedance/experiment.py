@@ -20,6 +20,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -112,7 +113,7 @@ def _cmd(cfg: ExperimentConfig, name: str) -> list[str]:
 
 
 def _exe(cfg: ExperimentConfig, name: str) -> str:
-    base = cfg.exe_dir or Path(os.sys.executable).parent
+    base = cfg.exe_dir or Path(sys.executable).parent
     path = Path(base) / name
     if not path.exists():
         found = shutil.which(name)
@@ -283,7 +284,7 @@ def _series(bag: Path, topic: str, names: Sequence[str] | None = None
     t, rows = [], []
     names = list(names) if names else []
     for _, type_name, _, data in read_messages(bag, [topic]):
-        m = ts.deserialize_cdr(data, type_name)
+        m: Any = ts.deserialize_cdr(data, type_name)
         msg_names = list(m.name)
         if not names:
             names = msg_names
@@ -338,7 +339,7 @@ class Experiment:
                  progress: Callable[[str, float, float], None] | None = None) -> None:
         self.cfg = cfg
         self.report = report
-        self.progress = progress or (lambda phase, done, total: None)
+        self.progress = progress or (lambda _phase, _done, _total: None)
         self.env = ros_environment(cfg.domain_id)
         self.domain = int(self.env["ROS_DOMAIN_ID"])
         self.out = cfg.out
@@ -536,7 +537,7 @@ class Experiment:
         obj = CuttingObject.load(self._object_path(self.cfg.trial_object))
         for r, f in zip(results, self.cfg.goal_files):
             kwargs = load_goal_file(f).rollout_kwargs()
-            tau = float(kwargs["tau"] or skill.dmp.tau)
+            tau = float(kwargs["tau"] or skill.dmp.tau or 0.0)
             # as long as the ROS trial was recorded: past tau the planner keeps stepping the DMP
             # toward its goal (DONE), and so does this plan
             plan = skill.rollout(dt=0.001, duration=max(r.duration_s, tau), **kwargs)

@@ -45,7 +45,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from conftest import executable  # noqa: E402
+from conftest import executable
 
 LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
 
@@ -247,7 +247,7 @@ class Stack:
 
     def stop_all(self) -> dict[str, int]:
         codes = {}
-        for name, p in reversed(list(self.procs.items())):
+        for p in reversed(list(self.procs.values())):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
         for name, p in reversed(list(self.procs.items())):
@@ -369,14 +369,14 @@ class FaultStack:
             for name in ORDER:
                 if not stack.alive(name):
                     stack.start(name)
-            if mon.spin(timeout, lambda: mon.n_states > 20 and mon.plan_status in ("IDLE", "RUNNING", "DONE")
+            if mon.spin(timeout, lambda mon=mon: mon.n_states > 20 and mon.plan_status in ("IDLE", "RUNNING", "DONE")
                         and mon.estimator.get("state") in ("OK", "WARMUP")):
                 if mon.plan_status == "IDLE":
                     try:
                         mon.start_plan()
                     except AssertionError:
                         continue
-                if mon.spin(timeout, lambda: healthy_now(stack, mon)):
+                if mon.spin(timeout, lambda stack=stack, mon=mon: healthy_now(stack, mon)):
                     return
         raise AssertionError(f"the fault stack is not healthy after a rebuild: {healthy_reason(self.stack, self.mon)}")
 
@@ -439,7 +439,8 @@ def test_qos_of_every_publisher_subscriber_pair_matches(faults) -> None:
     for topic in RECORDED:
         rec = [i for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == "bag_recorder"]
         assert [i.qos_profile.reliability.name for i in rec] == ["RELIABLE"], (topic, rec)
-    bridge_in = [i for i in node.get_subscriptions_info_by_topic("/robot/joint_states") if i.node_name == "impedance_bridge"]
+    bridge_in = [i for i in node.get_subscriptions_info_by_topic("/robot/joint_states")
+                 if i.node_name == "impedance_bridge"]
     assert [i.qos_profile.reliability.name for i in bridge_in] == ["BEST_EFFORT"]
 
 
@@ -451,7 +452,8 @@ def test_kill_planner_bridge_holds_then_restart_resumes(faults) -> None:
     h1 = mon.bridge_count("holds")
     assert h1 >= holds + 1
     sent = mon.bridge_count("commands_sent")
-    assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), "the bridge stopped commanding while holding"
+    assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), \
+        "the bridge stopped commanding while holding"
     assert mon.robot.get("mode") == "torque"
     # the setpoint cannot come back while the planner is dead: no tracking, no second hold
     st = mon.fresh_bridge_status()
@@ -492,7 +494,8 @@ def test_kill_emg_publisher_estimator_stale_k_to_safe_then_recovers(faults) -> N
     # K ramps to k_safe (time constant safe_tau_s = 0.5 s) and keeps being published
     assert mon.spin(15.0, lambda: np.allclose(mon.k, k_safe, rtol=0.02, atol=0.05)), mon.k
     sent = mon.bridge_count("commands_sent")
-    assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), "the bridge must keep commanding with k_safe"
+    assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), \
+        "the bridge must keep commanding with k_safe"
     assert wait_bridge(mon, 10.0, state="TRACKING"), mon.bridge   # k_safe is still a fresh stiffness
     resets = int(mon.estimator.get("gap_resets", 0)) + int(mon.estimator.get("restarts", 0))
     stack.start("emg_publisher")

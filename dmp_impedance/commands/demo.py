@@ -21,6 +21,7 @@ import shutil
 import signal
 import time
 from pathlib import Path
+from types import FrameType
 
 from dmp_impedance.cli import CliError
 from dmp_impedance.resources import config_path
@@ -69,7 +70,7 @@ def run_experiment(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from dmp_impedance.goals import load_goal_file
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
     from dmp_impedance.experiment import Experiment, ExperimentConfig
@@ -92,7 +93,7 @@ def run_experiment(args: argparse.Namespace) -> int:
                            lockstep=not args.realtime)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), console=console, transient=True) as progress:
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def on_progress(phase: str, done: float, total: float) -> None:
             if phase not in tasks:
@@ -103,7 +104,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         progress.console.print(f"[demo] ROS domain {exp.domain}; output in {cfg.out}")
         interrupted = []
 
-        def on_sigint(signum: int, frame: object) -> None:
+        def on_sigint(signum: int, frame: FrameType | None) -> None:
             interrupted.append(signum)
             signal.default_int_handler(signum, frame)
 

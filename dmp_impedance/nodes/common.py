@@ -43,6 +43,7 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
@@ -55,6 +56,10 @@ from rclpy.qos import (
 from rclpy.serialization import serialize_message
 from rclpy.utilities import remove_ros_args
 
+from sensor_msgs.msg import TimeReference
+
+from dmp_impedance import topics
+from dmp_impedance.lockstep import GrantBook
 from dmp_impedance.resources import apply_dds_profile
 
 # --------------------------------------------------------------------------- QoS profiles
@@ -255,7 +260,7 @@ class ParamNode(Node):
                     self.declare_parameter(spec.name, Parameter.Type(spec.ptype), spec.descriptor())
                 else:
                     self.declare_parameter(spec.name, spec.default, spec.descriptor())
-        except Exception as exc:  # rclpy raises several exception types for bad overrides
+        except Exception as exc:  # noqa: BLE001 - rclpy raises several exception types for bad overrides
             raise ParameterError(str(exc)) from None
         self.params: dict[str, Any] = {n: self._current(n) for n in self._specs}
         for name, value in self.params.items():
@@ -275,7 +280,7 @@ class ParamNode(Node):
             return list(self._specs[name].default)
 
     # -- hooks -----------------------------------------------------------------------
-    def check_parameters(self, params: dict[str, Any]) -> str | None:
+    def check_parameters(self, params: dict[str, Any]) -> str | None:  # noqa: ARG002 - a hook
         """Cross-parameter validation over the full candidate set; return a reason or None."""
         return None
 
@@ -385,7 +390,7 @@ def install_shutdown_signals(graceful: bool = False) -> None:
     executor is ever torn down under them; a wait in progress notices the shutdown at its
     next timeout (:data:`SPIN_TIMEOUT_S`). A second signal during shutdown is ignored.
     """
-    def shutdown(signum: int, _frame: Any) -> None:
+    def shutdown(_signum: int, _frame: Any) -> None:
         STOP_REQUESTED.set()
         if not graceful:
             rclpy.try_shutdown()
@@ -395,7 +400,7 @@ def install_shutdown_signals(graceful: bool = False) -> None:
 
 
 def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
-             threads: int = 1, spin: Callable[[ParamNode], None] | None = None) -> int:
+             threads: int = 1, spin: Callable[[Any], None] | None = None) -> int:
     """Run ``node_cls`` until SIGINT/SIGTERM; return the process exit code.
 
     ``--help`` prints :func:`help_text` without starting ROS. A :class:`ParameterError` at
@@ -439,7 +444,7 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:  # noqa: BLE001
+    except Exception:
         # SIGINT/SIGTERM shut the rclpy context down while the executor or a callback was using
         # it ("context is invalid", "context is not valid"): a normal shutdown, not a crash.
         # Anything raised while the context is still up propagates.
@@ -468,8 +473,6 @@ def lockstep_executor(context: Any = None) -> Any:
     Measured here (rclpy 7.1.6, two processes, JointState ping-pong, reliable transient local):
     round trip p50 214 us with the EventsExecutor against 749 us with the SingleThreadedExecutor.
     """
-    from rclpy.experimental import EventsExecutor
-
     return EventsExecutor(context=context)
 
 class LockstepLink:
@@ -485,11 +488,6 @@ class LockstepLink:
     def __init__(self, node: Node, upstream: Sequence[str] = (), *, observers: Sequence[str] = (),
                  publish: bool = True, sub_node: Node | None = None,
                  on_grant: Callable[[], None] | None = None) -> None:
-        from sensor_msgs.msg import TimeReference
-
-        from dmp_impedance import topics
-        from dmp_impedance.lockstep import GrantBook
-
         self.name = node.get_name()
         self.book = GrantBook(upstream, observers)
         self.on_grant = on_grant

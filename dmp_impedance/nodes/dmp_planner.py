@@ -179,7 +179,7 @@ class DmpPlanner(ParamNode):
             return skill
         except (ValueError, OSError) as exc:
             raise ParameterError(str(exc)) from None
-        except Exception as exc:  # BagError and friends: one clear line
+        except Exception as exc:  # noqa: BLE001 - BagError and friends: one clear line
             raise ParameterError(f"{type(exc).__name__}: {exc}") from None
 
     def _goal_problem(self, params: dict[str, Any]) -> str | None:
@@ -198,7 +198,7 @@ class DmpPlanner(ParamNode):
                 "k_goal": np.asarray(p["stiffness_goal"]) if p["stiffness_goal"] else None}
 
     def _tau(self) -> float:
-        return self.params["tau"] if self.params["tau"] > 0 else float(self.skill.tau)
+        return self.params["tau"] if self.params["tau"] > 0 else float(self.skill.tau or 0.0)
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         self.skill.dmp.phase_stop_gain = float(self.params["phase_stop_gain"])

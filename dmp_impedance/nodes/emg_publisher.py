@@ -17,6 +17,8 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock as RosClock
+from rclpy.clock_type import ClockType
 from sensor_msgs.msg import Image, JointState
 
 from dmp_impedance import topics
@@ -137,6 +139,7 @@ class EmgPublisher(ParamNode):
         self._out_ns = 0
         self.exhausted = False
         period = self.params["chunk_size"] / self.fs
+        self.timer: Any
         if self.lockstep:
             self.link = LockstepLink(self)
             self.create_subscription(JointState, topics.JOINT_STATES, self._on_tick_raw, LOCKSTEP_QOS,
@@ -150,7 +153,8 @@ class EmgPublisher(ParamNode):
         self._skipped_logged = 0
         self.get_logger().info(
             f"{self.source_kind} sEMG: {self.n_channels} ch {', '.join(self.names)} at {self.fs:g} Hz, "
-            f"{self.params['chunk_size']}-sample chunks ({self.fs / self.params['chunk_size']:.1f} Hz) on {topics.EMG_RAW}")
+            f"{self.params['chunk_size']}-sample chunks ({self.fs / self.params['chunk_size']:.1f} Hz) "
+            f"on {topics.EMG_RAW}")
 
     # ------------------------------------------------------------------ set-up
     def check_parameters(self, params: dict[str, Any]) -> str | None:
@@ -181,7 +185,8 @@ class EmgPublisher(ParamNode):
                 profile = (ActivationProfile.from_csv(p["profile_file"], p["profile_loop"]) if p["profile_file"]
                            else ActivationProfile(p["profile_times"], p["profile_levels"], p["profile_loop"]))
                 cfg = SyntheticConfig(
-                    rest_amp=p["rest_amplitude"], max_amp=p["max_amplitude"], channel_gains=[float(v) for v in _csv(p["channel_gains"])],
+                    rest_amp=p["rest_amplitude"], max_amp=p["max_amplitude"],
+                    channel_gains=[float(v) for v in _csv(p["channel_gains"])],
                     line_hz=p["line_noise_hz"], line_amp=p["line_noise_amplitude"],
                     line_harmonics=p["line_noise_harmonics"], baseline_amp=p["baseline_amplitude"],
                     baseline_hz=p["baseline_hz"], floor_std=p["noise_floor"], offset=p["offset"],
@@ -206,20 +211,18 @@ class EmgPublisher(ParamNode):
         return lockstep_executor() if self.lockstep else super().make_executor()
 
     def _wall_clock(self) -> Any:
-        from rclpy.clock import Clock as RosClock
-        from rclpy.clock_type import ClockType
-
         return RosClock(clock_type=ClockType.STEADY_TIME)
 
     def _now_ns(self) -> int:
         return self._tick_ns if self.lockstep else self.get_clock().now().nanoseconds
 
-    def _start_if_ready(self) -> bool:
+    def _start_if_ready(self) -> Pacer | None:
+        """The stream's pacer, created once ``wait_for_subscribers`` are matched (None until then)."""
         if self.pacer is None and self.pub.get_subscription_count() >= self.params["wait_for_subscribers"]:
             # lockstep: no burst limit (the simulation waits for every chunk: none is ever late)
             self.pacer = Pacer(self.fs, self.params["chunk_size"], self._now_ns(),
                                2**62 if self.lockstep else self.params["max_burst_chunks"])
-        return self.pacer is not None
+        return self.pacer
 
     def _on_tick_raw(self, raw: bytes) -> None:
         """Lockstep: a tick, the stamp of a joint state (CDR: right after the encapsulation header)."""
@@ -231,21 +234,23 @@ class EmgPublisher(ParamNode):
 
     def _lockstep_tick(self) -> None:
         """Lockstep: send the chunks due at this tick, then grant up to just before the next is due."""
-        if self._tick_ns < 0 or not self._start_if_ready():
+        pacer = self._start_if_ready() if self._tick_ns >= 0 else None
+        if pacer is None:
             return
         if self.timer is not None:
             self.timer.cancel()   # started: the ticks pace the stream from now on
             self.timer = None
         self._on_timer()
-        until = FOREVER_NS if self.exhausted else self.pacer.stamp_ns(self.pacer.next_index + 1) - 1
+        until = FOREVER_NS if self.exhausted else pacer.stamp_ns(pacer.next_index + 1) - 1
         self.link.grant(until, self._out_ns)
 
     def _on_timer(self) -> None:
-        if not self._start_if_ready():
+        pacer = self._start_if_ready()
+        if pacer is None:
             return
         now = self._now_ns()
-        chunk = self.pacer.chunk  # not params["chunk_size"]: the stamps use the start-up size (changes need a restart)
-        for k in self.pacer.due(now):
+        chunk = pacer.chunk  # not params["chunk_size"]: the stamps use the start-up size (changes need a restart)
+        for k in pacer.due(now):
             data = self.src.generate(chunk)
             if data.shape[0] == 0:
                 if getattr(self.src, "exhausted", False):
@@ -254,13 +259,13 @@ class EmgPublisher(ParamNode):
                     if self.timer is not None:
                         self.timer.cancel()
                 return
-            self.pub.publish(chunk_to_image(data, self.pacer.stamp_ns(k), self.params["frame_id"]))
-            self._out_ns = self.pacer.stamp_ns(k)
+            self.pub.publish(chunk_to_image(data, pacer.stamp_ns(k), self.params["frame_id"]))
+            self._out_ns = pacer.stamp_ns(k)
             self.sent_chunks += 1
-        if self.pacer.skipped > self._skipped_logged:
-            self.get_logger().warning(f"publisher stalled: skipped {self.pacer.skipped - self._skipped_logged} "
+        if pacer.skipped > self._skipped_logged:
+            self.get_logger().warning(f"publisher stalled: skipped {pacer.skipped - self._skipped_logged} "
                                       f"chunk(s) (receivers see a stamp gap)")
-            self._skipped_logged = self.pacer.skipped
+            self._skipped_logged = pacer.skipped
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         self.get_logger().warning(f"parameters {sorted(changed)} take effect after a restart")

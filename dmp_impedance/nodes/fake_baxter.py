@@ -456,7 +456,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         """:meth:`_loop`; quiet when SIGINT/SIGTERM shut the context down under a publish."""
         try:
             self._loop_lockstep() if self.lockstep else self._loop()
-        except Exception:  # noqa: BLE001 - re-raised unless it is the shutdown race
+        except Exception:
             if self._running and self.context.ok():
                 raise
 
@@ -471,9 +471,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             except (OSError, AttributeError) as exc:
                 self.get_logger().warning(f"realtime_priority {prio} not applied ({exc}); normal scheduling")
         self._resync = True
-        t0 = n0 = 0
+        t0, n0 = 0.0, 0
         period = 0.0
-        sim, lock, poll, step = self.sim, self.lock, self._poll_commands, self.sim._step  # noqa: SLF001
+        sim, poll, step = self.sim, self._poll_commands, self.sim._step  # noqa: SLF001
         rtf_t, rtf_n = time.monotonic(), sim.steps
         while self._running:
             if self._resync:
@@ -599,8 +599,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         """Validate and apply one serialized joint command (see :meth:`_poll_commands`)."""
         view = self._cmd_reader.read(raw)
         resolved = None if view is None else self._names_by_cdr.get(view[0])
-        if resolved is not None:
-            self._command((), resolved, view[1], view[2], view[3])
+        if view is not None and resolved is not None:
+            self._command((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]  # arrays
             return
         try:
             msg = deserialize_message(raw, JointState)
@@ -613,7 +613,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             if cached is not None:
                 self._names_by_cdr[view[0]] = cached
 
-    def _snapshot(self) -> tuple[np.ndarray, ...]:
+    def _snapshot(self) -> tuple[Any, ...]:
         s = self.sim
         task = self.task
         tstate = np.array([task.state()[k] for k in STATE_FIELDS]) if task is not None else None
@@ -631,7 +631,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._js_wall[self._js_count % len(self._js_wall)] = time.monotonic()
         self._js_count += 1
 
-    def _publish(self, n: int, snap: tuple[np.ndarray, ...]) -> None:
+    def _publish(self, n: int, snap: tuple[Any, ...]) -> None:
         q, qd, tau, grav, force, tstate = snap
         sec, nanosec = self._stamp(n)
         self._publish_js(n, q, qd, tau)

@@ -47,7 +47,7 @@ import struct
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -157,14 +157,14 @@ class ImpedanceBridge(ParamNode):
             self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
             self.create_subscription(JointState, topics.JOINT_STATES, self._on_state_raw, in_qos, raw=True)
         else:
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, in_qos)
+            self.create_subscription(JointState, topics.JOINT_STATES, cast(Any, self._on_state), in_qos)
         for msg_type, topic, cb in ((JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint),
                                     (JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness),
                                     (JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness)):
             # rclpy 7.1.6's EventsExecutor (lockstep) fails on callbacks that take the message
             # info ("SystemError: null argument to internal routine"): none there
-            self.create_subscription(msg_type, topic, (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb,
-                                     in_qos)
+            callback: Any = (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb
+            self.create_subscription(msg_type, topic, callback, in_qos)
         self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND,
                                          LOCKSTEP_QOS if self.lockstep else COMMAND_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS)
@@ -277,7 +277,7 @@ class ImpedanceBridge(ParamNode):
         """Lockstep: a joint state as bytes; a name list seen before is not parsed again."""
         view = self._js_reader.read(raw)
         known = None if view is None else self._js_index.get(view[0])
-        if known is None or len(view[1]) != known[1] or len(view[2]) != known[1]:
+        if view is None or known is None or len(view[1]) != known[1] or len(view[2]) != known[1]:
             try:
                 msg = deserialize_message(raw, JointState)
             except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
@@ -402,7 +402,7 @@ class ImpedanceBridge(ParamNode):
                 if changed:
                     self._log_transition()
                     self._publish_status()
-            except Exception as exc:  # never let the loop die silently: log and keep the watchdogs
+            except Exception as exc:  # noqa: BLE001 - never let the loop die silently: log, keep the watchdogs
                 if not self.context.ok():
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
                 self.reject("control_loop", f"{type(exc).__name__}: {exc}")

@@ -235,8 +235,10 @@ class StiffnessEstimatorNode(ParamNode):
         p = self.params
         fs = p["sample_rate_hz"] or info.sample_rate_hz
         names = _csv_names(p["channel_names"]) or info.channel_names
-        if p["sample_rate_hz"] and abs(info.sample_rate_hz / p["sample_rate_hz"] - 1) > 1e-6 and info.source != "parameters":
-            self._set_fault(f"stream rate {info.sample_rate_hz:g} Hz differs from sample_rate_hz {p['sample_rate_hz']:g} Hz")
+        if (p["sample_rate_hz"] and abs(info.sample_rate_hz / p["sample_rate_hz"] - 1) > 1e-6
+                and info.source != "parameters"):
+            self._set_fault(f"stream rate {info.sample_rate_hz:g} Hz differs from sample_rate_hz "
+                            f"{p['sample_rate_hz']:g} Hz")
             return
         if p["channel_names"] and info.source != "parameters" and _csv_names(p["channel_names"]) != info.channel_names:
             self._set_fault(f"stream channels {info.channel_names} differ from channel_names {p['channel_names']}")
@@ -253,7 +255,7 @@ class StiffnessEstimatorNode(ParamNode):
             if calib is not None and calib.filter:
                 mine = {"lp_hz": fk["lp_hz"], "ma_ms": fk["ma_ms"], "notch_hz": fk["notch_hz"]}
                 theirs = {k: calib.filter.get(k) for k in mine}
-                if any(theirs[k] is not None and abs(float(theirs[k]) - float(v)) > 1e-9 for k, v in mine.items()):
+                if any((t := theirs[k]) is not None and abs(float(t) - float(v)) > 1e-9 for k, v in mine.items()):
                     self.get_logger().warning(f"calibration made with filter {theirs}, estimator uses {mine}")
         pairs = p["pairs"] or info.pairs
         full_scale = p["full_scale"] or info.full_scale
