@@ -14,3 +14,5 @@ bag_recorder:
     max_duration: 0.0          # [s] stop and finalize after this long; 0 = until SIGINT/SIGTERM
     max_drain: 1000            # messages taken per subscription wake-up
     batch_period: 0.002        # [s] pause between executor wake-ups (batching)
+    lockstep_tick_topic: ""    # lockstep observer: grant after recording this topic ("" = not a peer)
+    lockstep_lookahead: 0.5    # [s] lockstep: how far the simulation may run ahead of the recording

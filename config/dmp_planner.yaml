@@ -14,3 +14,4 @@ dmp_planner:
     phase_stop_gain: 10.0       # 1/rad: tau_eff = tau (1 + gain * max(0, e - threshold))
     state_timeout: 0.5      # s
     autostart: false
+    lockstep: false         # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md)

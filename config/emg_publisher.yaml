@@ -63,3 +63,5 @@ emg_publisher:
     frame_id: emg
     # start streaming only once this many /emg/raw subscribers matched (0 = start at once) range [0, 100]
     wait_for_subscribers: 0
+    # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md): paced by the joint-state ticks
+    lockstep: false

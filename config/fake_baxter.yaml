@@ -24,3 +24,7 @@ fake_baxter:
     steps_per_wake: 1              # physics steps per thread wake-up
     realtime_priority: 0           # 1..99: SCHED_FIFO physics thread (needs CAP_SYS_NICE)
     max_lag: 0.1                   # s
+    lockstep: false                # deterministic lockstep (docs/LOCKSTEP.md); default real time
+    lockstep_peers: []             # lockstep: the nodes that command the robot, e.g. [impedance_bridge]
+    lockstep_observers: []         # lockstep: nodes that only must not fall behind, e.g. [bag_recorder]
+    lockstep_warn_after: 5.0       # s: a step waiting this long is logged with what it waits for

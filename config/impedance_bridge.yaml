@@ -13,3 +13,5 @@ impedance_bridge:
     mapping_file: ""        # "" = config/stiffness_mapping.yaml
     status_rate: 10.0       # Hz: /impedance_bridge/status (also on every state change)
     gap_log_threshold: 0.05 # s: input receive gaps longer than this are logged (with their cause)
+    lockstep: false         # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md)
+    lockstep_upstream: []   # lockstep: peers whose setpoint/stiffness each tick waits for, e.g. [dmp_planner]

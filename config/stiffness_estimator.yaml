@@ -63,3 +63,9 @@ stiffness_estimator:
     publish_envelope: true
     # status publication period (also on every state change) [s] range [0.01, 10.0]
     status_period_s: 0.1
+    # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md): an observer of the simulation
+    lockstep: false
+    # lockstep: the node that publishes /emg/raw
+    lockstep_upstream: emg_publisher
+    # lockstep: how far the simulation may run ahead of the chunks processed [s] range [0.0, 0.9]
+    lockstep_lookahead: 0.2

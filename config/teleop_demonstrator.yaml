@@ -11,3 +11,5 @@ teleop_demonstrator:
     speed_ratio: 1.0
     start_topic: /emg/raw   # start on the first sEMG chunk ("" = at once)
     hold: 0.5
+    lockstep: false                 # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md)
+    lockstep_upstream: emg_publisher  # lockstep: the peer that publishes start_topic
