@@ -82,7 +82,8 @@ def goal_problem(skill: ImpedanceDMP, joint_goal: Sequence[float], stiffness_goa
 #: list against the node's declarations
 PLANNER_PARAMETERS = ("model_path", "demo_bag", "model_out", "stiffness_topic", "n_basis", "mapping_file",
                       "goal_label", "joint_goal", "stiffness_goal", "tau", "setpoint_rate",
-                      "phase_stop_threshold", "phase_stop_gain", "state_timeout", "autostart", "use_sim_time")
+                      "phase_stop_threshold", "phase_stop_gain", "state_timeout", "autostart", "lockstep",
+                      "use_sim_time")
 
 
 def load_goal_file(path: str | Path) -> Goal:

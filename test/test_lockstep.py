@@ -77,7 +77,7 @@ def _offline_states(n_steps: int) -> list[tuple[np.ndarray, np.ndarray]]:
     out = [(sim.q.copy(), sim.qd.copy())]
     for n in range(n_steps):
         sim.command(TORQUE_MODE, _torque(n), mask)
-        sim._step()  # noqa: SLF001 - the node's own step, as its physics thread calls it
+        sim._step()   # the node's own step, as its physics thread calls it
         out.append((sim.q.copy(), sim.qd.copy()))
     return out
 
