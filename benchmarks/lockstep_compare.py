@@ -4,9 +4,13 @@
 
 Compares ``summary.json`` (without ``wall_time_s`` and ``ros_domain_id``, which differ by design)
 and, in every bag, the messages of every data topic bit for bit, keyed by header stamp (a bag is
-in receive order, which may differ between runs; the content per stamp may not). Prints one line
-per bag and topic and exits 0 only when everything is identical and no stamp was recorded twice
-with different content. Status topics (rates, wall-clock jitter, counters) are not compared.
+in receive order, which may differ between runs; the content per stamp may not). A trial's
+recording stops at a wall-clock moment after its analysis window, so one bag may go on for some
+steps after the other's last stamp: that tail is reported, not counted as a difference; a stamp
+missing *within* the common span is. Prints one line per bag and topic and exits 0 only when the
+summaries are identical, every common stamp has the same bytes, neither bag misses a stamp inside
+the common span and no stamp was recorded twice with different content. Status topics (rates,
+wall-clock jitter, counters) are not compared.
 """
 from __future__ import annotations
 
@@ -52,11 +56,16 @@ def main(argv: list[str] | None = None) -> int:
         x_all, y_all = by_stamp(args.a / "bags" / bag), by_stamp(args.b / "bags" / bag)
         for topic in sorted(set(x_all) | set(y_all)):
             x, y = x_all.get(topic, {}), y_all.get(topic, {})
-            differ = sorted(s for s in set(x) | set(y) if x.get(s) != y.get(s))
+            end = min(max(x, default=0), max(y, default=0))        # the common span ends here
+            differ = sorted(s for s in set(x) & set(y) if x[s] != y[s])
+            missing = sorted(s for s in set(x) ^ set(y) if s <= end)
+            tail = len([s for s in set(x) ^ set(y) if s > end])
             twice = sum(len(v) > 1 for v in (*x.values(), *y.values()))
-            ok = ok and not differ and not twice
+            ok = ok and not differ and not missing and not twice
             print(f"{bag:16s} {topic:40s} {len(x):6d} / {len(y):6d} stamps, "
                   + (f"{len(differ)} DIFFER (first at {differ[0] * 1e-9:.3f} s)" if differ else "identical")
+                  + (f", {len(missing)} MISSING in one (first at {missing[0] * 1e-9:.3f} s)" if missing else "")
+                  + (f" (+{tail} after {end * 1e-9:.3f} s in one)" if tail else "")
                   + (f", {twice} stamps with two contents" if twice else ""))
     print("IDENTICAL" if ok else "NOT IDENTICAL")
     return 0 if ok else 1

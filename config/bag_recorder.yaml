@@ -15,4 +15,4 @@ bag_recorder:
     max_drain: 1000            # messages taken per subscription wake-up
     batch_period: 0.002        # [s] pause between executor wake-ups (batching)
     lockstep_tick_topic: ""    # lockstep observer: grant after recording this topic ("" = not a peer)
-    lockstep_lookahead: 0.5    # [s] lockstep: how far the simulation may run ahead of the recording
+    lockstep_lookahead: 0.2    # [s] lockstep: how far the simulation may run ahead of the recording

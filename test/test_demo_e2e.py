@@ -55,9 +55,11 @@ def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> 
     for t in trials.values():
         assert set(t) >= {"goal_stiffness_indicator", "success", "final_depth_m", "peak_force_z_n", "duration_s"}
         assert 2.0 < t["peak_force_z_n"] < 40.0 and t["duration_s"] > 3.0
-        # the ROS closed loop and the offline simulation of the same plan agree
+        # the ROS closed loop and the offline simulation of the same plan agree; in lockstep (the
+        # demo's default) every command acts on the step it was computed for, as offline: measured
+        # 0.0014-0.0017 mm (real time: 0.03-0.07 mm); the bound leaves a factor of 30
         assert t["offline_success"] == t["success"]
-        assert abs(t["offline_final_depth_m"] - t["final_depth_m"]) <= 1e-3, t
+        assert abs(t["offline_final_depth_m"] - t["final_depth_m"]) <= 5e-5, t
     assert "cut through" in res.stdout and "stalled" in res.stdout      # the summary table
     # artifacts: bags readable, model loads, figure a non-empty PNG, parameter files copied
     for bag in ("demonstration", "trial_cut_demo", "trial_cut_hard"):

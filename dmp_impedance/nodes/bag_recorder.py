@@ -107,8 +107,9 @@ class BagRecorder(ParamNode):
               "this topic (e.g. /robot/joint_states) grant its stamp + lockstep_lookahead, so that a "
               "simulation that lists this node as an observer never runs away from the recording "
               "('' = not a lockstep peer)", read_only=True),
-        Param("lockstep_lookahead", 0.5, "lockstep: how far the simulation may run ahead of the recording",
-              min=0.0, max=5.0, unit="s", read_only=True),
+        Param("lockstep_lookahead", 0.2, "lockstep: how far the simulation may run ahead of the recording "
+              "(at most the lockstep publishers' history, 1000 samples, over the fastest stream's rate)",
+              min=0.0, max=1.0, unit="s", read_only=True),
     ]
 
     def __init__(self) -> None:

@@ -88,11 +88,15 @@ LATCHED_QOS = QoSProfile(
 )
 
 #: Every link of the lockstep protocol (ticks, the data peers act on, grants; see
-#: :mod:`dmp_impedance.lockstep`): reliable, transient local, keep-last 100. A peer that matches
+#: :mod:`dmp_impedance.lockstep`): reliable, transient local, keep-last 1000. A peer that matches
 #: late still gets the tick and the data it must answer (no deadlock at start-up), and no message
 #: of a step can be lost. Volatile subscribers (a recorder, a monitor) match these publishers too.
+#: The depth bounds what a reliable reader may lag behind: a keep-last writer drops its oldest
+#: unacknowledged sample when its history is full (measured: a recorder 0.5 s behind a 1 kHz
+#: stream lost 159 joint states with depth 100), so it must exceed every observer's lookahead
+#: times the fastest stream: 1000 = 5 x (0.2 s x 1 kHz).
 LOCKSTEP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=100,
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 #: /lockstep/grant: the newest grant of each peer is what counts (late joiners get it)
