@@ -100,7 +100,7 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
     from sensor_msgs.msg import JointState
 
     from dmp_impedance import topics
-    from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
+    from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
 
     domain = str(random.randrange(200, 232))
     env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

@@ -110,7 +110,7 @@ def node_latency(seconds: float, domain: int) -> dict[str, float]:
     from diagnostic_msgs.msg import DiagnosticStatus
     from sensor_msgs.msg import Image, JointState
 
-    from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS
+    from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS
     from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns
 
     env = ros_env(domain)
@@ -175,7 +175,7 @@ def pacing(seconds: float, domain: int) -> dict[str, float]:
     import rclpy
     from sensor_msgs.msg import Image
 
-    from dmp_impedance.nodes.common import STREAM_QOS
+    from dmp_impedance.nodes.qos import STREAM_QOS
     from dmp_impedance.nodes.emg_msgs import stamp_ns
 
     env = ros_env(domain)

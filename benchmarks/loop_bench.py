@@ -72,7 +72,7 @@ class Probe:
         from sensor_msgs.msg import Image, JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from dmp_impedance.nodes.common import COMMAND_QOS, STREAM_QOS
+        from dmp_impedance.nodes.qos import COMMAND_QOS, STREAM_QOS
 
         self.rclpy, self.deser = rclpy, deserialize_message
         self.Image, self.JointState, self.JointTrajectory = Image, JointState, JointTrajectory

@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> dict:
     from sensor_msgs.msg import JointState
 
     from dmp_impedance import topics
-    from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
+    from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

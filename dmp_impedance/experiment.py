@@ -146,7 +146,7 @@ class Observer:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import Image, JointState
 
-        from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
+        from dmp_impedance.nodes.qos import LATCHED_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
@@ -176,7 +176,7 @@ class Observer:
         output stamp of its grants; subscribed only meanwhile: the bridge grants at 1 kHz)."""
         from sensor_msgs.msg import TimeReference
 
-        from dmp_impedance.nodes.common import LOCKSTEP_QOS
+        from dmp_impedance.nodes.qos import LOCKSTEP_QOS
 
         recorded = [-1]
 

@@ -30,7 +30,7 @@ are reliable and transient-local, so a peer that joins late still receives the t
 it has to answer, and no datagram loss can stall the protocol beyond one retransmission.
 
 This module holds the bookkeeping without rclpy; the nodes wire it
-(:class:`dmp_impedance.nodes.common.LockstepLink`).
+(:class:`dmp_impedance.nodes.lockstep_link.LockstepLink`).
 """
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ from conftest import ROOT
 
 
 def node_class(name: str):
-    from dmp_impedance.nodes.common import ParamNode
+    from dmp_impedance.nodes.params import ParamNode
 
     mod = importlib.import_module(f"dmp_impedance.nodes.{name}")
     return next(v for v in vars(mod).values() if isinstance(v, type) and issubclass(v, ParamNode)

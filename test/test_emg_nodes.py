@@ -17,7 +17,7 @@ from sensor_msgs.msg import Image, JointState  # noqa: E402
 
 from dmp_impedance.emg.calibration import Calibration  # noqa: E402
 from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg  # noqa: E402
-from dmp_impedance.nodes.common import LATCHED_QOS, STREAM_QOS  # noqa: E402
+from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS  # noqa: E402  # noqa: E402
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns  # noqa: E402
 from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
 from dmp_impedance.testing.probe import ProbeNode  # noqa: E402

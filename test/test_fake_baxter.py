@@ -20,13 +20,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Empty, Float64
+from std_msgs.msg import Bool, Empty, Float64, UInt16
 from std_srvs.srv import Trigger
 
 from conftest import _next_domain, executable, start_process
 from dmp_impedance import topics
 from dmp_impedance.robot.baxter import NEUTRAL, LeftArm
-from dmp_impedance.nodes.common import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
+from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
 from dmp_impedance.robot.task import CuttingObject, reference_cut
 
 LEFT = list(topics.LEFT_JOINT_NAMES)
@@ -183,6 +183,39 @@ def test_streams_names_rates_and_shared_stamps(robot) -> None:
                                arm.fk(q)[:3, 3], atol=1e-9)
     np.testing.assert_allclose(gravs[s].effort, arm.gravity(q), atol=1e-6)
     assert list(gravs[s].name) == LEFT
+
+
+def test_joint_state_rate_topic_changes_the_parameter(robot) -> None:
+    """/robot/joint_state_publish_rate goes through set_parameters: `ros2 param get` reads the new
+    rate back, and the joint states follow it (stamps 20 ms apart in sim time at 50 Hz)."""
+    from rcl_interfaces.srv import GetParameters
+
+    probe, _ = robot
+    client = probe.create_client(GetParameters, "/fake_baxter/get_parameters")
+    pub = probe.create_publisher(UInt16, topics.JOINT_STATE_RATE, COMMAND_QOS)
+
+    def rate_param() -> float:
+        fut = client.call_async(GetParameters.Request(names=["joint_state_rate_hz"]))
+        assert probe.wait(fut.done, 10.0)
+        return rclpy.parameter.parameter_value_to_python(fut.result().values[0])
+
+    def periods() -> np.ndarray:
+        with probe.lock:
+            return np.diff([stamp_s(x) for x in probe.js[-6:]])
+
+    try:
+        assert client.wait_for_service(timeout_sec=10.0)
+        assert rate_param() == 100.0
+        assert probe.wait(lambda: pub.get_subscription_count() > 0, 10.0)
+        pub.publish(UInt16(data=50))
+        assert probe.wait(lambda: rate_param() == 50.0, 10.0)
+        assert probe.wait(lambda: np.allclose(periods(), 0.02, atol=1e-6), 10.0), periods()
+    finally:
+        pub.publish(UInt16(data=100))
+        assert probe.wait(lambda: rate_param() == 100.0, 10.0)
+        assert probe.wait(lambda: np.allclose(periods(), 0.01, atol=1e-6), 10.0), periods()
+        probe.destroy_publisher(pub)
+        probe.destroy_client(client)
 
 
 def test_torque_mode_timeout_falls_back_to_position_hold(robot) -> None:

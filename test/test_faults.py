@@ -73,7 +73,7 @@ class Monitor:
         from trajectory_msgs.msg import JointTrajectory
 
         from dmp_impedance.robot.baxter import EFFORT_LIMIT
-        from dmp_impedance.nodes.common import LATCHED_QOS, SENSOR_QOS
+        from dmp_impedance.nodes.qos import LATCHED_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
         self.limit = EFFORT_LIMIT * (1.0 + 1e-9)

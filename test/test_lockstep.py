@@ -87,7 +87,8 @@ def test_fake_baxter_in_lockstep_is_its_offline_physics_bit_for_bit(ros_env: dic
     local), each step waits for its grant and command, and the run is the offline run exactly."""
     from sensor_msgs.msg import JointState
 
-    from dmp_impedance.nodes.common import LOCKSTEP_QOS, LockstepLink
+    from dmp_impedance.nodes.lockstep_link import LockstepLink
+    from dmp_impedance.nodes.qos import LOCKSTEP_QOS
     from dmp_impedance.testing.probe import ProbeNode
     from dmp_impedance.topics import JOINT_STATES, LEFT_JOINT_COMMAND, LEFT_JOINT_NAMES
 

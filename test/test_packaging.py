@@ -106,7 +106,7 @@ def test_node_and_subscriber_exchange_messages_over_dds(ros_env: dict, tmp_path:
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image
 
-    from dmp_impedance.nodes.common import STREAM_QOS
+    from dmp_impedance.nodes.qos import STREAM_QOS
 
     proc = start_process([executable("emg_publisher"), "--ros-args", "-p", "seed:=7"], ros_env,
                          tmp_path / "emg_publisher.log")

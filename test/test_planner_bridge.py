@@ -35,7 +35,7 @@ class Probe(ProbeNode):
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from dmp_impedance.nodes.common import STREAM_QOS
+        from dmp_impedance.nodes.qos import STREAM_QOS
 
         super().__init__("probe", domain)
         self.states: list[tuple[float, np.ndarray]] = []
@@ -162,7 +162,7 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from dmp_impedance.nodes.common import STREAM_QOS
+    from dmp_impedance.nodes.qos import STREAM_QOS
     from dmp_impedance.robot.stiffness_map import load_mapping
 
     mapping = load_mapping()
@@ -200,7 +200,7 @@ def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) 
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from dmp_impedance.robot.baxter import EFFORT_LIMIT, NEUTRAL
-    from dmp_impedance.nodes.common import STREAM_QOS
+    from dmp_impedance.nodes.qos import STREAM_QOS
 
     procs = [
         start_process([executable("fake_baxter")], ros_env, tmp_path / "fake_baxter.log"),
@@ -228,7 +228,7 @@ def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) 
         # (samples sent before are dropped): send the first bad case until its status counts it
         from diagnostic_msgs.msg import DiagnosticStatus
 
-        from dmp_impedance.nodes.common import LATCHED_QOS
+        from dmp_impedance.nodes.qos import LATCHED_QOS
         bridge: dict = {}
         probe.node.create_subscription(DiagnosticStatus, "/impedance_bridge/status",
                                        lambda m: bridge.update({kv.key: kv.value for kv in m.values}), LATCHED_QOS)

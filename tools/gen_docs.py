@@ -8,7 +8,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from dmp_impedance.nodes.common import _TYPE_NAMES, ParamNode
+from dmp_impedance.nodes.params import _TYPE_NAMES, ParamNode
 
 NODES = ["fake_baxter", "emg_publisher", "stiffness_estimator", "dmp_planner", "impedance_bridge",
          "bag_recorder", "bag_player", "teleop_demonstrator"]

@@ -3,7 +3,7 @@
   Fast DDS profile of dmp_impedance (the default of every node, test and demo run).
 
   Every executable of the package sets FASTRTPS_DEFAULT_PROFILES_FILE to this file when neither
-  it nor FASTDDS_DEFAULT_PROFILES_FILE is set (dmp_impedance/nodes/common.py, experiment.py and
+  it nor FASTDDS_DEFAULT_PROFILES_FILE is set (dmp_impedance/nodes/runtime.py, experiment/run.py and
   the test fixtures; set your own file, or an empty value, to override). Transports are Fast DDS's
   built-in ones (shared memory + UDPv4); for nodes in different network namespaces or on other
   hosts use udp_only.xml, which has the same times.

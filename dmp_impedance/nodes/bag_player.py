@@ -28,7 +28,8 @@ from dmp_impedance.bags.errors import BagError
 from dmp_impedance.bags.qos import OfferedQos
 from dmp_impedance.bags.reader import BagInfo, bag_info, read_messages
 from dmp_impedance.wire.message_types import message_class
-from dmp_impedance.nodes.common import Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
+from dmp_impedance.nodes.runtime import run_node, spin_once_guarded, spin_until_stopped
 
 
 def parse_remap(text: str) -> dict[str, str]:
@@ -149,7 +150,7 @@ class BagPlayer(ParamNode):
             if left <= 0:
                 break
             period = 1.0 / self.params["clock"] if self.clock_pub is not None else 0.05
-            executor.spin_once(timeout_sec=min(left, period, 0.05))
+            spin_once_guarded(self, executor, min(left, period, 0.05))
 
     def _wait_for_subscribers(self, executor: SingleThreadedExecutor) -> None:
         need = self.params["wait_for_subscribers"]
@@ -195,10 +196,9 @@ class BagPlayer(ParamNode):
                         if next_clock < now:  # fell behind: do not burst
                             next_clock = now + period_clock
                     if now - last_spin > 50_000_000:
-                        executor.spin_once(timeout_sec=0.0)
-                        last_spin = now
-                        if not self.context.ok():
+                        if not spin_once_guarded(self, executor, 0.0):
                             return
+                        last_spin = now
                     if now >= target:
                         break
                     wake = min(target, next_clock) if self.clock_pub is not None else target
@@ -215,8 +215,7 @@ class BagPlayer(ParamNode):
                 self.get_logger().warning(f"{topic}: not every subscriber acknowledged in time")
         self.get_logger().info(f"done: published {self.published} messages")
         if not p["exit_on_end"]:
-            while self.context.ok():
-                executor.spin_once(timeout_sec=0.1)
+            spin_until_stopped(self, executor)
 
 
 def _spin(node: BagPlayer) -> None:

@@ -40,7 +40,10 @@ from dmp_impedance.bags.qos import OfferedQos
 from dmp_impedance.bags.writer import BagWriter
 
 from dmp_impedance.wire.message_types import message_class
-from dmp_impedance.nodes.common import SPIN_TIMEOUT_S, LockstepLink, Param, ParameterError, ParamNode, run_node
+from dmp_impedance.nodes.lockstep_link import LockstepLink
+from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
+from dmp_impedance.nodes.raw_take import take_serialized
+from dmp_impedance.nodes.runtime import run_node, spin_until_stopped
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 LOCKSTEP_GRANT_PERIOD_S = 0.02  # s (wall): the recorder's grants, when it has recorded new ticks
@@ -216,7 +219,7 @@ class BagRecorder(ParamNode):
         cid = self.writer.add_topic(topic, type_name, qos_profiles=offers,
                                     type_hash=sorted(hashes)[0] if hashes else None)
         self._offers[topic] = offers
-        callback = self._make_callback(cid, cls, tick=topic == self._tick_topic)
+        callback = self._make_callback(cid, tick=topic == self._tick_topic)
         events = SubscriptionEventCallbacks(
             incompatible_qos=lambda e, t=topic: self.get_logger().warning(
                 f"{t}: incompatible QoS with a publisher (policy {e.last_policy_kind})"))
@@ -233,7 +236,7 @@ class BagRecorder(ParamNode):
         if self.link is not None and self._recorded_ns >= 0:
             self.link.grant(self._recorded_ns + int(self.params["lockstep_lookahead"] * 1e9), self._recorded_ns)
 
-    def _make_callback(self, cid: int, cls: type, tick: bool = False) -> Any:
+    def _make_callback(self, cid: int, tick: bool = False) -> Any:
         write = self.writer.add_message  # (channel, log_ns, data, publish_ns)
         drain = int(self.params["max_drain"])
         sim = self._sim_time
@@ -245,15 +248,9 @@ class BagRecorder(ParamNode):
             else:
                 write(cid, info["received_timestamp"], data, info["source_timestamp"])
             # batch: take what else is queued now, without a trip through the executor
-            handle = callback.sub.handle  # type: ignore[attr-defined]
-            with handle:
-                for _ in range(drain):
-                    got = handle.take_message(cls, True)
-                    if got is None:
-                        break
-                    data, i = got
-                    t = clock.now().nanoseconds if sim else i["received_timestamp"]
-                    write(cid, t, data, i["source_timestamp"])
+            for data, i in take_serialized(callback.sub, drain):  # type: ignore[attr-defined]
+                t = clock.now().nanoseconds if sim else i["received_timestamp"]
+                write(cid, t, data, i["source_timestamp"])
             if tick and len(data) >= 12:   # recorded up to this stamp (granted by a timer)
                 sec, nanosec = _STAMP.unpack_from(data, 4)
                 self._recorded_ns = sec * 1_000_000_000 + nanosec
@@ -274,11 +271,9 @@ class BagRecorder(ParamNode):
         for topic, sub in self._subs.items():  # what is queued but not yet taken
             cid = self.writer.topics[topic]
             try:
-                with sub.handle:
-                    while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
-                        log_ns = (clock.now().nanoseconds if self._sim_time
-                                  else got[1]["received_timestamp"])
-                        self.writer.write_id(cid, log_ns, got[0], got[1]["source_timestamp"])
+                for data, info in take_serialized(sub):
+                    log_ns = clock.now().nanoseconds if self._sim_time else info["received_timestamp"]
+                    self.writer.write_id(cid, log_ns, data, info["source_timestamp"])
             except Exception as exc:  # noqa: BLE001 - best effort at shutdown
                 self.get_logger().debug(f"{topic}: final drain stopped ({exc})")
             self.destroy_subscription(sub)
@@ -304,10 +299,8 @@ def _spin(node: BagRecorder) -> None:
     executor.add_node(node)
     pause = float(node.params["batch_period"])
     try:
-        while node.context.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-            if pause > 0:
-                time.sleep(pause)
+        spin_until_stopped(node, executor, after_wake=(lambda: time.sleep(pause)) if pause > 0 else None,
+                           passthrough=(BagError,))
     except BagError as exc:  # a write failed (disk full, I/O error): one clear line, exit code 1
         print(f"[bag_recorder] error: recording to {node.output} stopped: {exc}; every finished chunk "
               f"is kept (`dmp-impedance bag reindex {node.output}`)", file=sys.stderr, flush=True)

@@ -49,18 +49,10 @@ from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 from dmp_impedance.goals import goal_problem
 from dmp_impedance.lockstep import FOREVER_NS
-from dmp_impedance.nodes.common import (
-    LATCHED_QOS,
-    LOCKSTEP_QOS,
-    SENSOR_QOS,
-    STREAM_QOS,
-    LockstepLink,
-    lockstep_executor,
-    Param,
-    ParameterError,
-    ParamNode,
-    run_node,
-)
+from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
+from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
+from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from dmp_impedance.training import demonstration_from_bag, train
 

@@ -33,17 +33,10 @@ from dmp_impedance.emg.sources import (
     load_recording,
 )
 from dmp_impedance.lockstep import FOREVER_NS
-from dmp_impedance.nodes.common import (
-    LATCHED_QOS,
-    LOCKSTEP_QOS,
-    STREAM_QOS,
-    LockstepLink,
-    Param,
-    ParameterError,
-    ParamNode,
-    lockstep_executor,
-    run_node,
-)
+from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
+from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
+from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image
 from rcl_interfaces.msg import ParameterType
 

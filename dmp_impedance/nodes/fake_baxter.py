@@ -16,7 +16,6 @@ Interface (Baxter's names; common_interfaces types, see the README table):
 from __future__ import annotations
 
 import math
-import os
 import struct
 import sys
 import threading
@@ -29,6 +28,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rcl_interfaces.msg import ParameterType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -41,19 +41,12 @@ from dmp_impedance import topics
 from dmp_impedance.lockstep import LOCKSTEP_EPOCH_NS
 from dmp_impedance.robot.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.wire.cdr import JointStateReader
-from dmp_impedance.nodes.common import (
-    LATCHED_QOS,
-    LOCKSTEP_QOS,
-    SENSOR_QOS,
-    STREAM_QOS,
-    Param,
-    SPIN_TIMEOUT_S,
-    LockstepLink,
-    lockstep_executor,
-    ParamNode,
-    name_native_thread,
-    run_node,
-)
+from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
+from dmp_impedance.nodes.params import Param, ParamNode
+from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
+from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
+from dmp_impedance.nodes.raw_take import take_serialized
+from dmp_impedance.nodes.runtime import SPIN_TIMEOUT_S, run_node, spin_until_stopped
 from dmp_impedance.wire.templates import joint_state_template, stamped_template
 from dmp_impedance.robot.physics import (
     MODE_NAMES,
@@ -409,8 +402,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if msg.data <= 0:
             self.reject("rate", "joint_state_publish_rate must be > 0")
             return
-        self.params["joint_state_rate_hz"] = float(min(1000, msg.data))
-        self._set_rates()
+        # through the parameter service's path (validated; on_parameters_changed applies it), so
+        # `ros2 param get` reports the rate in use
+        result = self.set_parameters([Parameter("joint_state_rate_hz", value=float(min(1000, msg.data)))])[0]
+        if not result.successful:
+            self.reject("rate", result.reason)
 
     def _srv_sim_reset(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         with self.lock:
@@ -461,30 +457,30 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                 raise
 
     def _loop(self) -> None:
-        """Pace ``sim.step`` against the wall clock; publish on sim-time multiples."""
-        name_native_thread()
-        prio = int(self.params["realtime_priority"])
-        if prio > 0:
-            try:
-                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(prio))
-                self.get_logger().info(f"physics thread: SCHED_FIFO priority {prio}")
-            except (OSError, AttributeError) as exc:
-                self.get_logger().warning(f"realtime_priority {prio} not applied ({exc}); normal scheduling")
+        """Pace ``sim.step`` against the wall clock; publish on sim-time multiples.
+
+        A :class:`PeriodicLoop` of one step's wall time (``dt / real_time_factor``), anchored at
+        the step count ``n0``: each wake-up runs every step due by then (one at a time, so each
+        publication keeps its sim stamp), then sleeps until ``steps_per_wake`` steps later. A
+        change of the real-time factor re-anchors it; so does a lag beyond ``max_lag`` (the
+        steps behind are skipped, counted in :attr:`overruns`)."""
+        pacer = PeriodicLoop(self.sim.dt / float(self.params["real_time_factor"]))
+        pacer.enter(self.get_logger(), int(self.params["realtime_priority"]), "physics thread")
         self._resync = True
-        t0, n0 = 0.0, 0
-        period = 0.0
+        n0 = 0
         sim, poll, step = self.sim, self._poll_commands, self.sim._step  # noqa: SLF001
         rtf_t, rtf_n = time.monotonic(), sim.steps
         while self._running:
             if self._resync:
-                period = sim.dt / float(self.params["real_time_factor"])
-                t0, n0 = time.monotonic(), sim.steps
+                pacer.anchor(time.monotonic(), sim.dt / float(self.params["real_time_factor"]))
+                n0 = sim.steps
                 self._resync = False
             now = time.monotonic()
-            due = n0 + int((now - t0) / period)
-            if (due - sim.steps) * period > self.params["max_lag"]:
+            due = n0 + pacer.due(now)
+            if (due - sim.steps) * pacer.period > self.params["max_lag"]:
                 self.overruns += 1
-                t0, n0 = now, sim.steps
+                pacer.anchor(now)
+                n0 = sim.steps
                 due = n0
             while sim.steps < due and self._running:
                 poll()
@@ -492,9 +488,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             if now - rtf_t >= 1.0:
                 self.rtf_measured = (sim.steps - rtf_n) * sim.dt / (now - rtf_t)
                 rtf_t, rtf_n = now, sim.steps
-            delay = t0 + (sim.steps + self._steps_per_wake - n0) * period - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            pacer.sleep_until(sim.steps + self._steps_per_wake - n0)
 
     def _advance(self, step: Any) -> None:
         """One physics step (``step``: the simulator's step method) and the publications due at
@@ -587,13 +581,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         in place by :class:`JointStateReader` (no message object); any other is deserialized by
         rclpy and goes through the full validation, and its name section is remembered if valid.
         """
-        handle = self._cmd_sub.handle
-        while True:
-            with handle:
-                taken = handle.take_message(JointState, True)
-            if taken is None:
-                return
-            self._apply_raw_command(taken[0])
+        for raw, _info in take_serialized(self._cmd_sub):
+            self._apply_raw_command(raw)
 
     def _apply_raw_command(self, raw: bytes) -> None:
         """Validate and apply one serialized joint command (see :meth:`_poll_commands`)."""
@@ -737,8 +726,7 @@ def _spin(node: FakeBaxter) -> None:
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+        spin_until_stopped(node, executor)
     finally:
         executor.shutdown()
 

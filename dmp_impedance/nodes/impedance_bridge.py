@@ -58,19 +58,11 @@ from dmp_impedance import topics
 from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
 from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
-from dmp_impedance.nodes.common import (
-    COMMAND_QOS,
-    LATCHED_QOS,
-    LOCKSTEP_QOS,
-    SENSOR_QOS,
-    LockstepLink,
-    lockstep_executor,
-    Param,
-    ParameterError,
-    ParamNode,
-    name_native_thread,
-    run_node,
-)
+from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
+from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
+from dmp_impedance.nodes.periodic import PeriodicLoop
+from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
+from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.templates import joint_state_template
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
@@ -172,7 +164,7 @@ class ImpedanceBridge(ParamNode):
         self.create_timer(1.0 / self.params["status_rate"], self._publish_status)
         self.dt = 1.0 / self.params["control_rate"]
         self._cmd = joint_state_template(self.names, "", ("effort",))
-        self.periods_skipped = 0      # control periods the loop fell behind by (not run)
+        self._periodic = PeriodicLoop(self.dt)   # wall-clock pacing of the control loop
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
         # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
         # and a torque held that long destabilises the damping term. Subscriptions stay on the
@@ -385,12 +377,16 @@ class ImpedanceBridge(ParamNode):
             self._stiffness(msg, "tele_stiffness", info)
 
     # ------------------------------------------------------------------ control loop
+    @property
+    def periods_skipped(self) -> int:
+        """Control periods the loop fell behind by (not run)."""
+        return self._periodic.skipped
+
     def _control_loop(self) -> None:
-        name_native_thread()
-        period = self.dt
-        next_t = time.monotonic()
+        loop = self._periodic
+        loop.enter()
+        loop.anchor()
         while not self._stop.is_set() and self.context.ok():
-            next_t += period
             try:
                 with self._lock:
                     payload, changed = self._on_timer()
@@ -406,18 +402,11 @@ class ImpedanceBridge(ParamNode):
                 if not self.context.ok():
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
                 self.reject("control_loop", f"{type(exc).__name__}: {exc}")
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                # behind: skip the control periods already past instead of running them back to
-                # back (a burst of commands computed from the same state helps nobody, and it
-                # would keep the subscription thread from the GIL: stale inputs, then a hold)
-                missed = int(-delay / period)
-                if missed:
-                    self.periods_skipped += missed
-                    next_t += missed * period
-                time.sleep(0)  # still hand the GIL to the subscription thread
+            # behind: skip the control periods already past instead of running them back to
+            # back (a burst of commands computed from the same state helps nobody, and it
+            # would keep the subscription thread from the GIL: stale inputs, then a hold);
+            # then still hand the GIL to the subscription thread
+            loop.wait()
 
     def close(self) -> None:
         self._stop.set()

@@ -28,17 +28,10 @@ from dmp_impedance import topics
 from dmp_impedance.emg.calibration import Calibration
 from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
-from dmp_impedance.nodes.common import (
-    LATCHED_QOS,
-    LOCKSTEP_QOS,
-    STREAM_QOS,
-    LockstepLink,
-    Param,
-    ParameterError,
-    ParamNode,
-    lockstep_executor,
-    run_node,
-)
+from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
+from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
+from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.emg_msgs import (
     StreamInfo,
     image_layout_error,

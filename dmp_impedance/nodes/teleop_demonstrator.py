@@ -27,18 +27,10 @@ from std_msgs.msg import Float64
 from dmp_impedance import topics
 from dmp_impedance.robot.baxter import JOINT_NAMES, LeftArm
 from dmp_impedance.demonstration import CutDemonstration
-from dmp_impedance.nodes.common import (
-    COMMAND_QOS,
-    LATCHED_QOS,
-    LOCKSTEP_QOS,
-    STREAM_QOS,
-    LockstepLink,
-    Param,
-    ParameterError,
-    ParamNode,
-    lockstep_executor,
-    run_node,
-)
+from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
+from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
+from dmp_impedance.nodes.runtime import run_node
 
 _D = CutDemonstration()
 _TIME = struct.Struct("<iI")   # builtin_interfaces/Time right after the 4-byte CDR encapsulation

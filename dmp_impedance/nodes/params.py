@@ -1,39 +1,26 @@
-"""Shared node plumbing: declared + validated parameters, QoS profiles, help text, main loop.
+"""Declared and validated node parameters: :class:`Param` tables, :class:`ParamNode`, help text.
 
 Every executable of the package is a subclass of :class:`ParamNode` with three class
 attributes (``NODE_NAME``, ``DESCRIPTION``, ``PARAMS``) and a ``main`` that calls
-:func:`run_node`. That gives all nodes the same behaviour:
+:func:`dmp_impedance.nodes.runtime.run_node`. That gives all nodes the same behaviour:
 
 * ``<exe> --help`` prints the description and every parameter (type, default, range, meaning)
-  without starting ROS;
+  without starting ROS (:func:`help_text`);
 * parameters are declared with descriptors (type, range, description), validated at start-up
   (a bad parameter file is one clear error line and exit code 2, no traceback) and at run time
-  through a parameter callback that rejects bad values with a reason (the old value stays);
-* SIGINT and SIGTERM shut the node down cleanly and call :meth:`ParamNode.close`;
-* Fast DDS runs with the package's profile ``config/dds/dmp_impedance.xml`` unless
-  ``FASTRTPS_DEFAULT_PROFILES_FILE`` / ``FASTDDS_DEFAULT_PROFILES_FILE`` is set
-  (:func:`dmp_impedance.resources.apply_dds_profile`).
-
-QoS (the full table with the reasons is docs/QOS.md): publishers of data streams offer
-:data:`STREAM_QOS` (reliable: a recorder gets every sample); subscribers on the control path take
-:data:`SENSOR_QOS` (best-effort: only the newest sample matters, and a lost one must not hold
-later ones back). A reliable publisher serves best-effort and reliable subscribers alike; the
-reverse (a reliable subscriber to a best-effort publisher) never matches, so no publisher of the
-package offers best-effort.
+  through a parameter callback that rejects bad values with a reason (the old value stays).
+  A node changes its own parameters only through ``set_parameters`` (validated like any other
+  change), so ``ros2 param get`` always reports the value in use.
 """
 from __future__ import annotations
 
 import math
-import signal
-import struct
 import sys
-import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar, Sequence
 
-import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -42,64 +29,9 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
-from rclpy.serialization import serialize_message
-from rclpy.utilities import remove_ros_args
-
-from sensor_msgs.msg import TimeReference
-
-from dmp_impedance import topics
-from dmp_impedance.lockstep import GrantBook
-from dmp_impedance.resources import apply_dds_profile
-
-# --------------------------------------------------------------------------- QoS profiles
-#: Publishers of data streams (joint states, EMG chunks, setpoints, stiffness) and subscribers that
-#: must not lose samples (recorder, estimator): reliable, volatile, keep-last 50.
-STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=50,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
-#: Commands where only the newest matters (joint commands, torque): reliable, depth 1.
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
-#: Sensor data where only the newest sample matters (the control path's inputs): best-effort,
-#: volatile, keep-last 5 (rclpy's ``qos_profile_sensor_data``). A lost sample is simply replaced by
-#: the next one; a reliable reader would hold every later sample back until the lost one is repaired.
-SENSOR_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=5,
-    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
-)
-#: Latched configuration/status (robot state, timeouts): reliable, transient local, depth 1.
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-
-#: Every link of the lockstep protocol (ticks, the data peers act on, grants; see
-#: :mod:`dmp_impedance.lockstep`): reliable, transient local, keep-last 100. A peer that matches
-#: late still gets the tick and the data it must answer (no deadlock at start-up), and no message
-#: of a step can be lost. Volatile subscribers (a recorder, a monitor) match these publishers too.
-LOCKSTEP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=100,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-#: /lockstep/grant: the newest grant of each peer is what counts (late joiners get it)
-GRANT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
 
 
 class ParameterError(ValueError):
@@ -350,184 +282,3 @@ def help_text(node_cls: type[ParamNode], executable: str) -> str:
         for p in node_cls.PARAMS:
             lines.append(f"  {p.name} ({_TYPE_NAMES[p.ptype]}, default {p.default!r}): {p.describe()}")
     return "\n".join(lines)
-
-
-#: Longest a node's executor waits in one ``spin_once``: the latency with which SIGINT/SIGTERM
-#: are noticed (see :func:`install_shutdown_signals`). s.
-SPIN_TIMEOUT_S = 0.1
-
-
-def name_native_thread() -> None:
-    """Give the calling OS thread its Python thread name (``top -H``, /proc/<pid>/task/*/comm).
-
-    Python 3.11 does not do this itself (3.14 does); Linux only, at most 15 bytes, a no-op elsewhere.
-    """
-    try:
-        with open(f"/proc/self/task/{threading.get_native_id()}/comm", "w") as f:
-            f.write(threading.current_thread().name[:15])
-    except OSError:
-        pass
-
-
-#: set by SIGINT/SIGTERM when the spin loop of :func:`run_node` ends the node itself (see below)
-STOP_REQUESTED = threading.Event()
-
-
-def install_shutdown_signals(graceful: bool = False) -> None:
-    """SIGINT and SIGTERM shut the default rclpy context down, from the main thread.
-
-    With ``graceful``, a signal only sets :data:`STOP_REQUESTED`: :func:`run_node`'s loop ends
-    at its next wake-up, closes the node and then shuts the context down, so no callback ever
-    runs on a context that is gone (rclpy's EventsExecutor, used in lockstep, logs such a
-    callback's failure as FATAL instead of raising it to the loop).
-
-    rclpy's own handlers (``SignalHandlerOptions.ALL``) run in a separate C++ thread that
-    triggers every executor's SIGINT guard condition. When a spin loop ends because the context
-    went down and its executor is destroyed while that thread is still triggering, the thread
-    writes to a freed guard condition: a SIGSEGV on about 1 in 60 SIGINT stops under load
-    (core dump: ``rcl_trigger_guard_condition`` in rclpy's signal thread, with the main thread
-    finalizing a bag). Python-level handlers run in the main thread between bytecodes, so no
-    executor is ever torn down under them; a wait in progress notices the shutdown at its
-    next timeout (:data:`SPIN_TIMEOUT_S`). A second signal during shutdown is ignored.
-    """
-    def shutdown(_signum: int, _frame: Any) -> None:
-        STOP_REQUESTED.set()
-        if not graceful:
-            rclpy.try_shutdown()
-
-    signal.signal(signal.SIGINT, shutdown)
-    signal.signal(signal.SIGTERM, shutdown)
-
-
-def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
-             threads: int = 1, spin: Callable[[Any], None] | None = None) -> int:
-    """Run ``node_cls`` until SIGINT/SIGTERM; return the process exit code.
-
-    ``--help`` prints :func:`help_text` without starting ROS. A :class:`ParameterError` at
-    start-up is reported as one line on stderr with exit code 2.
-    """
-    argv = list(sys.argv if argv is None else argv)
-    exe = argv[0].rsplit("/", 1)[-1] if argv else node_cls.NODE_NAME
-    user_args = remove_ros_args(args=argv)[1:]
-    if "-h" in user_args or "--help" in user_args:
-        print(help_text(node_cls, exe))
-        return 0
-    if user_args:
-        print(f"{exe}: error: unexpected arguments {user_args} (use --ros-args -p name:=value)",
-              file=sys.stderr)
-        return 2
-    apply_dds_profile()   # the package's Fast DDS profile unless the user chose one
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    install_shutdown_signals(graceful=spin is None)
-    node: ParamNode | None = None
-    code = 0
-    try:
-        node = node_cls()
-        if spin is not None:
-            spin(node)
-        else:
-            executor = node.make_executor() if threads <= 1 else MultiThreadedExecutor(threads)
-            executor.add_node(node)
-            while node.context.ok() and not (node.finished or STOP_REQUESTED.is_set()):
-                try:
-                    executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-                except (KeyboardInterrupt, ExternalShutdownException):
-                    raise
-                except Exception as exc:  # noqa: BLE001 - a malformed message or callback error
-                    if not node.context.ok():
-                        break
-                    # e.g. rclpy cannot convert a malformed message off the wire: log it
-                    # (throttled, counted) and keep serving instead of dying
-                    node.reject("executor", f"{type(exc).__name__}: {exc}")
-    except ParameterError as exc:
-        print(f"{exe}: error: {exc}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        # SIGINT/SIGTERM shut the rclpy context down while the executor or a callback was using
-        # it ("context is invalid", "context is not valid"): a normal shutdown, not a crash.
-        # Anything raised while the context is still up propagates.
-        if node is None or node.context.ok():
-            raise
-    finally:
-        if node is not None:
-            try:
-                node.close()
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
-
-# --------------------------------------------------------------------------- lockstep
-_TIME = struct.Struct("<iI")                    # builtin_interfaces/Time in CDR (little-endian)
-_U32 = struct.Struct("<I")
-_SENTINEL_UNTIL = (0x5EC0_0001, 0x1A2B_3C4D)    # distinct values that occur nowhere else
-_SENTINEL_OUTPUT = (0x5EC0_0002, 0x2B3C_4D5E)
-
-def lockstep_executor(context: Any = None) -> Any:
-    """The executor of lockstep nodes: rclpy's EventsExecutor (C++ event queue).
-
-    A lockstep run is a chain of message round trips, so the cost per callback sets its speed.
-    Measured here (rclpy 7.1.6, two processes, JointState ping-pong, reliable transient local):
-    round trip p50 214 us with the EventsExecutor against 749 us with the SingleThreadedExecutor.
-    """
-    return EventsExecutor(context=context)
-
-class LockstepLink:
-    """A node's end of the lockstep protocol (:mod:`dmp_impedance.lockstep`).
-
-    Publishes this node's grants on ``/lockstep/grant`` (unless ``publish`` is false: the time
-    master only listens) and keeps the newest grant of each peer in ``upstream`` (a
-    :class:`GrantBook`); ``on_grant`` is called after a grant changed the book. The grant
-    subscription is created on ``sub_node`` (default: ``node``), e.g. a node spun by the thread
-    that waits for the grants.
-    """
-
-    def __init__(self, node: Node, upstream: Sequence[str] = (), *, observers: Sequence[str] = (),
-                 publish: bool = True, sub_node: Node | None = None,
-                 on_grant: Callable[[], None] | None = None) -> None:
-        self.name = node.get_name()
-        self.book = GrantBook(upstream, observers)
-        self.on_grant = on_grant
-        self.granted_ns = -1
-        # the grant as serialized bytes with its two stamps written in place (publishing bytes
-        # costs a fraction of converting a message object, and a grant goes out every step)
-        sample = TimeReference(source=self.name)
-        sample.header.frame_id = self.name
-        sample.header.stamp.sec, sample.header.stamp.nanosec = _SENTINEL_UNTIL
-        sample.time_ref.sec, sample.time_ref.nanosec = _SENTINEL_OUTPUT
-        self._buf = bytearray(serialize_message(sample))
-        self._until_at = self._buf.find(_TIME.pack(*_SENTINEL_UNTIL))
-        self._output_at = self._buf.find(_TIME.pack(*_SENTINEL_OUTPUT))
-        if min(self._until_at, self._output_at) < 0:
-            raise RuntimeError("lockstep grant template: stamps not found in the serialized sample")
-        self.pub = node.create_publisher(TimeReference, topics.LOCKSTEP_GRANT, GRANT_QOS) if publish else None
-        if self.book:
-            (sub_node or node).create_subscription(TimeReference, topics.LOCKSTEP_GRANT, self._on_grant,
-                                                   LOCKSTEP_QOS, raw=True)
-
-    def _on_grant(self, raw: bytes) -> None:
-        """A grant as CDR bytes: header.stamp (until), frame_id, time_ref (output), source."""
-        try:
-            sec, nanosec = _TIME.unpack_from(raw, 4)
-            r = (12 + _U32.unpack_from(raw, 12)[0] + 3) & ~3      # after frame_id, aligned to 4
-            out_sec, out_nanosec = _TIME.unpack_from(raw, 4 + r)
-            length = _U32.unpack_from(raw, 12 + r)[0]
-            source = raw[16 + r:15 + r + length].decode()
-        except (struct.error, UnicodeDecodeError):
-            return   # not a grant of this protocol
-        if (self.book.update(source, sec * 1_000_000_000 + nanosec, out_sec * 1_000_000_000 + out_nanosec)
-                and self.on_grant is not None):
-            self.on_grant()
-
-    def grant(self, until_ns: int, output_ns: int = 0) -> None:
-        """Announce: done with every instant <= ``until_ns``; newest output stamped ``output_ns``."""
-        if self.pub is None or until_ns <= self.granted_ns:
-            return
-        self.granted_ns = until_ns
-        _TIME.pack_into(self._buf, self._until_at, *divmod(int(until_ns), 1_000_000_000))
-        _TIME.pack_into(self._buf, self._output_at, *divmod(int(output_ns), 1_000_000_000))
-        self.pub.publish(bytes(self._buf))
-

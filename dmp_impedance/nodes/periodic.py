@@ -1,0 +1,92 @@
+"""Real-time threads: :class:`PeriodicLoop` (absolute deadlines, skipped periods, thread name,
+optional SCHED_FIFO) and :func:`name_native_thread`.
+
+Used by the wall-clock loops of the nodes: impedance_bridge's control loop (one period per
+wake-up, :meth:`PeriodicLoop.wait`) and fake_baxter's physics pacing (several steps per
+wake-up against ``real_time_factor``, :meth:`PeriodicLoop.due` and :meth:`PeriodicLoop.sleep_until`;
+its resync and ``max_lag`` skip-ahead re-anchor the loop). The lockstep loops are paced by
+messages, not by this clock.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from typing import Any
+
+
+def name_native_thread() -> None:
+    """Give the calling OS thread its Python thread name (``top -H``, /proc/<pid>/task/*/comm).
+
+    Python 3.11 does not do this itself (3.14 does); Linux only, at most 15 bytes, a no-op elsewhere.
+    """
+    try:
+        with open(f"/proc/self/task/{threading.get_native_id()}/comm", "w") as f:
+            f.write(threading.current_thread().name[:15])
+    except OSError:
+        pass
+
+
+class PeriodicLoop:
+    """Periods of ``period`` seconds on ``time.monotonic``, at absolute deadlines.
+
+    The deadline of period ``n`` is ``t0 + n * period`` (``t0``: the anchor, see :meth:`anchor`),
+    so sleeping never accumulates drift. :attr:`skipped` counts the periods :meth:`wait` skipped
+    because they were already past when the loop came round (a burst of periods computed from the
+    same state helps nobody).
+    """
+
+    def __init__(self, period: float) -> None:
+        self.period = float(period)
+        #: periods skipped by :meth:`wait` because their deadline had passed
+        self.skipped = 0
+        self.t0 = time.monotonic()
+        self.n = 0
+
+    def enter(self, logger: Any = None, priority: int = 0, what: str = "thread") -> None:
+        """Set up the calling thread (call first thing in the loop's thread): its OS name
+        (:func:`name_native_thread`) and, with ``priority`` > 0, SCHED_FIFO at that priority.
+        Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger``, normal
+        scheduling."""
+        name_native_thread()
+        if priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+            if logger is not None:
+                logger.info(f"{what}: SCHED_FIFO priority {priority}")
+        except (OSError, AttributeError) as exc:
+            if logger is not None:
+                logger.warning(f"realtime_priority {priority} not applied ({exc}); normal scheduling")
+
+    def anchor(self, now: float | None = None, period: float | None = None) -> None:
+        """Period 0 starts at ``now`` (default: ``time.monotonic()``); optionally a new period."""
+        if period is not None:
+            self.period = float(period)
+        self.t0 = time.monotonic() if now is None else now
+        self.n = 0
+
+    def due(self, now: float) -> int:
+        """How many whole periods have passed since the anchor at ``now``."""
+        return int((now - self.t0) / self.period)
+
+    def sleep_until(self, n: int) -> None:
+        """Sleep until the deadline of period ``n`` (no sleep when it has passed)."""
+        delay = self.t0 + n * self.period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+    def wait(self) -> None:
+        """End of one period (one period per wake-up): sleep until the next deadline; when it
+        has passed, skip the periods already past (counted in :attr:`skipped`) and only hand
+        the GIL to other threads."""
+        self.n += 1
+        delay = self.t0 + self.n * self.period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            missed = int(-delay / self.period)
+            if missed:
+                self.skipped += missed
+                self.n += missed
+            time.sleep(0)
