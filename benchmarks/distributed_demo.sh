@@ -10,7 +10,7 @@
 # (useBuiltinTransports=false: no shared memory, which would bypass the veth), discovery range
 # SUBNET (multicast SPDP on the veth), one ROS_DOMAIN_ID. The orchestrator runs in dmp_learn and
 # starts the robot-side nodes through `ip netns exec dmp_robot` (DMP_IMPEDANCE_NODE_PREFIX, read by
-# dmp_impedance/experiment.py). The veth byte counters before/after prove the traffic crossed it.
+# dmp_impedance/experiment/config.py). The veth byte counters before/after prove the traffic crossed it.
 #
 # Usage (root; iproute2 is installed with apt-get when missing):
 #   sudo bash benchmarks/distributed_demo.sh [--out DIR] [--domain-id N] [--local] [--results FILE]

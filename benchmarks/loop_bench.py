@@ -36,7 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from dmp_impedance.supervisor import Supervisor  # noqa: E402
+from dmp_impedance.experiment.supervisor import Supervisor  # noqa: E402
 
 BIN = Path(sys.executable).parent
 LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]

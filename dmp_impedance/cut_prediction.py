@@ -315,7 +315,7 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
 def offline_skill(arm: LeftArm | None = None) -> Any:
     """The :class:`~dmp_impedance.dmp.impedance_dmp.ImpedanceDMP` of the built-in demonstration
     (as ``demo --offline``)."""
-    from .demonstration import CutDemonstration  # noqa: PLC0415 - heavy, only when asked
+    from .experiment.demonstration import CutDemonstration  # noqa: PLC0415 - heavy, only when asked
     from .dmp.impedance_dmp import ImpedanceDMP  # noqa: PLC0415
 
     arm = arm or LeftArm()

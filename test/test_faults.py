@@ -54,7 +54,7 @@ LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_
 def make_model(path: Path) -> Path:
     """A small trajectory + stiffness skill (the built-in cut, 4 s) saved to ``path``."""
     from dmp_impedance.robot.baxter import LeftArm
-    from dmp_impedance.demonstration import CutDemonstration
+    from dmp_impedance.experiment.demonstration import CutDemonstration
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     t, q, p = CutDemonstration(duration=4.0, t_rest=0.3).sample(200.0, LeftArm())

@@ -8,12 +8,12 @@ from dmp_impedance.bags.writer import BagWriter
 
 from dmp_impedance.wire.serialization import encode
 from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, LeftArm
-from dmp_impedance.demonstration import CutDemonstration
-from dmp_impedance.goals import goal_problem, load_goal_file
+from dmp_impedance.experiment.demonstration import CutDemonstration
+from dmp_impedance.experiment.goals import goal_problem, load_goal_file
 from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.resources import config_path
 from dmp_impedance.robot.stiffness_map import load_mapping
-from dmp_impedance.training import demonstration_from_bag, motion_window, train
+from dmp_impedance.experiment.training import demonstration_from_bag, motion_window, train
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +151,7 @@ def test_goal_files_in_config_are_valid_for_the_default_skill(arm: LeftArm) -> N
 
 
 def test_goal_file_rejects_an_unknown_key_with_the_closest_known_one(tmp_path) -> None:
-    from dmp_impedance.goals import PLANNER_PARAMETERS
+    from dmp_impedance.experiment.goals import PLANNER_PARAMETERS
     from dmp_impedance.nodes.dmp_planner import DmpPlanner
 
     assert set(PLANNER_PARAMETERS) == {p.name for p in DmpPlanner.PARAMS} | {"use_sim_time"}

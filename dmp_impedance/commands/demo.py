@@ -69,12 +69,13 @@ def run(args: argparse.Namespace) -> int:
 def run_experiment(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from dmp_impedance.goals import load_goal_file
+    from dmp_impedance.experiment.goals import load_goal_file
     from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from dmp_impedance.experiment import Experiment, ExperimentConfig
-    from dmp_impedance.supervisor import ChildDied
+    from dmp_impedance.experiment.config import ExperimentConfig
+    from dmp_impedance.experiment.run import Experiment
+    from dmp_impedance.experiment.supervisor import ChildDied
 
     files = goal_files(args)
     for f in files:
@@ -143,10 +144,10 @@ def run_offline(args: argparse.Namespace) -> int:
     import numpy as np
 
     from dmp_impedance.robot.baxter import LeftArm, POSITION_LOWER, POSITION_UPPER
-    from dmp_impedance.goals import Goal, goal_problem, load_goal_file
-    from dmp_impedance.demonstration import CutDemonstration
+    from dmp_impedance.experiment.goals import Goal, goal_problem, load_goal_file
+    from dmp_impedance.experiment.demonstration import CutDemonstration
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
-    from dmp_impedance.plots import Trace, plot_fig5
+    from dmp_impedance.experiment.plots import Trace, plot_fig5
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
     from dmp_impedance.cli import CliError
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
-    from dmp_impedance.goals import goal_problem, load_goal_file
+    from dmp_impedance.experiment.goals import goal_problem, load_goal_file
 
     if not (args.dt > 0 and np.isfinite(args.dt)):
         raise CliError("--dt must be > 0")

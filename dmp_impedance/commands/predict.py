@@ -59,7 +59,7 @@ def draw_ellipses(path: Path, obj, skill, mapping, goals) -> None:
 
     from dmp_impedance.robot.baxter import LeftArm
     from dmp_impedance.cut_prediction import plan_cut, quasi_static_cut
-    from dmp_impedance.plots import plot_stiffness_ellipses
+    from dmp_impedance.experiment.plots import plot_stiffness_ellipses
 
     arm = LeftArm()
     q_end = plan_cut(skill, mapping, goals[0])[1][-1]
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ellipses:
         draw_ellipses(args.ellipses, obj, skill, mapping, args.goals)
     if args.figure:
-        from dmp_impedance.plots import plot_profiles_outcomes
+        from dmp_impedance.experiment.plots import plot_profiles_outcomes
 
         rows = [(f"p = {r['goal']:.2f}", r) for r in trials] + [(r["profile"], r) for r in baselines]
         plot_profiles_outcomes([(label, r["series"]["t"], r["series"]["depth"], r["series"]["force_z"],

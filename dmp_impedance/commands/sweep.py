@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from dmp_impedance.cli import CliError
     from dmp_impedance.commands.predict import load_inputs
     from dmp_impedance.cut_prediction import phase_row, plan_cut
-    from dmp_impedance.plots import PhasePanel, plot_phase_diagram
+    from dmp_impedance.experiment.plots import PhasePanel, plot_phase_diagram
 
     if not (2 <= args.goals <= 200 and 2 <= args.toughness <= 200 and 1 <= args.jobs <= 16):
         raise CliError("--goals and --toughness must be in [2, 200], --jobs in [1, 16]")

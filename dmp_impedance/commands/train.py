@@ -1,7 +1,7 @@
 """``dmp-impedance train BAG --out model.yaml``: learn a skill from a demonstration bag offline.
 
 Reads ``/robot/joint_states`` (left-arm joints) and the estimator's stiffness stream, aligns,
-smooths and trims them (see :mod:`dmp_impedance.training`) and fits the trajectory + stiffness
+smooths and trims them (see :mod:`dmp_impedance.experiment.training`) and fits the trajectory + stiffness
 DMP. The same code runs inside ``dmp_planner`` when it is given ``demo_bag``.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dmp_impedance.cli import CliError
-    from dmp_impedance.training import MARGIN_S, SPEED_THRESHOLD, demonstration_from_bag, train
+    from dmp_impedance.experiment.training import MARGIN_S, SPEED_THRESHOLD, demonstration_from_bag, train
 
     if args.n_basis < 2:
         raise CliError("--n-basis must be >= 2")

@@ -1,7 +1,7 @@
 """``dmp_planner``: learns the trajectory + stiffness DMP and streams the generalised plan.
 
 Model source (one of): ``model_path`` (a model YAML written by ``dmp-impedance train`` or by
-this node) or ``demo_bag`` (learned at start-up with :mod:`dmp_impedance.training`; saved to
+this node) or ``demo_bag`` (learned at start-up with :mod:`dmp_impedance.experiment.training`; saved to
 ``model_out`` when set).
 
 Goal (parameters; from ``--params-file config/goals/*.yaml`` or at run time through the
@@ -47,14 +47,14 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from dmp_impedance import topics
 from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
-from dmp_impedance.goals import goal_problem
+from dmp_impedance.experiment.goals import goal_problem
 from dmp_impedance.lockstep import FOREVER_NS
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
-from dmp_impedance.training import demonstration_from_bag, train
+from dmp_impedance.experiment.training import demonstration_from_bag, train
 
 DOUBLES = ParameterType.PARAMETER_DOUBLE_ARRAY
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
@@ -334,7 +334,7 @@ class DmpPlanner(ParamNode):
             self._publish_status("non-finite plan output; stopped streaming")
             return
         # per-joint stiffness through the shared mapping (indicator model) or clamped (per joint)
-        K = self.mapping.stiffness_scalar(float(out.k[0])) if self.indicator_model else self.mapping.clamp(out.k)
+        K = self.mapping.skill_stiffness(out.k, indicator=self.indicator_model)
         kd = np.zeros_like(K) if self._K_prev is None else (K - self._K_prev) / dt
         self._K_prev = K
         stamp = now_msg.to_msg()

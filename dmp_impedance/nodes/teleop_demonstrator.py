@@ -3,7 +3,7 @@
 Stands in for the teleoperation interface of the paper's demonstration: it drives the (fake)
 Baxter left arm in POSITION mode (``/robot/limb/left/joint_command``, JointState with only
 ``position`` filled) along the demonstrated vertical cut of
-:class:`dmp_impedance.demonstration.CutDemonstration` (inverse kinematics of a straight line,
+:class:`dmp_impedance.experiment.demonstration.CutDemonstration` (inverse kinematics of a straight line,
 minimum-jerk timing), at ``rate`` Hz. It sets the position-mode speed ratio to
 ``speed_ratio`` first. With ``start_topic`` set (default ``/emg/raw``) it starts on the first
 message there, so the motion and the synthetic sEMG activation profile share one time origin.
@@ -26,7 +26,7 @@ from std_msgs.msg import Float64
 
 from dmp_impedance import topics
 from dmp_impedance.robot.baxter import JOINT_NAMES, LeftArm
-from dmp_impedance.demonstration import CutDemonstration
+from dmp_impedance.experiment.demonstration import CutDemonstration
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS

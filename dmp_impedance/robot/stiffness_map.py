@@ -173,6 +173,22 @@ class StiffnessMapping:
             k = np.where(np.isfinite(k), k, self.k_safe)
         return np.minimum(np.maximum(k, self.k_min), self.k_max)
 
+    def skill_stiffness(self, k: npt.ArrayLike, *, indicator: bool) -> np.ndarray:
+        """Per-joint stiffness from a skill's stiffness output ``k``: one step (n_stiffness,) ->
+        (n_joints,), or a plan (N, n_stiffness) -> (N, n_joints).
+
+        With ``indicator`` (a skill whose one stiffness dimension is the indicator p) through this
+        mapping (one step by the fast path :meth:`stiffness_scalar`), else (a skill of per-joint
+        stiffness) clamped by :meth:`clamp`. The one rule of dmp_planner and of the experiment's
+        offline check.
+        """
+        if not indicator:
+            return self.clamp(k)
+        k = np.asarray(k, dtype=float)
+        if k.ndim == 1:
+            return self.stiffness_scalar(float(k[0]))
+        return self.stiffness(k[:, 0])
+
     def rate_limit(self, k_prev: np.ndarray, k_target: np.ndarray, dt: float) -> np.ndarray:
         """One step of ``k_prev`` towards ``k_target`` with ``|dK| <= max_rate*dt``; clamped output."""
         k_prev = self.clamp(k_prev)

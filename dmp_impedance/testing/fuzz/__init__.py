@@ -1,7 +1,7 @@
 """Fuzz campaign over the real nodes: every subscribed topic and every parameter.
 
 Starts ``fake_baxter``, ``stiffness_estimator``, ``emg_publisher``, ``impedance_bridge``,
-``dmp_planner`` (with a model built from :class:`~dmp_impedance.demonstration.CutDemonstration`)
+``dmp_planner`` (with a model built from :class:`~dmp_impedance.experiment.demonstration.CutDemonstration`)
 and ``bag_recorder`` as processes on an isolated DDS domain (own ``ROS_DOMAIN_ID``, discovery
 limited to localhost), starts the plan, and then, from an in-process rclpy node:
 

@@ -10,7 +10,7 @@ from dmp_impedance.testing.fuzz.values import LEFT
 # =========================================================================== the harness
 def build_model(path: Path, duration: float = 4.0) -> Path:
     """A small trajectory + indicator skill from the synthetic cut demonstration."""
-    from dmp_impedance.demonstration import CutDemonstration
+    from dmp_impedance.experiment.demonstration import CutDemonstration
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 
     t, q, p = CutDemonstration(duration=duration, t_rest=0.3).sample(100.0)

@@ -1,0 +1,86 @@
+"""What an experiment runs and how its processes start: :class:`ExperimentConfig`, the command
+line of each node (with the per-executable prefixes of distributed runs) and the children's ROS
+environment (one isolated domain, the package's Fast DDS profile)."""
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dmp_impedance.resources import apply_dds_profile
+
+
+@dataclass
+class ExperimentConfig:
+    """What to run. Objects are names in ``config/objects/`` or YAML paths."""
+
+    out: Path
+    goal_files: list[Path]
+    demo_object: str = "demo_object"
+    trial_object: str = "hard_object"
+    demo_duration: float = 9.0          # s, including t_rest before and after the motion
+    demo_rest: float = 1.0              # s of rest before/after the motion (the envelope settles)
+    settle: float = 1.5
+    seed: int = 1
+    domain_id: int | None = None
+    #: deterministic lockstep simulation (dmp_impedance.lockstep); False: real time, as on Baxter
+    lockstep: bool = True
+    exe_dir: Path | None = None          # where the console scripts are (default: next to python)
+    #: executable name -> command prefix, e.g. {"fake_baxter": ["ip", "netns", "exec", "robot"]}
+    #: (distributed runs, see benchmarks/distributed_demo.sh); default from $DMP_IMPEDANCE_NODE_PREFIX
+    node_prefix: dict[str, list[str]] = field(default_factory=lambda: node_prefix_from_env(os.environ))
+
+
+def node_prefix_from_env(environ: Any) -> dict[str, list[str]]:
+    """Per-executable command prefixes from ``DMP_IMPEDANCE_NODE_PREFIX``.
+
+    Format: ``"name[,name...]=prefix command[;name...=prefix]"``, e.g.
+    ``"fake_baxter,impedance_bridge=ip netns exec robot"`` (the prefix is split like a shell
+    would); unset or empty = no prefix (every node is started directly, as before).
+    """
+    import shlex
+
+    out: dict[str, list[str]] = {}
+    for group in environ.get("DMP_IMPEDANCE_NODE_PREFIX", "").split(";"):
+        if not group.strip():
+            continue
+        names, sep, prefix = group.partition("=")
+        if not sep:
+            raise ValueError(f"DMP_IMPEDANCE_NODE_PREFIX: '{group}' is not 'names=prefix'")
+        for name in names.split(","):
+            if name.strip():
+                out[name.strip()] = shlex.split(prefix)
+    return out
+
+
+def node_command(cfg: ExperimentConfig, name: str) -> list[str]:
+    """Start of the command line of executable ``name``: its prefix (if any) + its path."""
+    return [*cfg.node_prefix.get(name, []), executable_path(cfg, name)]
+
+
+def executable_path(cfg: ExperimentConfig, name: str) -> str:
+    """Path of the console script ``name``: in ``cfg.exe_dir`` (default: next to python), else on PATH."""
+    base = cfg.exe_dir or Path(sys.executable).parent
+    path = Path(base) / name
+    if not path.exists():
+        found = shutil.which(name)
+        if found is None:
+            raise FileNotFoundError(f"executable {name} not found in {base} or on PATH")
+        return found
+    return str(path)
+
+
+def ros_environment(domain_id: int | None) -> dict[str, str]:
+    """The environment of every child: one isolated domain, discovery limited to this host."""
+    env = dict(os.environ)
+    if domain_id is None:
+        domain_id = int(env.get("DMP_IMPEDANCE_DOMAIN_ID", 0)) or 100 + os.getpid() % 100
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    apply_dds_profile(env)   # the package's Fast DDS profile unless the user chose one
+    return env
