@@ -30,10 +30,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "test"))
-from test_faults import (  # noqa: E402
-    LEFT, Monitor, Stack, log_stamps, make_model, restarted_recorder_argv, stack_argv)
+from dmp_impedance.testing.faults import (
+    LEFT,
+    Monitor,
+    Stack,
+    log_stamps,
+    make_model,
+    restarted_recorder_argv,
+    stack_argv,
+)
+
 
 HOLD = "setpoint/stiffness stale: holding position"
 BACK = "tracking the plan again"
