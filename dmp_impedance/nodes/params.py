@@ -1,0 +1,284 @@
+"""Declared and validated node parameters: :class:`Param` tables, :class:`ParamNode`, help text.
+
+Every executable of the package is a subclass of :class:`ParamNode` with three class
+attributes (``NODE_NAME``, ``DESCRIPTION``, ``PARAMS``) and a ``main`` that calls
+:func:`dmp_impedance.nodes.runtime.run_node`. That gives all nodes the same behaviour:
+
+* ``<exe> --help`` prints the description and every parameter (type, default, range, meaning)
+  without starting ROS (:func:`help_text`);
+* parameters are declared with descriptors (type, range, description), validated at start-up
+  (a bad parameter file is one clear error line and exit code 2, no traceback) and at run time
+  through a parameter callback that rejects bad values with a reason (the old value stays).
+  A node changes its own parameters only through ``set_parameters`` (validated like any other
+  change), so ``ros2 param get`` always reports the value in use.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Sequence
+
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+
+class ParameterError(ValueError):
+    """A parameter value was rejected; the message names the parameter and the reason."""
+
+
+# --------------------------------------------------------------------------- parameters
+_TYPE_OF_DEFAULT = {
+    bool: ParameterType.PARAMETER_BOOL,
+    int: ParameterType.PARAMETER_INTEGER,
+    float: ParameterType.PARAMETER_DOUBLE,
+    str: ParameterType.PARAMETER_STRING,
+}
+_TYPE_NAMES = {
+    ParameterType.PARAMETER_BOOL: "bool",
+    ParameterType.PARAMETER_INTEGER: "int",
+    ParameterType.PARAMETER_DOUBLE: "double",
+    ParameterType.PARAMETER_STRING: "string",
+    ParameterType.PARAMETER_BOOL_ARRAY: "bool[]",
+    ParameterType.PARAMETER_INTEGER_ARRAY: "int[]",
+    ParameterType.PARAMETER_DOUBLE_ARRAY: "double[]",
+    ParameterType.PARAMETER_STRING_ARRAY: "string[]",
+}
+
+
+@dataclass(frozen=True)
+class Param:
+    """Declaration of one node parameter.
+
+    ``type`` is inferred from ``default`` unless given (needed for empty lists). ``min``/``max``
+    bound numbers and every element of numeric arrays; ``length`` fixes an array length;
+    ``choices`` restricts strings; ``check`` returns a reason string for an invalid value
+    (or ``None``). Doubles must be finite unless ``allow_nonfinite``.
+    """
+
+    name: str
+    default: Any
+    description: str
+    type: int | None = None
+    min: float | None = None
+    max: float | None = None
+    length: int | None = None
+    min_length: int | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+    check: Callable[[Any], str | None] | None = None
+    allow_nonfinite: bool = False
+    unit: str = ""
+
+    @property
+    def ptype(self) -> int:
+        if self.type is not None:
+            return self.type
+        d = self.default
+        if isinstance(d, (list, tuple)):
+            if not d:
+                raise TypeError(f"parameter {self.name}: give type= for an empty default list")
+            elem = _TYPE_OF_DEFAULT[type(d[0])]
+            return {
+                ParameterType.PARAMETER_BOOL: ParameterType.PARAMETER_BOOL_ARRAY,
+                ParameterType.PARAMETER_INTEGER: ParameterType.PARAMETER_INTEGER_ARRAY,
+                ParameterType.PARAMETER_DOUBLE: ParameterType.PARAMETER_DOUBLE_ARRAY,
+                ParameterType.PARAMETER_STRING: ParameterType.PARAMETER_STRING_ARRAY,
+            }[elem]
+        return _TYPE_OF_DEFAULT[type(d)]
+
+    def descriptor(self) -> ParameterDescriptor:
+        desc = ParameterDescriptor(
+            name=self.name, type=self.ptype, description=self.describe(), read_only=self.read_only
+        )
+        # rclpy enforces ranges only on scalars; arrays are checked in validate().
+        if self.ptype == ParameterType.PARAMETER_DOUBLE and (self.min is not None or self.max is not None):
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(-sys.float_info.max if self.min is None else self.min),
+                to_value=float(sys.float_info.max if self.max is None else self.max), step=0.0)]
+        if self.ptype == ParameterType.PARAMETER_INTEGER and (self.min is not None or self.max is not None):
+            desc.integer_range = [IntegerRange(
+                from_value=int(-(2**63) if self.min is None else self.min),
+                to_value=int(2**63 - 1 if self.max is None else self.max), step=1)]
+        return desc
+
+    def describe(self) -> str:
+        parts = [self.description]
+        if self.unit:
+            parts.append(f"[{self.unit}]")
+        if self.min is not None or self.max is not None:
+            parts.append(f"range [{'-inf' if self.min is None else self.min}, "
+                         f"{'inf' if self.max is None else self.max}]")
+        if self.length is not None:
+            parts.append(f"length {self.length}")
+        if self.choices:
+            parts.append("one of " + ", ".join(self.choices))
+        return " ".join(parts)
+
+    def validate(self, value: Any) -> str | None:
+        """Reason why ``value`` is not acceptable, or ``None`` when it is."""
+        pt = self.ptype
+        is_array = pt in (ParameterType.PARAMETER_DOUBLE_ARRAY, ParameterType.PARAMETER_INTEGER_ARRAY,
+                          ParameterType.PARAMETER_BOOL_ARRAY, ParameterType.PARAMETER_STRING_ARRAY)
+        values = list(value) if is_array else [value]
+        if is_array:
+            if self.length is not None and len(values) != self.length:
+                return f"needs {self.length} elements, got {len(values)}"
+            if self.min_length is not None and len(values) < self.min_length:
+                return f"needs at least {self.min_length} elements, got {len(values)}"
+        numeric = pt in (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_DOUBLE_ARRAY,
+                         ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_INTEGER_ARRAY)
+        if numeric:
+            for i, v in enumerate(values):
+                where = f"element {i} " if is_array else ""
+                if not self.allow_nonfinite and not math.isfinite(float(v)):
+                    return f"{where}must be finite, got {v}"
+                if self.min is not None and v < self.min:
+                    return f"{where}must be >= {self.min}, got {v}"
+                if self.max is not None and v > self.max:
+                    return f"{where}must be <= {self.max}, got {v}"
+        if self.choices is not None and pt == ParameterType.PARAMETER_STRING and value not in self.choices:
+            return f"must be one of {', '.join(self.choices)}, got '{value}'"
+        if self.check is not None:
+            return self.check(value)
+        return None
+
+
+def _value(p: Parameter) -> Any:
+    v = p.value
+    if v is None:  # NOT_SET (e.g. an empty list sent through the parameter service)
+        return []
+    if isinstance(v, (list, tuple)) or hasattr(v, "tolist"):
+        return list(v)
+    return v
+
+
+class ParamNode(Node):
+    """rclpy Node whose parameters come from the class attribute ``PARAMS``.
+
+    ``self.params`` holds the current accepted values by name. Subclasses may override
+    :meth:`check_parameters` (cross-parameter rules; return a reason or ``None``),
+    :meth:`on_parameters_changed` (apply accepted run-time changes) and :meth:`close`.
+    """
+
+    NODE_NAME: ClassVar[str] = "node"
+    DESCRIPTION: ClassVar[str] = ""
+    PARAMS: ClassVar[Sequence[Param]] = ()
+
+    def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name or self.NODE_NAME, **kwargs)
+        self._specs = {p.name: p for p in self.PARAMS}
+        self.rejections: Counter[str] = Counter()
+        #: set by the node when its work is done: run_node's loop ends and the process exits 0
+        self.finished = False
+        self.parameter_rejections = 0
+        self._last_log: dict[str, float] = {}
+        try:
+            for spec in self.PARAMS:
+                if isinstance(spec.default, (list, tuple)) and not spec.default:
+                    # rclpy cannot infer an array type from []: declare the type without a value
+                    # (a parameter file's `name: []` is likewise an unset override)
+                    self.declare_parameter(spec.name, Parameter.Type(spec.ptype), spec.descriptor())
+                else:
+                    self.declare_parameter(spec.name, spec.default, spec.descriptor())
+        except Exception as exc:  # noqa: BLE001 - rclpy raises several exception types for bad overrides
+            raise ParameterError(str(exc)) from None
+        self.params: dict[str, Any] = {n: self._current(n) for n in self._specs}
+        for name, value in self.params.items():
+            reason = self._specs[name].validate(value)
+            if reason:
+                raise ParameterError(f"parameter '{name}' {reason}")
+        reason = self.check_parameters(self.params)
+        if reason:
+            raise ParameterError(reason)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+
+    def _current(self, name: str) -> Any:
+        try:
+            return _value(self.get_parameter(name))
+        except ParameterUninitializedException:
+            return list(self._specs[name].default)
+
+    # -- hooks -----------------------------------------------------------------------
+    def check_parameters(self, params: dict[str, Any]) -> str | None:  # noqa: ARG002 - a hook
+        """Cross-parameter validation over the full candidate set; return a reason or None."""
+        return None
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        """Called after run-time parameter changes were accepted (``self.params`` is updated)."""
+
+    def make_executor(self) -> Any:
+        """The executor :func:`run_node` spins this node with (default: SingleThreadedExecutor)."""
+        return SingleThreadedExecutor()
+
+    def close(self) -> None:
+        """Release resources (flush files, stop commanding). Called once at shutdown."""
+
+    # -- helpers ---------------------------------------------------------------------
+    def _warn_throttled(self, key: str, text: str, period_s: float) -> None:
+        """Log ``text`` as a warning at most once per ``period_s`` per ``key``."""
+        now = time.monotonic()
+        if now - self._last_log.get(key, -math.inf) >= period_s:
+            self._last_log[key] = now
+            self.get_logger().warning(text)
+
+    def reject(self, key: str, message: str, period_s: float = 1.0) -> None:
+        """Count a rejected input under ``key`` and log it at most once per ``period_s``."""
+        self.rejections[key] += 1
+        self._warn_throttled(key, f"rejected ({key}, {self.rejections[key]} so far): {message}", period_s)
+
+    def _reject_parameters(self, reason: str) -> SetParametersResult:
+        """A refused parameter change: the caller gets the reason, the log shows it (at most
+        once per second; not counted with the rejected messages in :attr:`rejections`)."""
+        self.parameter_rejections += 1
+        self._warn_throttled("parameters", f"parameter change rejected ({self.parameter_rejections} "
+                                           f"so far): {reason}", 1.0)
+        return SetParametersResult(successful=False, reason=reason)
+
+    # -- parameter callbacks ---------------------------------------------------------------
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        candidate = dict(self.params)
+        for p in parameters:
+            spec = self._specs.get(p.name)
+            if spec is None:
+                continue  # use_sim_time and other rclpy-owned parameters
+            value = _value(p)
+            reason = spec.validate(value)
+            if reason:
+                return self._reject_parameters(f"parameter '{p.name}' {reason}")
+            candidate[p.name] = value
+        reason = self.check_parameters(candidate)
+        if reason:
+            return self._reject_parameters(reason)
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters: list[Parameter]) -> None:
+        changed = {p.name: _value(p) for p in parameters if p.name in self._specs}
+        if changed:
+            self.params.update(changed)
+            self.on_parameters_changed(changed)
+
+
+# --------------------------------------------------------------------------- entry point
+def help_text(node_cls: type[ParamNode], executable: str) -> str:
+    lines = [f"usage: {executable} [--ros-args -p NAME:=VALUE ... --params-file FILE.yaml]", ""]
+    lines.append(node_cls.DESCRIPTION.strip())
+    lines.append("")
+    lines.append(f"node name: {node_cls.NODE_NAME}   (parameter files: '{node_cls.NODE_NAME}: ros__parameters: ...')")
+    if node_cls.PARAMS:
+        lines.append("parameters:")
+        for p in node_cls.PARAMS:
+            lines.append(f"  {p.name} ({_TYPE_NAMES[p.ptype]}, default {p.default!r}): {p.describe()}")
+    return "\n".join(lines)
