@@ -3,6 +3,10 @@
     python benchmarks/regression_bench.py {dmp|emg|cut|bag}
     PYTHONPATH=/path/to/old/checkout python benchmarks/regression_bench.py dmp   # the old code
 
+With PYTHONPATH set, the finder of an editable install of the package is dropped first:
+otherwise it would serve the new layout's subpackages (dmp_impedance.robot, ...) to the old
+checkout's ``dmp_impedance`` and time a mix of both.
+
 Each workload uses only what both the flat layout (before issue 14's restructuring, e.g.
 a2c84a8) and the subpackages provide, importing from whichever exists, so the same command times
 both versions of the code side by side (pair the two commands in alternation with any
@@ -20,12 +24,17 @@ Prints one line with the workload's result, so that two versions can be checked 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+
+if os.environ.get("PYTHONPATH"):
+    sys.meta_path[:] = [f for f in sys.meta_path if "__editable__" not in getattr(f, "__module__", "")]
 
 
 def _first(*names: str) -> Any:
