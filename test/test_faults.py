@@ -266,7 +266,9 @@ def test_kill_bridge_robot_falls_back_to_position_hold_then_restart(faults) -> N
 
 def test_kill_fake_baxter_bridge_stops_commanding_then_restart(faults) -> None:
     stack, mon, _ = faults
-    episodes = mon.bridge_count("no_state_episodes")
+    # the baseline from a status of the bridge running now: the previous test restarted it, and
+    # the newest status held may still be the killed process's (its counters were its own)
+    episodes = int(mon.fresh_bridge_status()["no_state_episodes"])
     stack.kill("fake_baxter")
     assert wait_bridge(mon, 10.0, state="NO_STATE", reason="joint_states"), mon.bridge
     assert mon.bridge_count("no_state_episodes") >= episodes + 1
