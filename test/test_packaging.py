@@ -7,7 +7,6 @@ from __future__ import annotations
 import ast
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -16,6 +15,8 @@ from pathlib import Path
 import pytest
 
 from conftest import ROOT, VENV_BIN, executable, start_process
+
+from dmp_impedance.testing.processes import stop_process
 
 IGNORE = shutil.ignore_patterns(".venv", ".venv-*", "build", "install", "log", ".git", "__pycache__",
                                 "*.egg-info", ".pytest_cache", "dmp_impedance_demo", "out")
@@ -133,12 +134,7 @@ def test_node_and_subscriber_exchange_messages_over_dds(ros_env: dict, tmp_path:
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc, timeout=10.0)
     assert proc.returncode == 0, (tmp_path / "emg_publisher.log").read_text()
 
 

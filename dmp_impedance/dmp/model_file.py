@@ -12,6 +12,8 @@ from typing import Any
 
 import yaml
 
+from dmp_impedance.yaml_files import read_yaml_mapping
+
 MODEL_FORMAT = "dmp_impedance.ImpedanceDMP"
 MODEL_FORMAT_DMP = "dmp_impedance.DMP"
 MODEL_VERSION = 1
@@ -37,16 +39,7 @@ def write_model(path: str | Path, fmt: str, body: dict[str, Any], equations: dic
 
 def read_model(path: str | Path, fmt: str) -> dict[str, Any]:
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ValueError(f"cannot read model file {p}: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{p}: not valid YAML: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"{p}: not a dmp_impedance model (expected a mapping)")
+    doc = read_yaml_mapping(p, "model file")
     if doc.get("format") != fmt:
         raise ValueError(f"{p}: format is {doc.get('format')!r}, expected {fmt!r}")
     if doc.get("version") != MODEL_VERSION:

@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-import yaml
 
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 from dmp_impedance.suggest import closest_hint
+from dmp_impedance.yaml_files import read_yaml_mapping
 
 NODE_KEY = "dmp_planner"
 
@@ -89,14 +89,7 @@ PLANNER_PARAMETERS = ("model_path", "demo_bag", "model_out", "stiffness_topic", 
 def load_goal_file(path: str | Path) -> Goal:
     """Read one goal parameter file (``dmp_planner: ros__parameters: ...`` or ``/**:``)."""
     p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise ValueError(f"cannot read goal file {p}: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{p}: not valid YAML: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"{p}: expected '{NODE_KEY}: ros__parameters: ...'")
+    doc = read_yaml_mapping(p, "goal file")
     section = doc.get(NODE_KEY, doc.get("/**", doc.get(f"/{NODE_KEY}")))
     if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
         raise ValueError(f"{p}: expected '{NODE_KEY}: ros__parameters: ...'")

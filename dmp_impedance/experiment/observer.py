@@ -8,6 +8,7 @@ from typing import Any, Callable, Sequence
 
 from dmp_impedance import topics
 from dmp_impedance.experiment.supervisor import Supervisor
+from dmp_impedance.nodes.client import call_trigger
 
 
 class Observer:
@@ -88,19 +89,8 @@ class Observer:
         return False
 
     def trigger(self, service: str, timeout: float = 15.0) -> tuple[bool, str]:
-        from std_srvs.srv import Trigger
-
-        cli = self.node.create_client(Trigger, service)
-        try:
-            if not cli.wait_for_service(timeout_sec=timeout):
-                return False, f"service {service} not available"
-            fut = cli.call_async(Trigger.Request())
-            self.ex.spin_until_future_complete(fut, timeout_sec=timeout)
-            if not fut.done() or fut.result() is None:
-                return False, f"{service} did not answer"
-            return bool(fut.result().success), str(fut.result().message)
-        finally:
-            self.node.destroy_client(cli)
+        """Call the Trigger ``service``: ``(success, message)`` (see :func:`call_trigger`)."""
+        return call_trigger(self.node, self.ex, service, timeout)
 
     # ---------------------------------------------------------------- readiness
     def status_values(self, name: str) -> dict[str, str]:

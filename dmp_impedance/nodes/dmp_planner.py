@@ -38,7 +38,6 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
 from rclpy.clock_type import ClockType
-from rclpy.serialization import deserialize_message
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -49,8 +48,8 @@ from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 from dmp_impedance.experiment.goals import goal_problem
 from dmp_impedance.lockstep import FOREVER_NS
-from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
-from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
@@ -66,7 +65,7 @@ def _path_check(value: str) -> str | None:
     return None
 
 
-class DmpPlanner(ParamNode):
+class DmpPlanner(LockstepNode):
     NODE_NAME = "dmp_planner"
     DESCRIPTION = __doc__ or ""
     PARAMS = (
@@ -116,8 +115,6 @@ class DmpPlanner(ParamNode):
         self.state = "IDLE"
         self.tracking_error = 0.0
         self._names = list(self.skill.joint_names)
-        self.lockstep = bool(self.params["lockstep"])
-        self._tick_ns = -1             # lockstep: the newest joint-state instant
         self._next_ns = 0              # lockstep: the next instant of the setpoint grid
         self._out_ns = 0               # lockstep: stamp of the newest setpoint published
         out_qos = LOCKSTEP_QOS if self.lockstep else STREAM_QOS
@@ -241,21 +238,12 @@ class DmpPlanner(ParamNode):
         """Lockstep: the measured state from the newest tick's message (if not yet read)."""
         if self._js_raw is not None:
             raw, self._js_raw = self._js_raw, None
-            try:
-                msg = deserialize_message(raw, JointState)
-            except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
-                self.reject("joint_states", f"joint state could not be deserialized: {exc}")
+            msg = self.deserialize_or_reject(raw, JointState, "joint_states", "joint state")
+            if msg is None:
                 return
             self._on_joint_states(msg)
 
-    def make_executor(self) -> Any:
-        return lockstep_executor() if self.lockstep else super().make_executor()
 
-    def _now(self) -> float:
-        """[s]: the ROS clock, or in lockstep the newest joint-state instant."""
-        if self.lockstep:
-            return self._tick_ns * 1e-9
-        return self.get_clock().now().nanoseconds * 1e-9
 
     def _lockstep_tick(self) -> None:
         """Lockstep: step the plan if the tick reached the setpoint grid, then grant up to the next."""

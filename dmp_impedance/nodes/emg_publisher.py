@@ -33,8 +33,8 @@ from dmp_impedance.emg.sources import (
     load_recording,
 )
 from dmp_impedance.lockstep import FOREVER_NS
-from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
-from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image
@@ -64,7 +64,7 @@ def _check_gains(text: str) -> str | None:
     return None
 
 
-class EmgPublisher(ParamNode):
+class EmgPublisher(LockstepNode):
     NODE_NAME = "emg_publisher"
     DESCRIPTION = (
         "Raw sEMG stream on /emg/raw (sensor_msgs/Image 64FC1 chunks: height = samples, width = channels, "
@@ -122,13 +122,11 @@ class EmgPublisher(ParamNode):
     def __init__(self) -> None:
         super().__init__()
         self._build_source()
-        self.lockstep = bool(self.params["lockstep"])
         self.pub = self.create_publisher(Image, topics.EMG_RAW, LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
         self.info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_RAW_INFO, LATCHED_QOS)
         self.info_pub.publish(self.info.to_msg(self.NODE_NAME))
         self.sent_chunks = 0
         self.pacer: Pacer | None = None
-        self._tick_ns = -1
         self._out_ns = 0
         self.exhausted = False
         period = self.params["chunk_size"] / self.fs
@@ -200,14 +198,8 @@ class EmgPublisher(ParamNode):
                                source=self.source_kind)
 
     # ------------------------------------------------------------------ streaming
-    def make_executor(self) -> Any:
-        return lockstep_executor() if self.lockstep else super().make_executor()
-
     def _wall_clock(self) -> Any:
         return RosClock(clock_type=ClockType.STEADY_TIME)
-
-    def _now_ns(self) -> int:
-        return self._tick_ns if self.lockstep else self.get_clock().now().nanoseconds
 
     def _start_if_ready(self) -> Pacer | None:
         """The stream's pacer, created once ``wait_for_subscribers`` are matched (None until then)."""

@@ -31,7 +31,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import ParameterType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, Float64, UInt16
@@ -50,12 +49,10 @@ from dmp_impedance.nodes.runtime import SPIN_TIMEOUT_S, run_node, spin_until_sto
 from dmp_impedance.wire.templates import joint_state_template, stamped_template
 from dmp_impedance.robot.physics import (
     MODE_NAMES,
-    POSITION_MODE,
-    TORQUE_MODE,
-    VELOCITY_MODE,
     ArmSimulator,
     PhysicsParams,
 )
+from dmp_impedance.robot.joint_command import JointCommandCheck, Rejection, Resolved
 from dmp_impedance.robot.task import STATE_FIELDS, CuttingObject, CuttingTask
 
 #: the 17 names of the real robot's /robot/joint_states, alphabetical
@@ -67,7 +64,6 @@ VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=
                           durability=DurabilityPolicy.VOLATILE)
 LOCKSTEP_REPORT_S = 0.05       # lockstep: a step that waits this long (wall) is reported in /robot/state
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
-_sum = np.add.reduce            # the ufunc itself: no Python-level wrapper on the 1 kHz path
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
 
@@ -167,9 +163,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.error = False
         self.lockstep = bool(p["lockstep"])
         self.epoch_ns = LOCKSTEP_EPOCH_NS if self.lockstep else time.time_ns()
-        self._index = {n: i for i, n in enumerate(topics.LEFT_JOINT_NAMES)}
-        self._name_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}   # names -> (idx, mask)
-        self._names_by_cdr: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}   # CDR name section -> same
+        self._cmd_check = JointCommandCheck(topics.LEFT_JOINT_NAMES, cache_size=_NAME_CACHE_SIZE)
         self._cmd_reader = JointStateReader()
         self._cmd_full = np.zeros(7)
         self.commands_accepted = 0
@@ -288,38 +282,19 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     def _on_command(self, msg: JointState) -> None:
         self._command(msg.name, None, msg.position, msg.velocity, msg.effort)
 
-    def _command(self, names: Sequence[str], resolved: tuple[np.ndarray, np.ndarray] | None,
+    def _command(self, names: Sequence[str], resolved: Resolved | None,
                  position: Sequence[float], velocity: Sequence[float], effort: Sequence[float]) -> None:
-        """Validate and apply one joint command (``resolved``: the cached (index, mask) of names
-        already validated, or None to resolve ``names``)."""
+        """Validate (:class:`JointCommandCheck`) and apply one joint command (``resolved``: the
+        cached (index, mask) of names already validated, or None to resolve ``names``)."""
         if not self.sim.enabled or self.stopped:
             self.reject("disabled", "joint command while the robot is disabled (publish true on "
                         f"{topics.SET_SUPER_ENABLE})")
             return
-        n_names = len(names) if resolved is None else len(resolved[0])
-        if n_names == 0:
-            self.reject("no_names", "joint command without joint names")
+        checked = self._cmd_check.check(names, resolved, position, velocity, effort)
+        if isinstance(checked, Rejection):
+            self.reject(checked.key, checked.reason)
             return
-        n_vel, n_eff = len(velocity), len(effort)
-        n_filled = (len(position) > 0) + (n_vel > 0) + (n_eff > 0)
-        if n_filled != 1:
-            self.reject("mode", f"joint command must fill exactly one of position/velocity/effort, got {n_filled}")
-            return
-        mode, vals = ((TORQUE_MODE, effort) if n_eff else (VELOCITY_MODE, velocity) if n_vel
-                      else (POSITION_MODE, position))
-        if len(vals) != n_names:
-            self.reject("length", f"{MODE_NAMES[mode]} has {len(vals)} values for {n_names} names")
-            return
-        if resolved is None:
-            resolved = self._resolve_names(names)
-            if resolved is None:
-                return
-        idx_arr, mask = resolved
-        values = np.asarray(vals, dtype=float)
-        # the sum is finite when every value is (a finite sum may still overflow: then check each)
-        if not math.isfinite(_sum(values)) and not np.isfinite(values).all():
-            self.reject("non_finite", f"{MODE_NAMES[mode]} command contains NaN/inf")
-            return
+        mode, (idx_arr, mask), values = checked
         full = self._cmd_full
         full[idx_arr] = values
         with self.lock:
@@ -329,41 +304,25 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if prev != mode:
             self._state_dirty = True
 
-    def _resolve_names(self, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray] | None:
-        """(joint indices, mask) of a command's names (cached), or None after a logged rejection."""
-        key = tuple(names)
-        cached = self._name_cache.get(key)
-        if cached is None:
-            idx = [self._index.get(n, -1) for n in names]
-            if -1 in idx:
-                bad = [n for n, i in zip(names, idx) if i < 0]
-                self.reject("unknown_joint", f"unknown joint name(s) {bad}; expected a subset of {list(self._index)}")
-                return None
-            if len(set(idx)) != len(idx):
-                self.reject("duplicate_joint", "joint command names a joint twice")
-                return None
-            mask = np.zeros(7, dtype=bool)
-            mask[idx] = True
-            cached = (np.array(idx), mask)
-            if len(self._name_cache) < _NAME_CACHE_SIZE:
-                self._name_cache[key] = cached
-        return cached
+    def _finite(self, msg: Float64, key: str, what: str) -> float | None:
+        """``msg.data``, or None after a counted rejection if it is NaN/inf."""
+        v = float(msg.data)
+        if not math.isfinite(v):
+            self.reject(key, f"{what} must be finite, got {v}")
+            return None
+        return v
 
     def _on_timeout(self, msg: Float64) -> None:
-        v = float(msg.data)
-        if not math.isfinite(v):
-            self.reject("timeout", f"joint_command_timeout must be finite, got {v}")
-            return
-        with self.lock:
-            self.sim.command_timeout = max(0.0, v)
+        v = self._finite(msg, "timeout", "joint_command_timeout")
+        if v is not None:
+            with self.lock:
+                self.sim.command_timeout = max(0.0, v)
 
     def _on_speed_ratio(self, msg: Float64) -> None:
-        v = float(msg.data)
-        if not math.isfinite(v):
-            self.reject("speed_ratio", f"speed ratio must be finite, got {v}")
-            return
-        with self.lock:
-            self.sim.speed_ratio = min(1.0, max(0.0, v))
+        v = self._finite(msg, "speed_ratio", "speed ratio")
+        if v is not None:
+            with self.lock:
+                self.sim.speed_ratio = min(1.0, max(0.0, v))
 
     def _on_suppress(self, _msg: Empty) -> None:
         with self.lock:
@@ -587,20 +546,16 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     def _apply_raw_command(self, raw: bytes) -> None:
         """Validate and apply one serialized joint command (see :meth:`_poll_commands`)."""
         view = self._cmd_reader.read(raw)
-        resolved = None if view is None else self._names_by_cdr.get(view[0])
+        resolved = None if view is None else self._cmd_check.by_cdr.get(view[0])
         if view is not None and resolved is not None:
             self._command((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]  # arrays
             return
-        try:
-            msg = deserialize_message(raw, JointState)
-        except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
-            self.reject("malformed", f"joint command could not be deserialized: {exc}")
+        msg = self.deserialize_or_reject(raw, JointState, "malformed", "joint command")
+        if msg is None:
             return
         self._on_command(msg)
-        if view is not None and len(self._names_by_cdr) < _NAME_CACHE_SIZE:
-            cached = self._name_cache.get(tuple(msg.name))
-            if cached is not None:
-                self._names_by_cdr[view[0]] = cached
+        if view is not None:
+            self._cmd_check.remember_cdr(view[0], msg.name)
 
     def _snapshot(self) -> tuple[Any, ...]:
         s = self.sim

@@ -58,8 +58,8 @@ from dmp_impedance import topics
 from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
 from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
-from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
-from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.runtime import run_node
@@ -67,12 +67,11 @@ from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.templates import joint_state_template
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
-from rclpy.serialization import deserialize_message
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
 
-class ImpedanceBridge(ParamNode):
+class ImpedanceBridge(LockstepNode):
     NODE_NAME = "impedance_bridge"
     DESCRIPTION = __doc__ or ""
     PARAMS = (
@@ -139,8 +138,6 @@ class ImpedanceBridge(ParamNode):
         self.state, self.reason = WAITING, "joint_states,setpoint,stiffness"
         self.holds = 0                # hold episodes entered (setpoint/stiffness stale)
         self.no_state_episodes = 0    # episodes of stale joint states after the first setpoint
-        self.lockstep = bool(self.params["lockstep"])
-        self._tick_ns = -1            # lockstep: the instant being (or last) processed
         self._pending_ns: int | None = None
         self._sp_newest_ns = self._k_newest_ns = self._cmd_out_ns = 0
         in_qos = LOCKSTEP_QOS if self.lockstep else SENSOR_QOS
@@ -201,14 +198,7 @@ class ImpedanceBridge(ParamNode):
                 self.law = self._make_law()
                 self.law.reset(k)
 
-    def make_executor(self) -> Any:
-        return lockstep_executor() if self.lockstep else super().make_executor()
 
-    def _now(self) -> float:
-        """Time of the watchdogs [s]: the ROS clock, or in lockstep the instant being processed."""
-        if self.lockstep:
-            return self._tick_ns * 1e-9
-        return self.get_clock().now().nanoseconds * 1e-9
 
     # ------------------------------------------------------------------ lockstep
     def _upstream_received(self, _peer: str) -> int:
@@ -270,10 +260,8 @@ class ImpedanceBridge(ParamNode):
         view = self._js_reader.read(raw)
         known = None if view is None else self._js_index.get(view[0])
         if view is None or known is None or len(view[1]) != known[1] or len(view[2]) != known[1]:
-            try:
-                msg = deserialize_message(raw, JointState)
-            except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
-                self.reject("joint_states", f"joint state could not be deserialized: {exc}")
+            msg = self.deserialize_or_reject(raw, JointState, "joint_states", "joint state")
+            if msg is None:
                 return
             self._on_state(msg, None)
             if view is not None and self._state_index is not None and self._state_index[0] == tuple(msg.name):

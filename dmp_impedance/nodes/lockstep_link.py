@@ -11,6 +11,7 @@ from sensor_msgs.msg import TimeReference
 
 from dmp_impedance import topics
 from dmp_impedance.lockstep import GrantBook
+from dmp_impedance.nodes.params import ParamNode
 from dmp_impedance.nodes.qos import GRANT_QOS, LOCKSTEP_QOS
 
 _TIME = struct.Struct("<iI")                    # builtin_interfaces/Time in CDR (little-endian)
@@ -26,6 +27,32 @@ def lockstep_executor(context: Any = None) -> Any:
     round trip p50 214 us with the EventsExecutor against 749 us with the SingleThreadedExecutor.
     """
     return EventsExecutor(context=context)
+
+
+class LockstepNode(ParamNode):
+    """A :class:`ParamNode` that can take part in the lockstep protocol.
+
+    Its ``PARAMS`` hold a read-only boolean ``lockstep``. With it set, the node spins
+    :func:`lockstep_executor` and its time is the newest tick it has processed,
+    ``self._tick_ns`` [ns] (set by the node's tick callback), instead of the ROS clock.
+    """
+
+    def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.lockstep = bool(self.params["lockstep"])
+        self._tick_ns = -1      # lockstep: the newest tick (joint-state instant) processed [ns]
+
+    def make_executor(self) -> Any:
+        return lockstep_executor() if self.lockstep else super().make_executor()
+
+    def _now_ns(self) -> int:
+        """The node's time [ns]: the ROS clock, or in lockstep the newest tick processed."""
+        return self._tick_ns if self.lockstep else self.get_clock().now().nanoseconds
+
+    def _now(self) -> float:
+        """The node's time [s] (see :meth:`_now_ns`)."""
+        return self._now_ns() * 1e-9
+
 
 class LockstepLink:
     """A node's end of the lockstep protocol (:mod:`dmp_impedance.lockstep`).

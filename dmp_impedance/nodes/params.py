@@ -32,6 +32,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 
 
 class ParameterError(ValueError):
@@ -238,6 +239,15 @@ class ParamNode(Node):
         """Count a rejected input under ``key`` and log it at most once per ``period_s``."""
         self.rejections[key] += 1
         self._warn_throttled(key, f"rejected ({key}, {self.rejections[key]} so far): {message}", period_s)
+
+    def deserialize_or_reject(self, raw: bytes, msg_type: type, key: str, what: str) -> Any | None:
+        """``raw`` CDR bytes as a ``msg_type`` message, or ``None`` after counting a rejection
+        under ``key`` ("``what`` could not be deserialized: ...")."""
+        try:
+            return deserialize_message(raw, msg_type)
+        except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
+            self.reject(key, f"{what} could not be deserialized: {exc}")
+            return None
 
     def _reject_parameters(self, reason: str) -> SetParametersResult:
         """A refused parameter change: the caller gets the reason, the log shows it (at most

@@ -16,29 +16,23 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
+
+def _keep_last(depth: int, reliability: ReliabilityPolicy, durability: DurabilityPolicy) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                      durability=durability)
+
+
 #: Publishers of data streams (joint states, EMG chunks, setpoints, stiffness) and subscribers that
 #: must not lose samples (recorder, estimator): reliable, volatile, keep-last 50.
-STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=50,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
+STREAM_QOS = _keep_last(50, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
 #: Commands where only the newest matters (joint commands, torque): reliable, depth 1.
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
+COMMAND_QOS = _keep_last(1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
 #: Sensor data where only the newest sample matters (the control path's inputs): best-effort,
 #: volatile, keep-last 5 (rclpy's ``qos_profile_sensor_data``). A lost sample is simply replaced by
 #: the next one; a reliable reader would hold every later sample back until the lost one is repaired.
-SENSOR_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=5,
-    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
-)
+SENSOR_QOS = _keep_last(5, ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE)
 #: Latched configuration/status (robot state, timeouts): reliable, transient local, depth 1.
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LATCHED_QOS = _keep_last(1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: Every link of the lockstep protocol (ticks, the data peers act on, grants; see
 #: :mod:`dmp_impedance.lockstep`): reliable, transient local, keep-last 1000. A peer that matches
@@ -48,12 +42,6 @@ LATCHED_QOS = QoSProfile(
 #: unacknowledged sample when its history is full (measured: a recorder 0.5 s behind a 1 kHz
 #: stream lost 159 joint states with depth 100), so it must exceed every observer's lookahead
 #: times the fastest stream: 1000 = 5 x (0.2 s x 1 kHz).
-LOCKSTEP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LOCKSTEP_QOS = _keep_last(1000, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
 #: /lockstep/grant: the newest grant of each peer is what counts (late joiners get it)
-GRANT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+GRANT_QOS = _keep_last(1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)

@@ -28,8 +28,8 @@ from dmp_impedance import topics
 from dmp_impedance.emg.calibration import Calibration
 from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
-from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
-from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.emg_msgs import (
@@ -93,7 +93,7 @@ def _check_file(loader: Any) -> Any:
     return check
 
 
-class StiffnessEstimatorNode(ParamNode):
+class StiffnessEstimatorNode(LockstepNode):
     NODE_NAME = "stiffness_estimator"
     DESCRIPTION = (
         "Causal sEMG envelope (band-pass 20-450 Hz, notch, rectification, moving average, 2 Hz low-pass), "
@@ -164,7 +164,6 @@ class StiffnessEstimatorNode(ParamNode):
         self.env_pub = self.create_publisher(Image, topics.EMG_ENVELOPE, STREAM_QOS)
         self.env_info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_ENVELOPE_INFO, LATCHED_QOS)
         self.p_pub = self.create_publisher(JointState, topics.STIFFNESS_INDICATOR, STREAM_QOS)
-        self.lockstep = bool(self.params["lockstep"])
         self._rx_ns = self._out_ns = 0    # lockstep: newest chunk received, newest output published
         self.k_pub = self.create_publisher(JointState, topics.STIFFNESS_JOINT,
                                            LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
@@ -308,8 +307,6 @@ class StiffnessEstimatorNode(ParamNode):
             return
         self._configure(info)
 
-    def make_executor(self) -> Any:
-        return lockstep_executor() if self.lockstep else super().make_executor()
 
     def _received(self, _peer: str) -> int:
         return self._rx_ns

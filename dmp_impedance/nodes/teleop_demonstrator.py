@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import struct
 import sys
-from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import Image, JointState
@@ -27,8 +26,8 @@ from std_msgs.msg import Float64
 from dmp_impedance import topics
 from dmp_impedance.robot.baxter import JOINT_NAMES, LeftArm
 from dmp_impedance.experiment.demonstration import CutDemonstration
-from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
-from dmp_impedance.nodes.params import Param, ParamNode, ParameterError
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 
@@ -36,7 +35,7 @@ _D = CutDemonstration()
 _TIME = struct.Struct("<iI")   # builtin_interfaces/Time right after the 4-byte CDR encapsulation
 
 
-class TeleopDemonstrator(ParamNode):
+class TeleopDemonstrator(LockstepNode):
     NODE_NAME = "teleop_demonstrator"
     DESCRIPTION = __doc__ or ""
     PARAMS = (
@@ -71,8 +70,6 @@ class TeleopDemonstrator(ParamNode):
             self.q = self.demo.joint_trajectory(self.t, LeftArm())
         except ValueError as exc:
             raise ParameterError(str(exc)) from None
-        self.lockstep = bool(p["lockstep"])
-        self._tick_ns = -1
         self._next_ns = -1          # lockstep: instant of the next command
         self._start_rx_ns = 0       # lockstep: stamp of the newest start_topic message received
         self._out_ns = 0            # lockstep: stamp of the newest command
@@ -99,13 +96,7 @@ class TeleopDemonstrator(ParamNode):
         self.get_logger().info(f"demonstration: {self.demo.duration:.1f} s cut at x={self.demo.x}, "
                                f"y={self.demo.y}, z {self.demo.z_start} -> {self.demo.z_end} m")
 
-    def make_executor(self) -> Any:
-        return lockstep_executor() if self.lockstep else super().make_executor()
 
-    def _now(self) -> float:
-        if self.lockstep:
-            return self._tick_ns * 1e-9
-        return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_tick_raw(self, raw: bytes) -> None:
         sec, nanosec = _TIME.unpack_from(raw, 4)

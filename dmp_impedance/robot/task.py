@@ -47,11 +47,11 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-import yaml
 
 from dmp_impedance.robot.baxter import LeftArm
 from dmp_impedance.resources import config_path
 from dmp_impedance.suggest import closest_hint
+from dmp_impedance.yaml_files import read_yaml_mapping
 
 STATE_FIELDS = ("depth", "progress", "success", "force_z", "front_z", "tip_z", "penetration",
                 "in_contact", "cutting", "stalled", "thickness", "peak_force_z",
@@ -248,13 +248,7 @@ class CuttingObject:
             path = config_path("objects", f"{name_or_path}.yaml")
         if not path.is_file():
             raise ValueError(f"object file not found: {path}")
-        with open(path, encoding="utf-8") as fh:
-            try:
-                data = yaml.safe_load(fh)
-            except yaml.YAMLError as exc:
-                raise ValueError(f"object file {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-        if not isinstance(data, dict):
-            raise ValueError(f"object file {path}: expected a mapping")
+        data = read_yaml_mapping(path, "object file")
         return CuttingObject.from_dict(data, str(path))
 
 

@@ -14,7 +14,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from dmp_impedance.testing.processes import executable
+from dmp_impedance.nodes.client import call_trigger, spin_for
+from dmp_impedance.testing.processes import executable, stop_processes
 
 LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
 
@@ -135,27 +136,10 @@ class Monitor:
     # -- waiting
     def spin(self, seconds: float, until: Callable[[], bool] | None = None) -> bool:
         """Spin for ``seconds`` or until ``until()`` is true (returned)."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.01)
-            if until is not None and until():
-                return True
-        return until() if until is not None else True
+        return spin_for(self.ex, seconds, until)
 
     def trigger(self, service: str, timeout: float = 20.0) -> tuple[bool, str]:
-        from std_srvs.srv import Trigger
-
-        cli = self.node.create_client(Trigger, service)
-        try:
-            if not cli.wait_for_service(timeout_sec=timeout):
-                return False, f"{service} not available"
-            fut = cli.call_async(Trigger.Request())
-            self.ex.spin_until_future_complete(fut, timeout_sec=timeout)
-            if not fut.done() or fut.result() is None:
-                return False, f"{service} did not answer"
-            return bool(fut.result().success), fut.result().message
-        finally:
-            self.node.destroy_client(cli)
+        return call_trigger(self.node, self.ex, service, timeout)
 
     def start_plan(self, timeout: float = 30.0) -> None:
         """Call /dmp_planner/start until it accepts (it needs fresh joint states first)."""
@@ -214,17 +198,8 @@ class Stack:
         return name in self.procs and self.procs[name].poll() is None
 
     def stop_all(self) -> dict[str, int]:
-        codes = {}
-        for p in reversed(list(self.procs.values())):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for name, p in reversed(list(self.procs.items())):
-            try:
-                codes[name] = p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                codes[name] = p.wait()
-        return codes
+        """Stop every node (SIGINT, last started first); their exit codes by name."""
+        return stop_processes(dict(reversed(list(self.procs.items()))), timeout=15.0)[0]
 
 
 def stack_argv(model: Path, bag_dir: Path, bridge_mode: str = "tele", tau: float = 20.0,

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Mapping
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -40,3 +41,21 @@ def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: floa
                 proc.kill()
             proc.wait(10)
     return proc.returncode
+
+
+def stop_processes(procs: Mapping[str, subprocess.Popen], timeout: float = 15.0) -> tuple[dict[str, int], list[str]]:
+    """SIGINT every running process of ``procs`` at once (they shut down in parallel), then wait
+    up to ``timeout`` s for each in turn and SIGKILL those still running. Returns the exit codes
+    by name and the names that had to be killed."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    codes: dict[str, int] = {}
+    killed: list[str] = []
+    for name, p in procs.items():
+        try:
+            codes[name] = p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            killed.append(name)
+            codes[name] = stop_process(p, signal.SIGKILL, timeout)
+    return codes, killed

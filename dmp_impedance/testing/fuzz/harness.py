@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import random
-import signal
 import subprocess
 import threading
 import time
@@ -13,6 +12,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dmp_impedance.testing.processes import stop_process, stop_processes
+from dmp_impedance.nodes.client import spin_for
 from dmp_impedance.testing.fuzz.values import FUZZ, Gen, INF, LEFT, NAN, NODES, REJECTING_NODES
 from dmp_impedance.testing.fuzz.messages import CONFUSED, Messages, TOPICS, _import, _noop
 from dmp_impedance.testing.fuzz.params import _empty_value, param_cases
@@ -48,17 +49,9 @@ class Harness:
             self.procs[name] = self.start_process([self.executable(name), *args[name]], self.env, self.logs[name])
 
     def stop_nodes(self, timeout: float = 20.0) -> dict[str, int]:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        codes = {}
-        for name, p in self.procs.items():
-            try:
-                codes[name] = p.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                codes[name] = p.wait()
-                self.stats.violation(f"{name} did not exit within {timeout} s of SIGINT (killed)")
+        codes, killed = stop_processes(self.procs, timeout)
+        for name in killed:
+            self.stats.violation(f"{name} did not exit within {timeout} s of SIGINT (killed)")
         self.stats.exit_codes = codes
         return codes
 
@@ -162,12 +155,7 @@ class Harness:
             self.node = None
 
     def spin(self, seconds: float, until: Callable[[], bool] | None = None) -> bool:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.01)
-            if until is not None and until():
-                return True
-        return until() if until is not None else True
+        return spin_for(self.ex, seconds, until)
 
     # ------------------------------------------------------------------ monitor
     @staticmethod
@@ -550,12 +538,7 @@ class Harness:
                 if rc is None and time.monotonic() - t0 < timeout:
                     continue
                 if rc is None:
-                    proc.send_signal(signal.SIGINT)
-                    try:
-                        proc.wait(timeout=10)
-                    except subprocess.TimeoutExpired:
-                        proc.kill()
-                        proc.wait()
+                    stop_process(proc, timeout=10.0)
                     rc = "running"
                 running.remove(item)
                 text = log.read_text(errors="replace")
