@@ -37,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
     if reason:
         raise CliError(f"{args.params}: {reason}")
     plan = skill.rollout(dt=args.dt, **goal.rollout_kwargs())
+    assert plan.qd is not None  # rollout(derivatives=True), the default
     header = ",".join(["t"] + [f"q_{n}" for n in skill.joint_names] + [f"qd_{n}" for n in skill.joint_names]
                       + [f"k_{n}" for n in skill.stiffness_names])
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -43,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     skill.save(args.out)
     rmse = skill.dmp.fit_rmse
+    assert rmse is not None  # set by train()'s fit
     print(f"learned {skill.n_joints} joints + {skill.n_stiffness} stiffness from {len(demo.t)} samples "
           f"({demo.t[-1]:.2f} s, bag window {demo.trimmed[0]:.2f}..{demo.trimmed[1]:.2f} s); "
           f"forcing fit rmse max {rmse.max():.3g}; wrote {args.out}")

@@ -8,7 +8,7 @@ functions (see :data:`BAND_MIN_EXPONENT` and :class:`Basis`); the design matrix 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -60,6 +60,9 @@ class Basis:
 
     centres: np.ndarray  # (n_basis,)
     widths: np.ndarray   # (n_basis,)
+    # derived by __post_init__ (_band_layout); not constructor arguments, not compared
+    band_width: int = field(init=False, repr=False, compare=False)
+    _stride: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         w, stride = _band_layout(np.asarray(self.centres, float), np.asarray(self.widths, float))

@@ -13,12 +13,21 @@ of the spring-damper and the first-order-hold input matrices); :mod:`dmp_impedan
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
+import numpy.typing as npt
+
+from dmp_impedance.typing_aliases import FloatArray
 
 
-def expm_spring_damper(K: float, D: float, h: Any) -> tuple[Any, Any, Any, Any]:
+@overload
+def expm_spring_damper(K: float, D: float, h: float) -> tuple[float, float, float, float]: ...
+@overload
+def expm_spring_damper(K: float, D: float, h: npt.NDArray[np.floating[Any]]
+                       ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]: ...
+def expm_spring_damper(K: float, D: float, h: float | npt.NDArray[np.floating[Any]]
+                       ) -> tuple[Any, Any, Any, Any]:
     """Entries ``(p11, p12, p21, p22)`` of ``exp(A h)``, ``A = [[0, 1], [-K, -D]]``.
 
     ``h`` (normalised time) is a float or an array. Closed form via Cayley-Hamilton:

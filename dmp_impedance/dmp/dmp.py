@@ -52,9 +52,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence, cast, overload
 
 import numpy as np
+import numpy.typing as npt
 import scipy.linalg
 import scipy.signal
 
@@ -66,6 +67,8 @@ from dmp_impedance.dmp.validation import as_finite_array, as_positive, as_vector
 
 FORMULATIONS = ("pastor", "ijspeert")
 DEFAULT_ALPHA_S = math.log(100.0)  # phase = 0.01 at t = tau
+#: several demonstrations for :meth:`DMP.fit`: ``[(t_1, Y_1), (t_2, Y_2), ...]``
+Demos = Sequence[tuple[npt.ArrayLike, npt.ArrayLike]]
 
 
 
@@ -80,7 +83,7 @@ class Trajectory:
     ydd: np.ndarray | None
     s: np.ndarray
 
-    def __iter__(self):  # allows ``t, Y, Yd, Ydd = dmp.rollout()``
+    def __iter__(self) -> Iterator[np.ndarray | None]:  # allows ``t, Y, Yd, Ydd = dmp.rollout()``
         return iter((self.t, self.y, self.yd, self.ydd))
 
 
@@ -184,6 +187,10 @@ class DMP:
             raise RuntimeError("tau unknown: fit first or pass tau")
         return np.exp(-self.alpha_s * np.asarray(t, dtype=float) / tau)
 
+    @overload
+    def goal_gate(self, s: float) -> float: ...
+    @overload
+    def goal_gate(self, s: np.ndarray) -> np.ndarray: ...
     def goal_gate(self, s: np.ndarray | float) -> np.ndarray | float:
         """The Pastor goal-shift gate ``gamma(s) = s ** goal_gate_power`` (phase array or float);
         the one implementation, used by fitting, :meth:`rollout` and :class:`OnlineState`."""
@@ -193,7 +200,7 @@ class DMP:
         return s ** p
 
     # ------------------------------------------------------------------ learning
-    def fit(self, t: Any, Y: Any = None) -> "DMP":
+    def fit(self, t: npt.ArrayLike | Demos, Y: npt.ArrayLike | None = None) -> "DMP":
         """Learn the weights from one demonstration ``(t (N,), Y (N, n_dims))`` or from several.
 
         Several demonstrations: pass ``t`` as a sequence of ``(t_i, Y_i)`` pairs (``Y=None``);
@@ -261,8 +268,10 @@ class DMP:
         self._online = None
         return self
 
-    def _demos(self, t: Any, Y: Any) -> list[tuple[np.ndarray, np.ndarray]]:
-        pairs = [(t, Y)] if Y is not None else list(t)
+    def _demos(self, t: npt.ArrayLike | Demos, Y: npt.ArrayLike | None
+               ) -> list[tuple[np.ndarray, np.ndarray]]:
+        # with Y, t is one demonstration's times; without, the sequence of (t_i, Y_i) pairs
+        pairs = [(cast(npt.ArrayLike, t), Y)] if Y is not None else list(cast(Demos, t))
         if not pairs:
             raise ValueError("no demonstration given")
         out = []
@@ -312,11 +321,11 @@ class DMP:
     def rollout(
         self,
         *,
-        y0: Any = None,
-        goal: Any = None,
+        y0: npt.ArrayLike | None = None,
+        goal: npt.ArrayLike | None = None,
         tau: float | None = None,
         dt: float | None = None,
-        yd0: Any = None,
+        yd0: npt.ArrayLike | None = None,
         duration: float | None = None,
         derivatives: bool = True,
     ) -> Trajectory:
@@ -349,7 +358,9 @@ class DMP:
         z0 = y0 - goal
         v0 = tau * yd0
         single = len(self._gain_groups) == 1
-        YT = VT = None
+        # (n_dims, n): the single group's own arrays, or filled group by group
+        YT: np.ndarray | None = None
+        VT: np.ndarray | None = None
         if not single:
             YT = np.empty((self.n_dims, n))
             VT = np.empty((self.n_dims, n))
@@ -378,6 +389,7 @@ class DMP:
             if single:
                 YT = Yg
             else:
+                assert YT is not None  # allocated above when not single
                 YT[dims] = Yg
             if not derivatives:
                 continue
@@ -395,9 +407,12 @@ class DMP:
             if single:
                 VT = Vg
             else:
+                assert VT is not None  # allocated above when not single
                 VT[dims] = Vg
+        assert YT is not None  # the loop ran over at least one gain group
         if not derivatives:
             return Trajectory(t, YT.T, None, None, s)
+        assert VT is not None  # computed with the derivatives
         FT = FT[:, :n]
         YdT = VT * (1.0 / tau)
         YddT = np.subtract(goal[:, None], YT)
@@ -409,8 +424,8 @@ class DMP:
         return Trajectory(t, Y, Yd, Ydd, s)
 
     # ------------------------------------------------------------------ online stepping
-    def reset(self, y0: Any = None, goal: Any = None, tau: float | None = None,
-              yd0: Any = None) -> None:
+    def reset(self, y0: npt.ArrayLike | None = None, goal: npt.ArrayLike | None = None,
+              tau: float | None = None, yd0: npt.ArrayLike | None = None) -> None:
         """Start online execution at ``y0`` (default: demo start) with velocity ``yd0``."""
         self.require_fitted()
         assert self.y0 is not None and self.goal is not None and self.tau is not None
@@ -420,7 +435,7 @@ class DMP:
         yd0 = np.zeros(self.n_dims) if yd0 is None else as_vector("yd0", yd0, self.n_dims)
         self._online = OnlineState(self, y0, yd0, goal, tau)
 
-    def set_goal(self, goal: Any) -> None:
+    def set_goal(self, goal: npt.ArrayLike) -> None:
         """Change the goal during online execution (filtered: no jump in acceleration)."""
         self.online.set_goal(as_vector("goal", goal, self.n_dims))
 
@@ -450,6 +465,7 @@ class DMP:
     def to_dict(self) -> dict[str, Any]:
         self.require_fitted()
         assert self.weights is not None and self.y0 is not None and self.goal is not None
+        assert self.amplitude is not None  # set with the weights, by fit() or from_dict()
         return {
             "n_dims": self.n_dims,
             "n_basis": self.n_basis,

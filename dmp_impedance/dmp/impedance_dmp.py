@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Sequence, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from dmp_impedance.dmp.dmp import DMP
 from dmp_impedance.dmp.online import OnlineState
@@ -38,6 +39,8 @@ class Plan:
 
 
 STIFFNESS_ENCODINGS = ("log", "linear")
+#: several demonstrations for :meth:`ImpedanceDMP.fit`: ``[(t_1, q_1, k_1), ...]``
+ImpedanceDemos = Sequence[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike]]
 
 
 @dataclass
@@ -139,13 +142,17 @@ class ImpedanceDMP:
         return k, kd
 
     # ------------------------------------------------------------------ learning
-    def fit(self, t: Any, q: Any = None, k: Any = None) -> "ImpedanceDMP":
+    def fit(self, t: npt.ArrayLike | ImpedanceDemos, q: npt.ArrayLike | None = None,
+            k: npt.ArrayLike | None = None) -> "ImpedanceDMP":
         """Learn from ``t`` (N,), ``q`` (N, n_joints) rad and ``k`` (N, n_stiffness).
 
         Several demonstrations: ``fit([(t1, q1, k1), (t2, q2, k2), ...])``.
         """
-        triples = [(t, q, k)] if q is not None else list(t)
-        demos = []
+        if q is not None:  # one demonstration (a missing k is rejected below, as NaN)
+            triples = [(cast(npt.ArrayLike, t), q, cast(npt.ArrayLike, k))]
+        else:              # t is the sequence of (t_i, q_i, k_i) demonstrations
+            triples = list(cast(ImpedanceDemos, t))
+        demos: list[tuple[npt.ArrayLike, npt.ArrayLike]] = []
         for i, trip in enumerate(triples):
             if len(trip) != 3:
                 raise ValueError("each demonstration must be a (t, q, k) triple")
@@ -169,27 +176,35 @@ class ImpedanceDMP:
     def tau(self) -> float | None:
         return self.dmp.tau
 
+    def _require_fitted(self) -> tuple[np.ndarray, np.ndarray]:
+        """The demonstrated start and goal (encoded) of the fitted DMP; RuntimeError before."""
+        d = self.dmp
+        d.require_fitted()
+        assert d.y0 is not None and d.goal is not None  # set together with the weights
+        return d.y0, d.goal
+
     @property
     def q_start(self) -> np.ndarray:
-        self.dmp.require_fitted()
-        return self.dmp.y0[self._jk].copy()
+        y0, _ = self._require_fitted()
+        return y0[self._jk].copy()
 
     @property
     def q_goal(self) -> np.ndarray:
-        self.dmp.require_fitted()
-        return self.dmp.goal[self._jk].copy()
+        _, goal = self._require_fitted()
+        return goal[self._jk].copy()
 
     @property
     def k_start(self) -> np.ndarray:
-        self.dmp.require_fitted()
-        return self.decode(self.dmp.y0[self._ks])[0]
+        y0, _ = self._require_fitted()
+        return self.decode(y0[self._ks])[0]
 
     @property
     def k_goal(self) -> np.ndarray:
-        self.dmp.require_fitted()
-        return self.decode(self.dmp.goal[self._ks])[0]
+        _, goal = self._require_fitted()
+        return self.decode(goal[self._ks])[0]
 
-    def _full(self, q: Any, k: Any, default: np.ndarray, what: str) -> np.ndarray:
+    def _full(self, q: npt.ArrayLike | None, k: npt.ArrayLike | None, default: np.ndarray,
+              what: str) -> np.ndarray:
         y = default.copy()
         if q is not None:
             y[self._jk] = as_vector(f"q_{what}", q, self.n_joints)
@@ -202,16 +217,17 @@ class ImpedanceDMP:
         return y
 
     # ------------------------------------------------------------------ rollout
-    def rollout(self, *, q_goal: Any = None, k_goal: Any = None, tau: float | None = None,
-                dt: float | None = None, q0: Any = None, k0: Any = None, qd0: Any = None,
+    def rollout(self, *, q_goal: npt.ArrayLike | None = None, k_goal: npt.ArrayLike | None = None,
+                tau: float | None = None, dt: float | None = None, q0: npt.ArrayLike | None = None,
+                k0: npt.ArrayLike | None = None, qd0: npt.ArrayLike | None = None,
                 duration: float | None = None, derivatives: bool = True) -> Plan:
         """Plan the joint trajectory and stiffness profile for new goals / duration / start.
 
         ``derivatives=False``: positions and stiffness only (``qd``, ``qdd``, ``kd`` are None)."""
         d = self.dmp
-        d.require_fitted()
-        goal = self._full(q_goal, k_goal, d.goal, "goal")
-        y0 = self._full(q0, k0, d.y0, "start")
+        demo_y0, demo_goal = self._require_fitted()
+        goal = self._full(q_goal, k_goal, demo_goal, "goal")
+        y0 = self._full(q0, k0, demo_y0, "start")
         yd0 = None
         if qd0 is not None:
             yd0 = np.zeros(d.n_dims)
@@ -221,21 +237,24 @@ class ImpedanceDMP:
         if not derivatives:
             k, _ = self.decode(tr.y[:, self._ks])
             return Plan(tr.t, tr.y[:, self._jk], None, None, k, None, tr.s)
+        assert tr.yd is not None and tr.ydd is not None  # rollout(derivatives=True)
         k, kd = self.decode(tr.y[:, self._ks], tr.yd[:, self._ks])
         return Plan(tr.t, tr.y[:, self._jk], tr.yd[:, self._jk], tr.ydd[:, self._jk], k, kd, tr.s)
 
     # ------------------------------------------------------------------ online
-    def reset(self, q0: Any = None, k0: Any = None, q_goal: Any = None, k_goal: Any = None,
-              tau: float | None = None, qd0: Any = None) -> None:
+    def reset(self, q0: npt.ArrayLike | None = None, k0: npt.ArrayLike | None = None,
+              q_goal: npt.ArrayLike | None = None, k_goal: npt.ArrayLike | None = None,
+              tau: float | None = None, qd0: npt.ArrayLike | None = None) -> None:
         """Start online execution (e.g. from the measured joint state)."""
         d = self.dmp
-        d.require_fitted()
+        demo_y0, demo_goal = self._require_fitted()
         yd0 = np.zeros(d.n_dims)
         if qd0 is not None:
             yd0[self._jk] = as_vector("qd0", qd0, self.n_joints)
-        d.reset(self._full(q0, k0, d.y0, "start"), self._full(q_goal, k_goal, d.goal, "goal"), tau, yd0)
+        d.reset(self._full(q0, k0, demo_y0, "start"), self._full(q_goal, k_goal, demo_goal, "goal"),
+                tau, yd0)
 
-    def set_goal(self, q_goal: Any = None, k_goal: Any = None) -> None:
+    def set_goal(self, q_goal: npt.ArrayLike | None = None, k_goal: npt.ArrayLike | None = None) -> None:
         """Change joint and/or stiffness goal during execution (smooth)."""
         st = self.dmp.online
         self.dmp.set_goal(self._full(q_goal, k_goal, st.goal_target, "goal"))
@@ -250,9 +269,10 @@ class ImpedanceDMP:
         """
         self.dmp.step(dt, tracking_error)
         st = self.dmp.online
-        if self._out is None or self._out_state is not st:
-            self._bind_output(st)
-        out, raw, same = self._out, self._raw, self._same
+        out = self._out
+        if out is None or self._out_state is not st:
+            out = self._bind_output(st)
+        raw, same = self._raw, self._same
         k, kd = out.k, out.kd
         if self.stiffness_encoding == "log":
             np.exp(self._ys, out=raw)
@@ -266,8 +286,9 @@ class ImpedanceDMP:
         out.s = st.s
         return out
 
-    def _bind_output(self, st: OnlineState) -> None:
-        """Views of the online state ``st`` for :meth:`step`, and its work buffers."""
+    def _bind_output(self, st: OnlineState) -> StepOutput:
+        """Views of the online state ``st`` for :meth:`step`, and its work buffers; returns the
+        new output (also kept as ``_out``)."""
         jk, ks = self._jk, self._ks
         n = self.n_stiffness
         self._out_state = st
@@ -275,6 +296,7 @@ class ImpedanceDMP:
         self._ys, self._yds = st.y[ks], st.yd[ks]          # encoded stiffness and its rate (views)
         self._raw = np.empty(n)                             # decoded stiffness before clipping
         self._same = np.empty(n, dtype=bool)                # not-clipped mask
+        return self._out
 
     # ------------------------------------------------------------------ model file
     def save(self, path: str | Path) -> None:

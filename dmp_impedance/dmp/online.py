@@ -33,6 +33,9 @@ class OnlineState:
     def __init__(self, dmp: DMP, y0: np.ndarray, yd0: np.ndarray, goal: np.ndarray, tau: float):
         n = dmp.n_dims
         self.dmp = dmp
+        # bound once: DMP.reset() checked require_fitted(), and a new fit() drops this state
+        assert dmp.weights is not None
+        self.weights: np.ndarray = dmp.weights
         self.n = n
         self.y_start = y0.astype(float).copy()
         self.goal_target = goal.astype(float).copy()
@@ -89,7 +92,7 @@ class OnlineState:
         """Fold the goal-dependent factors into the forcing matrices: ``W1 = [W * a1 | 1]``."""
         d = self.dmp
         self.a1, self.b0 = d._forcing_parts(self.goal, self.y_start)
-        np.multiply(d.weights, self.a1, out=self.W1[:, : self.n])
+        np.multiply(self.weights, self.a1, out=self.W1[:, : self.n])
         self.W1[:, self.n] = 1.0
 
     def _forcing_at(self, s: float, out: np.ndarray) -> None:
