@@ -5,7 +5,7 @@ import os
 import struct
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Callable
 
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -24,6 +24,10 @@ from mcap.records import (
 )
 
 from dmp_impedance.bags.errors import BagError
+
+if TYPE_CHECKING:
+    import queue
+    import threading
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 LIBRARY = "dmp_impedance bags (python mcap)"
@@ -88,6 +92,7 @@ class McapWriter:
 
     def __init__(self, stream: Any, *, chunk_size: int = 1 << 20, compression: str = "zstd",
                  profile: str = "ros2", library: str = LIBRARY, background: bool = False) -> None:
+        self._compress: Callable[[bytes], bytes] | None
         if compression == "zstd":
             import zstandard  # noqa: PLC0415
 
@@ -112,7 +117,7 @@ class McapWriter:
         self._metadata_indexes: list[MetadataIndex] = []
         self._channel_counts: dict[int, int] = {}
         self._count = 0
-        self._start = None  # type: int | None
+        self._start: int | None = None
         self._end = 0
         self._metadata_count = 0
         self._finished = False
@@ -121,8 +126,8 @@ class McapWriter:
         rb = RecordBuilder()
         Header(profile=profile, library=library).write(rb)
         self._out.write(rb.end())
-        self._queue = None
-        self._thread = None
+        self._queue: queue.SimpleQueue[tuple | None] | None = None
+        self._thread: threading.Thread | None = None
         if background:
             import queue  # noqa: PLC0415
             import threading  # noqa: PLC0415
@@ -141,8 +146,10 @@ class McapWriter:
             self._queue.put(item)
 
     def _run(self) -> None:
+        q = self._queue
+        assert q is not None, "the writer thread runs only with background=True"
         while True:
-            item = self._queue.get()
+            item = q.get()
             if item is None:
                 return
             if self._error is not None:
@@ -270,6 +277,7 @@ class McapWriter:
             end_c = hi if hi > end_c else end_c
             self._channel_counts[cid] += len(ts)
             self._count += len(ts)
+        assert start_c is not None  # self._index is not empty
         self._start = start_c if self._start is None or start_c < self._start else self._start
         self._end = end_c if end_c > self._end else self._end
         raw, index = bytes(self._chunk), self._index
@@ -284,6 +292,7 @@ class McapWriter:
         self._finished = True
         self.flush()
         if self._thread is not None:
+            assert self._queue is not None  # both set together, with background=True
             self._queue.put(None)
             self._thread.join()
         if self._error is not None:

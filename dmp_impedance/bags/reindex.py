@@ -141,6 +141,8 @@ def reindex(path: str | os.PathLike[str], compression: str = "zstd") -> ReindexR
         try:
             reader = make_reader(f)
             summary = reader.get_summary()
+            # _file_complete() (or else _rewrite()) saw to a summary with statistics
+            assert summary is not None and summary.statistics is not None
             st = summary.statistics
             count_channels(topics, summary)
             start = st.message_start_time if st.message_count else 0
