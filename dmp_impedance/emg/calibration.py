@@ -149,6 +149,7 @@ def calibrate_levels(data: np.ndarray, fs: float, channel_names: Sequence[str] |
         d_rest, d_mvc = detect_segments(env, fs)
         rest = rest if rest is not None else d_rest
         mvc = list(mvc) if mvc else d_mvc
+    assert rest is not None and mvc is not None  # given, or detected just above
     dur = n / fs
 
     def idx(seg: tuple[float, float], what: str) -> tuple[int, int]:

@@ -171,7 +171,7 @@ class StiffnessEstimator:
         ``backjump_reset_s`` is a restarted stream, a gap above ``gap_reset_s`` resets the
         filters, smaller gaps are bridged; all flagged."""
         h = self.health
-        if self._last_first_ns is None:
+        if self._last_first_ns is None or self._next_ns is None:  # both set by the first chunk
             return True
         if stamp_ns <= self._last_first_ns:
             if self._last_first_ns - stamp_ns > h.backjump_reset_s * 1e9:

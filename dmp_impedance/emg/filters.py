@@ -69,6 +69,7 @@ class EnvelopeFilter:
         self.input_limit = float(input_limit)
         # band-pass, or high-pass when the upper edge does not fit (fs < 1 kHz, e.g. Myo 200 Hz)
         self.highpass_only = fs < 1000.0 or high >= 0.9 * nyq or high <= low
+        self.band: tuple[float, float | None]  # (low, None): high-pass only
         if self.highpass_only:
             pre = sig.butter(int(bp_order), low, btype="highpass", fs=fs, output="sos")
             self.band = (low, None)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import numpy.typing as npt
 import scipy.signal as sig
 
 DEFAULT_CHANNELS_4 = ("biceps", "triceps", "forearm_flexor", "forearm_extensor")
@@ -55,7 +56,7 @@ class ActivationProfile:
     [0, 1] (clipped). With ``loop`` the profile repeats with period ``times[-1]``.
     """
 
-    def __init__(self, times: Sequence[float], levels: Sequence[float] | np.ndarray, loop: bool = True) -> None:
+    def __init__(self, times: npt.ArrayLike, levels: npt.ArrayLike, loop: bool = True) -> None:
         t = np.asarray(times, dtype=float)
         lv = np.asarray(levels, dtype=float)
         if t.ndim != 1 or t.size < 1:
