@@ -361,8 +361,8 @@ class LeftArm:
         it is free). Steps are limited to ``max_step`` rad; the null space pulls toward ``q0``;
         joint limits are enforced by clipping.
         """
-        target = pin.SE3(np.asarray(target, dtype=float))
-        z_goal = target.rotation[:, 2].copy()
+        goal = pin.SE3(np.asarray(target, dtype=float))   # the 4x4 argument as an SE3
+        z_goal = goal.rotation[:, 2].copy()
         q = np.clip(self._q(q0).copy(), POSITION_LOWER, POSITION_UPPER)
         q_rest = q.copy()
         rows = slice(0, 3) if position_only else slice(0, 6)
@@ -374,8 +374,8 @@ class LeftArm:
                 axis = np.cross(z, z_goal)
                 sn, cs = np.linalg.norm(axis), float(z @ z_goal)
                 rot = pin.exp3(axis / sn * np.arctan2(sn, cs)) if sn > 1e-15 else np.eye(3)
-                target = pin.SE3(rot @ T.rotation, target.translation)
-            err = pin.log6(T.actInv(target)).vector[rows]
+                goal = pin.SE3(rot @ T.rotation, goal.translation)
+            err = pin.log6(T.actInv(goal)).vector[rows]
             if np.linalg.norm(err) < tol:
                 return q, True
             J = pin.computeFrameJacobian(self.model, self.data, q, self.endpoint_frame, pin.LOCAL)[rows]

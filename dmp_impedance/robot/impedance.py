@@ -104,7 +104,9 @@ class JointImpedanceLaw:
             self.D[:] = self.fixed_damping
         else:
             if self._cycle % self.inertia_period == 0:
-                m = self.inertia_diag(q)
+                inertia_diag = self.inertia_diag
+                assert inertia_diag is not None  # __init__: required without fixed damping
+                m = inertia_diag(q)
                 if np.isfinite(m).all():
                     np.maximum(m, 1e-6, out=self.M)
             np.multiply(K, self.M, out=self.D)

@@ -145,7 +145,7 @@ class ArmSimulator:
         self._Kw = np.zeros(n)
         self._vstep = np.zeros(n)
         self._nvstep = np.zeros(n)
-        self._vstep_ratio = None
+        self._vstep_ratio: float | None = None
         self._neffort = -self._effort
         self._gain_key: object = None
         self._grav_applied = False
@@ -220,7 +220,7 @@ class ArmSimulator:
         for _ in range(n):
             self._step()
 
-    def _set_gains(self, mode: int, pen_hi: np.ndarray | None, pen_lo: np.ndarray | None) -> None:
+    def _set_gains(self, mode: int, pen_hi: np.ndarray | None, pen_lo: np.ndarray) -> None:
         """Diagonal implicit elements for ``mode`` (+ active walls) and the matching armature."""
         on = mode != TORQUE_MODE
         self._kt[:] = self._kp if on else 0.0
@@ -267,13 +267,16 @@ class ArmSimulator:
         tau, tmp, tmp2 = self._tau, self._tmp, self._tmp2
         q_ref, qd_ref = self.q_ref, self.qd_ref
         # --- joint-limit walls (one-sided: only joints past a limit)
-        pen_hi = pen_lo = None
+        # pen_hi: the upper-wall mask while a joint is past a limit, else None (no wall active);
+        # pen_lo, the lower-wall mask, is read only when pen_hi is not None
+        pen_hi: np.ndarray | None = None
+        pen_lo = self._pen_lo
         if self.p.walls:
             np.greater(q, self._hi, out=self._pen_hi)
             np.less(q, self._lo, out=self._pen_lo)
             np.logical_or(self._pen_hi, self._pen_lo, out=self._sat)
             if _any(self._sat):
-                pen_hi, pen_lo = self._pen_hi, self._pen_lo
+                pen_hi = self._pen_hi
                 self.wall_hits += 1
         key_walls = None if pen_hi is None else (pen_hi.tobytes(), pen_lo.tobytes(), (qd > 0.0).tobytes())
         if self._gain_key != (mode, key_walls):

@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pinocchio as pin
@@ -57,6 +57,11 @@ STATE_FIELDS = ("depth", "progress", "success", "force_z", "front_z", "tip_z", "
                 "in_contact", "cutting", "stalled", "thickness", "peak_force_z",
                 "force_x", "force_y", "kerf_offset", "edge_slip", "resistance")
 OBJECT_FILE_VERSION = 2
+
+
+def _pair(value: Any) -> tuple[float, float]:
+    """An (x, y) field of an object file as floats; its length is checked by ``validate()``."""
+    return cast(tuple[float, float], tuple(float(x) for x in value))
 
 
 def _check_keys(section: str, data: dict[str, Any], known: list[str], source: str) -> None:
@@ -211,7 +216,7 @@ class CuttingObject:
                 raise TypeError("block and material must be mappings")
             _check_keys("block.", b, ["center_xy", "size_xy", "bottom_z", "thickness"], source)
             _check_keys("material.", m, mat_keys, source)
-            block = Block(tuple(float(x) for x in b["center_xy"]), tuple(float(x) for x in b["size_xy"]),
+            block = Block(_pair(b["center_xy"]), _pair(b["size_xy"]),
                           float(b["bottom_z"]), float(b["thickness"]))
             mat_kw: dict[str, Any] = {k: (str(v) if k == "material_class" else float(v)) for k, v in m.items()}
             material = Material(**mat_kw)
@@ -222,7 +227,7 @@ class CuttingObject:
             if d.get("reference_motion"):
                 r = d["reference_motion"]
                 _check_keys("reference_motion.", r, ["xy", "start_z", "end_z", "duration"], source)
-                motion = ReferenceMotion(tuple(float(x) for x in r["xy"]), float(r["start_z"]),
+                motion = ReferenceMotion(_pair(r["xy"]), float(r["start_z"]),
                                          float(r["end_z"]), float(r["duration"]))
         except (KeyError, TypeError, ValueError) as exc:
             if str(exc).startswith("object file"):          # an unknown key: already one line
