@@ -61,9 +61,9 @@ class JointStateReader:
     __slots__ = ("_layout",)
 
     def __init__(self) -> None:
-        # (length, bytes from offset 12 to the values, name section, arrays with None at the values'
-        #  slot, slot, offset, count, bytes after the values)
-        self._layout: tuple[int, bytes, bytes, list[np.ndarray | None], int, int, int, bytes] | None = None
+        # (length, bytes from offset 12 to the values, name section, arrays with a placeholder at
+        #  the values' slot, slot, offset, count, bytes after the values)
+        self._layout: tuple[int, bytes, bytes, list[np.ndarray], int, int, int, bytes] | None = None
 
     def read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None:
         """The name section and the three arrays of ``buf``, or None when the bytes are not plain
@@ -101,7 +101,7 @@ class JointStateReader:
             pieces.append(buf[_HEADER + r:_HEADER + r + 4 + length])
             r += 4 + length
         names = b"".join(pieces)                      # without the padding (whose bytes are arbitrary)
-        arrays: list[np.ndarray | None] = []
+        arrays: list[np.ndarray] = []
         data = []                                     # (slot, absolute offset, count) of non-empty arrays
         for slot in range(3):                         # position, velocity, effort
             r = (r + 3) & ~3
@@ -120,7 +120,8 @@ class JointStateReader:
         # worst-case alignment of empty arrays, so its output can end in unused bytes
         if len(data) <= 1:
             slot, offset, count = data[0] if data else (0, len(buf), 0)
-            template = [None if i == slot and count else a for i, a in enumerate(arrays)]
+            # the placeholder (_EMPTY) at a non-empty slot is replaced by read() every time
+            template = [_EMPTY if i == slot and count else a for i, a in enumerate(arrays)]
             self._layout = (len(buf), buf[12:offset], names, template, slot, offset, count,
                             buf[offset + 8 * count:])
         return names, arrays[0], arrays[1], arrays[2]

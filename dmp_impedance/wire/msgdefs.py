@@ -78,9 +78,9 @@ def share_prefixes() -> list[Path]:
     for entry in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
         if entry:
             out.append(Path(entry))
-    for entry in (os.environ.get("VIRTUAL_ENV"), sys.prefix):
-        if entry:
-            out.append(Path(entry))
+    for prefix in (os.environ.get("VIRTUAL_ENV"), sys.prefix):
+        if prefix:
+            out.append(Path(prefix))
     seen: set[Path] = set()
     unique = []
     for p in out:
