@@ -29,12 +29,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence, cast
 
 import numpy as np
 
 from dmp_impedance.robot.baxter import LeftArm
 from dmp_impedance.robot.task import CuttingObject, CuttingTask, ReferenceMotion, reference_cut
+
+if TYPE_CHECKING:  # imported where used (heavy, or an import cycle at module level)
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
+    from dmp_impedance.robot.stiffness_map import StiffnessMapping
 
 
 # --------------------------------------------------------------------------- static model
@@ -232,7 +236,7 @@ def quasi_static_evolution(arm: LeftArm, obj: CuttingObject, t: np.ndarray, q_re
 def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None, *,
                            k_profile: np.ndarray | None = None, motion: ReferenceMotion | None = None,
                            trajectory: tuple[np.ndarray, np.ndarray] | None = None,
-                           arm: LeftArm | None = None, mapping: Any = None, zeta: float = 0.7,
+                           arm: LeftArm | None = None, mapping: StiffnessMapping | None = None, zeta: float = 0.7,
                            hold: float = 2.0, dt_ref: float = 0.01,
                            first_contact_window: float = 0.3) -> dict[str, Any]:
     """Offline cut with the bridge's joint impedance law in TORQUE mode on
@@ -312,7 +316,7 @@ def simulate_impedance_cut(obj: CuttingObject, k_joint: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- trials offline
-def offline_skill(arm: LeftArm | None = None) -> Any:
+def offline_skill(arm: LeftArm | None = None) -> ImpedanceDMP:
     """The :class:`~dmp_impedance.dmp.impedance_dmp.ImpedanceDMP` of the built-in demonstration
     (as ``demo --offline``)."""
     from .experiment.demonstration import CutDemonstration  # noqa: PLC0415 - heavy, only when asked
@@ -324,8 +328,8 @@ def offline_skill(arm: LeftArm | None = None) -> Any:
                         stiffness_names=["stiffness_indicator"]).fit(t, q, p)
 
 
-def plan_cut(skill: Any, mapping: Any, goal: float, *, tau: float | None = None, hold: float = 0.0,
-             dt: float = 0.001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def plan_cut(skill: ImpedanceDMP, mapping: StiffnessMapping, goal: float, *, tau: float | None = None,
+             hold: float = 0.0, dt: float = 0.001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, q, K)`` of the skill generalised to the stiffness-indicator goal ``goal``.
 
     ``q`` (N, 7) rad on the uniform grid ``t`` (N,) s (t = 0 at plan start) over ``tau`` (default:
@@ -333,12 +337,14 @@ def plan_cut(skill: Any, mapping: Any, goal: float, *, tau: float | None = None,
     as ``dmp_planner`` keeps stepping it after DONE. ``K`` (N, 7) N m/rad from the indicator
     profile through ``mapping`` (as ``dmp_planner`` does).
     """
+    assert skill.dmp.tau is not None  # a fitted skill (offline_skill() or a model file)
     tau_eff = float(skill.dmp.tau if tau is None else tau)
     plan = skill.rollout(k_goal=np.array([goal]), tau=tau, dt=dt, duration=tau_eff + hold)
     return plan.t, plan.q, mapping.stiffness(plan.k[:, 0])
 
 
-def predict_trial(obj: CuttingObject, skill: Any, mapping: Any, goal: float, *, arm: LeftArm | None = None,
+def predict_trial(obj: CuttingObject, skill: ImpedanceDMP, mapping: StiffnessMapping, goal: float, *,
+                  arm: LeftArm | None = None,
                   hold: float = 2.0, zeta: float = 0.7) -> dict[str, Any]:
     """Offline trial: the dynamic simulation of the generalised plan, and the static prediction.
 
@@ -371,10 +377,14 @@ def with_material(obj: CuttingObject, **changes: float) -> CuttingObject:
     """``obj`` with some material fields replaced (e.g. ``toughness=20.0``)."""
     import dataclasses  # noqa: PLC0415
 
-    return dataclasses.replace(obj, material=dataclasses.replace(obj.material, **changes))
+    # the names are Material fields (replace() rejects others); mypy would match every value
+    # against every field's type, material_class (str) included
+    fields_changed = cast(dict[str, Any], changes)
+    return dataclasses.replace(obj, material=dataclasses.replace(obj.material, **fields_changed))
 
 
-def phase_row(args: tuple[CuttingObject, Any, np.ndarray, np.ndarray, float]) -> tuple[np.ndarray, np.ndarray]:
+def phase_row(args: tuple[CuttingObject, StiffnessMapping, np.ndarray, np.ndarray, float]
+              ) -> tuple[np.ndarray, np.ndarray]:
     """One toughness row of :func:`phase_diagram`: (success (n_goals,), depth (n_goals,))."""
     obj, mapping, q_end, goals, toughness = args
     arm = LeftArm()
@@ -383,13 +393,15 @@ def phase_row(args: tuple[CuttingObject, Any, np.ndarray, np.ndarray, float]) ->
     return np.array([r.success for r in res]), np.array([r.final_depth_m for r in res])
 
 
-def constant_baselines(obj: CuttingObject, skill: Any, mapping: Any, *, arm: LeftArm | None = None,
+def constant_baselines(obj: CuttingObject, skill: ImpedanceDMP, mapping: StiffnessMapping, *,
+                       arm: LeftArm | None = None,
                        hold: float = 2.0, zeta: float = 0.7) -> list[dict[str, Any]]:
     """Constant-stiffness baselines along the demonstrated joint plan: ``k_min``, the mean of the
     demonstrated stiffness profile ``mean_t K(p(t))`` and ``k_max``; same outputs as
     :func:`predict_trial` (``goal`` is NaN, ``profile`` names the baseline)."""
     arm = arm or LeftArm()
     t, q, K_demo = plan_cut(skill, mapping, float(skill.k_goal[0]), hold=hold)
+    assert skill.dmp.tau is not None  # a fitted skill (plan_cut() checked it)
     n_demo = int(round(float(skill.dmp.tau) / float(t[1] - t[0]))) + 1
     rows = []
     for name, k in (("constant k_min", mapping.k_min), ("constant demonstrated mean", K_demo[:n_demo].mean(axis=0)),
@@ -438,7 +450,7 @@ def varied_object(obj: CuttingObject, section: str, name: str, factor: float) ->
     return obj
 
 
-def varied_mapping(mapping: Any, section: str, name: str, factor: float) -> Any:
+def varied_mapping(mapping: StiffnessMapping, section: str, name: str, factor: float) -> StiffnessMapping:
     """``mapping`` with ``k_min``/``k_max`` (all joints) or ``p_min`` scaled by ``factor``."""
     if section != "mapping":
         return mapping
