@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.layout_engine import ConstrainedLayoutEngine
 
 
 @dataclass
@@ -67,7 +68,9 @@ def plot_fig5(traces: Sequence[Trace], path: str | Path, title: str = "", *, thi
         axes[0].set_title(title)
     if note:
         fig.text(0.01, 0.0, note, fontsize=7, va="bottom", ha="left", wrap=True)
-        fig.get_layout_engine().set(rect=(0, 0.04, 1, 0.96))
+        engine = fig.get_layout_engine()
+        assert isinstance(engine, ConstrainedLayoutEngine)  # subplots(constrained_layout=True)
+        engine.set(rect=(0, 0.04, 1, 0.96))
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -107,6 +110,7 @@ def plot_phase_diagram(panels: Sequence[PhasePanel], path: str | Path, title: st
         ax.set_xlabel("goal stiffness indicator p [-]")
         ax.set_ylabel("toughness G_c [J/m$^2$]")
         ax.set_title(pn.title, fontsize=9)
+    assert im is not None  # at least one panel
     fig.colorbar(im, ax=axes[0].tolist(), label="final depth / thickness (white line: cut through)")
     if title:
         fig.suptitle(title)
