@@ -136,6 +136,7 @@ class BagPlayer(ParamNode):
     def _publish_clock(self, bag_ns: int) -> None:
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(int(bag_ns), 1_000_000_000)
+        assert self.clock_pub is not None  # the callers publish /clock only when it is on
         self.clock_pub.publish(msg)
 
     def _idle(self, executor: SingleThreadedExecutor, seconds: float) -> None:

@@ -28,7 +28,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import ParameterType
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
@@ -221,9 +221,11 @@ class BagRecorder(ParamNode):
                                     type_hash=sorted(hashes)[0] if hashes else None)
         self._offers[topic] = offers
         callback = self._make_callback(cid, tick=topic == self._tick_topic)
-        events = SubscriptionEventCallbacks(
-            incompatible_qos=lambda e, t=topic: self.get_logger().warning(
-                f"{t}: incompatible QoS with a publisher (policy {e.last_policy_kind})"))
+
+        def incompatible_qos(e: QoSRequestedIncompatibleQoSInfo, t: str = topic) -> None:
+            self.get_logger().warning(f"{t}: incompatible QoS with a publisher (policy {e.last_policy_kind})")
+
+        events = SubscriptionEventCallbacks(incompatible_qos=incompatible_qos)
         sub = self.create_subscription(cls, topic, callback, qos, raw=True,
                                        event_callbacks=events)
         callback.sub = sub
