@@ -27,7 +27,7 @@ def expm_spring_damper(K: float, D: float, h: float) -> tuple[float, float, floa
 def expm_spring_damper(K: float, D: float, h: npt.NDArray[np.floating[Any]]
                        ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]: ...
 def expm_spring_damper(K: float, D: float, h: float | npt.NDArray[np.floating[Any]]
-                       ) -> tuple[Any, Any, Any, Any]:
+                       ) -> tuple[float | FloatArray, float | FloatArray, float | FloatArray, float | FloatArray]:
     """Entries ``(p11, p12, p21, p22)`` of ``exp(A h)``, ``A = [[0, 1], [-K, -D]]``.
 
     ``h`` (normalised time) is a float or an array. Closed form via Cayley-Hamilton:
