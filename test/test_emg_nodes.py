@@ -211,10 +211,24 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
 
 def test_help_and_bad_parameters(ros_env, tmp_path):
     (tmp_path / "m.yaml").write_text("version: 1\njoint_names: [a]\nk_min: [2.0]\nk_max: [1.0]\n")
-    cases = [  # (args, exit code, text expected in the output)
+    (tmp_path / "bad.yaml").write_text("stiffness_estimator: [\n")
+    (tmp_path / "flat.yaml").write_text("stiffness_estimator:\n  sample_rate_hz: 100.0\n")
+    (tmp_path / "typo.yaml").write_text("stiffness_estimator:\n  ros__parameters:\n    sample_ratehz: 100.0\n")
+    (tmp_path / "other.yaml").write_text("dmp_planner:\n  ros__parameters:\n    stiffness_goall: [0.8]\n")
+    est = ["stiffness_estimator", "--ros-args"]
+    cases = [  # (args, exit code, text expected in the output; one error line, no traceback)
         (["stiffness_estimator", "--help"], 0, "parameters:"),
         (["emg_publisher", "--ros-args", "-p", "chunk_size:=0"], 2, "chunk_size"),
-        (["stiffness_estimator", "--ros-args", "-p", f"mapping_file:={tmp_path / 'm.yaml'}"], 2, "k_max"),
+        ([*est, "-p", f"mapping_file:={tmp_path / 'm.yaml'}"], 2, "k_max"),
+        ([*est, "--params-file", str(tmp_path / "bad.yaml")], 2, "bad.yaml: not valid YAML"),
+        ([*est, "--params-file", str(tmp_path / "missing.yaml")], 2, "cannot read parameter file"),
+        ([*est, "--params-file", str(tmp_path / "flat.yaml")], 2, "must hold 'ros__parameters:'"),
+        ([*est, "--params-file", str(tmp_path / "typo.yaml")], 2, "'sample_ratehz' for stiffness_estimator "
+                                                                 "(did you mean sample_rate_hz?)"),
+        ([*est, "-p", "sample_ratehz:=100.0"], 2, "did you mean sample_rate_hz?"),
+        ([*est, "-p", "sample_rate_hz"], 2, "Couldn't parse parameter override rule"),
+        # a section for another node is not this node's business (shared parameter files)
+        ([*est, "--params-file", str(tmp_path / "other.yaml"), "-p", "stale_s:=-1.0"], 2, "stale_s"),
     ]
     procs = [subprocess.Popen([executable(a[0]), *a[1:]], env=ros_env, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for a, _, _ in cases]
@@ -223,6 +237,8 @@ def test_help_and_bad_parameters(ros_env, tmp_path):
             out, err = proc.communicate(timeout=90)
             assert proc.returncode == code, (args, err)
             assert text in (out if code == 0 else err) and "Traceback" not in err, (args, err)
+            if code:
+                assert len(err.strip().splitlines()) == 1, (args, err)
     finally:
         for proc in procs:
             if proc.poll() is None:

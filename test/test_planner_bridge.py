@@ -98,11 +98,14 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         assert probe.get_params("dmp_planner", "stiffness_goal", "goal_label") == [[0.9], "p=0.9"]
         for bad, word in [({"stiffness_goal": [1.5]}, "bounds"), ({"stiffness_goal": [0.5, 0.5]}, "value"),
                           ({"joint_goal": [0.0] * 6}, "7 values"), ({"joint_goal": [9.0] * 7}, "limits"),
-                          ({"tau": -1.0}, "tau"), ({"stiffness_goal": [float("nan")]}, "finite")]:
+                          ({"tau": -1.0}, "tau"), ({"stiffness_goal": [float("nan")]}, "finite"),
+                          ({"tau": float("nan")}, "tau"), ({"setpoint_rate": 0.0}, "setpoint_rate"),
+                          ({"lockstep": True}, "read-only"), ({"tau": "slow"}, "type")]:
             res = probe.set_params("dmp_planner", **bad)
             assert not res[0].successful and word in res[0].reason, (bad, res[0].reason)
         assert probe.get_params("dmp_planner", "stiffness_goal") == [[0.9]]
-        assert "parameter change rejected" in (tmp_path / "planner.log").read_text()   # logged too
+        # every refusal is logged, also those rclpy makes itself (ranges, read-only, types)
+        assert (tmp_path / "planner.log").read_text().count("parameter change rejected") == 10
         assert probe.set_params("dmp_planner", tau=5.0)[0].successful
         for _ in range(50):  # the planner may not have matched /robot/joint_states yet
             res = probe.call(Trigger, "/dmp_planner/start", Trigger.Request())

@@ -34,6 +34,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 
+from dmp_impedance.suggest import closest_hint
+from dmp_impedance.yaml_files import read_yaml_mapping
+
 
 class ParameterError(ValueError):
     """A parameter value was rejected; the message names the parameter and the reason."""
@@ -156,6 +159,14 @@ class Param:
         return None
 
 
+#: parameters rclpy itself reads from overrides (not declared in PARAMS)
+ROS_OWNED_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def _ros_owned(name: str) -> bool:
+    return name in ROS_OWNED_PARAMETERS or name.startswith("qos_overrides.")
+
+
 def _value(p: Parameter) -> Any:
     v = p.value
     if v is None:  # NOT_SET (e.g. an empty list sent through the parameter service)
@@ -195,6 +206,11 @@ class ParamNode(Node):
                     self.declare_parameter(spec.name, spec.default, spec.descriptor())
         except Exception as exc:  # noqa: BLE001 - rclpy raises several exception types for bad overrides
             raise ParameterError(str(exc)) from None
+        unknown = sorted(n for n in self._parameter_overrides if n not in self._specs and not _ros_owned(n))
+        if unknown:
+            raise ParameterError(f"unknown parameter '{unknown[0]}' for {self.get_name()}"
+                                 f"{closest_hint(unknown[0], self._specs)} (its parameters: "
+                                 f"{self.get_name()} --help)")
         self.params: dict[str, Any] = {n: self._current(n) for n in self._specs}
         for name, value in self.params.items():
             reason = self._specs[name].validate(value)
@@ -203,6 +219,8 @@ class ParamNode(Node):
         reason = self.check_parameters(self.params)
         if reason:
             raise ParameterError(reason)
+        self._logged_reason: str | None = None
+        self.add_pre_set_parameters_callback(self._before_set_parameters)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
 
@@ -250,27 +268,49 @@ class ParamNode(Node):
             return None
 
     def _reject_parameters(self, reason: str) -> SetParametersResult:
-        """A refused parameter change: the caller gets the reason, the log shows it (at most
-        once per second; not counted with the rejected messages in :attr:`rejections`)."""
+        """A refused parameter change: the caller gets the reason, and the log shows every one
+        (a change is a service call, not a stream; not counted with the rejected messages in
+        :attr:`rejections`)."""
         self.parameter_rejections += 1
-        self._warn_throttled("parameters", f"parameter change rejected ({self.parameter_rejections} "
-                                           f"so far): {reason}", 1.0)
+        self.get_logger().warning(f"parameter change rejected ({self.parameter_rejections} so far): {reason}")
         return SetParametersResult(successful=False, reason=reason)
 
     # -- parameter callbacks ---------------------------------------------------------------
-    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+    def _change_problem(self, parameters: list[Parameter]) -> str | None:
+        """Why the run-time change ``parameters`` is refused (read-only, type, value, the node's
+        cross-parameter rules), or ``None``."""
         candidate = dict(self.params)
         for p in parameters:
             spec = self._specs.get(p.name)
             if spec is None:
                 continue  # use_sim_time and other rclpy-owned parameters
+            if spec.read_only:
+                return f"parameter '{p.name}' is read-only (set it at start-up: --ros-args -p {p.name}:=...)"
+            if p.type_ != Parameter.Type.NOT_SET and p.type_.value != spec.ptype:
+                return (f"parameter '{p.name}' is {_TYPE_NAMES[spec.ptype]}, got a "
+                        f"{_TYPE_NAMES.get(p.type_.value, 'value of another type')}")
             value = _value(p)
             reason = spec.validate(value)
             if reason:
-                return self._reject_parameters(f"parameter '{p.name}' {reason}")
+                return f"parameter '{p.name}' {reason}"
             candidate[p.name] = value
-        reason = self.check_parameters(candidate)
+        return self.check_parameters(candidate)
+
+    def _before_set_parameters(self, parameters: list[Parameter]) -> list[Parameter]:
+        """rclpy's pre-set hook: log (and count) a refused change here, since rclpy refuses values
+        outside a descriptor's range, read-only and wrongly typed ones itself, before
+        :meth:`_on_set_parameters` would see them. Changes nothing."""
+        self._logged_reason = self._change_problem(parameters)
+        if self._logged_reason:
+            self._reject_parameters(self._logged_reason)
+        return parameters
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        reason = self._change_problem(parameters)
+        logged, self._logged_reason = self._logged_reason, None
         if reason:
+            if reason == logged:
+                return SetParametersResult(successful=False, reason=reason)
             return self._reject_parameters(reason)
         return SetParametersResult(successful=True)
 
@@ -282,6 +322,33 @@ class ParamNode(Node):
 
 
 # --------------------------------------------------------------------------- entry point
+def params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file FILE`` arguments inside the ``--ros-args`` sections of ``argv``."""
+    files, in_ros = [], False
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def params_file_problem(path: str) -> str | None:
+    """Why ``path`` is not a ROS 2 parameter file (``node_name: ros__parameters: {...}`` sections),
+    or ``None``: checked before rcl parses it, so a bad file is one line instead of a traceback."""
+    try:
+        doc = read_yaml_mapping(path, "parameter file")
+    except ValueError as exc:
+        return str(exc)
+    for node, section in doc.items():
+        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+            return (f"parameter file {path}: section '{node}' must hold 'ros__parameters:' with a mapping "
+                    f"of parameter values (the form is 'node_name: ros__parameters: {{name: value}}')")
+    return None
+
+
 def help_text(node_cls: type[ParamNode], executable: str) -> str:
     lines = [f"usage: {executable} [--ros-args -p NAME:=VALUE ... --params-file FILE.yaml]", ""]
     lines.append(node_cls.DESCRIPTION.strip())

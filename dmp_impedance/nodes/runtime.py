@@ -22,7 +22,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from dmp_impedance.nodes.params import ParameterError, ParamNode, help_text
+from dmp_impedance.nodes.params import ParameterError, ParamNode, help_text, params_file_problem, params_files
 from dmp_impedance.resources import apply_dds_profile
 
 #: Longest a node's executor waits in one ``spin_once``: the latency with which SIGINT/SIGTERM
@@ -73,7 +73,16 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
     """
     argv = list(sys.argv if argv is None else argv)
     exe = argv[0].rsplit("/", 1)[-1] if argv else node_cls.NODE_NAME
-    user_args = remove_ros_args(args=argv)[1:]
+    for path in params_files(argv):
+        problem = params_file_problem(path)
+        if problem:
+            print(f"{exe}: error: {problem}", file=sys.stderr)
+            return 2
+    try:
+        user_args = remove_ros_args(args=argv)[1:]
+    except RuntimeError as exc:   # rclpy's RCLInvalidROSArgsError: malformed --ros-args
+        print(f"{exe}: error: {str(exc).splitlines()[0].split(', at /')[0]}", file=sys.stderr)
+        return 2
     if "-h" in user_args or "--help" in user_args:
         print(help_text(node_cls, exe))
         return 0
