@@ -39,10 +39,14 @@ def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> 
 
     out = tmp_path / "demo"
     domain = int(ros_env["ROS_DOMAIN_ID"])
-    res = subprocess.run([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain)],
-                         env=ros_env, capture_output=True, text=True, timeout=500)
+    res = subprocess.run([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain),
+                          "--json"], env=ros_env, capture_output=True, text=True, timeout=500)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
+    assert json.loads(res.stdout) == summary          # --json: the summary alone on stdout
+    # not a terminal: plain lines, one per phase, none cut at 80 columns
+    lines = res.stderr.splitlines()
+    assert any(len(ln) > 80 for ln in lines) and len(lines) == len(set(lines)), res.stderr
     trials = {t["goal_file"]: t for t in summary["trials"]}
     assert set(trials) == {"cut_demo.yaml", "cut_firm.yaml", "cut_hard.yaml"}
     # the paper's outcome: the demonstrated 0.65 and the first generalisation 0.8 stall on the

@@ -93,3 +93,20 @@ def test_calibrate_from_bag(recording, tmp_path):
     np.testing.assert_allclose(from_bag.mvc, ref.mvc, rtol=1e-12)
     np.testing.assert_allclose(from_bag.rest, ref.rest, rtol=1e-12)
     assert cli_main(["calibrate", str(bag_dir), "--out", str(out), "--topic", "/nothing"]) == 1
+
+
+def test_calibrate_warns_without_a_true_rest(recording, tmp_path, capsys):
+    """A recording whose quietest part is a relaxed but active arm (as in a demonstration: the
+    tutor never rests) calibrates, but says that its 'rest' is not the noise floor."""
+    save_recording(tmp_path / "rest.npz", recording, FS, NAMES)
+    assert cli_main(["calibrate", str(tmp_path / "rest.npz"), "-o", str(tmp_path / "a.yaml")]) == 0
+    assert "warning" not in capsys.readouterr().err
+    prof = ActivationProfile([0, 4, 4.5, 8, 8.5, 11, 11.5, 15, 15.5, 17],
+                             [0.3, 0.3, 1.0, 1.0, 0.3, 0.3, 1.0, 1.0, 0.3, 0.3], loop=False)
+    g = SyntheticEmg(FS, 4, prof, seed=9)
+    active = np.vstack([g.generate(20) for _ in range(int(17 * FS / 20))])
+    save_recording(tmp_path / "active.npz", active, FS, NAMES)
+    assert cli_main(["calibrate", str(tmp_path / "active.npz"), "-o", str(tmp_path / "b.yaml")]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("warning: no true rest segment") and "% of the maximal level" in err
+    assert len(err.strip().splitlines()) == 1

@@ -146,8 +146,27 @@ def test_goal_files_in_config_are_valid_for_the_default_skill(arm: LeftArm) -> N
     assert "7 values" in goal_problem(skill, [0.1] * 3, [], 0.0)
     assert "outside the joint limits" in goal_problem(skill, [5.0] * 7, [], 0.0, (POSITION_LOWER, POSITION_UPPER))
     assert "stiffness bounds" in goal_problem(skill, [], [1.5], 0.0)
+    assert goal_problem(skill, [], [1.5], 0.0).endswith("(indicator, dimensionless)")
+    assert "per-joint goals in N m/rad need a skill trained on per-joint stiffness" in \
+        goal_problem(skill, [], [300.0] * 7, 0.0)
     assert "finite" in goal_problem(skill, [], [float("nan")], 0.0)
     assert "tau" in goal_problem(skill, [], [], -1.0)
+
+
+def test_per_joint_stiffness_goals_generalise_a_per_joint_skill(arm: LeftArm) -> None:
+    """A skill learnt on 7 joint stiffness values takes a per-joint goal in N m/rad: the plan ends
+    there, and the goal check names the count and the unit."""
+    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
+
+    t, q, p = CutDemonstration().sample(100.0, arm)
+    k = 100.0 + 400.0 * np.asarray(p).reshape(-1, 1) * np.linspace(0.5, 1.5, 7)   # N m/rad
+    skill = ImpedanceDMP(7, 7, 50, k_min=[10.0] * 7, k_max=[1000.0] * 7).fit(t, q, k)
+    goal = [250.0, 300.0, 350.0, 400.0, 150.0, 120.0, 100.0]
+    assert goal_problem(skill, [], goal, 0.0) is None
+    plan = skill.rollout(k_goal=np.asarray(goal))
+    np.testing.assert_allclose(plan.k[-1], goal, rtol=0.02)
+    assert goal_problem(skill, [], [0.8], 0.0) == ("stiffness_goal needs 7 values in N m/rad, one per joint "
+                                                    "(or none), got 1")
 
 
 def test_goal_file_rejects_an_unknown_key_with_the_closest_known_one(tmp_path) -> None:

@@ -16,10 +16,12 @@ import contextlib
 from pathlib import Path
 from typing import Any
 
+import sys
+
 import numpy as np
 import yaml
 
-from dmp_impedance.emg.calibration import calibrate_levels
+from dmp_impedance.emg.calibration import calibrate_levels, rest_warnings
 
 DEFAULT_TOPIC = "/emg/raw"
 
@@ -168,4 +170,8 @@ def run(args: argparse.Namespace) -> int:
     for i, n in enumerate(calib.channel_names):
         print(f"  {n:>20s}: rest {calib.rest[i]:.5g}  max {calib.mvc[i]:.5g}  rest std {calib.rest_std[i]:.3g}")
     print(f"wrote {out}")
+    problems = rest_warnings(calib)
+    if problems:
+        print("warning: no true rest segment in this recording? " + "; ".join(problems) + ". Record 3-5 s "
+              "with the arm relaxed, or give the rest segment with --rest START:END", file=sys.stderr)
     return 0

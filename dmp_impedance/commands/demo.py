@@ -49,6 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="simulate against the wall clock (asynchronous, like Baxter) instead of in lockstep")
     p.add_argument("--offline", action="store_true", help="no ROS: learn the built-in arrays and plan only")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out directory of an earlier run (default: refuse)")
+    p.add_argument("--json", action="store_true",
+                   help="print summary.json on stdout (the progress and the table go to stderr)")
     p.set_defaults(func=run)
 
 
@@ -60,7 +64,28 @@ def goal_files(args: argparse.Namespace) -> list[Path]:
     return [Path(f) for f in files]
 
 
+#: what an output directory of `demo` holds (only such a directory is replaced by --overwrite)
+OUTPUT_MARKERS = ("summary.json", "model.yaml", "bags", "logs", "params")
+
+
+def prepare_out(out: Path, overwrite: bool) -> None:
+    """Give the run a fresh ``out``: refuse an existing non-empty directory (its old logs would
+    mix with the new ones) unless ``overwrite``, which replaces only an earlier run's output."""
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--out {out} exists and is not a directory")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
+        raise CliError(f"--out {out} already holds files (an earlier run?): choose another directory "
+                       "or pass --overwrite to replace it")
+    if not any((out / m).exists() for m in OUTPUT_MARKERS):
+        raise CliError(f"--out {out} does not look like the output of dmp-impedance demo (none of "
+                       f"{', '.join(OUTPUT_MARKERS)}): not replacing it")
+    shutil.rmtree(out)
+
+
 def run(args: argparse.Namespace) -> int:
+    prepare_out(args.out, args.overwrite)
     if args.offline:
         return run_offline(args)
     return run_experiment(args)
@@ -69,7 +94,6 @@ def run(args: argparse.Namespace) -> int:
 def run_experiment(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from dmp_impedance.experiment.goals import load_goal_file
     from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
@@ -78,27 +102,30 @@ def run_experiment(args: argparse.Namespace) -> int:
     from dmp_impedance.experiment.supervisor import ChildDied
 
     files = goal_files(args)
-    for f in files:
-        load_goal_file(f)  # fail early on a bad goal file
-    from dmp_impedance.robot.stiffness_map import load_mapping
-    from dmp_impedance.robot.task import CuttingObject
-
-    for obj in (args.object, args.demo_object):
-        CuttingObject.load(obj)  # fail early on a bad object file, before ~25 s of demonstration
-    load_mapping()
     if not (3.0 <= args.duration <= 120):
         raise CliError("--duration must be in [3, 120] s")
-    console = Console(stderr=False)
+    # --json: the summary alone on stdout, everything for people on stderr. Not a terminal (a log
+    # file, CI): plain lines, no wrapping at 80 columns, no progress bars (one line a phase).
+    console = Console(stderr=args.json, soft_wrap=True)
+    if not console.is_terminal:   # rich would lay the table out for 80 columns
+        console = Console(stderr=args.json, soft_wrap=True, width=160)
     cfg = ExperimentConfig(out=args.out, goal_files=files, demo_object=args.demo_object,
                            trial_object=args.object, demo_duration=args.duration, domain_id=args.domain_id,
                            lockstep=not args.realtime)
+    try:   # every input file before any work (not after ~25 s of demonstration and training)
+        Experiment(cfg).check_inputs()
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                  TimeElapsedColumn(), console=console, transient=True) as progress:
+                  TimeElapsedColumn(), console=console, transient=True,
+                  disable=not console.is_terminal) as progress:
         tasks: dict[str, TaskID] = {}
 
         def on_progress(phase: str, done: float, total: float) -> None:
             if phase not in tasks:
                 tasks[phase] = progress.add_task(phase, total=total)
+                if not console.is_terminal:
+                    console.print(f"[demo] {phase} ...")
             progress.update(tasks[phase], completed=done)
 
         exp = Experiment(cfg, report=lambda m: progress.console.print(f"[demo] {m}"), progress=on_progress)
@@ -137,6 +164,8 @@ def run_experiment(args: argparse.Namespace) -> int:
     console.print(table)
     console.print(f"[demo] {summary['wall_time_s']:.0f} s; wrote {cfg.out}/summary.json, "
                   f"{summary['figure']}, model.yaml, bags/, logs/, params/")
+    if args.json:
+        print(json.dumps(summary, indent=2))
     return 0
 
 

@@ -87,6 +87,30 @@ class Calibration:
             raise ValueError(f"calibration {path}: {exc}") from None
 
 
+#: a true rest (relaxed arm, the noise floor) lasts 3-5 s (shared/reference/emg.md, 1.2: "p_rest is
+#: the mean envelope over 3-5 s of relaxed rest (noise floor)")
+REST_MIN_S = 3.0
+#: a rest level above this fraction of the maximal level is not a noise floor but a relaxed, still
+#: active arm (a heuristic, chosen here: the built-in generator's rest is 1 % of its maximum, the
+#: tutor's relaxed cutting level about 30 %)
+REST_MAX_FRACTION = 0.10
+
+
+def rest_warnings(calib: "Calibration") -> list[str]:
+    """Why the rest segment of ``calib`` may not be a true rest (empty when it looks like one):
+    shorter than :data:`REST_MIN_S`, or a level above :data:`REST_MAX_FRACTION` of the maximal
+    level on some channel (e.g. a demonstration recorded without a relaxed segment)."""
+    out = []
+    a, b = calib.segments.get("rest", [0.0, 0.0])
+    if b - a < REST_MIN_S:
+        out.append(f"the rest segment {a:.2f}-{b:.2f} s is shorter than {REST_MIN_S:.0f} s")
+    frac = calib.rest / calib.mvc
+    for i in np.flatnonzero(frac > REST_MAX_FRACTION):
+        out.append(f"{calib.channel_names[i]}: the rest level is {100 * frac[i]:.0f} % of the maximal level "
+                   f"(a true rest is the noise floor, a few %)")
+    return out
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Half-open index runs where ``mask`` is True."""
     m = np.concatenate(([False], np.asarray(mask, bool), [False]))

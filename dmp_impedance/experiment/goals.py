@@ -54,7 +54,12 @@ def goal_problem(skill: ImpedanceDMP, joint_goal: Sequence[float], stiffness_goa
     if jg and len(jg) != skill.n_joints:
         return f"joint_goal needs {skill.n_joints} values (or none), got {len(jg)}"
     if kg and len(kg) != skill.n_stiffness:
-        return f"stiffness_goal needs {skill.n_stiffness} value(s) (or none), got {len(kg)}"
+        if skill.n_stiffness == 1:
+            return (f"stiffness_goal needs 1 value (or none), got {len(kg)}: this skill's stiffness is the "
+                    "co-contraction indicator p (dimensionless); per-joint goals in N m/rad need a skill "
+                    "trained on per-joint stiffness (dmp_planner stiffness_topic:=/stiffness/joint)")
+        return (f"stiffness_goal needs {skill.n_stiffness} values in {skill.stiffness_units}, one per joint "
+                f"(or none), got {len(kg)}")
     for name, vals in (("joint_goal", jg), ("stiffness_goal", kg)):
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
             return f"{name} must contain finite numbers, got {vals}"
@@ -73,8 +78,9 @@ def goal_problem(skill: ImpedanceDMP, joint_goal: Sequence[float], stiffness_goa
         bad = np.flatnonzero((k < skill.k_min) | (k > skill.k_max))
         if bad.size:
             i = int(bad[0])
+            units = "(indicator, dimensionless)" if skill.stiffness_units == "1" else skill.stiffness_units
             return (f"stiffness_goal[{i}] = {k[i]} outside the stiffness bounds "
-                    f"[{skill.k_min[i]}, {skill.k_max[i]}] {skill.stiffness_units}")
+                    f"[{skill.k_min[i]}, {skill.k_max[i]}] {units}")
     return None
 
 

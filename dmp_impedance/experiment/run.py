@@ -66,6 +66,31 @@ class Experiment:
         self.tutor_terminal = 0.65
 
     # ------------------------------------------------------------------ helpers
+    def check_inputs(self) -> None:
+        """Validate every input file before any work (a ``ValueError`` naming the file and the
+        problem): the goal files (keys, and values against the skill the demonstration will train:
+        7 joints within their limits, one stiffness indicator within its bounds), the objects and
+        the stiffness mapping."""
+        from dmp_impedance.experiment.goals import goal_problem
+        from dmp_impedance.experiment.training import untrained_skill
+        from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
+        from dmp_impedance.robot.stiffness_map import load_mapping
+        from dmp_impedance.robot.task import CuttingObject
+
+        skill = untrained_skill(topics.LEFT_JOINT_NAMES, ["stiffness_indicator"])
+        for f in self.cfg.goal_files:
+            goal = load_goal_file(f)
+            reason = goal_problem(skill, goal.joint_goal, goal.stiffness_goal, goal.tau,
+                                  (POSITION_LOWER, POSITION_UPPER))
+            if reason:
+                raise ValueError(f"goal file {f}: {reason}")
+        for name in (self.cfg.demo_object, self.cfg.trial_object):
+            CuttingObject.load(name)
+        try:
+            load_mapping()
+        except OSError as exc:
+            raise ValueError(f"stiffness mapping: {exc}") from None
+
     def _object_path(self, name: str) -> str:
         p = Path(name)
         if p.suffix in (".yaml", ".yml"):
@@ -304,6 +329,7 @@ class Experiment:
         from dmp_impedance.experiment.plots import Trace, plot_fig5
 
         cfg = self.cfg
+        self.check_inputs()
         for d in (self.out, self.out / "params", self.bags, self.logs):
             d.mkdir(parents=True, exist_ok=True)
         for f in cfg.goal_files:

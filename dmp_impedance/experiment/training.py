@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import scipy.signal
@@ -174,16 +174,25 @@ def demonstration_from_bag(
                          (float(tt[0]), float(tt[-1])))
 
 
-def train(demo: Demonstration, *, n_basis: int = 50, k_min: float | Sequence[float] | None = None,
-          k_max: float | Sequence[float] | None = None, **options) -> ImpedanceDMP:
-    """Fit an :class:`ImpedanceDMP` (joints + stiffness on one phase) to ``demo``."""
-    n_k = demo.k.shape[1]
+def untrained_skill(joint_names: Sequence[str], stiffness_names: Sequence[str], *, n_basis: int = 50,
+                    k_min: float | Sequence[float] | None = None, k_max: float | Sequence[float] | None = None,
+                    **options: Any) -> ImpedanceDMP:
+    """The :class:`ImpedanceDMP` that :func:`train` fits for a demonstration with these joints and
+    stiffness dimensions (an indicator skill is bounded to [1e-3, 1]). Before fitting it already
+    knows what a goal must look like (counts, bounds, units), so goals can be checked up front."""
+    n_k = len(stiffness_names)
     if k_min is None and n_k == 1:
         k_min = 1e-3
     if k_max is None and n_k == 1:
         k_max = 1.0
-    skill = ImpedanceDMP(demo.q.shape[1], n_k, n_basis, k_min=k_min, k_max=k_max,
-                         joint_names=demo.joint_names, stiffness_names=demo.stiffness_names,
-                         **options)
+    return ImpedanceDMP(len(joint_names), n_k, n_basis, k_min=k_min, k_max=k_max,
+                        joint_names=list(joint_names), stiffness_names=list(stiffness_names), **options)
+
+
+def train(demo: Demonstration, *, n_basis: int = 50, k_min: float | Sequence[float] | None = None,
+          k_max: float | Sequence[float] | None = None, **options) -> ImpedanceDMP:
+    """Fit an :class:`ImpedanceDMP` (joints + stiffness on one phase) to ``demo``."""
+    skill = untrained_skill(demo.joint_names, demo.stiffness_names, n_basis=n_basis, k_min=k_min,
+                            k_max=k_max, **options)
     k = np.clip(demo.k, skill.k_min, skill.k_max)
     return skill.fit(demo.t, demo.q, k)

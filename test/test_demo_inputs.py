@@ -1,0 +1,60 @@
+"""`dmp-impedance demo` checks its inputs before any work, and gives every run a fresh --out."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from conftest import executable
+
+
+def _demo(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([executable("dmp-impedance"), "demo", *args], env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+@pytest.mark.parametrize(("goal", "why"), [
+    ("stiffness_goall: [0.8]", "did you mean stiffness_goal?"),
+    ("stiffness_goal: [1.5]", "outside the stiffness bounds [0.001, 1.0] (indicator, dimensionless)"),
+    ("stiffness_goal: [300.0, 300.0, 300.0, 300.0, 300.0, 300.0, 300.0]", "per-joint goals in N m/rad need"),
+    ("joint_goal: [9.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", "outside the joint limits"),
+    ("tau: -2.0", "tau must be finite"),
+])
+def test_a_bad_goal_file_stops_the_demo_before_any_work(ros_env: dict, tmp_path: Path, goal: str,
+                                                        why: str) -> None:
+    bad = tmp_path / "goal.yaml"
+    bad.write_text(f"dmp_planner:\n  ros__parameters:\n    {goal}\n")
+    out = tmp_path / "out"
+    res = _demo(["--out", str(out), "--params", str(bad)], ros_env)
+    assert res.returncode == 1 and why in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+    assert not out.exists()                     # nothing started, nothing written
+
+
+def test_a_bad_object_stops_the_demo_before_any_work(ros_env: dict, tmp_path: Path) -> None:
+    from dmp_impedance.resources import config_path
+
+    obj = tmp_path / "obj.yaml"
+    text = config_path("objects", "hard_object.yaml").read_text()
+    obj.write_text(text.replace("\n  toughness:", "\n  toughnes:"))
+    res = _demo(["--out", str(tmp_path / "out"), "--object", str(obj)], ros_env)
+    assert res.returncode == 1 and "unknown key 'material.toughnes' (did you mean toughness?)" in res.stderr, \
+        res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_out_is_fresh_or_refused(ros_env: dict, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    (out / "logs").mkdir(parents=True)
+    (out / "logs" / "old.log").write_text("an earlier run\n")
+    res = _demo(["--out", str(out), "--offline"], ros_env)
+    assert res.returncode == 1 and "--overwrite" in res.stderr and (out / "logs" / "old.log").exists()
+    res = _demo(["--out", str(out), "--offline", "--overwrite"], ros_env)
+    assert res.returncode == 0, res.stderr
+    assert not (out / "logs").exists() and (out / "summary.json").is_file()
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "thesis.tex").write_text("not a demo output\n")
+    res = _demo(["--out", str(other), "--offline", "--overwrite"], ros_env)
+    assert res.returncode == 1 and "does not look like" in res.stderr and (other / "thesis.tex").exists()
