@@ -21,8 +21,6 @@ import sys
 import numpy as np
 import yaml
 
-from dmp_impedance.emg.calibration import calibrate_levels, rest_warnings
-
 DEFAULT_TOPIC = "/emg/raw"
 
 #: envelope settings and their defaults (the estimator's parameters of the same names)
@@ -131,6 +129,7 @@ def read_bag_stream(path: str, topic: str = DEFAULT_TOPIC) -> tuple[np.ndarray, 
 
 def run(args: argparse.Namespace) -> int:
     from dmp_impedance.cli import CliError
+    from dmp_impedance.emg.calibration import calibrate_levels, rest_warnings   # scipy: only when run
     from dmp_impedance.emg.sources import load_recording
 
     src = Path(args.input)

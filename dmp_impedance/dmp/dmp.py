@@ -57,7 +57,6 @@ from typing import Any, Iterator, Sequence, cast, overload
 import numpy as np
 import numpy.typing as npt
 import scipy.linalg
-import scipy.signal
 
 from dmp_impedance.dmp.basis import Basis
 from dmp_impedance.dmp.discretization import expm_spring_damper, foh_coefficients
@@ -336,6 +335,8 @@ class DMP:
         ``derivatives=False`` only the positions are computed (``yd`` and ``ydd`` are None):
         about half the work, for callers that need just the path.
         """
+        from scipy.signal import lfilter  # noqa: PLC0415 - scipy.signal takes ~1 s to import, and the CLI and
+        # the goal checks import this module without rolling out
         self.require_fitted()
         assert self.y0 is not None and self.goal is not None and self.tau is not None
         y0 = self.y0 if y0 is None else as_vector("y0", y0, self.n_dims)
@@ -380,7 +381,7 @@ class DMP:
             # C (qI - Phi)^-1 Gh for C = [1, 0]
             a = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
             bz = np.array([0.0, gh0, p12 * gh1 - p22 * gh0])
-            wz = scipy.signal.lfilter(bz, a, Fg if derivatives else Fn, axis=-1)  # (m, n [+ 1])
+            wz = lfilter(bz, a, Fg if derivatives else Fn, axis=-1)  # (m, n [+ 1])
             Yg = np.multiply(w0z, e11)
             Yg += w0v * e12
             Yg += wz[:, :n]
@@ -399,7 +400,7 @@ class DMP:
                 Vg += (b1 - gh0 / p12) * Fn
             else:           # tiny dt/tau: that difference loses digits, filter v directly
                 bv = np.array([0.0, gh1, p21 * gh0 - p11 * gh1])
-                Vg = scipy.signal.lfilter(bv, a, Fn, axis=-1)
+                Vg = lfilter(bv, a, Fn, axis=-1)
                 Vg += b1 * Fn
             # + homogeneous part exp(A t_k / tau) w0, closed form
             Vg += w0z * e21

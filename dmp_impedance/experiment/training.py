@@ -31,7 +31,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-import scipy.signal
 
 from dmp_impedance import topics
 from dmp_impedance.bags.errors import BagError
@@ -116,6 +115,8 @@ def lowpass(t: np.ndarray, x: np.ndarray, cutoff_hz: float) -> np.ndarray:
     fs = 1.0 / float(np.median(np.diff(t)))
     if cutoff_hz <= 0 or cutoff_hz >= 0.5 * fs or len(t) < 16:
         return x
+    import scipy.signal  # noqa: PLC0415 - ~1 s to import; the goal checks import this module without it
+
     sos = scipy.signal.butter(2, cutoff_hz, fs=fs, output="sos")
     return scipy.signal.sosfiltfilt(sos, x, axis=0)
 
