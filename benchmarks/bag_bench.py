@@ -3,7 +3,8 @@
 1. Write speed: the same pre-serialized messages (7-joint JointState at 1 kHz interleaved with
    20x4 EMG chunks at 100 Hz, clean CDR) written by :class:`dmp_impedance.bags.writer.BagWriter` and by
    ``rosbags``' Writer (MCAP storage, v9), uncompressed and zstd; median of ``--repeat`` runs.
-2. Recorder throughput: a plain rclpy publisher process (RELIABLE, KEEP_LAST 1000) sends
+2. Recorder throughput: the load publisher (``dmp_impedance.testing.processes.publish_load``,
+   the bag tests' publisher; RELIABLE, KEEP_LAST ``--pub-depth``) sends
    JointState at a given rate plus EMG chunks at 100 Hz to a ``bag_recorder`` process for
    ``--step-duration`` seconds per rate; a rate passes when every message published (and
    acknowledged) is in the bag. The highest passing rate is then run once for ``--sustain``
@@ -30,61 +31,12 @@ from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+from host_info import cpu_model
+
+from dmp_impedance.testing.processes import executable, load_publisher_command, start_process, stop_process
+from dmp_impedance.testing.ros_env import isolated_env
 
 ROOT = Path(__file__).resolve().parent.parent
-VENV_BIN = Path(sys.executable).parent
-
-PUBLISHER = r'''
-import argparse, json, sys, time
-import numpy as np
-import rclpy
-from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Image, JointState
-ap = argparse.ArgumentParser()
-ap.add_argument("--js-rate", type=float, default=1000.0)
-ap.add_argument("--emg-rate", type=float, default=100.0)
-ap.add_argument("--duration", type=float, default=10.0)
-ap.add_argument("--depth", type=int, default=10000)
-a = ap.parse_args()
-rclpy.init()
-node = rclpy.create_node("bench_publisher")
-qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=a.depth,
-                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-pubs = {"js": node.create_publisher(JointState, "/robot/joint_states", qos),
-        "emg": node.create_publisher(Image, "/emg/raw", qos)}
-deadline = time.monotonic() + 30
-while any(p.get_subscription_count() < 1 for p in pubs.values()):
-    if time.monotonic() > deadline:
-        print(json.dumps({"error": "no subscriber"})); sys.exit(3)
-    time.sleep(0.01)
-time.sleep(0.3)
-names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
-js = JointState(name=names, position=[0.0] * 7, velocity=[0.0] * 7, effort=[0.0] * 7)
-img = Image(height=20, width=4, encoding="64FC1", step=32, data=np.zeros((20, 4)).tobytes())
-counts = {"js": 0, "emg": 0}
-period = {"js": 1.0 / a.js_rate, "emg": 1.0 / a.emg_rate}
-t0 = time.monotonic(); nxt = {"js": t0, "emg": t0}; end = t0 + a.duration
-late = 0.0
-while True:
-    k = min(nxt, key=nxt.get); t = nxt[k]
-    if t >= end:
-        break
-    now = time.monotonic()
-    if t > now:
-        time.sleep(t - now)
-    else:
-        late = max(late, now - t)
-    if k == "js":
-        js.position[0] = float(counts["js"]); pubs["js"].publish(js)
-    else:
-        pubs["emg"].publish(img)
-    counts[k] += 1
-    nxt[k] = t0 + counts[k] * period[k]
-elapsed = time.monotonic() - t0
-acked = all(p.wait_for_all_acked(Duration(seconds=20.0)) for p in pubs.values())
-print(json.dumps({"counts": counts, "acked": acked, "elapsed": elapsed, "max_late": late}))
-'''
 
 
 def _messages(n: int) -> list[tuple[str, str, int, int, bytes]]:
@@ -206,30 +158,17 @@ def _cpu_seconds(pid: int) -> float:
 
 def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
                  pub_depth: int = 10000) -> dict:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
-    env.pop("ROS_LOCALHOST_ONLY", None)
+    env = isolated_env(domain)
     out = workdir / f"rec_{int(js_rate)}_{int(duration)}"
-    script = workdir / "pub.py"
-    script.write_text(PUBLISHER)
-    with open(workdir / "recorder.log", "ab") as log:
-        rec = subprocess.Popen([str(VENV_BIN / "bag_recorder"), "--ros-args", "-p",
-                                f"output:={out}", "-p",
-                                "topics:=[/robot/joint_states, /emg/raw]"],
-                               env=env, stdout=log, stderr=subprocess.STDOUT,
-                               start_new_session=True)
+    rec = start_process([executable("bag_recorder"), "--ros-args", "-p", f"output:={out}", "-p",
+                         "topics:=[/robot/joint_states, /emg/raw]"], env, workdir / f"recorder_{int(js_rate)}_{int(duration)}.log")
     try:
-        pub = subprocess.run([sys.executable, str(script), "--js-rate", str(js_rate),
-                              "--emg-rate", "100", "--duration", str(duration),
-                              "--depth", str(pub_depth)],
+        pub = subprocess.run(load_publisher_command("--js-rate", str(js_rate), "--emg-rate", "100",
+                                                    "--duration", str(duration), "--depth", str(pub_depth)),
                              env=env, capture_output=True, text=True, timeout=duration + 120)
         cpu = _cpu_seconds(rec.pid)
-        rec.send_signal(signal.SIGINT)
-        rec.wait(60)
     finally:
-        if rec.poll() is None:
-            os.killpg(rec.pid, signal.SIGKILL)
-            rec.wait()
+        stop_process(rec, signal.SIGINT, 60.0)
     line = [x for x in pub.stdout.splitlines() if x.startswith("{")]
     res = json.loads(line[-1]) if line else {"error": pub.stderr[-500:]}
     from dmp_impedance.bags.reader import bag_info
@@ -251,14 +190,7 @@ def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
 
 
 def machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model() or "unknown"
     vers = {}
     for pkg in ("mcap", "rosbags", "zstandard", "ros-jazzy-rclpy"):
         try:
@@ -314,7 +246,6 @@ def report(m: dict, writes: list[dict], steps: list[dict], sustained: list[dict]
 
 
 def main() -> int:
-    sys.path.insert(0, str(ROOT))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=100_000, help="messages for the write benchmark")
     ap.add_argument("--repeat", type=int, default=3)

@@ -6,7 +6,6 @@ No wall-clock thresholds: counts, orderings, byte equality and bounds only.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -20,100 +19,20 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 
-from conftest import _next_domain, executable, start_process
 from dmp_impedance.bags.errors import BagError
 from dmp_impedance.bags.metadata import validate_metadata
 from dmp_impedance.bags.qos import OfferedQos
 from dmp_impedance.bags.reader import bag_info, read_messages
 from dmp_impedance.bags.reindex import reindex
 from dmp_impedance.bags.writer import BagWriter
+from dmp_impedance.testing.probe import ProbeNode
+from dmp_impedance.testing.processes import executable, load_publisher_command, start_process, stop_process
+from dmp_impedance.testing.ros_env import isolated_env
 from dmp_impedance.wire.serialization import decode
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 JS_TOPIC = "/robot/joint_states"
 EMG_TOPIC = "/emg/raw"
-
-# A plain rclpy publisher process: sensor_msgs/JointState (7 joints, position[0] = index) at
-# --js-rate and EMG chunks (sensor_msgs/Image 64FC1, 20 samples x 4 channels, data = noise +
-# index) at --emg-rate, RELIABLE KEEP_LAST(--depth), after every topic has a subscriber.
-PUBLISHER = r'''
-import argparse, json, sys, time
-import numpy as np
-import rclpy
-from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Image, JointState
-
-ap = argparse.ArgumentParser()
-ap.add_argument("--js-topic", default="/robot/joint_states")
-ap.add_argument("--emg-topic", default="/emg/raw")
-ap.add_argument("--js-rate", type=float, default=1000.0)
-ap.add_argument("--emg-rate", type=float, default=100.0)
-ap.add_argument("--duration", type=float, default=10.0)
-ap.add_argument("--depth", type=int, default=1000)
-ap.add_argument("--ack-timeout", type=float, default=20.0)
-a = ap.parse_args()
-rclpy.init()
-node = rclpy.create_node("test_publisher")
-qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=a.depth,
-                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-pubs = {}
-if a.js_rate > 0:
-    pubs["js"] = node.create_publisher(JointState, a.js_topic, qos)
-if a.emg_rate > 0:
-    pubs["emg"] = node.create_publisher(Image, a.emg_topic, qos)
-deadline = time.monotonic() + 30.0
-while any(p.get_subscription_count() < 1 for p in pubs.values()):
-    if time.monotonic() > deadline:
-        print(json.dumps({"error": "no subscriber"}), flush=True)
-        sys.exit(3)
-    time.sleep(0.01)
-time.sleep(0.3)  # matched: let the reliable handshake complete
-print("publishing", flush=True)
-names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
-js = JointState(name=names, position=[0.0] * 7, velocity=[0.0] * 7, effort=[0.0] * 7)
-img = Image(height=20, width=4, encoding="64FC1", is_bigendian=0, step=32)
-img.header.frame_id = "emg"
-counts = {k: 0 for k in pubs}
-period = {"js": 1.0 / a.js_rate if a.js_rate > 0 else 0, "emg": 1.0 / a.emg_rate if a.emg_rate > 0 else 0}
-t0 = time.monotonic()
-nxt = {k: t0 for k in pubs}
-end = t0 + a.duration
-rng = np.random.default_rng(0)
-while True:
-    k = min(nxt, key=nxt.get)
-    t = nxt[k]
-    if t >= end:
-        break
-    now = time.monotonic()
-    if t > now:
-        time.sleep(t - now)
-    stamp = node.get_clock().now().to_msg()
-    i = counts[k]
-    if k == "js":
-        js.header.stamp = stamp
-        js.position = [float(i)] + [0.1 * j for j in range(6)]
-        pubs["js"].publish(js)
-    else:
-        img.header.stamp = stamp
-        img.data = (rng.standard_normal((20, 4)) + i).tobytes()
-        pubs["emg"].publish(img)
-    counts[k] += 1
-    nxt[k] = t0 + counts[k] * period[k]
-acked = all(p.wait_for_all_acked(Duration(seconds=a.ack_timeout)) for p in pubs.values())
-print(json.dumps({"counts": counts, "acked": acked}), flush=True)
-node.destroy_node()
-rclpy.shutdown()
-'''
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(_next_domain())
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
 
 
 class Procs:
@@ -135,9 +54,8 @@ class Procs:
         return self.start(name, args)
 
     def publisher(self, *args: str, name: str = "publisher") -> subprocess.Popen:
-        script = self.tmp / "publisher.py"
-        script.write_text(PUBLISHER)
-        return self.start(name, [sys.executable, str(script), *args])
+        """The load publisher (:func:`dmp_impedance.testing.processes.publish_load`)."""
+        return self.start(name, load_publisher_command(*args))
 
     def cleanup(self) -> None:
         for p in self.items:
@@ -147,14 +65,7 @@ class Procs:
 
 def stop(p: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
     """Send ``sig``; SIGKILL if still running after ``timeout``; return the exit code."""
-    if p.poll() is None:
-        p.send_signal(sig)
-        try:
-            p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(10)
-    return p.returncode
+    return stop_process(p, sig, timeout)
 
 
 def wait_exit(p: subprocess.Popen, timeout: float) -> int:
@@ -196,7 +107,7 @@ def procs(tmp_path, ros_env):
 def recorded(tmp_path_factory):
     """10 s of 1 kHz JointState + 100 Hz EMG chunks recorded by bag_recorder, stopped by SIGINT."""
     tmp = tmp_path_factory.mktemp("recorded")
-    ps = Procs(tmp, _env())
+    ps = Procs(tmp, isolated_env())
     try:
         rec = ps.recorder(tmp / "demo", f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]")
         pub = ps.publisher("--duration", "10")
@@ -353,35 +264,19 @@ def _small_bag(path: Path, t0: int = 1_797_000_000_000_000_000) -> Path:
 
 @pytest.fixture
 def listener(ros_env):
-    """In-process rclpy node (own context) collecting /b, /a, /c values and /clock stamps."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    """The shared probe node collecting /b, /a, /c values and /clock stamps."""
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("bag_test_listener", context=ctx)
-    got: dict[str, list] = {"/a": [], "/b": [], "/c": [], "/clock": []}
-    for topic in ("/a", "/b", "/c"):
-        node.create_subscription(Float64, topic, lambda m, t=topic: got[t].append(m.data), 1000)
-    node.create_subscription(Clock, "/clock", lambda m: got["/clock"].append(
-        m.clock.sec * 1_000_000_000 + m.clock.nanosec), 1000)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    with ProbeNode("bag_test_listener") as probe:
+        got = {t: probe.record(Float64, t, 1000, lambda m: m.data) for t in ("/a", "/b", "/c")}
+        got["/clock"] = probe.record(Clock, "/clock", 1000, lambda m: m.clock.sec * 1_000_000_000 + m.clock.nanosec)
 
-    def spin_until(cond, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not cond():
-            ex.spin_once(timeout_sec=0.02)
-        for _ in range(20):  # drain what is queued
-            ex.spin_once(timeout_sec=0.01)
+        def spin_until(cond, timeout: float) -> None:
+            probe.spin_until(cond, timeout)
+            probe.spin(0.2)  # drain what is queued
 
-    try:
         yield got, spin_until
-    finally:
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
 
 
 def test_player_remap_offset_selection_and_clock(procs, tmp_path, listener):

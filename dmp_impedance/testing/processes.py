@@ -1,4 +1,5 @@
-"""The package's executables as child processes, each with its own log file."""
+"""The package's executables as child processes, each with its own log file, and the load
+publisher of the bag tests and benchmark."""
 from __future__ import annotations
 
 import os
@@ -40,3 +41,97 @@ def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: floa
                 proc.kill()
             proc.wait(10)
     return proc.returncode
+
+
+def load_publisher_command(*args: str) -> list[str]:
+    """The command line of a :func:`publish_load` child process with ``args``."""
+    return [sys.executable, "-c", "from dmp_impedance.testing.processes import publish_load; publish_load()",
+            *args]
+
+
+def publish_load(argv: list[str] | None = None) -> None:
+    """A plain rclpy publisher, the load of the bag tests and of ``benchmarks/bag_bench.py`` (run
+    it as a child process: :func:`load_publisher_command`).
+
+    sensor_msgs/JointState (7 joints, position[0] = index) at ``--js-rate`` and EMG chunks
+    (sensor_msgs/Image 64FC1, 20 samples x 4 channels, data = noise + index) at ``--emg-rate``
+    (0: not published), RELIABLE KEEP_LAST(``--depth``), once every topic has a subscriber.
+    Prints ``publishing`` when it starts, then one JSON line: ``counts`` per stream, ``acked``
+    (every sample acknowledged within ``--ack-timeout`` s), ``elapsed`` (the loop's seconds) and
+    ``max_late`` (its worst delay against the schedule, s); ``{"error": "no subscriber"}`` and
+    exit code 3 when no subscriber came within 30 s.
+    """
+    import argparse
+    import json
+    import time
+
+    import numpy as np
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image, JointState
+
+    ap = argparse.ArgumentParser(description="load publisher of the bag tests and benchmark")
+    ap.add_argument("--js-topic", default="/robot/joint_states")
+    ap.add_argument("--emg-topic", default="/emg/raw")
+    ap.add_argument("--js-rate", type=float, default=1000.0)
+    ap.add_argument("--emg-rate", type=float, default=100.0)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--depth", type=int, default=1000)
+    ap.add_argument("--ack-timeout", type=float, default=20.0)
+    a = ap.parse_args(argv)
+    rclpy.init()
+    node = rclpy.create_node("load_publisher")
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=a.depth,
+                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    pubs = {}
+    if a.js_rate > 0:
+        pubs["js"] = node.create_publisher(JointState, a.js_topic, qos)
+    if a.emg_rate > 0:
+        pubs["emg"] = node.create_publisher(Image, a.emg_topic, qos)
+    deadline = time.monotonic() + 30.0
+    while any(p.get_subscription_count() < 1 for p in pubs.values()):
+        if time.monotonic() > deadline:
+            print(json.dumps({"error": "no subscriber"}), flush=True)
+            sys.exit(3)
+        time.sleep(0.01)
+    time.sleep(0.3)  # matched: let the reliable handshake complete
+    print("publishing", flush=True)
+    names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
+    js = JointState(name=names, position=[0.0] * 7, velocity=[0.0] * 7, effort=[0.0] * 7)
+    img = Image(height=20, width=4, encoding="64FC1", is_bigendian=0, step=32)
+    img.header.frame_id = "emg"
+    counts = {k: 0 for k in pubs}
+    period = {"js": 1.0 / a.js_rate if a.js_rate > 0 else 0, "emg": 1.0 / a.emg_rate if a.emg_rate > 0 else 0}
+    t0 = time.monotonic()
+    nxt = {k: t0 for k in pubs}
+    end = t0 + a.duration
+    late = 0.0
+    rng = np.random.default_rng(0)
+    while True:
+        k = min(nxt, key=lambda s: nxt[s])
+        t = nxt[k]
+        if t >= end:
+            break
+        now = time.monotonic()
+        if t > now:
+            time.sleep(t - now)
+        else:
+            late = max(late, now - t)
+        stamp = node.get_clock().now().to_msg()
+        i = counts[k]
+        if k == "js":
+            js.header.stamp = stamp
+            js.position = [float(i)] + [0.1 * j for j in range(6)]
+            pubs["js"].publish(js)
+        else:
+            img.header.stamp = stamp
+            img.data = (rng.standard_normal((20, 4)) + i).tobytes()
+            pubs["emg"].publish(img)
+        counts[k] += 1
+        nxt[k] = t0 + counts[k] * period[k]
+    elapsed = time.monotonic() - t0
+    acked = all(p.wait_for_all_acked(Duration(seconds=a.ack_timeout)) for p in pubs.values())
+    print(json.dumps({"counts": counts, "acked": acked, "elapsed": elapsed, "max_late": late}), flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
