@@ -1,14 +1,13 @@
 """Node tests over real DDS: emg_publisher -> stiffness_estimator, and bad input into the estimator."""
 from __future__ import annotations
 
-import signal
 import subprocess
 import time
 
 import numpy as np
 import pytest
 
-from dmp_impedance.testing.processes import executable, start_process
+from dmp_impedance.testing.processes import executable, start_process, stop_process
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -17,7 +16,7 @@ from sensor_msgs.msg import Image, JointState  # noqa: E402
 
 from dmp_impedance.emg.calibration import Calibration  # noqa: E402
 from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg  # noqa: E402
-from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS  # noqa: E402  # noqa: E402
+from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS  # noqa: E402
 from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns  # noqa: E402
 from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
 from dmp_impedance.testing.probe import ProbeNode  # noqa: E402
@@ -25,38 +24,17 @@ from dmp_impedance.testing.probe import ProbeNode  # noqa: E402
 pytestmark = pytest.mark.timeout(120)
 
 
-def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    return proc.returncode
-
-
 class Collector(ProbeNode):
     """The shared probe node recording everything the EMG pipeline publishes."""
 
     def __init__(self) -> None:
         super().__init__("emg_test_collector")
-        self.raw: list[Image] = []
-        self.env: list[Image] = []
-        self.p: list[JointState] = []
-        self.k: list[JointState] = []
-        self.status: list[DiagnosticStatus] = []
-        self.info: list[DiagnosticStatus] = []
-        n = self.node
-        n.create_subscription(Image, "/emg/raw", self.raw.append, STREAM_QOS)
-        n.create_subscription(Image, "/emg/envelope", self.env.append, STREAM_QOS)
-        n.create_subscription(JointState, "/stiffness/indicator", self.p.append, STREAM_QOS)
-        n.create_subscription(JointState, "/stiffness/joint", self.k.append, STREAM_QOS)
-        n.create_subscription(DiagnosticStatus, "/stiffness/status", self.status.append, LATCHED_QOS)
-        n.create_subscription(DiagnosticStatus, "/emg/raw/info", self.info.append, LATCHED_QOS)
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin(seconds)
+        self.raw: list[Image] = self.record(Image, "/emg/raw", STREAM_QOS)
+        self.env: list[Image] = self.record(Image, "/emg/envelope", STREAM_QOS)
+        self.p: list[JointState] = self.record(JointState, "/stiffness/indicator", STREAM_QOS)
+        self.k: list[JointState] = self.record(JointState, "/stiffness/joint", STREAM_QOS)
+        self.status: list[DiagnosticStatus] = self.record(DiagnosticStatus, "/stiffness/status", LATCHED_QOS)
+        self.info: list[DiagnosticStatus] = self.record(DiagnosticStatus, "/emg/raw/info", LATCHED_QOS)
 
     def last_status(self) -> dict[str, str]:
         return {v.key: v.value for v in self.status[-1].values} if self.status else {}
@@ -86,7 +64,7 @@ def test_publisher_to_estimator_over_dds(ros_env, collector, tmp_path):
         c = collector
         ok = c.spin_until(lambda: len(c.p) > 30 and c.p[-1].position[0] > 0.7 and c.last_status().get("state") == "OK"
                           and len(c.raw) > 20, 60.0)
-        c.spin_for(0.3)
+        c.spin(0.3)
         assert ok, (tmp_path / "est.log").read_text()[-2000:]
         assert pub.poll() is None and est.poll() is None
         # the latched stream info may be delivered after the data under load: wait for it too
@@ -120,8 +98,8 @@ def test_publisher_to_estimator_over_dds(ros_env, collector, tmp_path):
         assert st["calibrated"] == "false" and int(st["chunks"]) >= 30 and float(st["proc_us_p50"]) > 0
         assert any(s.level == DiagnosticStatus.OK for s in c.status)
     finally:
-        assert stop(est) == 0
-        stop(pub)
+        assert stop_process(est) == 0
+        stop_process(pub)
 
 
 def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
@@ -147,12 +125,12 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
                 msg = mutate(msg, x)
             raw_pub.publish(msg)
             k_idx[0] += 1
-            c.spin_for(0.01)
+            c.spin(0.01)
 
     try:
         assert c.spin_until(lambda: raw_pub.get_subscription_count() > 0 and c.status, 30.0)
         send(120)
-        c.spin_for(0.2)
+        c.spin(0.2)
         states = [{v.key: v.value for v in s.values}.get("state") for s in c.status]
         assert "OK" in states, states
         assert c.last_status()["calibrated"] == "true"
@@ -179,7 +157,7 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         send(1)  # duplicate stamp of the previous chunk
         send(30, all_nan)
         send(30)
-        c.spin_for(0.3)
+        c.spin(0.3)
         st = c.last_status()
         assert int(st["rejected_layout"]) == 7, st
         assert int(st["duplicates"]) == 1 and int(st["nonfinite_samples"]) == 30 * 80, st
@@ -188,7 +166,7 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         # stale: no data -> STALE, K ramps down to k_safe
         k_live = np.array(c.k[-1].position)
         assert c.spin_until(lambda: c.last_status().get("state") == "STALE", 5.0)
-        c.spin_for(1.5)
+        c.spin(1.5)
         k_stale = np.array(c.k[-1].position)
         assert np.all(k_stale < k_live) and np.all(k_stale >= mapping.k_safe)
         assert c.status[-1].level == DiagnosticStatus.STALE
@@ -196,7 +174,7 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         n_status = len(c.status)
         k_idx[0] += 200
         send(100)
-        c.spin_for(0.3)
+        c.spin(0.3)
         states = [{v.key: v.value for v in s.values}["state"] for s in c.status[n_status:]]
         assert "WARMUP" in states
         after = states[states.index("WARMUP"):]
@@ -206,7 +184,7 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         _check_k(mapping, c.k)
         assert est.poll() is None
     finally:
-        assert stop(est) == 0
+        assert stop_process(est) == 0
 
 
 def test_help_and_bad_parameters(ros_env, tmp_path):
@@ -241,14 +219,14 @@ def test_file_source_replay(ros_env, collector, tmp_path):
     try:
         c = collector
         assert c.spin_until(lambda: sum(m.height for m in c.raw) >= 1000, 30.0)
-        c.spin_for(0.3)
+        c.spin(0.3)
         info = StreamInfo.from_msg(c.info[-1])
         assert info.sample_rate_hz == 1000.0 and info.channel_names == ["flexor", "extensor"]
         got = np.vstack([np.frombuffer(bytes(m.data), "<f8").reshape(m.height, m.width) for m in c.raw])
         np.testing.assert_array_equal(got, x[: got.shape[0]])
         assert got.shape[0] == 1000  # whole file, then it stops (file_loop false)
     finally:
-        stop(pub)
+        stop_process(pub)
 
 
 def test_parameter_files_match_declarations():
