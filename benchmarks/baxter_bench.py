@@ -17,8 +17,6 @@ import datetime as dt
 import os
 import platform
 import random
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -26,13 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from dmp_impedance.cut_prediction import with_material
+from dmp_impedance.robot.baxter import LeftArm
+from dmp_impedance.robot.physics import POSITION_MODE, TORQUE_MODE, ArmSimulator
+from dmp_impedance.robot.task import CuttingObject, CuttingTask, reference_cut
+from dmp_impedance.testing.probe import ProbeNode
+from dmp_impedance.testing.processes import executable, start_process, stop_process
+from dmp_impedance.testing.ros_env import apply_to_process, isolated_env
 
-from dmp_impedance.robot.baxter import LeftArm  # noqa: E402
-from dmp_impedance.robot.physics import POSITION_MODE, TORQUE_MODE, ArmSimulator  # noqa: E402
-from dmp_impedance.cut_prediction import with_material  # noqa: E402
-from dmp_impedance.robot.task import CuttingObject, CuttingTask, reference_cut  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _best(sim: ArmSimulator, n: int, repeats: int) -> float:
@@ -94,33 +94,23 @@ def thread_cpu_seconds(pid: int) -> dict[str, float]:
 
 
 def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dict[str, float]:
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
     from dmp_impedance import topics
     from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
 
-    domain = str(random.randrange(200, 232))
-    env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    os.environ.update(ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    exe = str(Path(sys.executable).parent / "fake_baxter")
-    proc = subprocess.Popen([exe, "--ros-args", "-p", "command_timeout:=0.5", *extra], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("baxter_bench", context=ctx)
-    recv: list[float] = []
+    env = isolated_env(random.randrange(200, 232))
+    apply_to_process(env)
+    proc = start_process([executable("fake_baxter"), "--ros-args", "-p", "command_timeout:=0.5", *extra], env,
+                         Path(os.devnull))
+    probe = ProbeNode("baxter_bench")
+    recv = probe.record(JointState, topics.JOINT_STATES, STREAM_QOS, lambda _m: time.monotonic())
     state: dict[str, str] = {}
-    node.create_subscription(JointState, topics.JOINT_STATES, lambda _m: recv.append(time.monotonic()), STREAM_QOS)
-    node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE,
-                             lambda m: state.update({kv.key: kv.value for kv in m.values}), LATCHED_QOS)
-    pub = node.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
+    probe.node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE,
+                                   lambda m: state.update({kv.key: kv.value for kv in m.values}), LATCHED_QOS)
+    pub = probe.node.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
+    probe.spin_in_background()
     stop = threading.Event()
 
     def command_stream() -> None:
@@ -133,9 +123,7 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
             if d > 0:
                 time.sleep(d)
     try:
-        end = time.monotonic() + 20
-        while len(recv) < 50 and time.monotonic() < end:
-            time.sleep(0.05)
+        probe.spin_until(lambda: len(recv) >= 50, 20)
         cmd_thread = threading.Thread(target=command_stream, daemon=True)
         if commands:
             cmd_thread.start()
@@ -161,15 +149,8 @@ def node_run(seconds: float, commands: bool, extra: tuple[str, ...] = ()) -> dic
         }
     finally:
         stop.set()
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-        ex.shutdown()
-        th.join(timeout=2.0)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        stop_process(proc, timeout=5.0)
+        probe.close()
 
 
 def main() -> int:
