@@ -27,18 +27,18 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from host_info import cpu_model
 
-from dmp_impedance.experiment.supervisor import Supervisor  # noqa: E402
+from dmp_impedance.experiment.supervisor import Supervisor
+from dmp_impedance.testing.probe import ProbeNode
+from dmp_impedance.testing.processes import executable
+from dmp_impedance.testing.ros_env import isolated_env
 
-BIN = Path(sys.executable).parent
 LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
 
 
@@ -53,34 +53,22 @@ def rss_mb(pid: int) -> float:
 
 
 def machine() -> str:
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, {platform.python_version()}, {platform.platform()}"
+    return f"{cpu_model()}, {os.cpu_count()} cores, {platform.python_version()}, {platform.platform()}"
 
 
-class Probe:
+class Probe(ProbeNode):
+    """The shared probe node, raw subscriptions: source/receive timestamps of the loop's stages."""
+
     def __init__(self, domain: int, fs: float, chunk: int) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import Image, JointState
         from trajectory_msgs.msg import JointTrajectory
 
         from dmp_impedance.nodes.qos import COMMAND_QOS, STREAM_QOS
 
-        self.rclpy, self.deser = rclpy, deserialize_message
+        super().__init__("loop_probe", domain)
+        self.deser = deserialize_message
         self.Image, self.JointState, self.JointTrajectory = Image, JointState, JointTrajectory
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=domain)
-        self.node = rclpy.create_node("loop_probe", context=self.ctx)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
         self.lag_ns = int(round((chunk - 1) / fs * 1e9))    # stiffness stamp = chunk stamp + this
         self.chunk_pub: dict[int, int] = {}                  # chunk stamp [ns] -> source ts
         self.k_pub: dict[int, int] = {}                      # stiffness stamp -> source ts
@@ -167,16 +155,10 @@ class Probe:
                 nxt += period
                 every()
 
-    def close(self) -> None:
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
-
 
 def run(args: argparse.Namespace) -> dict:
     domain = 150 + os.getpid() % 40
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
+    env = isolated_env(domain)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     duration = args.soak or args.latency
@@ -185,15 +167,15 @@ def run(args: argparse.Namespace) -> dict:
     probe = Probe(domain, 2000.0, 20)
     with Supervisor(out / "logs", env) as sup:
         if args.soak:
-            sup.start("bag_recorder", [str(BIN / "bag_recorder"), "--ros-args", "-p", f"output:={out / 'soak_bag'}",
+            sup.start("bag_recorder", [executable("bag_recorder"), "--ros-args", "-p", f"output:={out / 'soak_bag'}",
                                        "-p", "topics:=['/emg/raw', '/stiffness/joint', '/robot/joint_states', "
                                        "'/robot/limb/left/joint_command']", "-p", "overwrite:=true"])
-        sup.start("fake_baxter", [str(BIN / "fake_baxter")])
-        sup.start("stiffness_estimator", [str(BIN / "stiffness_estimator")])
-        sup.start("impedance_bridge", [str(BIN / "impedance_bridge"), "--ros-args", "-p", "mode:=tele",
+        sup.start("fake_baxter", [executable("fake_baxter")])
+        sup.start("stiffness_estimator", [executable("stiffness_estimator")])
+        sup.start("impedance_bridge", [executable("impedance_bridge"), "--ros-args", "-p", "mode:=tele",
                                        "-p", "command_stamp:=input"])
         probe.spin_for(4.0, probe.publish_setpoint)
-        emg = sup.start("emg_publisher", [str(BIN / "emg_publisher"), "--ros-args",
+        emg = sup.start("emg_publisher", [executable("emg_publisher"), "--ros-args",
                                           "-p", "profile_times:=[0.0, 2.0, 4.0, 6.0]",
                                           "-p", "profile_levels:=[0.2, 0.8, 0.8, 0.2]"])
         probe.spin_for(3.0, probe.publish_setpoint)     # warm-up (envelope filters, discovery)
