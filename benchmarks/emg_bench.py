@@ -20,21 +20,23 @@ import argparse
 import datetime as dt
 import os
 import platform
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from host_info import cpu_model
 
-from dmp_impedance.emg.estimator import StiffnessEstimator  # noqa: E402
-from dmp_impedance.emg.filters import EnvelopeFilter  # noqa: E402
-from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg  # noqa: E402
-from dmp_impedance.robot.stiffness_map import load_mapping  # noqa: E402
+from dmp_impedance.emg.estimator import StiffnessEstimator
+from dmp_impedance.emg.filters import EnvelopeFilter
+from dmp_impedance.emg.sources import ActivationProfile, SyntheticEmg
+from dmp_impedance.robot.stiffness_map import load_mapping
+from dmp_impedance.testing.probe import ProbeNode
+from dmp_impedance.testing.processes import executable, start_process, stop_process
+from dmp_impedance.testing.ros_env import apply_to_process, isolated_env
+
+ROOT = Path(__file__).resolve().parent.parent
 
 FS = 2000.0
 CH = 8
@@ -86,44 +88,28 @@ def offline(seconds: float) -> dict[str, float]:
     return res
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
 def ros_env(domain: int) -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    """A child environment on ``domain``, applied to this process too (its probe node)."""
+    env = isolated_env(domain)
+    apply_to_process(env)
     return env
 
 
 def node_latency(seconds: float, domain: int) -> dict[str, float]:
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
     from sensor_msgs.msg import Image, JointState
 
     from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS
     from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image, stamp_ns
 
-    env = ros_env(domain)
-    exe = Path(sys.executable).parent / "stiffness_estimator"
-    proc = subprocess.Popen([str(exe)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    rclpy.init()
-    node = rclpy.create_node("emg_bench")
+    proc = start_process([executable("stiffness_estimator")], ros_env(domain), Path(os.devnull))
+    probe = ProbeNode("emg_bench")
+    node, ex = probe.node, probe.ex
     names = [f"ch{i}" for i in range(CH)]
     info_pub = node.create_publisher(DiagnosticStatus, "/emg/raw/info", LATCHED_QOS)
     raw_pub = node.create_publisher(Image, "/emg/raw", STREAM_QOS)
     sent: dict[int, int] = {}
     lat: list[float] = []
-    status: list[DiagnosticStatus] = []
 
     def on_k(msg: JointState) -> None:
         t = time.time_ns()
@@ -132,11 +118,9 @@ def node_latency(seconds: float, domain: int) -> dict[str, float]:
             lat.append((t - sent.pop(s)) / 1e6)
 
     node.create_subscription(JointState, "/stiffness/joint", on_k, STREAM_QOS)
-    node.create_subscription(DiagnosticStatus, "/stiffness/status", status.append, LATCHED_QOS)
+    status = probe.record(DiagnosticStatus, "/stiffness/status", LATCHED_QOS)
     info_pub.publish(StreamInfo(FS, names, "0-1,2-3,4-5,6-7", "mV", CHUNK, 0.0, "emg_bench").to_msg("emg_bench"))
     gen = SyntheticEmg(FS, CH, ActivationProfile([0, 2, 4], [0.1, 0.9, 0.1]), seed=1)
-    ex = rclpy.executors.SingleThreadedExecutor()
-    ex.add_node(node)
     t_end = time.monotonic() + 30
     while time.monotonic() < t_end and not (raw_pub.get_subscription_count() and status):
         ex.spin_once(timeout_sec=0.05)
@@ -161,9 +145,8 @@ def node_latency(seconds: float, domain: int) -> dict[str, float]:
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.05)
     kv = {v.key: v.value for v in status[-1].values} if status else {}
-    node.destroy_node()
-    rclpy.shutdown()
-    _stop(proc)
+    probe.close()
+    stop_process(proc)
     arr = np.array(lat)
     return {"chunks": n, "received": arr.size, "lat_p50_ms": float(np.percentile(arr, 50)),
             "lat_p99_ms": float(np.percentile(arr, 99)), "lat_max_ms": float(arr.max()),
@@ -172,33 +155,25 @@ def node_latency(seconds: float, domain: int) -> dict[str, float]:
 
 
 def pacing(seconds: float, domain: int) -> dict[str, float]:
-    import rclpy
     from sensor_msgs.msg import Image
 
     from dmp_impedance.nodes.qos import STREAM_QOS
     from dmp_impedance.nodes.emg_msgs import stamp_ns
 
-    env = ros_env(domain)
-    exe = Path(sys.executable).parent / "emg_publisher"
-    proc = subprocess.Popen([str(exe), "--ros-args", "-p", "wait_for_subscribers:=1"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    rclpy.init()
-    node = rclpy.create_node("emg_pacing_bench")
-    rx: list[tuple[int, int, int]] = []  # (receive ns, first stamp ns, samples)
-    node.create_subscription(Image, "/emg/raw", lambda m: rx.append((time.time_ns(), stamp_ns(m.header.stamp),
-                                                                      m.height)), STREAM_QOS)
-    ex = rclpy.executors.SingleThreadedExecutor()
-    ex.add_node(node)
+    proc = start_process([executable("emg_publisher"), "--ros-args", "-p", "wait_for_subscribers:=1"],
+                         ros_env(domain), Path(os.devnull))
+    probe = ProbeNode("emg_pacing_bench")
+    # (receive ns, first stamp ns, samples)
+    rx = probe.record(Image, "/emg/raw", STREAM_QOS, lambda m: (time.time_ns(), stamp_ns(m.header.stamp), m.height))
     t_first = None
     while True:
-        ex.spin_once(timeout_sec=0.05)
+        probe.ex.spin_once(timeout_sec=0.05)
         if rx and t_first is None:
             t_first = time.monotonic()
         if t_first is not None and time.monotonic() - t_first >= seconds:
             break
-    node.destroy_node()
-    rclpy.shutdown()
-    _stop(proc)
+    probe.close()
+    stop_process(proc)
     recv = np.array([r[0] for r in rx], dtype=np.int64)
     first = np.array([r[1] for r in rx], dtype=np.int64)
     samples = np.cumsum([r[2] for r in rx])
@@ -232,14 +207,7 @@ def main() -> int:
     pac = pacing(args.pacing_seconds, args.domain + 1) if args.pacing_seconds > 0 else None
     print("pacing", pac, flush=True)
     load1 = os.getloadavg()
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model() or "unknown"
     lines = [
         "# sEMG pipeline benchmark (`benchmarks/emg_bench.py`)", "",
         f"- date: {when}; machine: {platform.node()}, {os.cpu_count()} cores, {cpu}; "
