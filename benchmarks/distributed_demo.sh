@@ -47,6 +47,8 @@ VETH_R=dmp_r
 VETH_L=dmp_l
 IP_R=10.213.7.1
 IP_L=10.213.7.2
+# shellcheck source=netns_pair.sh
+source "$here/netns_pair.sh"
 
 [ "$(id -u)" = 0 ] || { echo "distributed_demo.sh: needs root (network namespaces)" >&2; exit 2; }
 [ -x "$py" ] || { echo "no $py: run 'bash tools/run.sh test' (or create .venv) first" >&2; exit 2; }
@@ -60,36 +62,14 @@ sampler_pid=""
 cleanup() {
   set +e
   [ -n "$sampler_pid" ] && kill "$sampler_pid" 2>/dev/null
-  for ns in "$NS_R" "$NS_L"; do
-    if ip netns list | grep -qw "$ns"; then
-      pids=$(ip netns pids "$ns" 2>/dev/null)
-      [ -n "$pids" ] && kill -INT $pids 2>/dev/null && sleep 2
-      pids=$(ip netns pids "$ns" 2>/dev/null)
-      [ -n "$pids" ] && kill -KILL $pids 2>/dev/null
-      ip netns del "$ns"
-    fi
-  done
-  ip link del "$VETH_R" 2>/dev/null
-  return 0
+  netns_pair_down
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
 cleanup  # leftovers of an earlier, killed run
 echo "[dist] namespaces $NS_R ($IP_R) <-veth-> $NS_L ($IP_L)"
-ip netns add "$NS_R"
-ip netns add "$NS_L"
-ip link add "$VETH_R" type veth peer name "$VETH_L"
-ip link set "$VETH_R" netns "$NS_R"
-ip link set "$VETH_L" netns "$NS_L"
-ip -n "$NS_R" addr add "$IP_R/30" dev "$VETH_R"
-ip -n "$NS_L" addr add "$IP_L/30" dev "$VETH_L"
-for pair in "$NS_R:$VETH_R" "$NS_L:$VETH_L"; do
-  ns=${pair%%:*}; dev=${pair##*:}
-  ip -n "$ns" link set lo up
-  ip -n "$ns" link set "$dev" multicast on up
-  ip -n "$ns" route add 224.0.0.0/4 dev "$dev"   # SPDP multicast 239.255.0.1 leaves on the veth
-done
+netns_pair_up
 
 export ROS_DOMAIN_ID="$domain"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET

@@ -29,6 +29,8 @@ done
 NS_R=dmp_frobot; NS_L=dmp_flearn; VETH_R=dmp_fr; VETH_L=dmp_fl
 IP_R=10.213.8.1; IP_L=10.213.8.2
 FULL=/tmp/dmp_fault_tmpfs
+# shellcheck source=netns_pair.sh
+source "$here/netns_pair.sh"
 
 [ "$(id -u)" = 0 ] || { echo "fault_campaign.sh: needs root (namespaces, tc, nft, mount)" >&2; exit 2; }
 [ -x "$py" ] || { echo "no $py: create .venv first (bash tools/run.sh test)" >&2; exit 2; }
@@ -44,16 +46,7 @@ fi
 
 cleanup() {
   set +e
-  for ns in "$NS_R" "$NS_L"; do
-    if ip netns list | grep -qw "$ns"; then
-      pids=$(ip netns pids "$ns" 2>/dev/null)
-      [ -n "$pids" ] && kill -INT $pids 2>/dev/null && sleep 2
-      pids=$(ip netns pids "$ns" 2>/dev/null)
-      [ -n "$pids" ] && kill -KILL $pids 2>/dev/null
-      ip netns del "$ns"
-    fi
-  done
-  ip link del "$VETH_R" 2>/dev/null
+  netns_pair_down
   mountpoint -q "$FULL" && umount "$FULL"
   return 0
 }
@@ -61,16 +54,7 @@ trap cleanup EXIT
 trap 'exit 130' INT TERM
 cleanup
 
-ip netns add "$NS_R"; ip netns add "$NS_L"
-ip link add "$VETH_R" type veth peer name "$VETH_L"
-ip link set "$VETH_R" netns "$NS_R"; ip link set "$VETH_L" netns "$NS_L"
-ip -n "$NS_R" addr add "$IP_R/30" dev "$VETH_R"; ip -n "$NS_L" addr add "$IP_L/30" dev "$VETH_L"
-for pair in "$NS_R:$VETH_R" "$NS_L:$VETH_L"; do
-  ns=${pair%%:*}; dev=${pair##*:}
-  ip -n "$ns" link set lo up
-  ip -n "$ns" link set "$dev" multicast on up
-  ip -n "$ns" route add 224.0.0.0/4 dev "$dev"
-done
+netns_pair_up
 mkdir -p "$FULL"
 mount -t tmpfs -o size=1m tmpfs "$FULL"
 
