@@ -25,20 +25,11 @@ BENCH_PKGS=(
 )
 BUILD_PKGS=("setuptools==68.1.2" "wheel==0.45.1" "cython==3.3.1")
 
-pick_python() {
-  for py in "${PYTHON:-}" python3.11 python3.12 python3.13 python3; do
-    [ -n "$py" ] || continue
-    if command -v "$py" >/dev/null 2>&1 &&
-      "$py" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' 2>/dev/null; then
-      echo "$py"; return 0
-    fi
-  done
-  echo "error: Python >= 3.11 is required (set PYTHON=/path/to/python3)" >&2
-  return 1
-}
+# shellcheck source=../tools/pick_python.sh
+source "$root/tools/pick_python.sh"
 
 if [ ! -x "$venv/bin/python" ]; then
-  py="$(pick_python)"
+  py="$(pick_python python3.11 python3.12 python3.13 python3)"
   if ! "$py" -m venv "$venv"; then
     rm -rf "$venv"
     echo "error: '$py -m venv' failed; install python3-venv (apt-get install python3-venv)" >&2

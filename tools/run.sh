@@ -12,17 +12,8 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 venv="$root/.venv"
 
-pick_python() {
-  for py in "${PYTHON:-}" python3.13 python3.12 python3.11 python3; do
-    [ -n "$py" ] || continue
-    if command -v "$py" >/dev/null 2>&1 &&
-      "$py" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' 2>/dev/null; then
-      echo "$py"; return 0
-    fi
-  done
-  echo "error: Python >= 3.11 is required (set PYTHON=/path/to/python3.11)" >&2
-  return 1
-}
+# shellcheck source=pick_python.sh
+source "$root/tools/pick_python.sh"
 
 ensure_venv() {
   if [ -x "$venv/bin/python" ]; then return 0; fi
