@@ -40,13 +40,10 @@ import json
 import math
 import os
 import platform
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, URDF_DAMPING, LeftArm
 from dmp_impedance.robot.physics import TORQUE_MODE, ArmSimulator
