@@ -161,7 +161,7 @@ def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
     env = isolated_env(domain)
     out = workdir / f"rec_{int(js_rate)}_{int(duration)}"
     rec = start_process([executable("bag_recorder"), "--ros-args", "-p", f"output:={out}", "-p",
-                         "topics:=[/robot/joint_states, /emg/raw]"], env, workdir / f"recorder_{int(js_rate)}_{int(duration)}.log")
+                         "topics:=[/robot/joint_states, /emg/raw]"], env, out.with_name(out.name + ".log"))
     try:
         pub = subprocess.run(load_publisher_command("--js-rate", str(js_rate), "--emg-rate", "100",
                                                     "--duration", str(duration), "--depth", str(pub_depth)),
