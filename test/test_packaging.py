@@ -7,15 +7,14 @@ from __future__ import annotations
 import ast
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, VENV_BIN, executable, start_process
+from conftest import ROOT
+from dmp_impedance.testing.processes import VENV_BIN, executable, start_process, stop_process
 
 IGNORE = shutil.ignore_patterns(".venv", ".venv-*", "build", "install", "log", ".git", "__pycache__",
                                 "*.egg-info", ".pytest_cache", "dmp_impedance_demo", "out")
@@ -102,25 +101,17 @@ def test_ament_index_resolves_package_and_config(workspace: Path) -> None:
 def test_node_and_subscriber_exchange_messages_over_dds(ros_env: dict, tmp_path: Path) -> None:
     """``emg_publisher`` in its own process; this test process subscribes on an isolated domain."""
     import numpy as np
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image
 
     from dmp_impedance.nodes.qos import STREAM_QOS
+    from dmp_impedance.testing.probe import ProbeNode
 
     proc = start_process([executable("emg_publisher"), "--ros-args", "-p", "seed:=7"], ros_env,
                          tmp_path / "emg_publisher.log")
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
     try:
-        node = rclpy.create_node("packaging_probe", context=context)
-        got: list[Image] = []
-        node.create_subscription(Image, "/emg/raw", got.append, STREAM_QOS)
-        ex = SingleThreadedExecutor(context=context)
-        ex.add_node(node)
-        deadline = time.monotonic() + 30.0
-        while len(got) < 20 and time.monotonic() < deadline and proc.poll() is None:
-            ex.spin_once(timeout_sec=0.1)
+        with ProbeNode("packaging_probe", int(ros_env["ROS_DOMAIN_ID"])) as probe:
+            got = probe.record(Image, "/emg/raw", STREAM_QOS)
+            probe.spin_until(lambda: len(got) >= 20 or proc.poll() is not None, 30.0)
         assert proc.poll() is None, (tmp_path / "emg_publisher.log").read_text()
         assert len(got) >= 20, f"received {len(got)} chunks"
         msg = got[-1]
@@ -129,16 +120,8 @@ def test_node_and_subscriber_exchange_messages_over_dds(ros_env: dict, tmp_path:
         assert np.all(np.isfinite(chunk)) and np.std(chunk) > 0
         stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in got]
         assert np.all(np.diff(stamps) > 0)
-        ex.shutdown()
-        node.destroy_node()
     finally:
-        rclpy.shutdown(context=context)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
     assert proc.returncode == 0, (tmp_path / "emg_publisher.log").read_text()
 
 
