@@ -32,6 +32,7 @@ from dmp_impedance.experiment.analysis import TrialResult, analyse_trial
 from dmp_impedance.experiment.config import ExperimentConfig, node_command, ros_environment
 from dmp_impedance.experiment.goals import load_goal_file
 from dmp_impedance.experiment.observer import Observer
+from dmp_impedance.experiment.setups import TRIAL_TOPICS  # also recorded by the `trial` setup
 from dmp_impedance.experiment.supervisor import Supervisor
 from dmp_impedance.resources import config_path
 
@@ -39,9 +40,6 @@ DEMO_TOPICS = [topics.JOINT_STATES, topics.EMG_RAW, f"{topics.EMG_RAW}/info", to
                topics.STIFFNESS_INDICATOR, topics.STIFFNESS_JOINT, topics.STIFFNESS_DIAGNOSTICS,
                topics.TASK_STATE, topics.LEFT_JOINT_COMMAND, topics.LEFT_ENDPOINT_POSE,
                topics.LEFT_ENDPOINT_WRENCH]
-TRIAL_TOPICS = [topics.JOINT_STATES, topics.TASK_STATE, topics.LEFT_JOINT_COMMAND, topics.LEFT_ENDPOINT_POSE,
-                topics.LEFT_ENDPOINT_WRENCH, topics.PLAN_SETPOINT, topics.PLAN_STIFFNESS,
-                topics.PLAN_STIFFNESS_INDICATOR, topics.PLAN_PROGRESS, topics.PLAN_STATUS]
 
 
 #: lockstep: the ticks are the joint states (every step), so /clock (the ROS time of every other
