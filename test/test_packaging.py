@@ -92,6 +92,10 @@ def test_ament_index_resolves_package_and_config(workspace: Path) -> None:
         installed = share / "config" / rel
         assert installed.is_file(), f"{rel} not installed"
         assert installed.read_bytes() == src.read_bytes()
+    # `ros2 launch dmp_impedance <setup>.launch.py` finds the launch files in share/<pkg>/launch
+    for src in sorted((ROOT / "launch").glob("*.launch.py")):
+        installed = share / "launch" / src.name
+        assert installed.is_file() and installed.read_bytes() == src.read_bytes(), f"launch/{src.name} not installed"
     # the installed package finds its config through the ament index, not the source tree
     res = in_sourced_shell(workspace, f"{sys.executable} -c \"import dmp_impedance.resources as r; "
                            "print(r.__file__); print(r.share_dir())\"")
