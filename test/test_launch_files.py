@@ -48,6 +48,7 @@ LAUNCH_API = {
     "ament_index_python.packages": {"get_package_share_directory"},
     "dmp_impedance.experiment.setups": {"PACKAGE", "SETUPS"},
     "pathlib": {"Path"},
+    "typing": {"Any"},
 }
 
 
@@ -80,20 +81,27 @@ def test_one_launch_file_per_setup() -> None:
 
 
 @pytest.mark.parametrize("path", LAUNCH_FILES, ids=lambda p: p.name)
-def test_launch_file_parses_and_uses_only_the_launch_api(path: Path) -> None:
+def test_launch_file_parses_and_names_its_setup(path: Path) -> None:
+    """A launch file is one call of the package's builder, with its own setup's name as a literal."""
     tree = ast.parse(path.read_text(), str(path))
     functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert "generate_launch_description" in functions
-    for node in ast.walk(tree):
+    imports = [(n.module, a.name) for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names]
+    assert imports == [("dmp_impedance.experiment.launch_description", "launch_description")]
+    assert not any(isinstance(n, ast.Import) for n in ast.walk(tree))
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "launch_description"]
+    assert [ast.literal_eval(c.args[0]) for c in calls] == [setup_of(path).name]
+
+
+def test_the_builder_uses_only_the_launch_api() -> None:
+    path = ROOT / "dmp_impedance" / "experiment" / "launch_description.py"
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
             raise AssertionError(f"{path.name}: plain import {[a.name for a in node.names]}; use from-imports")
-        if isinstance(node, ast.ImportFrom):
+        if isinstance(node, ast.ImportFrom) and node.module != "__future__":
             allowed = LAUNCH_API.get(node.module or "", set())
             for alias in node.names:
                 assert alias.name in allowed, f"{path.name}: from {node.module} import {alias.name}"
-    # the setup is named by a literal, the file's own name
-    subscripts = [n for n in ast.walk(tree) if isinstance(n, ast.Subscript) and getattr(n.value, "id", "") == "SETUPS"]
-    assert [ast.literal_eval(n.slice) for n in subscripts] == [setup_of(path).name]
 
 
 # --------------------------------------------------------------------------- (b) the table
