@@ -5,7 +5,7 @@ import heapq
 import io
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, Iterable, Iterator, NamedTuple
 
@@ -13,6 +13,7 @@ import yaml
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
 
 from dmp_impedance.bags.errors import BagError
 from dmp_impedance.bags.mcap_writer import MCAP_MAGIC
@@ -49,6 +50,8 @@ class BagInfo:
     topics: list[TopicInfo]
     profile: str = ""
     library: str = ""
+    #: metadata.yaml ``custom_data`` (for a bare .mcap: that of its embedded rosbag2 record)
+    custom_data: dict[str, str] = field(default_factory=dict)
 
     @property
     def duration_ns(self) -> int:
@@ -172,7 +175,8 @@ class _Bag:
             self.files = [p]
 
 
-def _iter_file(path: Path, topics: set[str] | None) -> Iterator[BagMessage]:
+def _iter_file(path: Path, topics: set[str] | None, log_time_order: bool = True
+               ) -> Iterator[tuple[Schema | None, Channel, Message]]:
     f = open_mcap(path)
     try:
         check_footer(path, f)
@@ -182,14 +186,10 @@ def _iter_file(path: Path, topics: set[str] | None) -> Iterator[BagMessage]:
             if summary is None:
                 # no summary section: linear scan (legal, slow)
                 f.seek(0)
-                for schema, channel, msg in reader.iter_messages(topics=topics):
-                    yield BagMessage(channel.topic, schema.name if schema else "",
-                                     msg.log_time, msg.data)
+                yield from reader.iter_messages(topics=topics, log_time_order=log_time_order)
                 return
-            for schema, channel, msg in reader.iter_messages(
-                    topics=list(topics) if topics is not None else None, log_time_order=True):
-                yield BagMessage(channel.topic, schema.name if schema else "", msg.log_time,
-                                 msg.data)
+            yield from reader.iter_messages(topics=list(topics) if topics is not None else None,
+                                            log_time_order=log_time_order)
         except BagError:
             raise
         except (McapError, EOFError, ValueError, KeyError, OSError, MemoryError) as exc:
@@ -200,13 +200,11 @@ def _iter_file(path: Path, topics: set[str] | None) -> Iterator[BagMessage]:
         f.close()
 
 
-def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None
-                  ) -> Iterator[BagMessage]:
-    """Yield ``(topic, type_name, log_time_ns, cdr_bytes)`` in receive-time order.
-
-    ``path`` is a bag directory or a single ``.mcap`` file; ``topics`` restricts the topics
-    (``None`` = all). Raises :class:`BagError` (naming the file) for unreadable bags; the
-    check happens before the first message is produced.
+def read_records(path: str | os.PathLike[str], topics: Iterable[str] | None = None, *,
+                 log_time_order: bool = True) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    """Yield the MCAP ``(schema, channel, message)`` records of a bag (all fields: publish
+    time, sequence), in receive-time order or, with ``log_time_order=False``, in the order
+    they are stored (file after file). Same paths and errors as :func:`read_messages`.
     """
     bag = _Bag(path)
     wanted = set(topics) if topics is not None else None
@@ -216,11 +214,24 @@ def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = N
             check_footer(f, fh)
         finally:
             fh.close()
-    if len(bag.files) == 1:
-        yield from _iter_file(bag.files[0], wanted)
+    if len(bag.files) == 1 or not log_time_order:
+        for f in bag.files:
+            yield from _iter_file(f, wanted, log_time_order)
         return
     yield from heapq.merge(*(_iter_file(f, wanted) for f in bag.files),
-                           key=lambda m: m.log_time_ns)
+                           key=lambda r: r[2].log_time)
+
+
+def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None
+                  ) -> Iterator[BagMessage]:
+    """Yield ``(topic, type_name, log_time_ns, cdr_bytes)`` in receive-time order.
+
+    ``path`` is a bag directory or a single ``.mcap`` file; ``topics`` restricts the topics
+    (``None`` = all). Raises :class:`BagError` (naming the file) for unreadable bags; the
+    check happens before the first message is produced.
+    """
+    for schema, channel, msg in read_records(path, topics):
+        yield BagMessage(channel.topic, schema.name if schema else "", msg.log_time, msg.data)
 
 
 def count_channels(topics: dict[str, TopicInfo], summary: Any) -> None:
@@ -240,6 +251,7 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
     bag = _Bag(path)
     topics: dict[str, TopicInfo] = {}
     start, end, total, size = None, 0, 0, 0
+    custom: dict[str, str] = {}
     compressions: set[str] = set()
     profile = library = ""
     for fpath in bag.files:
@@ -260,6 +272,9 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
                 end = max(end, st.message_end_time)
             total += st.message_count
             compressions.update(ci.compression or "none" for ci in summary.chunk_indexes)
+            if bag.meta is None and summary.metadata_indexes:
+                embedded = _embedded_custom_data(reader)
+                custom = embedded if embedded is not None else custom
         except BagError:
             raise
         except Exception as exc:  # noqa: BLE001 - any parse failure is a broken bag
@@ -271,6 +286,8 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
     if bag.meta is not None:
         version = int(bag.meta.get("version", 0))
         distro = str(bag.meta.get("ros_distro", "") or "")
+        if isinstance(bag.meta.get("custom_data"), dict):
+            custom = {str(k): str(v) for k, v in bag.meta["custom_data"].items()}
         for entry in bag.meta.get("topics_with_message_count") or []:
             tm = entry.get("topic_metadata", {})
             t = topics.get(tm.get("name"))
@@ -291,7 +308,24 @@ def bag_info(path: str | os.PathLike[str]) -> BagInfo:
         message_count=total, size_bytes=size,
         compression=",".join(sorted(compressions)) if compressions else "none",
         topics=sorted(topics.values(), key=lambda t: t.name), profile=profile, library=library,
+        custom_data=custom,
     )
+
+
+def _embedded_custom_data(reader: Any) -> dict[str, str] | None:
+    """``custom_data`` of the last ``rosbag2`` metadata record of an MCAP file (None: none)."""
+    found = None
+    for rec in reader.iter_metadata():
+        if rec.name != "rosbag2" or "serialized_metadata" not in rec.metadata:
+            continue
+        try:
+            doc = yaml.safe_load(rec.metadata["serialized_metadata"])
+        except yaml.YAMLError:
+            continue
+        if isinstance(doc, dict):
+            cd = doc.get("custom_data")
+            found = {str(k): str(v) for k, v in cd.items()} if isinstance(cd, dict) else {}
+    return found
 
 
 def read_decoded(path: str | os.PathLike[str], topics: Iterable[str] | None = None

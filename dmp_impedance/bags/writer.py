@@ -129,6 +129,11 @@ class BagWriter:
         """Topic name -> channel id."""
         return dict(self._topics)
 
+    @property
+    def topic_types(self) -> dict[str, str]:
+        """Topic name -> ``pkg/msg/Type``."""
+        return {info.name: info.type for info in self._info.values()}
+
     # -- writing -------------------------------------------------------------------------
     def write_id(self, channel_id: int, log_time_ns: int, data: bytes,
                  publish_time_ns: int | None = None) -> None:
