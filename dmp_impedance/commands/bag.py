@@ -1,17 +1,22 @@
-"""``dmp-impedance bag info PATH`` / ``dmp-impedance bag reindex PATH``.
+"""``dmp-impedance bag info PATH`` / ``bag reindex PATH`` / ``bag filter IN OUT``.
 
 ``info`` stands in for ``ros2 bag info`` (same fields: files, size, storage, duration, start,
-end, message count, and per topic the type, count and serialization format). ``reindex``
-stands in for ``ros2 bag reindex``: it rebuilds ``metadata.yaml`` and, unlike rosbag2, also
-repairs storage files cut short by a crash (every finished chunk is kept).
+end, message count, and per topic the type, count and serialization format), plus whether the
+bag holds raw sEMG and its ``custom_data``. ``reindex`` stands in for ``ros2 bag reindex``: it
+rebuilds ``metadata.yaml`` and, unlike rosbag2, also repairs storage files cut short by a crash
+(every finished chunk is kept). ``filter`` copies a bag without some topics (``--exclude``,
+``--include``; e.g. the raw sEMG before the bag is shared), see :mod:`dmp_impedance.bags.filter`.
 """
 from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import sys
+from pathlib import Path
 
 from dmp_impedance.bags.errors import BagError
 from dmp_impedance.bags.metadata import METADATA_FILE
+from dmp_impedance.bags.privacy import RAW_SEMG_PATTERN, flagged_raw_semg, raw_semg_topics
 from dmp_impedance.bags.reader import BagInfo, bag_info
 from dmp_impedance.bags.reindex import reindex
 
@@ -51,6 +56,19 @@ def format_info(info: BagInfo) -> str:
         lines.append("Start:".ljust(pad) + _stamp(info.start_ns))
         lines.append("End:".ljust(pad) + _stamp(info.end_ns))
     lines.append("Messages:".ljust(pad) + str(info.message_count))
+    raw = raw_semg_topics((t.name, t.type) for t in info.topics)
+    flag = flagged_raw_semg(info.custom_data)
+    if flag is None:
+        semg = ("yes (" + ",".join(raw) + "; not flagged in custom_data)") if raw else \
+            "no (not flagged in custom_data)"
+    else:
+        semg = ("yes (" + ",".join(raw) + ")" if raw else "yes") if flag else "no"
+    if raw or flag:
+        semg += (f"; remove it before sharing: dmp-impedance bag filter IN OUT "
+                 f"--exclude '{RAW_SEMG_PATTERN}'")
+    lines.append("Raw sEMG:".ljust(pad) + semg)
+    for i, (key, value) in enumerate(sorted(info.custom_data.items())):
+        lines.append(("Custom data:" if i == 0 else "").ljust(pad) + f"{key}: {value}")
     prefix = "Topic information: "
     if not info.topics:
         lines.append(prefix)
@@ -88,13 +106,38 @@ def run_reindex(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_filter(args: argparse.Namespace) -> int:
+    from dmp_impedance.bags.filter import filter_bag
+    from dmp_impedance.cli import CliError
+
+    if not args.include and not args.exclude:
+        raise CliError("nothing to filter: give --exclude PATTERN and/or --include PATTERN")
+    out = Path(args.output)
+    if not args.overwrite and out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise CliError(f"{out}: already exists (--overwrite replaces a bag there)")
+    try:
+        report = filter_bag(args.input, out, include=args.include, exclude=args.exclude,
+                            overwrite=args.overwrite)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    for what in report.unmatched:
+        print(f"dmp-impedance bag filter: warning: {what} matches no topic of {report.src}",
+              file=sys.stderr)
+    removed = ", ".join(f"{t} ({n})" for t, n in report.removed.items()) or "nothing"
+    semg = report.custom_data.get("dmp_impedance.contains_raw_semg", "false") == "true"
+    print(f"wrote {report.dst}: {report.message_count} messages on {len(report.kept)} topics; "
+          f"removed {removed}; raw sEMG: {'yes' if semg else 'no'}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     return int(args.bag_func(args))
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("bag", help="inspect and repair rosbag2 MCAP bags",
-                              description="Inspect and repair rosbag2-compatible MCAP bags.")
+    p = subparsers.add_parser("bag", help="inspect, repair and filter rosbag2 MCAP bags",
+                              description="Inspect, repair and filter rosbag2-compatible MCAP "
+                              "bags.")
     sub = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
     info = sub.add_parser("info", help="summary of a bag (like 'ros2 bag info')",
                           description="Print files, size, storage, duration, start, end, "
@@ -108,4 +151,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "every finished chunk (the original is kept as <file>.truncated).")
     rx.add_argument("path", help="bag directory")
     rx.set_defaults(bag_func=run_reindex)
+    fl = sub.add_parser("filter", help="copy a bag without some topics (e.g. raw sEMG before "
+                        "sharing it)",
+                        description="Write the bag OUT with the topics of IN that remain after "
+                        "--include (keep only matching topics; default all) and then --exclude "
+                        "(drop matching topics). Patterns are topic names or shell patterns "
+                        f"('{RAW_SEMG_PATTERN}' matches /emg/raw and /emg/raw/info). Kept "
+                        "messages are copied byte for byte with their times; metadata.yaml "
+                        "is recomputed and its custom_data says whether OUT holds raw sEMG "
+                        "and which topics were filtered out.")
+    fl.add_argument("input", metavar="IN", help="bag directory or .mcap file")
+    fl.add_argument("output", metavar="OUT", help="bag directory to create")
+    fl.add_argument("--exclude", action="append", default=[], metavar="PATTERN",
+                    help="drop topics matching PATTERN (repeatable)")
+    fl.add_argument("--include", action="append", default=[], metavar="PATTERN",
+                    help="keep only topics matching PATTERN (repeatable; applied before "
+                    "--exclude)")
+    fl.add_argument("--overwrite", action="store_true", help="replace an existing bag at OUT")
+    fl.set_defaults(bag_func=run_filter)
     p.set_defaults(func=run)
