@@ -35,6 +35,7 @@ from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from dmp_impedance.bags.errors import BagError
 
+from dmp_impedance.bags.privacy import semg_custom_data
 from dmp_impedance.bags.qos import OfferedQos
 
 from dmp_impedance.bags.writer import BagWriter
@@ -121,7 +122,8 @@ class BagRecorder(ParamNode):
         out = p["output"] or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
         try:
             self.writer = BagWriter(out, compression=p["compression"], chunk_size=p["chunk_size"],
-                                    overwrite=p["overwrite"], background=True)
+                                    overwrite=p["overwrite"], background=True,
+                                    custom_data=semg_custom_data([]))
         except (BagError, OSError) as exc:  # e.g. output:=/proc/x, a read-only or full disk: one error line
             raise ParameterError(f"output: {exc}") from None
         self.output = Path(out)
@@ -219,6 +221,7 @@ class BagRecorder(ParamNode):
         qos = adapt_qos(offers, self.params["qos_depth"])
         cid = self.writer.add_topic(topic, type_name, qos_profiles=offers,
                                     type_hash=sorted(hashes)[0] if hashes else None)
+        self.writer.custom_data.update(semg_custom_data(self.writer.topic_types.items()))
         self._offers[topic] = offers
         callback = self._make_callback(cid, tick=topic == self._tick_topic)
 
