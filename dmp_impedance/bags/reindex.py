@@ -11,7 +11,15 @@ from mcap.stream_reader import StreamReader
 
 from dmp_impedance.bags.errors import BagError
 from dmp_impedance.bags.mcap_writer import McapWriter, UnbufferedFile
-from dmp_impedance.bags.metadata import FileStats, TopicInfo, metadata_dict, write_metadata_yaml
+from dmp_impedance.bags.metadata import (
+    METADATA_FILE,
+    FileStats,
+    TopicInfo,
+    load_metadata,
+    metadata_dict,
+    write_metadata_yaml,
+)
+from dmp_impedance.bags.privacy import semg_custom_data
 from dmp_impedance.bags.reader import check_footer, count_channels, numbered_files, open_mcap, sniff
 
 
@@ -121,6 +129,8 @@ def reindex(path: str | os.PathLike[str], compression: str = "zstd") -> ReindexR
     matching ``<name>_<N>.mcap``; in addition, a file without footer (writer killed) is
     rewritten with every complete chunk it holds and a proper summary; the original is kept
     next to it as ``<file>.truncated``. Messages of the chunk in progress at the crash are lost.
+    ``custom_data`` of a readable old ``metadata.yaml`` is kept; the raw-sEMG keys of
+    :mod:`.privacy` are recomputed from the topics.
     """
     bag_dir = Path(path)
     if not bag_dir.is_dir():
@@ -152,7 +162,15 @@ def reindex(path: str | os.PathLike[str], compression: str = "zstd") -> ReindexR
             report_files.append((fpath.name, st.message_count, repaired))
         finally:
             f.close()
+    custom: dict[str, str] = {}
+    if (bag_dir / METADATA_FILE).exists():  # keep the old custom_data when it is readable
+        try:
+            old = load_metadata(bag_dir).get("custom_data")
+            custom = {str(k): str(v) for k, v in old.items()} if isinstance(old, dict) else {}
+        except BagError:
+            pass
+    custom.update(semg_custom_data((t.name, t.type) for t in topics.values()))
     meta = metadata_dict(sorted(topics.values(), key=lambda t: t.name), stats,
-                         ros_distro="jazzy")
+                         ros_distro="jazzy", custom_data=custom)
     write_metadata_yaml(bag_dir, meta)
     return ReindexReport(bag_dir, report_files, sum(s.message_count for s in stats))
