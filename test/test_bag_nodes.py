@@ -174,6 +174,7 @@ def test_recorded_bag_is_read_by_rosbags_and_mcap(recorded):
     info = doc["rosbag2_bagfile_information"]
     assert info["version"] == 9 and info["message_count"] == 11000
     assert info["relative_file_paths"] == ["demo_0.mcap"]
+    assert info["custom_data"]["dmp_impedance.contains_raw_semg"] == "true"  # /emg/raw recorded
 
 
 def test_play_then_record_again_gives_identical_payloads(recorded, procs, tmp_path):
