@@ -34,5 +34,6 @@ original is kept as ``<file>.truncated``) and rebuilds ``metadata.yaml``.
 Modules: :mod:`.errors` (BagError), :mod:`.rosbag2_yaml` (YAML as rosbag2 writes it),
 :mod:`.qos` (offered QoS profiles), :mod:`.metadata` (``metadata.yaml``), :mod:`.mcap_writer`
 (the one MCAP writer), :mod:`.writer` (bag directories), :mod:`.reader` (read and inspect),
-:mod:`.reindex` (repair).
+:mod:`.reindex` (repair), :mod:`.privacy` (raw-sEMG ``custom_data`` keys), :mod:`.filter`
+(a copy without some topics, e.g. raw sEMG before sharing).
 """
