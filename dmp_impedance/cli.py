@@ -3,7 +3,8 @@
 Each subcommand lives in its own module under :mod:`dmp_impedance.commands` and exposes
 ``register(subparsers)``, which adds an argparse sub-parser whose ``func`` default runs it
 and returns an exit code. Expected errors (bad paths, bad files, bad values) raise
-:class:`CliError` (or ValueError/OSError) and are printed as one line, exit code 1.
+:class:`CliError` (or ValueError/OSError) and are printed as one line, exit code 1 (or the
+exception's ``exit_code`` attribute: 2 for the usage errors of ``dmp-impedance ros``).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ SUBCOMMANDS = (
     "dmp_impedance.commands.robustness",
     "dmp_impedance.commands.calibrate",
     "dmp_impedance.commands.bag",
+    "dmp_impedance.commands.ros",
 )
 
 
@@ -51,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except (CliError, ValueError, OSError) as exc:
         print(f"dmp-impedance {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+        return int(getattr(exc, "exit_code", 1))
 
 
 if __name__ == "__main__":
