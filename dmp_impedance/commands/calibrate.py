@@ -19,8 +19,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from dmp_impedance.emg.calibration import calibrate_levels
-
 DEFAULT_TOPIC = "/emg/raw"
 
 #: envelope settings and their defaults (the estimator's parameters of the same names)
@@ -155,6 +153,8 @@ def run(args: argparse.Namespace) -> int:
     fkw = {"band": (fset["band_low_hz"], fset["band_high_hz"]), "bp_order": fset["bp_order"],
            "notch_hz": fset["notch_hz"], "notch_q": fset["notch_q"], "notch_harmonics": fset["notch_harmonics"],
            "ma_ms": fset["ma_ms"], "lp_hz": fset["lp_hz"], "lp_order": fset["lp_order"]}
+    from dmp_impedance.emg.calibration import calibrate_levels   # scipy: only when calibrating
+
     calib = calibrate_levels(data, fs, names, rest=args.rest, mvc=args.mvc, filter_kwargs=fkw,
                              skip_s=args.skip, window_s=args.window, source=str(src))
     out = Path(args.out)
