@@ -31,6 +31,10 @@ from typing import Any, Callable, Iterable
 from dmp_impedance.ros_tools import UsageError
 
 DEFAULT_TIMEOUT_S = 5.0
+#: how long the list verbs discover at least [s]: a participant whose discovery reply was lost
+#: (measured here under load: 1 run in 3) appears with its next announcement, Fast DDS's default
+#: period is 3 s
+LIST_SPIN_TIME_S = 3.0
 
 
 def _error(text: str) -> Exception:
@@ -99,12 +103,12 @@ class Session:
 
     def settled(self, snapshot: Callable[[], Any], spin_time: float, timeout: float) -> Any:
         """``snapshot()`` of the graph once discovery has settled: after at least ``spin_time`` s
-        and 1 s without a change (at most ``timeout`` s)."""
+        and 1 s without a change (at most ``spin_time + timeout`` s)."""
         start = time.monotonic()
         last, changed = snapshot(), start
         while True:
             now = time.monotonic()
-            if (now - start >= spin_time and now - changed >= 1.0) or now - start >= max(timeout, spin_time):
+            if (now - start >= spin_time and now - changed >= 1.0) or now - start >= spin_time + timeout:
                 return last
             self.executor.spin_once(timeout_sec=0.05)
             cur = snapshot()
@@ -482,9 +486,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help=f"how long to wait for the node/service/topic and for an answer "
                              f"(default {DEFAULT_TIMEOUT_S:g} s)")
     listing = argparse.ArgumentParser(add_help=False, parents=[common])
-    listing.add_argument("--spin-time", type=float, default=1.0, metavar="S",
-                         help="discover for at least this long (default 1 s), then until 1 s passes "
-                              "without a change (at most --timeout)")
+    listing.add_argument("--spin-time", type=float, default=LIST_SPIN_TIME_S, metavar="S",
+                         help=f"discover for at least this long (default {LIST_SPIN_TIME_S:g} s: Fast DDS "
+                              "re-announces participants every 3 s, so one whose first answer was lost "
+                              "shows up within that), then until 1 s passes without a change")
 
     p = subparsers.add_parser(
         "ros", help="ROS 2 CLI verbs on rclpy: call, param, topic, node (where ros2cli is absent)",
