@@ -156,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
     fkw = {"band": (fset["band_low_hz"], fset["band_high_hz"]), "bp_order": fset["bp_order"],
            "notch_hz": fset["notch_hz"], "notch_q": fset["notch_q"], "notch_harmonics": fset["notch_harmonics"],
            "ma_ms": fset["ma_ms"], "lp_hz": fset["lp_hz"], "lp_order": fset["lp_order"]}
+
     calib = calibrate_levels(data, fs, names, rest=args.rest, mvc=args.mvc, filter_kwargs=fkw,
                              skip_s=args.skip, window_s=args.window, source=str(src))
     out = Path(args.out)
