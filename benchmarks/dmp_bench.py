@@ -592,9 +592,9 @@ def machine_info() -> dict[str, str]:
         rev = subprocess.run(["git", "-C", str(HERE.parent), "rev-parse", "--short", "HEAD"],
                              capture_output=True, text=True, check=False).stdout.strip()
         dirty = subprocess.run(["git", "-C", str(HERE.parent), "status", "--porcelain",
-                                "dmp_impedance/dmp.py"], capture_output=True, text=True,
+                                "dmp_impedance/dmp"], capture_output=True, text=True,
                                check=False).stdout.strip()
-        info["dmp_impedance commit"] = rev + (" (dmp.py modified)" if dirty else "")
+        info["dmp_impedance commit"] = rev + (" (dmp/ modified)" if dirty else "")
     except OSError:
         pass
     return info
