@@ -64,7 +64,7 @@ def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> 
         # 0.0014-0.0017 mm (real time: 0.03-0.07 mm); the bound leaves a factor of 30
         assert t["offline_success"] == t["success"]
         assert abs(t["offline_final_depth_m"] - t["final_depth_m"]) <= 5e-5, t
-    assert "cut through" in res.stdout and "stalled" in res.stdout      # the summary table
+    assert "cut through" in res.stderr and "stalled" in res.stderr      # the table (stdout: --json)
     # artifacts: bags readable, model loads, figure a non-empty PNG, parameter files copied
     for bag in ("demonstration", "trial_cut_demo", "trial_cut_hard"):
         info = bag_info(out / "bags" / bag)
