@@ -9,7 +9,8 @@ cut and settles at the terminal value (0.65 in the paper).
 
 Used by the interim ``dmp-impedance demo`` (learn directly from these arrays), by the
 teleoperation stand-in that drives ``fake_baxter`` in position mode, and as the activation
-profile of the synthetic sEMG of ``emg_publisher``.
+profile of the synthetic sEMG of ``emg_publisher``. :func:`tutor_variations` gives the seeded
+repetitions of ``dmp-impedance demo --demos N``.
 """
 from __future__ import annotations
 
@@ -90,3 +91,55 @@ class CutDemonstration:
         n = int(round(self.duration * rate_hz)) + 1
         t = np.linspace(0.0, self.duration, n)
         return t, self.joint_trajectory(t, arm), self.indicator(t)[:, None]
+
+
+#: half-width of the tutor's repetition variability: each factor is drawn uniformly from
+#: [1 - TUTOR_VARIATION, 1 + TUTOR_VARIATION] (standard deviation 0.08 / sqrt(3) = 4.6 %)
+TUTOR_VARIATION = 0.08
+
+
+@dataclass(frozen=True)
+class TutorVariation:
+    """How one repetition of the demonstration differs from the nominal tutor.
+
+    ``duration_scale`` scales the motion (``duration - 2 t_rest``: the cut is faster or slower),
+    ``start_scale`` the rest before it (the tutor starts a little earlier or later; the same rest
+    follows the motion), ``emg_seed`` is the seed of the synthetic sEMG noise (``emg_publisher``'s
+    ``seed``). Repetition 1 is the nominal tutor (factors exactly 1, the base seed), so
+    ``--demos N`` extends ``--demos 1`` by N - 1 varied repetitions.
+    """
+
+    index: int
+    duration_scale: float = 1.0
+    start_scale: float = 1.0
+    emg_seed: int = 1
+
+    def apply(self, demo: CutDemonstration) -> CutDemonstration:
+        """``demo`` with this repetition's timing (same path, same stiffness profile shape)."""
+        if self.duration_scale == 1.0 and self.start_scale == 1.0:
+            return demo
+        from dataclasses import replace  # noqa: PLC0415
+
+        motion = (demo.duration - 2.0 * demo.t_rest) * self.duration_scale
+        t_rest = demo.t_rest * self.start_scale
+        return replace(demo, duration=round(motion + 2.0 * t_rest, 6), t_rest=round(t_rest, 6))
+
+
+def tutor_variations(n: int, seed: int = 1, spread: float = TUTOR_VARIATION) -> list[TutorVariation]:
+    """The ``n`` repetitions of a run: 1 nominal, then ``n - 1`` with seeded timing factors.
+
+    Deterministic in ``(seed, index)`` (``numpy.random.default_rng([seed, index])``), so the
+    i-th repetition is the same whatever ``n``; the sEMG seed of repetition ``i`` is
+    ``seed + i - 1``. Timing factors are uniform in ``[1 - spread, 1 + spread]``: a scale, not
+    an offset, because the variability of a human's movement time grows in proportion to the
+    movement time (Schmidt et al., "Motor-output variability", Psychol. Rev. 86(5), 1979).
+    """
+    if int(n) != n or n < 1:
+        raise ValueError(f"the number of demonstrations must be a positive integer, got {n!r}")
+    if not 0.0 <= spread < 1.0:
+        raise ValueError(f"the timing spread must be in [0, 1), got {spread!r}")
+    out = [TutorVariation(1, 1.0, 1.0, int(seed))]
+    for i in range(2, int(n) + 1):
+        d, s = np.random.default_rng([int(seed), i]).uniform(1.0 - spread, 1.0 + spread, 2)
+        out.append(TutorVariation(i, round(float(d), 4), round(float(s), 4), int(seed) + i - 1))
+    return out
