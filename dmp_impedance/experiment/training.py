@@ -197,3 +197,34 @@ def train(demo: Demonstration, *, n_basis: int = 50, k_min: float | Sequence[flo
                             k_max=k_max, **options)
     k = np.clip(demo.k, skill.k_min, skill.k_max)
     return skill.fit(demo.t, demo.q, k)
+
+
+def check_compatible(demos: Sequence[Demonstration]) -> None:
+    """ValueError (one line, naming both sources) unless every demonstration has the first
+    one's joint names and stiffness dimensions (names, in order): one skill learns them all."""
+    if not demos:
+        raise ValueError("no demonstration given")
+    first = demos[0]
+    for d in demos[1:]:
+        if d.joint_names != first.joint_names:
+            raise ValueError(f"incompatible demonstrations: {d.source} has joints {d.joint_names}, "
+                             f"{first.source} has {first.joint_names}")
+        if d.stiffness_names != first.stiffness_names:
+            raise ValueError(f"incompatible demonstrations: {d.source} has {len(d.stiffness_names)} stiffness "
+                             f"dimension(s) {d.stiffness_names}, {first.source} has "
+                             f"{len(first.stiffness_names)} {first.stiffness_names}")
+
+
+def train_several(demos: Sequence[Demonstration], *, n_basis: int = 50,
+                  k_min: float | Sequence[float] | None = None, k_max: float | Sequence[float] | None = None,
+                  **options) -> ImpedanceDMP:
+    """Fit one :class:`ImpedanceDMP` to all ``demos`` (any durations: the DMP stacks them in
+    normalised time, each with its own start and goal in its forcing target). The model's
+    start, goal and tau are the means over the demonstrations (the stiffness in its encoding:
+    log, so the indicator's start and goal are geometric means). One demonstration: the same
+    numbers as :func:`train`."""
+    check_compatible(demos)
+    first = demos[0]
+    skill = untrained_skill(first.joint_names, first.stiffness_names, n_basis=n_basis, k_min=k_min,
+                            k_max=k_max, **options)
+    return skill.fit([(d.t, d.q, np.clip(d.k, skill.k_min, skill.k_max)) for d in demos])
