@@ -11,6 +11,11 @@ nodes that command the robot have answered each step, so two runs give the same 
 bit whatever the load. --realtime runs it against the wall clock instead, asynchronous like
 Baxter (the results then vary slightly with timing).
 
+--demos N records N demonstrations (bags/demonstration_<i>): the first by the nominal tutor, the
+others with the tutor's motion duration and start scaled by seeded factors in [0.92, 1.08] and
+their own sEMG noise seeds; one model learns all of them, and summary.json, the printed summary
+and demonstrations.png report the learned stiffness profile against the demonstrations' spread.
+
 --offline skips ROS: it learns the built-in demonstration arrays directly and only plans.
 """
 from __future__ import annotations
@@ -44,6 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demo-object", default="demo_object", help="object of the demonstration (demo_object)")
     p.add_argument("--duration", type=float, default=9.0,
                    help="length of the demonstration incl. 1 s rest before and after the motion [s] (9)")
+    p.add_argument("--demos", type=int, default=1, metavar="N",
+                   help="demonstrations to record and train on (1; more: varied tutor timing and sEMG seeds)")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID for all nodes (default: a free-ish id from the process id)")
     p.add_argument("--realtime", action="store_true",
@@ -104,6 +111,8 @@ def run_experiment(args: argparse.Namespace) -> int:
     files = goal_files(args)
     if not (3.0 <= args.duration <= 120):
         raise CliError("--duration must be in [3, 120] s")
+    if not (1 <= args.demos <= 20):
+        raise CliError("--demos must be in [1, 20]")
     # --json: the summary alone on stdout, everything for people on stderr. Not a terminal (a log
     # file, CI): plain lines, no wrapping at 80 columns, no progress bars (one line a phase).
     console = Console(stderr=args.json, soft_wrap=True)
@@ -111,7 +120,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         console = Console(stderr=args.json, soft_wrap=True, width=160)
     cfg = ExperimentConfig(out=args.out, goal_files=files, demo_object=args.demo_object,
                            trial_object=args.object, demo_duration=args.duration, domain_id=args.domain_id,
-                           lockstep=not args.realtime)
+                           lockstep=not args.realtime, n_demos=args.demos)
     try:   # every input file before any work (not after ~25 s of demonstration and training)
         Experiment(cfg).check_inputs()
     except ValueError as exc:
@@ -162,6 +171,14 @@ def run_experiment(args: argparse.Namespace) -> int:
                       f"{1e3 * r['offline_final_depth_m']:.1f} mm", f"{r['peak_force_z_n']:.2f} N",
                       f"{r['duration_s']:.1f} s")
     console.print(table)
+    if "spread" in summary:
+        sp = summary["spread"]
+        for what, key, unit in (("stiffness indicator", "stiffness_indicator", ""), ("joints", "joints_rad", " rad")):
+            st = sp[key]
+            console.print(f"[demo] {st['n_demonstrations']} demonstrations, {what}: std {st['std_mean']:.3g}{unit} "
+                          f"(max {st['std_max']:.3g}); learned RMS to their mean {st['learned_rms_to_mean']:.3g}"
+                          f"{unit} (a demonstration's {st['demo_rms_to_mean_mean']:.3g}); "
+                          f"{100 * st['within_band']:.0f} % within mean +- std; figure {sp['figure']}")
     console.print(f"[demo] {summary['wall_time_s']:.0f} s; wrote {cfg.out}/summary.json, "
                   f"{summary['figure']}, model.yaml, bags/, logs/, params/")
     if args.json:

@@ -25,6 +25,8 @@ class ExperimentConfig:
     demo_rest: float = 1.0              # s of rest before/after the motion (the envelope settles)
     settle: float = 1.5
     seed: int = 1
+    #: demonstrations recorded and trained on (> 1: seeded tutor timing, sEMG seeds seed, seed + 1, ...)
+    n_demos: int = 1
     domain_id: int | None = None
     #: deterministic lockstep simulation (dmp_impedance.lockstep); False: real time, as on Baxter
     lockstep: bool = True

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import matplotlib
 
@@ -11,6 +11,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.layout_engine import ConstrainedLayoutEngine
+
+if TYPE_CHECKING:
+    from dmp_impedance.experiment.spread import Spread
 
 
 @dataclass
@@ -171,6 +174,52 @@ def plot_profiles_outcomes(rows: Sequence[tuple[str, np.ndarray, np.ndarray, np.
         ax.grid(alpha=0.3)
     if title:
         axes[0].set_title(title, fontsize=9)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_demonstrations(stiffness: "Spread", joints: "Spread", path: str | Path, *,
+                        joint_names: Sequence[str] = (), title: str = "", note: str = "") -> Path:
+    """Several demonstrations on the normalised time: each demonstration (thin), their mean
+    +- std band (shaded), the learned profile (bold) — the stiffness indicator above, the joints
+    below as deviations from the demonstrations' mean (mrad; one band per joint)."""
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.4), sharex=True, constrained_layout=True)
+    u = stiffness.u
+    ax = axes[0]
+    for i, d in enumerate(stiffness.demos):
+        ax.plot(u, d[:, 0], color="0.55", lw=0.8, label="demonstrations" if i == 0 else None)
+    m, s = stiffness.mean[:, 0], stiffness.std[:, 0]
+    ax.fill_between(u, m - s, m + s, color="C0", alpha=0.25, lw=0,
+                    label=f"mean +- std of {len(stiffness.demos)} demonstrations")
+    ax.plot(u, m, color="C0", lw=1.0, ls="--", label="their mean")
+    ax.plot(u, stiffness.learned[:, 0], color="C3", lw=1.8,
+            label=f"learned (mean tau): RMS to the mean {stiffness.learned_rms_to_mean:.4f}, "
+                  f"{100 * stiffness.within_band:.0f} % within the band")
+    ax.set_ylabel("stiffness indicator p [-]")
+    ax.legend(fontsize=7, loc="lower right")
+    ax = axes[1]   # joints: the deviation from the demonstrations' mean (the spread is ~mrad)
+    for j in range(joints.mean.shape[1]):
+        for d in joints.demos:
+            ax.plot(u, 1e3 * (d[:, j] - joints.mean[:, j]), color="0.6", lw=0.6)
+        ax.fill_between(u, -1e3 * joints.std[:, j], 1e3 * joints.std[:, j], color=f"C{j}", alpha=0.15, lw=0)
+        name = joint_names[j] if j < len(joint_names) else f"joint {j}"
+        ax.plot(u, 1e3 * (joints.learned[:, j] - joints.mean[:, j]), color=f"C{j}", lw=1.4, label=name)
+    ax.set_ylabel("joint - demonstrations' mean [mrad]")
+    ax.set_xlabel("normalised time t / T (phase s = exp(-alpha_s t / T))")
+    ax.legend(fontsize=7, ncol=4, loc="best",
+              title=f"learned (RMS to the mean {1e3 * joints.learned_rms_to_mean:.2f} mrad); grey: "
+                    f"demonstrations; bands: +- std", title_fontsize=7)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        axes[0].set_title(title, fontsize=9)
+    if note:
+        fig.text(0.01, 0.0, note, fontsize=7, va="bottom", ha="left", wrap=True)
+        engine = fig.get_layout_engine()
+        assert isinstance(engine, ConstrainedLayoutEngine)  # subplots(constrained_layout=True)
+        engine.set(rect=(0, 0.04, 1, 0.96))
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -3,8 +3,11 @@
 1. Demonstration: ``fake_baxter`` with the demonstration object, ``teleop_demonstrator`` driving
    it in position mode through the cut, ``emg_publisher`` streaming sEMG whose co-contraction
    follows the tutor's indicator profile, ``stiffness_estimator`` turning it into ``p``, and
-   ``bag_recorder`` writing everything to ``bags/demonstration``.
-2. Training from that bag (:mod:`dmp_impedance.experiment.training`): ``model.yaml``.
+   ``bag_recorder`` writing everything to ``bags/demonstration``. With ``n_demos`` > 1, that many
+   repetitions (:func:`~dmp_impedance.experiment.demonstration.tutor_variations`: seeded timing,
+   own sEMG seed), each to ``bags/demonstration_<i>``.
+2. Training from that bag (:mod:`dmp_impedance.experiment.training`): ``model.yaml``; from all
+   the bags with several, plus the spread report (:mod:`dmp_impedance.experiment.spread`).
 3. Generalisation + execution, one trial per goal file: ``fake_baxter`` with the new object,
    ``dmp_planner`` (model + goal file) -> ``impedance_bridge`` -> torque mode, each trial
    recorded to ``bags/trial_<goal>``.
@@ -23,7 +26,7 @@ import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
@@ -35,6 +38,9 @@ from dmp_impedance.experiment.observer import Observer
 from dmp_impedance.experiment.setups import TRIAL_TOPICS  # also recorded by the `trial` setup
 from dmp_impedance.experiment.supervisor import Supervisor
 from dmp_impedance.resources import config_path
+
+if TYPE_CHECKING:   # (the demonstration module imports scipy and the arm model: only when recording)
+    from dmp_impedance.experiment.demonstration import TutorVariation
 
 DEMO_TOPICS = [topics.JOINT_STATES, topics.EMG_RAW, f"{topics.EMG_RAW}/info", topics.EMG_ENVELOPE,
                topics.STIFFNESS_INDICATOR, topics.STIFFNESS_JOINT, topics.STIFFNESS_DIAGNOSTICS,
@@ -112,31 +118,37 @@ class Experiment:
                          "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2", *lock])
 
     # ------------------------------------------------------------------ phases
-    def demonstrate(self, sup: Supervisor, obs: Observer) -> Path:
+    def demonstrate(self, sup: Supervisor, obs: Observer, variation: TutorVariation | None = None) -> Path:
+        """Record one demonstration; ``variation``: one of several repetitions (its own bag,
+        activation profile, logs, timing and sEMG seed), None: the single nominal one."""
         from dmp_impedance.robot.baxter import LeftArm
         from dmp_impedance.experiment.demonstration import CutDemonstration
 
         cfg = self.cfg
         demo = CutDemonstration(duration=cfg.demo_duration, t_rest=cfg.demo_rest)
+        tag, suffix, seed = "demo", "", cfg.seed
+        if variation is not None:
+            demo = variation.apply(demo)
+            tag, suffix, seed = f"demo{variation.index}", f"_{variation.index}", variation.emg_seed
         self.tutor_terminal = demo.p_goal
         q_start = demo.joint_trajectory(np.array([0.0]), LeftArm())[0]
         # the tutor's co-contraction: the sEMG activation follows the indicator profile
-        profile = self.out / "activation_profile.csv"
+        profile = self.out / f"activation_profile{suffix}.csv"
         t = np.linspace(0.0, demo.duration + 3.0, 400)
         np.savetxt(profile, np.column_stack([t, demo.indicator(t)]), delimiter=",", header="t,level",
                    comments="", fmt="%.6f")
-        bag = self._fresh_bag("demonstration")
-        self._recorder(sup, bag, DEMO_TOPICS, "demo_bag_recorder")
+        bag = self._fresh_bag(f"demonstration{suffix}")
+        self._recorder(sup, bag, DEMO_TOPICS, f"{tag}_bag_recorder")
         lock = self._lockstep_args
         # lockstep: the tutor is the robot's one commander; the sEMG stream is paced by the
         # simulation (the tutor waits for it, the estimator processes every chunk of it)
-        sup.start("demo_fake_baxter", [*node_command(cfg, "fake_baxter"), "--ros-args",
+        sup.start(f"{tag}_fake_baxter", [*node_command(cfg, "fake_baxter"), "--ros-args",
                                        "-p", f"task_object:={self._object_path(cfg.demo_object)}",
                                        "-p", f"initial_positions:={q_start.tolist()}",
                                        *lock(FB_CLOCK, "lockstep_peers:=[teleop_demonstrator]",
                                              "lockstep_observers:=[stiffness_estimator,bag_recorder]")])
-        sup.start("demo_stiffness_estimator", [*node_command(cfg, "stiffness_estimator"), "--ros-args", *lock()])
-        teleop = sup.start("demo_teleop", [*node_command(cfg, "teleop_demonstrator"), "--ros-args",
+        sup.start(f"{tag}_stiffness_estimator", [*node_command(cfg, "stiffness_estimator"), "--ros-args", *lock()])
+        teleop = sup.start(f"{tag}_teleop", [*node_command(cfg, "teleop_demonstrator"), "--ros-args",
                                            "-p", f"duration:={demo.duration}", "-p", f"t_rest:={demo.t_rest}",
                                            *lock()],
                            expect_exit=True)
@@ -151,17 +163,18 @@ class Experiment:
             f"not subscribed to {t}" for t in obs.recorder_missing(DEMO_TOPICS)), 60.0, sup)
         # the stream (and with it the teleoperated motion) starts once the estimator, the
         # teleoperation stand-in, the recorder and this observer all subscribe: one time origin
-        sup.start("demo_emg_publisher", [*node_command(cfg, "emg_publisher"), "--ros-args",
+        sup.start(f"{tag}_emg_publisher", [*node_command(cfg, "emg_publisher"), "--ros-args",
                                          "-p", f"profile_file:={profile}", "-p", "profile_loop:=false",
-                                         "-p", f"seed:={cfg.seed}", "-p", "wait_for_subscribers:=4", *lock()])
+                                         "-p", f"seed:={seed}", "-p", "wait_for_subscribers:=4", *lock()])
         total = demo.duration + 1.0
         t0 = math.nan
+        phase = "demonstration" if variation is None else f"demonstration {variation.index}/{cfg.n_demos}"
 
         def tick() -> None:
             nonlocal t0
             if math.isnan(t0):
                 t0 = obs.sim_time()
-            self.progress("demonstration", min(max(obs.sim_time() - t0, 0.0), total) if t0 == t0 else 0.0, total)
+            self.progress(phase, min(max(obs.sim_time() - t0, 0.0), total) if t0 == t0 else 0.0, total)
         done = obs.spin_until(lambda: teleop.proc.poll() is not None, total * 10 + 60.0, sup, tick=tick)
         if not done or teleop.proc.returncode != 0:
             raise RuntimeError(f"the demonstration did not finish:\n{teleop.tail()}")
@@ -171,7 +184,10 @@ class Experiment:
             obs.wait_recorded(obs.paused_at(), sup)
         obs.spin_until(lambda: False, 0.5, sup)
         depth, ok = obs.task_value("depth"), obs.task_value("success")
-        self.report(f"demonstration recorded: cut depth {1e3 * depth:.1f} mm on {cfg.demo_object} "
+        which = "" if variation is None else (
+            f" {variation.index}/{cfg.n_demos} (motion x{variation.duration_scale:.4f}, start "
+            f"x{variation.start_scale:.4f}, sEMG seed {seed})")
+        self.report(f"demonstration{which} recorded: cut depth {1e3 * depth:.1f} mm on {cfg.demo_object} "
                     f"({'cut through' if ok > 0.5 else 'not cut through'}), final indicator "
                     f"{self._last_indicator(obs):.3f}")
         sup.stop_all()
@@ -197,6 +213,42 @@ class Experiment:
                         f"tutor's {self.tutor_terminal:.2f} (sEMG stream or estimator starved? see "
                         f"logs/demo_*.log); the trials generalise from what was recorded")
         return model
+
+    def train_several(self, bags: Sequence[Path], variations: Sequence[TutorVariation]) -> tuple[Path, dict[str, Any]]:
+        """One model from all demonstration bags, the spread report and its figure; returns the
+        model and the summary entries (``demonstration_bags``, ``demonstrations``, ``spread``)."""
+        from dmp_impedance.experiment.plots import plot_demonstrations
+        from dmp_impedance.experiment.spread import skill_spread
+        from dmp_impedance.experiment.training import demonstration_from_bag, train_several
+
+        demos = [demonstration_from_bag(b) for b in bags]
+        skill = train_several(demos)
+        model = self.out / "model.yaml"
+        skill.save(model)
+        k, q = skill_spread(demos, skill)
+        assert skill.tau is not None  # fitted
+        self.report(f"trained from {len(demos)} bags: {', '.join(f'{d.t[-1]:.2f}' for d in demos)} s after "
+                    f"trimming, model tau {skill.tau:.2f} s (their mean); model -> {model.name}")
+        self.report(k.describe("stiffness indicator"))
+        self.report(q.describe("joints", " rad"))
+        for b, d in zip(bags, demos):
+            if abs(float(d.k[-1, 0]) - self.tutor_terminal) > 0.1:
+                self.report(f"WARNING: {b.name}: the demonstrated terminal indicator {d.k[-1, 0]:.2f} is far from "
+                            f"the tutor's {self.tutor_terminal:.2f} (see logs/demo*_*.log)")
+        fig = plot_demonstrations(
+            k, q, self.out / "demonstrations.png", joint_names=skill.joint_names,
+            title=f"{len(demos)} demonstrations and the learned profile on the normalised time",
+            note="Grey: each demonstration (trimmed, resampled on t / T); band: their mean +- std; bold: the "
+                 f"model reproduced with its mean start, goal and tau ({skill.tau:.2f} s).")
+        rel = [f"bags/{b.name}" for b in bags]
+        rows = [{"bag": r, "duration_scale": v.duration_scale, "start_scale": v.start_scale, "emg_seed": v.emg_seed,
+                 "trimmed_duration_s": round(float(d.t[-1]), 4), "start_indicator": round(float(d.k[0, 0]), 5),
+                 "terminal_indicator": round(float(d.k[-1, 0]), 5)}
+                for r, v, d in zip(rel, variations, demos)]
+        spread = {"model_tau_s": round(skill.tau, 4), "model_start_indicator": round(float(skill.k_start[0]), 5),
+                  "model_goal_indicator": round(float(skill.k_goal[0]), 5),
+                  "stiffness_indicator": k.stats(), "joints_rad": q.stats(), "figure": fig.name}
+        return model, {"demonstration_bags": rel, "demonstrations": rows, "spread": spread}
 
     def trial(self, sup: Supervisor, obs: Observer, model: Path, goal_file: Path) -> TrialResult:
         from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
@@ -338,11 +390,18 @@ class Experiment:
         t_begin = time.monotonic()
         self.obs = Observer(self.domain)
         results: list[TrialResult] = []
+        several: dict[str, Any] = {}
         try:
             with Supervisor(self.logs, self.env) as sup:
                 self.sup = sup
-                bag = self.demonstrate(sup, self.obs)
-                model = self.train(bag)
+                if cfg.n_demos == 1:
+                    model = self.train(self.demonstrate(sup, self.obs))
+                else:
+                    from dmp_impedance.experiment.demonstration import tutor_variations
+
+                    variations = tutor_variations(cfg.n_demos, cfg.seed)
+                    bags = [self.demonstrate(sup, self.obs, v) for v in variations]
+                    model, several = self.train_several(bags, variations)
                 for f in cfg.goal_files:
                     results.append(self.trial(sup, self.obs, model, f))
         finally:
@@ -368,5 +427,8 @@ class Experiment:
             "demonstration_bag": "bags/demonstration", "wall_time_s": round(time.monotonic() - t_begin, 1),
             "trials": [{k: v for k, v in asdict(r).items() if k != "series"} for r in results],
         }
+        if several:   # several demonstrations: every bag, the tutor's variations, the spread
+            del summary["demonstration_bag"]
+            summary.update(several)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
