@@ -154,6 +154,10 @@ ROS_WHEELS = {
         "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs", "trajectory_msgs")},
 }
 
+#: ROS packages of a full ROS 2 install that are not on PyPI: <exec_depend> only; the package
+#: imports them only where they exist (experiment/launch_description.py, when a launch file runs)
+ROS_INSTALL_ONLY = ("launch", "launch_ros")
+
 
 def package_imports() -> set[str]:
     """Top-level names of every absolute import in the package's .py files (lazy ones too)."""
@@ -183,10 +187,13 @@ def test_every_third_party_import_is_declared() -> None:
     required = requirement_names(ROOT / "requirements.txt")
     pinned = requirement_names(ROOT / "constraints.txt")
     imports = package_imports()
-    unknown = imports - set(THIRD_PARTY) - set(ROS_WHEELS)
+    unknown = imports - set(THIRD_PARTY) - set(ROS_WHEELS) - set(ROS_INSTALL_ONLY)
     assert not unknown, f"third-party imports missing from THIRD_PARTY/ROS_WHEELS: {sorted(unknown)}"
     for name in sorted(imports):
-        if name in THIRD_PARTY:
+        if name in ROS_INSTALL_ONLY:
+            assert name in exec_depends, f"import {name}: <exec_depend>{name}</exec_depend> missing"
+            assert name not in required, f"{name} is not on PyPI: it cannot be in requirements.txt"
+        elif name in THIRD_PARTY:
             dist, key = THIRD_PARTY[name]
             assert dist.lower() in required, f"import {name}: {dist} missing from requirements.txt"
             assert key in exec_depends, f"import {name}: <exec_depend>{key}</exec_depend> missing"

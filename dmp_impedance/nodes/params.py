@@ -49,6 +49,9 @@ _TYPE_OF_DEFAULT = {
     float: ParameterType.PARAMETER_DOUBLE,
     str: ParameterType.PARAMETER_STRING,
 }
+_ARRAY_TYPES = (ParameterType.PARAMETER_BOOL_ARRAY, ParameterType.PARAMETER_INTEGER_ARRAY,
+                ParameterType.PARAMETER_DOUBLE_ARRAY, ParameterType.PARAMETER_STRING_ARRAY,
+                ParameterType.PARAMETER_BYTE_ARRAY)
 _TYPE_NAMES = {
     ParameterType.PARAMETER_BOOL: "bool",
     ParameterType.PARAMETER_INTEGER: "int",
@@ -286,11 +289,16 @@ class ParamNode(Node):
                 continue  # use_sim_time and other rclpy-owned parameters
             if spec.read_only:
                 return f"parameter '{p.name}' is read-only (set it at start-up: --ros-args -p {p.name}:=...)"
+            if p.type_ == Parameter.Type.NOT_SET and spec.ptype not in _ARRAY_TYPES:
+                return f"parameter '{p.name}' ({_TYPE_NAMES[spec.ptype]}) cannot be unset"
             if p.type_ != Parameter.Type.NOT_SET and p.type_.value != spec.ptype:
                 return (f"parameter '{p.name}' is {_TYPE_NAMES[spec.ptype]}, got a "
                         f"{_TYPE_NAMES.get(p.type_.value, 'value of another type')}")
             value = _value(p)
-            reason = spec.validate(value)
+            try:
+                reason = spec.validate(value)
+            except (TypeError, ValueError, OverflowError) as exc:   # a value validate() cannot read
+                reason = f"has an invalid value {value!r} ({exc})"
             if reason:
                 return f"parameter '{p.name}' {reason}"
             candidate[p.name] = value
@@ -300,13 +308,19 @@ class ParamNode(Node):
         """rclpy's pre-set hook: log (and count) a refused change here, since rclpy refuses values
         outside a descriptor's range, read-only and wrongly typed ones itself, before
         :meth:`_on_set_parameters` would see them. Changes nothing."""
-        self._logged_reason = self._change_problem(parameters)
+        try:
+            self._logged_reason = self._change_problem(parameters)
+        except Exception as exc:  # noqa: BLE001 - a hook that raises would leave the caller unanswered
+            self._logged_reason = f"parameter change could not be checked: {type(exc).__name__}: {exc}"
         if self._logged_reason:
             self._reject_parameters(self._logged_reason)
         return parameters
 
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        reason = self._change_problem(parameters)
+        try:
+            reason = self._change_problem(parameters)
+        except Exception as exc:  # noqa: BLE001 - the caller must get an answer
+            reason = f"parameter change could not be checked: {type(exc).__name__}: {exc}"
         logged, self._logged_reason = self._logged_reason, None
         if reason:
             if reason == logged:
