@@ -14,12 +14,13 @@ from typing import Any, Sequence
 import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 from dmp_impedance import topics
 from dmp_impedance.wire.serialization import encode
 from dmp_impedance.wire.cdr import MessageTemplate
 
-__all__ = ["joint_state_template", "stamped_template"]
+__all__ = ["float64_array_template", "joint_state_template", "stamped_template"]
 
 _SENTINEL_STAMP = (1_234_567_890, 987_654_321)
 
@@ -65,3 +66,13 @@ def stamped_template(msg: Any, *vectors: tuple[str, str], frame_id: str = topics
         for c, v in zip(comps, values):
             setattr(obj, c, float(v))
     return MessageTemplate(_with_stamp(msg), _SENTINEL_STAMP, blocks)
+
+
+def float64_array_template(n: int) -> MessageTemplate:
+    """std_msgs/Float64MultiArray with an empty ``layout`` and ``n`` values in ``data``
+    (``blocks[0]``); the message has no stamp (``set_stamp`` must not be called). The command of
+    ros2_control's forward controllers (``/<controller>/commands``)."""
+    if n < 1:
+        raise ValueError("a Float64MultiArray template needs at least one value")
+    (block,) = _sentinels(n)
+    return MessageTemplate(encode(Float64MultiArray(data=block.tolist()), canonical=True), None, [block])
