@@ -1,10 +1,14 @@
-"""``impedance_bridge``: joint impedance law -> Baxter torque-mode commands.
+"""``impedance_bridge``: joint impedance law -> Baxter torque-mode or ros2_control effort commands.
 
 At ``control_rate`` (default 1 kHz, as Baxter's torque examples) it computes, from the latest
-``/robot/joint_states`` and setpoint, ``tau = K (q_d - q) + D (qd_d - qd)`` (see
-:mod:`dmp_impedance.robot.impedance`: stiffness clamped to the mapping's ``[k_min, k_max]`` and
-rate-limited, ``D = 2 zeta sqrt(K M_jj)``, torque clamped to the effort limits) and publishes it
-on ``/robot/limb/left/joint_command`` as a JointState with only ``effort`` filled (TORQUE mode).
+joint states (``joint_states_topic``, default ``/robot/joint_states``) and setpoint,
+``tau = K (q_d - q) + D (qd_d - qd)`` (see :mod:`dmp_impedance.robot.impedance`: stiffness
+clamped to the mapping's ``[k_min, k_max]`` and rate-limited, ``D = 2 zeta sqrt(K M_jj)``, torque
+clamped to the effort limits) and publishes it (:mod:`dmp_impedance.nodes.torque_output`), with
+``output: baxter`` on ``/robot/limb/left/joint_command`` as a JointState with only ``effort``
+filled (TORQUE mode), with ``output: ros2_control`` as a std_msgs/Float64MultiArray on
+``/<controller_name>/commands`` in the order of ``controller_joints`` (a forward effort
+controller). Gravity is not in the law: the robot must compensate it (Baxter does in torque mode).
 
 Inputs: ``/dmp/setpoint`` (trajectory_msgs/JointTrajectory, first point's positions and
 velocities) and, in ``mode: plan``, ``/dmp/stiffness`` (JointState, stiffness per joint in
@@ -19,7 +23,9 @@ Watchdogs (documented behaviour):
 * setpoint (or stiffness) older than ``setpoint_timeout``: hold the position measured at that
   moment with zero velocity, stiffness ramping to the mapping's ``k_safe``;
 * joint states older than ``state_timeout``: stop commanding; Baxter (and ``fake_baxter``) falls
-  back to holding position after its own command timeout (0.2 s).
+  back to holding position after its own command timeout (0.2 s); a ros2_control forward
+  controller has no timeout and would apply the last torque for good: it is sent one all-zero
+  command first (also when the bridge stops), see docs/ROS_INTERFACE.md.
 
 Status: ``/impedance_bridge/status`` (diagnostic_msgs/DiagnosticStatus, latched; on every change
 of state and at ``status_rate``): ``message`` = state, WAITING (no setpoint / joint states yet),
@@ -63,10 +69,13 @@ from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.runtime import run_node
+from dmp_impedance.nodes.torque_output import (
+    OUTPUTS, BaxterOutput, Ros2ControlOutput, TorqueOutput, controller_joints_problem, controller_topic,
+    topic_problem)
 from dmp_impedance.wire.cdr import JointStateReader
-from dmp_impedance.wire.templates import joint_state_template
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
+from rclpy.duration import Duration
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
@@ -91,9 +100,20 @@ class ImpedanceBridge(LockstepNode):
         Param("effort_scale", 1.0, "torque limit as a fraction of Baxter's effort limits", min=0.01, max=1.0),
         Param("mapping_file", "", "indicator -> stiffness mapping ('' = config/stiffness_mapping.yaml)",
               read_only=True),
-        Param("command_stamp", "now", "header.stamp of torque commands: now (time of computation) or "
-              "input (stamp of the newest stiffness input used: end-to-end latency tracing)",
+        Param("command_stamp", "now", "header.stamp of torque commands (output baxter): now (time of "
+              "computation) or input (stamp of the newest stiffness input used: end-to-end latency tracing)",
               choices=("now", "input")),
+        Param("output", "baxter", "torque command: baxter (JointState effort on /robot/limb/left/joint_command, "
+              "TORQUE mode) or ros2_control (Float64MultiArray on /<controller_name>/commands for a forward "
+              "effort controller)", choices=OUTPUTS, read_only=True),
+        Param("controller_name", "effort_controller", "output ros2_control: the controller's name; commands go "
+              "to /<controller_name>/commands (ns/name for a controller manager in namespace ns)", read_only=True),
+        Param("controller_joints", list(JOINT_NAMES), "output ros2_control: the controller's joints parameter, "
+              "in its order (data[i] = torque of joint i, mapped by name); each a joint the bridge controls",
+              read_only=True),
+        Param("joint_states_topic", topics.JOINT_STATES, "measured joint states (sensor_msgs/JointState with "
+              "position and velocity, any joint order; ros2_control's joint_state_broadcaster: /joint_states)",
+              read_only=True),
         Param("status_rate", 10.0, "rate of /impedance_bridge/status (also sent on every state change)",
               min=0.1, max=100.0, unit="Hz", read_only=True),
         Param("gap_log_threshold", 0.05, "an input receive gap longer than this is logged and counted",
@@ -104,6 +124,23 @@ class ImpedanceBridge(LockstepNode):
         Param("lockstep_upstream", [], "lockstep: peers whose setpoint/stiffness each tick waits for, e.g. "
               "[dmp_planner]", type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True),
     )
+
+    def check_parameters(self, params: dict[str, Any]) -> str | None:
+        problem = topic_problem(params["joint_states_topic"])
+        if problem:
+            return f"parameter 'joint_states_topic' is not an absolute topic name: {problem}"
+        if params["output"] != "ros2_control":
+            return None
+        topic = controller_topic(params["controller_name"])
+        problem = topic_problem(topic)
+        if problem:
+            return f"parameter 'controller_name' gives no valid topic {topic}: {problem}"
+        problem = controller_joints_problem(params["controller_joints"], JOINT_NAMES)
+        if problem:
+            return f"parameter 'controller_joints' {problem}"
+        if params["lockstep"]:
+            return "lockstep needs output baxter (fake_baxter in lockstep reads the Baxter joint command)"
+        return None
 
     def __init__(self) -> None:
         super().__init__()
@@ -131,9 +168,12 @@ class ImpedanceBridge(LockstepNode):
         self.q_hold = np.zeros(n)
         self.zero = np.zeros(n)
         self.commands_sent = 0
+        self.releases = 0             # release commands sent (output ros2_control: zero effort)
+        self._commanding = False      # a torque was sent since the last release
         gap = self.params["gap_log_threshold"]
+        js_topic = self.params["joint_states_topic"]
         self.watch = {key: InputWatch(topic, gap) for key, topic in (
-            ("joint_states", topics.JOINT_STATES), ("setpoint", topics.PLAN_SETPOINT),
+            ("joint_states", js_topic), ("setpoint", topics.PLAN_SETPOINT),
             ("stiffness", topics.STIFFNESS_JOINT if self.params["mode"] == "tele" else topics.PLAN_STIFFNESS))}
         self.state, self.reason = WAITING, "joint_states,setpoint,stiffness"
         self.holds = 0                # hold episodes entered (setpoint/stiffness stale)
@@ -144,9 +184,9 @@ class ImpedanceBridge(LockstepNode):
         if self.lockstep:   # the tick: read in place (dmp_impedance.wire.cdr), no message object
             self._js_reader = JointStateReader()
             self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_state_raw, in_qos, raw=True)
+            self.create_subscription(JointState, js_topic, self._on_state_raw, in_qos, raw=True)
         else:
-            self.create_subscription(JointState, topics.JOINT_STATES, cast(Any, self._on_state), in_qos)
+            self.create_subscription(JointState, js_topic, cast(Any, self._on_state), in_qos)
         for msg_type, topic, cb in ((JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint),
                                     (JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness),
                                     (JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness)):
@@ -154,13 +194,15 @@ class ImpedanceBridge(LockstepNode):
             # info ("SystemError: null argument to internal routine"): none there
             callback: Any = (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb
             self.create_subscription(msg_type, topic, callback, in_qos)
-        self.pub = self.create_publisher(JointState, topics.LEFT_JOINT_COMMAND,
+        self.output: TorqueOutput = (
+            Ros2ControlOutput(self.names, self.params["controller_name"], self.params["controller_joints"])
+            if self.params["output"] == "ros2_control" else BaxterOutput(self.names))
+        self.pub = self.create_publisher(self.output.msg_type, self.output.topic,
                                          LOCKSTEP_QOS if self.lockstep else COMMAND_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS)
         self._status_lock = threading.Lock()     # the control thread and the timer both publish it
         self.create_timer(1.0 / self.params["status_rate"], self._publish_status)
         self.dt = 1.0 / self.params["control_rate"]
-        self._cmd = joint_state_template(self.names, "", ("effort",))
         self._periodic = PeriodicLoop(self.dt)   # wall-clock pacing of the control loop
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
         # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
@@ -176,7 +218,8 @@ class ImpedanceBridge(LockstepNode):
             sys.setswitchinterval(5e-4)  # let the control thread take the GIL within 0.5 ms (default 5 ms)
             self._thread.start()
         self.get_logger().info(
-            f"mode {self.params['mode']}, {'lockstep' if self.lockstep else f'{self.dt * 1e3:.3g} ms'} "
+            f"mode {self.params['mode']}, commands on {self.output.topic}, "
+            f"{'lockstep' if self.lockstep else f'{self.dt * 1e3:.3g} ms'} "
             f"control period, K in "
             f"[{self.mapping.k_min.min():.1f}, {self.mapping.k_max.max():.1f}] N m/rad")
 
@@ -400,6 +443,11 @@ class ImpedanceBridge(LockstepNode):
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
+        release = self._release() if self.context.ok() else None
+        if release is not None:
+            # a forward controller would apply the last torque for good: zero, delivered (reliable)
+            self.pub.publish(release)
+            self.pub.wait_for_all_acked(Duration(seconds=1.0))
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
         # print, not the rclpy logger: the context is already shut down when close() runs
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
@@ -417,7 +465,7 @@ class ImpedanceBridge(LockstepNode):
         if self.state in (WAITING, NO_STATE):
             if changed and self.state == NO_STATE:
                 self.no_state_episodes += 1
-            return None, changed
+            return self._release(), changed
         if self.state == HOLDING:
             if not self.holding:
                 self.holding = True
@@ -430,21 +478,32 @@ class ImpedanceBridge(LockstepNode):
                                   lead=now - self.t_sp_stamp)
         if tau is None or not np.isfinite(tau).all():
             self.reject("torque", "non-finite input to (or output of) the impedance law: not commanding")
-            return None, changed
-        cmd = self._cmd                   # serialized JointState written in place (dmp_impedance.wire.templates)
-        if self.lockstep:
-            cmd.set_stamp(*divmod(self._tick_ns, 1_000_000_000))
-        elif p["command_stamp"] == "input" and self.k_stamp is not None and self.state == TRACKING:
-            cmd.set_stamp(self.k_stamp.sec, self.k_stamp.nanosec)
-        else:
-            cmd.set_stamp(*self.get_clock().now().seconds_nanoseconds())
-        cmd.blocks[0][:] = tau
-        return cmd.payload(), changed
+            return self._release(), changed
+        cmd = self.output                 # serialized message written in place (dmp_impedance.wire.templates)
+        if cmd.stamped:
+            if self.lockstep:
+                cmd.set_stamp(*divmod(self._tick_ns, 1_000_000_000))
+            elif p["command_stamp"] == "input" and self.k_stamp is not None and self.state == TRACKING:
+                cmd.set_stamp(self.k_stamp.sec, self.k_stamp.nanosec)
+            else:
+                cmd.set_stamp(*self.get_clock().now().seconds_nanoseconds())
+        self._commanding = True
+        return cmd.command(tau), changed
+
+    def _release(self) -> bytes | None:
+        """The output's release command once when commanding stops (output ros2_control: zero
+        effort; baxter: None, its own command timeout holds position), else None."""
+        release = self.output.release() if self._commanding else None
+        if release is not None:
+            self._commanding = False
+            self.releases += 1
+        return release
 
     def _log_transition(self) -> None:
         log = self.get_logger()
         if self.state == NO_STATE:
-            log.warning("joint states stale: not commanding (robot holds position)")
+            log.warning("joint states stale: not commanding (robot holds position)" if self.output.release() is None
+                        else "joint states stale: zero effort sent once, not commanding")
         elif self.state == HOLDING:
             log.warning(f"setpoint/stiffness stale: holding position with safe stiffness (stale: {self.reason})")
         elif self.state == TRACKING:
@@ -458,6 +517,7 @@ class ImpedanceBridge(LockstepNode):
             vals: dict[str, Any] = {
                 "state": state, "reason": reason, "mode": self.params["mode"], "holds": self.holds,
                 "no_state_episodes": self.no_state_episodes, "commands_sent": self.commands_sent,
+                "output": self.params["output"], "releases": self.releases,
                 "periods_skipped": self.periods_skipped, "rejected": sum(self.rejections.values()),
             }
             for key, w in self.watch.items():
