@@ -11,6 +11,10 @@ impedance_bridge:
     max_extrapolation: 0.02 # s
     effort_scale: 1.0       # fraction of Baxter's effort limits
     mapping_file: ""        # "" = config/stiffness_mapping.yaml
+    output: baxter          # baxter: /robot/limb/left/joint_command; ros2_control: /<controller_name>/commands
+    controller_name: effort_controller   # output ros2_control (impedance_bridge_ros2_control.yaml)
+    controller_joints: [left_s0, left_s1, left_e0, left_e1, left_w0, left_w1, left_w2]  # the controller's order
+    joint_states_topic: /robot/joint_states
     status_rate: 10.0       # Hz: /impedance_bridge/status (also on every state change)
     gap_log_threshold: 0.05 # s: input receive gaps longer than this are logged (with their cause)
     lockstep: false         # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md)

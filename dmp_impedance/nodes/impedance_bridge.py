@@ -30,10 +30,11 @@ Watchdogs (documented behaviour):
 Status: ``/impedance_bridge/status`` (diagnostic_msgs/DiagnosticStatus, latched; on every change
 of state and at ``status_rate``): ``message`` = state, WAITING (no setpoint / joint states yet),
 TRACKING, HOLDING (setpoint or stiffness stale) or NO_STATE (joint states stale); values: state,
-reason (the stale inputs), hold/no-state episode counters, commands sent, control periods
-skipped, rejected inputs and, per input, its age [s], message count, gap count and longest gap
-[s]. Every receive gap longer than ``gap_log_threshold`` is logged when the message that ends it
-arrives, with the stamps of that message and of the one before it (see
+reason (the stale inputs), hold/no-state episode counters, commands sent, output, releases
+(zero-effort commands of ``output: ros2_control``), control periods skipped, rejected inputs
+and, per input, its age [s], message count, gap count and longest gap [s]. Every receive gap
+longer than ``gap_log_threshold`` is logged when the message that ends it arrives, with the
+stamps of that message and of the one before it (see
 :mod:`dmp_impedance.inputs`: tells a publisher that sent nothing from a late delivery).
 
 QoS: the inputs are subscribed best-effort, keep-last (sensor data: only the newest sample
