@@ -141,6 +141,7 @@ THIRD_PARTY = {
     "mcap": ("mcap", "python3-mcap-pip"),
     "rosbags": ("rosbags", "python3-rosbags-pip"),
     "rich": ("rich", "python3-rich"),
+    "pylsl": ("pylsl", "python3-pylsl-pip"),
     "pinocchio": ("pin", "pinocchio"),        # the PyPI wheel is 'pin' (cmeel layout)
 }
 #: ROS packages: on a ROS install each is its own <exec_depend>; in the virtual environment they
