@@ -1,9 +1,16 @@
-"""``emg_publisher``: raw sEMG stream in chunks, synthetic or replayed from a file.
+"""``emg_publisher``: raw sEMG stream in chunks, synthetic, replayed from a file, or a real amplifier over LSL.
 
 Publishes ``/emg/raw`` (sensor_msgs/Image 64FC1 chunks, STREAM_QOS) and the latched
 ``/emg/raw/info`` (diagnostic_msgs/DiagnosticStatus: rate, channel names, pairs, units).
 Pacing is drift-free (:class:`dmp_impedance.emg.sources.Pacer`): chunk stamps are computed from
 the start time and the sample index, and a chunk is sent once its last sample "was acquired".
+
+LSL (``source:=lsl``, :mod:`dmp_impedance.emg.lsl_source`): a reader thread resolves the stream
+(``lsl_name`` / ``lsl_type`` / ``lsl_source_id``), pulls its samples as they arrive, selects and
+reorders ``lsl_channels`` (or ``lsl_channel_labels``), publishes ``chunk_size`` chunks stamped in
+ROS time (``t_ros = t_lsl + inlet.time_correction() + (ros_now - lsl_local_clock())``) and
+``/emg/raw/info`` once the first stream is connected (its nominal rate, the selected channels).
+When the stream is lost it resolves again, forever (one log line per state change).
 
 Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): paced by the ticks (joint-state stamps);
 the stream starts at the first tick at which ``wait_for_subscribers`` are matched (until then the
@@ -14,6 +21,7 @@ from __future__ import annotations
 
 import struct
 import sys
+import threading
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -23,6 +31,7 @@ from sensor_msgs.msg import Image, JointState
 
 from dmp_impedance import topics
 from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
+from dmp_impedance.emg.lsl_source import LslStream
 from dmp_impedance.emg.sources import (
     ActivationProfile,
     FileSource,
@@ -41,6 +50,8 @@ from dmp_impedance.nodes.emg_msgs import StreamInfo, chunk_to_image
 from rcl_interfaces.msg import ParameterType
 
 DBL_ARRAY = ParameterType.PARAMETER_DOUBLE_ARRAY
+INT_ARRAY = ParameterType.PARAMETER_INTEGER_ARRAY
+STR_ARRAY = ParameterType.PARAMETER_STRING_ARRAY
 _TIME = struct.Struct("<iI")   # builtin_interfaces/Time right after the 4-byte CDR encapsulation
 
 
@@ -71,10 +82,12 @@ class EmgPublisher(LockstepNode):
         "stamp = first sample) with the latched /emg/raw/info (rate, channel names, pairs, units). "
         "Synthetic source: Shwedyk-spectrum noise amplitude-modulated by a co-contraction profile, with "
         "optional line noise, baseline wander, motion artefacts and clipping (seeded, deterministic). "
-        "File source: replays a CSV/NPY/NPZ recording at its own rate. Real-time pacing without drift."
+        "File source: replays a CSV/NPY/NPZ recording at its own rate. Real-time pacing without drift. "
+        "LSL source: a real amplifier's Lab Streaming Layer stream (resolved by name/type/source_id, channels "
+        "selected and reordered, stamps mapped to ROS time with LSL's time correction, reconnects by itself)."
     )
     PARAMS = [
-        Param("source", "synthetic", "where samples come from", choices=("synthetic", "file")),
+        Param("source", "synthetic", "where samples come from", choices=("synthetic", "file", "lsl")),
         Param("sample_rate_hz", 2000.0, "sample rate (synthetic; file source: used when the file has none)",
               min=50.0, max=100000.0, unit="Hz"),
         Param("chunk_size", 20, "samples per published chunk", min=1, max=10000),
@@ -115,17 +128,39 @@ class EmgPublisher(LockstepNode):
         Param("frame_id", "emg", "header.frame_id of the chunks"),
         Param("wait_for_subscribers", 0, "start streaming only once this many /emg/raw subscribers matched "
               "(0 = start at once)", min=0, max=100),
+        Param("lsl_name", "", "LSL source: the stream's name to resolve (empty: any name)"),
+        Param("lsl_type", "EMG", "LSL source: the stream's content type to resolve (empty: any type; "
+              "the OT Bioelettronica app announces 'ExG')"),
+        Param("lsl_source_id", "", "LSL source: the stream's source_id to resolve (empty: any)"),
+        Param("lsl_timeout_s", 1.0, "LSL source: how long one resolve attempt waits; also the silence after "
+              "which the stream counts as lost and is resolved again", min=0.05, max=60.0, unit="s"),
+        Param("lsl_channels", [], "LSL source: stream channels to publish, 0-based, in output order "
+              "(antagonistic pairs next to each other, e.g. [3, 1, 0, 2]; empty: all)", type=INT_ARRAY,
+              min=0, max=1023),
+        Param("lsl_channel_labels", [], "LSL source: stream channels to publish by metadata label, in output "
+              "order (instead of lsl_channels)", type=STR_ARRAY),
+        Param("lsl_scale", 1.0, "LSL source: factor applied to every sample (e.g. 1000 for a stream in V "
+              "published in mV)", min=-1e12, max=1e12, unit="units per stream unit"),
+        Param("lsl_dejitter", True, "LSL source: let liblsl dejitter the stamps (least-squares fit against the "
+              "sample index; needs a nominal rate)"),
+        Param("lsl_scope", "site", "LSL source: discovery scope (liblsl ResolveScope; 'machine' keeps it on this "
+              "host; ignored when LSLAPICFG names a config file)", choices=("machine", "link", "site",
+                                                                             "organization", "global")),
         Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): paced by the "
               "joint-state ticks, grants the simulation up to the next chunk", read_only=True),
     ]
 
     def __init__(self) -> None:
         super().__init__()
-        self._build_source()
+        self.sent_chunks = 0
         self.pub = self.create_publisher(Image, topics.EMG_RAW, LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
         self.info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_RAW_INFO, LATCHED_QOS)
+        self.lsl: LslReader | None = None
+        if self.params["source"] == "lsl":
+            self.lsl = LslReader(self)
+            return
+        self._build_source()
         self.info_pub.publish(self.info.to_msg(self.NODE_NAME))
-        self.sent_chunks = 0
         self.pacer: Pacer | None = None
         self._out_ns = 0
         self.exhausted = False
@@ -149,6 +184,8 @@ class EmgPublisher(LockstepNode):
 
     # ------------------------------------------------------------------ set-up
     def check_parameters(self, params: dict[str, Any]) -> str | None:
+        if params["source"] == "lsl":
+            return lsl_parameter_problem(params)
         if params["source"] == "file" and not params["file_path"]:
             return "parameter 'file_path' is required with source:=file"
         if params["source"] == "synthetic":
@@ -254,6 +291,118 @@ class EmgPublisher(LockstepNode):
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         self.get_logger().warning(f"parameters {sorted(changed)} take effect after a restart")
+
+    def close(self) -> None:
+        if self.lsl is not None:
+            self.lsl.stop()
+
+
+def lsl_parameter_problem(params: dict[str, Any]) -> str | None:
+    """Why the LSL parameters cannot work together, or None."""
+    if params["lockstep"]:
+        return "source:=lsl streams in real time: it cannot run in lockstep (lockstep: false)"
+    if not (params["lsl_name"] or params["lsl_type"] or params["lsl_source_id"]):
+        return "source:=lsl needs at least one of lsl_name, lsl_type, lsl_source_id"
+    if params["lsl_channels"] and params["lsl_channel_labels"]:
+        return "give lsl_channels or lsl_channel_labels, not both"
+    for key in ("lsl_channels", "lsl_channel_labels"):
+        if len(set(params[key])) != len(params[key]):
+            return f"'{key}' names a channel twice"
+    n_sel = len(params["lsl_channels"]) or len(params["lsl_channel_labels"])
+    names = _csv(params["channel_names"])
+    if names and n_sel and len(names) != n_sel:
+        return f"'channel_names' has {len(names)} names for {n_sel} selected LSL channels"
+    if any(not v for v in params["lsl_channel_labels"]):
+        return "'lsl_channel_labels' holds an empty label"
+    return None
+
+
+class LslReader:
+    """The node's LSL side: a thread running :class:`LslStream` and publishing what it yields."""
+
+    def __init__(self, node: EmgPublisher) -> None:
+        p = node.params
+        self.node = node
+        clock = node.get_clock()
+        if node.get_parameter("use_sim_time").value:
+            node.get_logger().warning("use_sim_time with source:=lsl: an LSL device runs in real time; stamps are "
+                                      "mapped onto the simulated clock as if it were the wall clock")
+        try:
+            self.stream = LslStream(name=p["lsl_name"], type_=p["lsl_type"], source_id=p["lsl_source_id"],
+                                    timeout_s=p["lsl_timeout_s"], chunk_size=p["chunk_size"],
+                                    channels=p["lsl_channels"], labels=p["lsl_channel_labels"],
+                                    scale=p["lsl_scale"], dejitter=p["lsl_dejitter"],
+                                    ros_now_ns=lambda: clock.now().nanoseconds, scope=p["lsl_scope"])
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
+        self.source_kind = f"lsl {self.stream.pred}"
+        self.info_sent = False
+        self._info_problem = ""
+        self._stop = threading.Event()
+        node.get_logger().info(f"LSL source: resolving {self.stream.pred} ({self.stream.config_line}); "
+                               f"{p['chunk_size']}-sample chunks on {topics.EMG_RAW}")
+        self.thread = threading.Thread(target=self._run, name="lsl_reader", daemon=True)
+        self.thread.start()
+
+    def _info(self) -> StreamInfo:
+        p, lay = self.node.params, self.stream.layout
+        assert lay is not None
+        sel = lay.selected
+        labels = [lay.labels[i] for i in sel]
+        names = _csv(p["channel_names"]) or (labels if all(labels) and len(set(labels)) == len(labels)
+                                             else default_channel_names(len(sel)))
+        if len(names) != len(sel):
+            raise ParameterError(f"'channel_names' has {len(names)} names for {len(sel)} LSL channels")
+        units = {lay.units[i] for i in sel}
+        unit = units.pop() if len(units) == 1 and p["lsl_scale"] == 1.0 and "" not in units else p["units"]
+        groups = parse_pairs(p["pairs"], len(sel))
+        return StreamInfo(sample_rate_hz=lay.sample_rate_hz, channel_names=names, pairs=format_pairs(groups),
+                          units=unit, chunk_size=p["chunk_size"], full_scale=p["full_scale"],
+                          source=self.source_kind,
+                          extra={"lsl_name": lay.name, "lsl_type": lay.type, "lsl_source_id": lay.source_id,
+                                 "lsl_hostname": lay.hostname, "lsl_channels": ",".join(map(str, sel)),
+                                 "lsl_labels": ",".join(labels)})
+
+    def _run(self) -> None:
+        node, log = self.node, self.node.get_logger()
+        frame = node.params["frame_id"]
+        while not self._stop.is_set() and node.context.ok():
+            try:
+                chunks = self.stream.step(0.05)
+            except Exception as exc:  # noqa: BLE001 - keep the reader alive; the error is logged
+                node.reject("lsl_reader", f"LSL reader error: {exc!r}", 5.0)
+                self._stop.wait(0.5)
+                continue
+            for state, message in self.stream.pop_events():
+                if state == "connected":
+                    log.info(message)
+                elif state == "refused":
+                    log.error(message)
+                else:
+                    log.warning(message)
+            if self.stream.state == "connected" and not self.info_sent:
+                try:
+                    info = self._info()
+                except (ParameterError, ValueError) as exc:
+                    if str(exc) != self._info_problem:
+                        self._info_problem = str(exc)
+                        log.error(f"LSL stream does not fit the parameters: {exc}; not publishing")
+                    self._stop.wait(1.0)
+                    continue
+                node.info_pub.publish(info.to_msg(node.NODE_NAME))
+                self.info_sent = True
+                log.info(f"/emg/raw/info: {len(info.channel_names)} ch {', '.join(info.channel_names)} at "
+                         f"{info.sample_rate_hz:g} Hz, pairs {info.pairs}, units {info.units}")
+            if not self.info_sent:
+                continue
+            for c in chunks:
+                node.pub.publish(chunk_to_image(c.data, c.stamp_ns, frame))
+                node.sent_chunks += 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=self.stream.timeout_s + 2.0)
+        self.stream.close()
 
 
 def main() -> None:
