@@ -8,6 +8,10 @@ one or more maximal co-contraction segments; give their times (s from the first 
 settings come from the estimator's parameter file (``config/stiffness_estimator.yaml`` by
 default, ``--params-file`` to choose another) so the levels match what the estimator computes.
 The levels are computed by the pure function :func:`dmp_impedance.emg.calibration.calibrate_levels`.
+
+``--lsl NAME`` instead of INPUT runs a guided live calibration from an amplifier's LSL stream
+(rest, then maximal co-contractions with breaks, with a countdown; see
+:mod:`dmp_impedance.commands.calibrate_live`).
 """
 from __future__ import annotations
 
@@ -45,7 +49,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "calibrate", help="compute sEMG rest / maximal co-contraction levels for the stiffness estimator",
         description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", metavar="INPUT", help="bag directory / .mcap, or a .npz/.npy/.csv recording")
+    p.add_argument("input", metavar="INPUT", nargs="?", default=None,
+                   help="bag directory / .mcap, or a .npz/.npy/.csv recording (or --lsl NAME)")
     p.add_argument("--out", "-o", required=True, help="calibration YAML to write")
     p.add_argument("--topic", default=DEFAULT_TOPIC, help="raw sEMG topic in a bag (default %(default)s)")
     p.add_argument("--rest", type=_segment, default=None, metavar="T0:T1",
@@ -63,6 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="ignore the first S seconds of every segment (filter settling, default %(default)s)")
     p.add_argument("--window", type=float, default=0.5, metavar="S",
                    help="running-mean window for the maximal level (default %(default)s s)")
+    from dmp_impedance.commands.calibrate_live import add_arguments
+
+    add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -91,6 +99,13 @@ def filter_settings(params_file: str | None) -> dict[str, Any]:
         if key in params:
             settings[key] = type(FILTER_DEFAULTS[key])(params[key])
     return settings
+
+
+def envelope_kwargs(fset: dict[str, Any]) -> dict[str, Any]:
+    """EnvelopeFilter keyword arguments from :func:`filter_settings`."""
+    return {"band": (fset["band_low_hz"], fset["band_high_hz"]), "bp_order": fset["bp_order"],
+            "notch_hz": fset["notch_hz"], "notch_q": fset["notch_q"], "notch_harmonics": fset["notch_harmonics"],
+            "ma_ms": fset["ma_ms"], "lp_hz": fset["lp_hz"], "lp_order": fset["lp_order"]}
 
 
 def read_bag_stream(path: str, topic: str = DEFAULT_TOPIC) -> tuple[np.ndarray, float | None, list[str] | None]:
@@ -132,6 +147,14 @@ def run(args: argparse.Namespace) -> int:
     from dmp_impedance.emg.calibration import calibrate_levels, rest_warnings   # scipy: only when run
     from dmp_impedance.emg.sources import load_recording
 
+    if args.lsl is not None:
+        if args.input is not None:
+            raise CliError("give a recording INPUT or --lsl NAME, not both")
+        from dmp_impedance.commands.calibrate_live import run_live
+
+        return run_live(args, envelope_kwargs(filter_settings(args.params_file)))
+    if args.input is None:
+        raise CliError("give a recording INPUT (bag, .npz/.npy/.csv) or --lsl NAME for a live calibration")
     src = Path(args.input)
     if not src.exists():
         raise CliError(f"{src} not found")
@@ -152,10 +175,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         rec = load_recording(src, fs=args.sample_rate, channel_names=names_arg)
         data, fs, names = rec.data, rec.fs, rec.channel_names
-    fset = filter_settings(args.params_file)
-    fkw = {"band": (fset["band_low_hz"], fset["band_high_hz"]), "bp_order": fset["bp_order"],
-           "notch_hz": fset["notch_hz"], "notch_q": fset["notch_q"], "notch_harmonics": fset["notch_harmonics"],
-           "ma_ms": fset["ma_ms"], "lp_hz": fset["lp_hz"], "lp_order": fset["lp_order"]}
+    fkw = envelope_kwargs(filter_settings(args.params_file))
     calib = calibrate_levels(data, fs, names, rest=args.rest, mvc=args.mvc, filter_kwargs=fkw,
                              skip_s=args.skip, window_s=args.window, source=str(src))
     out = Path(args.out)

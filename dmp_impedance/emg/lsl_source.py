@@ -6,7 +6,7 @@ wrappers around :class:`LslStream`: it resolves one stream by name / type / sour
 channels into the antagonistic pairs the estimator expects (:func:`select_channels`), cuts
 the pulled samples into fixed-size chunks (:class:`ChunkAssembler`) and stamps each chunk's
 first sample in ROS time (:class:`ClockMap`). It never blocks longer than the timeout it is
-given, and when the stream goes away (``LostError``, or no sample for ``timeout_s``) it drops
+given, and when the stream goes away (``LostError``, or no sample for ``2 timeout_s``, at least 1 s) it drops
 the inlet and resolves again, so a device that comes back is picked up by itself.
 
 Clock domains
@@ -233,7 +233,7 @@ class LslStream:
 
     States: ``searching`` (nothing matched within ``timeout_s``; a background resolver keeps
     looking), ``connected``, ``lost`` (the outlet
-    went away or stayed silent ``timeout_s``: the inlet is dropped and the search starts again)
+    went away, or stopped streaming for :attr:`silence_s`: the inlet is dropped and the search starts again)
     and ``refused`` (a stream matched but its layout does not fit: channel selection out of range,
     irregular rate, or a reconnecting stream whose rate or channel count differs from the first
     one's; retried every ``timeout_s``). Each change is queued once in :attr:`events` as
@@ -249,6 +249,8 @@ class LslStream:
         self.pylsl = pylsl
         self.pred = predicate(name, type_, source_id)
         self.timeout_s = float(timeout_s)
+        #: no sample this long -> lost (a closed outlet raises LostError at once; this catches a hung one)
+        self.silence_s = max(2.0 * self.timeout_s, 1.0)
         self.chunk_size = int(chunk_size)
         self.want_indices = [int(i) for i in channels]
         self.want_labels = [str(lb) for lb in labels]
@@ -266,10 +268,13 @@ class LslStream:
         self._retry_at = 0.0
         self._last_data = 0.0
         self._corr_at = 0.0
+        self._got_data = False
         self._resolver: Any = None
         self._search_start = 0.0
-        self._lost_uid = ""
-        self._lost_at = -math.inf
+        self._uid = ""
+        #: uids of outlets that closed (LostError): a restarted outlet has a new uid, and the resolver
+        #: may list a dead one for a while
+        self._dead_uids: set[str] = set()
 
     # ------------------------------------------------------------------ states
     def _set_state(self, state: str, message: str) -> None:
@@ -288,7 +293,6 @@ class LslStream:
             self.inlet = None
 
     def _drop(self, state: str, message: str) -> None:
-        self._lost_at = time.monotonic()
         self.close()
         if self.assembler is not None:
             self.assembler.reset()
@@ -304,8 +308,7 @@ class LslStream:
         if self._resolver is None:
             self._resolver = pylsl.ContinuousResolver(pred=self.pred, forget_after=max(2.0 * self.timeout_s, 1.0))
             self._search_start = now
-        recent = now - self._lost_at < max(2.0 * self.timeout_s, 1.0)   # the resolver may still list it
-        found = [i for i in self._resolver.results() if not (recent and i.uid() == self._lost_uid)]
+        found = [i for i in self._resolver.results() if i.uid() not in self._dead_uids]
         if not found:
             if now - self._search_start >= self.timeout_s:
                 self._set_state("searching", f"no LSL stream matching {self.pred} within {self.timeout_s:g} s; "
@@ -316,6 +319,12 @@ class LslStream:
         inlet = pylsl.StreamInlet(info, max_buflen=self.max_buflen_s, recover=False, processing_flags=self.flags)
         try:
             full = inlet.info(timeout=self.timeout_s)
+            if full.uid() != info.uid():
+                # a stale resolver entry of an outlet that is gone, whose port a new outlet now holds:
+                # that one answers for itself but never streams the old uid's data
+                self._dead_uids.add(info.uid())
+                inlet.close_stream()
+                return False
             layout = read_layout(full)
             problem = self._layout_problem(layout)
             if problem:
@@ -324,11 +333,11 @@ class LslStream:
                 self._set_state("refused", f"LSL stream {layout.name} ({layout.source_id}) on {layout.hostname} "
                                            f"matches {self.pred} but {problem}; retrying every {self.timeout_s:g} s")
                 return False
-            inlet.open_stream(timeout=self.timeout_s)
-            try:
+            try:   # first: its probes take ~0.64 s, and samples are queued only once the stream is open
                 self.clock.correction = float(inlet.time_correction(timeout=max(self.timeout_s, 1.0)))
             except pylsl.util.TimeoutError:
                 self.clock.correction = 0.0
+            inlet.open_stream(timeout=self.timeout_s)
             self._corr_at = time.monotonic()
         except (pylsl.util.TimeoutError, pylsl.util.LostError) as exc:
             self._set_state("searching", f"LSL stream matching {self.pred} found but not opened ({exc}); retrying")
@@ -339,9 +348,10 @@ class LslStream:
             self.assembler = ChunkAssembler(self.chunk_size, layout.selected, self.scale)
         self.inlet = inlet
         self._resolver = None
-        self._lost_uid = info.uid()
+        self._uid = info.uid()
         self.connections += 1
         self._last_data = time.monotonic()
+        self._got_data = False
         more = f" ({len(found)} streams matched, took the first)" if len(found) > 1 else ""
         self._set_state("connected", f"LSL stream {layout.name} (type {layout.type}, source_id "
                                      f"{layout.source_id or '-'}) on {layout.hostname}: {layout.channel_count} ch at "
@@ -379,14 +389,17 @@ class LslStream:
         try:
             samples, stamps = self.inlet.pull_chunk(timeout=wait_s, max_samples=8192, min_samples=1, as_numpy=True)
         except pylsl.util.LostError:
+            self._dead_uids.add(self._uid)
             self._drop("lost", f"LSL stream {self.pred} lost (the outlet closed); resolving again")
             return []
         now = time.monotonic()
         if not len(stamps):
-            if now - self._last_data > self.timeout_s:
-                self._drop("lost", f"LSL stream {self.pred} silent for {self.timeout_s:g} s; resolving again")
+            if self._got_data and now - self._last_data > self.silence_s:   # (an outlet that has not
+                # started streaming yet is waited for: it is there, and closing it raises LostError)
+                self._drop("lost", f"LSL stream {self.pred} silent for {self.silence_s:g} s; resolving again")
             return []
         self._last_data = now
+        self._got_data = True
         if now - self._corr_at > 5.0:   # the cached background estimate (liblsl refreshes it every ~2 s)
             self._corr_at = now
             with contextlib.suppress(pylsl.util.TimeoutError, pylsl.util.LostError):

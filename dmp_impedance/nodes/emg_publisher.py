@@ -132,8 +132,9 @@ class EmgPublisher(LockstepNode):
         Param("lsl_type", "EMG", "LSL source: the stream's content type to resolve (empty: any type; "
               "the OT Bioelettronica app announces 'ExG')"),
         Param("lsl_source_id", "", "LSL source: the stream's source_id to resolve (empty: any)"),
-        Param("lsl_timeout_s", 1.0, "LSL source: how long one resolve attempt waits; also the silence after "
-              "which the stream counts as lost and is resolved again", min=0.05, max=60.0, unit="s"),
+        Param("lsl_timeout_s", 1.0, "LSL source: how long a search goes before it is logged (the resolver "
+              "keeps looking), how long opening a found stream may take; a stream silent for twice this (at "
+              "least 1 s) counts as lost and is resolved again", min=0.05, max=60.0, unit="s"),
         Param("lsl_channels", [], "LSL source: stream channels to publish, 0-based, in output order "
               "(antagonistic pairs next to each other, e.g. [3, 1, 0, 2]; empty: all)", type=INT_ARRAY,
               min=0, max=1023),

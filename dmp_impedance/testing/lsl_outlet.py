@@ -8,7 +8,8 @@ Sample ``k`` (0-based, counted from ``--start-index``) of channel ``c`` is :func
 ``= k * 16 + c`` by default (exact in float64 and, below 2**20 samples, in float32), so a
 receiver can check every sample one for one and tell which sample it holds. With ``--signal
 semg`` the values are a seeded synthetic sEMG (:class:`dmp_impedance.emg.sources.SyntheticEmg`)
-driven by ``--profile`` (for calibration tests) instead.
+driven by ``--profile`` instead; with ``--levels-from-stdin`` each line read on stdin (a number in
+[0, 1]) sets the activation from then on: the test plays the subject of a live calibration.
 
 Stamps (``--stamps``): ``grid`` gives sample ``k`` the explicit LSL stamp ``t0 + k / rate``
 (``t0`` = ``pylsl.local_clock()`` at start, printed) and pushes it once that time has passed;
@@ -52,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="semg: activation breakpoints 'T:LEVEL,...' (s from start, level 0..1)")
     ap.add_argument("--amplitude", type=float, default=1.0, help="semg: amplitude at activation 1")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--levels-from-stdin", action="store_true",
+                    help="semg: each stdin line (0..1) sets the activation level from then on")
     ap.add_argument("--scope", default="machine")
     a = ap.parse_args(argv)
 
@@ -76,15 +79,31 @@ def main(argv: list[str] | None = None) -> int:
         ch.append_child_value("unit", a.unit)
         ch.append_child_value("type", "EMG")
     info.desc().append_child_value("manufacturer", "dmp_impedance test outlet")
-    outlet = pylsl.StreamOutlet(info, chunk_size=a.push)
     gen = None
     if a.signal == "semg":
         from dmp_impedance.emg.sources import ActivationProfile, SyntheticConfig, SyntheticEmg
 
         pts = [p.split(":") for p in a.profile.split(",")]
         prof = ActivationProfile([float(t) for t, _ in pts], [float(v) for _, v in pts], loop=False)
+        if a.levels_from_stdin:
+            prof = ActivationProfile([0.0], [1.0])
         gen = SyntheticEmg(a.rate, a.channels, prof, SyntheticConfig(rest_amp=0.01 * a.amplitude,
                                                                      max_amp=a.amplitude), seed=a.seed)
+        if a.levels_from_stdin:
+            import threading
+
+            gen.gains[:] = 0.0
+            synth = gen
+
+            def read_levels() -> None:
+                for line in sys.stdin:
+                    try:
+                        synth.gains[:] = min(max(float(line), 0.0), 1.0)
+                    except ValueError:
+                        continue
+
+            threading.Thread(target=read_levels, daemon=True).start()
+    outlet = pylsl.StreamOutlet(info, chunk_size=a.push)   # after the generator: visible = streaming
     t0 = pylsl.local_clock()
     print(json.dumps({"ready": True, "t0": t0, "rate": a.rate, "start_index": a.start_index,
                       "name": a.name}), flush=True)

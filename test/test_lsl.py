@@ -1,0 +1,181 @@
+"""emg_publisher ``source:=lsl`` and ``dmp-impedance calibrate --lsl`` against a REAL LSL outlet in
+another process (``python -m dmp_impedance.testing.lsl_outlet``), no mocks; LSL discovery kept
+on this machine (``ResolveScope = machine``), one stream name per test."""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pylsl = pytest.importorskip("pylsl")
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from sensor_msgs.msg import Image, JointState  # noqa: E402
+
+from dmp_impedance.emg.calibration import Calibration  # noqa: E402
+from dmp_impedance.emg.lsl_source import ClockMap, configure  # noqa: E402
+from dmp_impedance.nodes.emg_msgs import StreamInfo, image_to_chunk, stamp_ns  # noqa: E402
+from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS  # noqa: E402
+from dmp_impedance.testing.lsl_outlet import value  # noqa: E402
+from dmp_impedance.testing.probe import ProbeNode  # noqa: E402
+from dmp_impedance.testing.processes import executable, start_process, stop_process  # noqa: E402
+
+pytestmark = pytest.mark.timeout(120)
+configure("machine")
+_names = itertools.count()
+
+
+def unique_name() -> str:
+    return f"dmp_lsl_test_{os.getpid()}_{next(_names)}"
+
+
+def outlet_command(name: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", "dmp_impedance.testing.lsl_outlet", "--name", name, "--source-id", f"{name}_sid",
+            "--scope", "machine", *args]
+
+
+def wait_ready(log: Path, proc: subprocess.Popen, timeout: float = 20.0) -> dict:
+    """The outlet's first stdout line (JSON, ``ready``)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for line in log.read_text().splitlines() if log.exists() else []:
+            if line.startswith("{") and '"ready"' in line:
+                return json.loads(line)
+        assert proc.poll() is None, log.read_text()
+        time.sleep(0.02)
+    raise AssertionError(f"outlet not ready: {log.read_text()}")
+
+
+def publisher(name: str, env: dict, log: Path, *params: str) -> subprocess.Popen:
+    args = [executable("emg_publisher"), "--ros-args", "-p", "source:=lsl", "-p", f"lsl_name:={name}",
+            "-p", "lsl_scope:=machine", "-p", "lsl_timeout_s:=0.5"]
+    for p in params:
+        args += ["-p", p]
+    return start_process(args, env, log)
+
+
+def state_of(msg: DiagnosticStatus) -> str:
+    return {v.key: v.value for v in msg.values}.get("state", "")
+
+
+def test_samples_one_for_one_and_stamps_within_1ms(ros_env, tmp_path):
+    name = unique_name()
+    out = start_process(outlet_command(name, "--duration", "40"), ros_env, tmp_path / "outlet.log")
+    pub = publisher(name, ros_env, tmp_path / "pub.log", "lsl_channels:=[3, 1, 0, 2]")
+    try:
+        ready = wait_ready(tmp_path / "outlet.log", out)
+        with ProbeNode("lsl_probe") as probe:
+            raw = probe.record(Image, "/emg/raw", STREAM_QOS,
+                               convert=lambda m: (stamp_ns(m.header.stamp), image_to_chunk(m).copy()))
+            info = probe.record(DiagnosticStatus, "/emg/raw/info", LATCHED_QOS)
+            ok = probe.spin_until(lambda: len(raw) >= 150 and len(info) > 0, 40.0)
+            offset_ns = ClockMap(time.time_ns, pylsl.local_clock).offset_ns   # ROS (system) - LSL clock, here
+        assert ok, (tmp_path / "pub.log").read_text()[-3000:]
+        # the stream's layout, adopted and announced
+        si = StreamInfo.from_msg(info[-1])
+        assert si.sample_rate_hz == 2000.0 and si.channel_names == ["IN4", "IN2", "IN1", "IN3"]
+        assert si.extra["lsl_channels"] == "3,1,0,2" and si.extra["lsl_name"] == name and si.units == "microvolts"
+        assert si.pairs == "0-1,2-3" and si.chunk_size == 20
+        # (1) every sample identical, one for one, after reordering; chunks contiguous
+        order = np.array([3, 1, 0, 2])
+        k0s = []
+        for _, data in raw:
+            assert data.shape == (20, 4)
+            k0 = int(data[0, 2]) // 16          # output column 2 = stream channel 0 = k * 16
+            k0s.append(k0)
+            expect = value(k0 + np.arange(20)[:, None], order[None, :])
+            assert np.array_equal(data, expect), (k0, data[:3], expect[:3])
+        assert np.all(np.diff(k0s) == 20), "chunks not contiguous"
+        # (2) stamps: the outlet's explicit LSL stamp of each chunk's first sample, mapped with
+        # t_ros = t_lsl + correction (~0 here: same machine) + (ros_now - lsl_local_clock())
+        t_lsl = ready["t0"] + (np.array(k0s) - ready["start_index"]) / ready["rate"]
+        expected_ns = np.round(t_lsl * 1e9).astype(np.int64) + offset_ns
+        err_ns = np.array([s for s, _ in raw], dtype=np.int64) - expected_ns
+        assert np.max(np.abs(err_ns)) < 1_000_000, f"stamp errors up to {np.max(np.abs(err_ns)) / 1e6:.3f} ms"
+    finally:
+        assert stop_process(pub) == 0, (tmp_path / "pub.log").read_text()[-3000:]
+        stop_process(out)
+
+
+def test_disconnect_goes_stale_and_reconnects(ros_env, tmp_path):
+    name = unique_name()
+    semg = ("--signal", "semg", "--profile", "0:0.5,1000:0.5", "--duration", "60")
+    out = start_process(outlet_command(name, *semg), ros_env, tmp_path / "outlet1.log")
+    pub = publisher(name, ros_env, tmp_path / "pub.log", "lsl_channel_labels:=[IN2, IN1, IN4, IN3]",
+                    "channel_names:=biceps,triceps,forearm_flexor,forearm_extensor")
+    est = start_process([executable("stiffness_estimator")], ros_env, tmp_path / "est.log")
+    live = ("OK", "DEGRADED")
+    try:
+        wait_ready(tmp_path / "outlet1.log", out)
+        with ProbeNode("lsl_probe") as probe:
+            raw = probe.record(Image, "/emg/raw", STREAM_QOS, convert=lambda m: stamp_ns(m.header.stamp))
+            k = probe.record(JointState, "/stiffness/joint", STREAM_QOS)
+            status = probe.record(DiagnosticStatus, "/stiffness/status", LATCHED_QOS)
+            assert probe.spin_until(lambda: status and state_of(status[-1]) in live and len(raw) > 30, 40.0), \
+                (tmp_path / "pub.log").read_text()[-2000:] + (tmp_path / "est.log").read_text()[-2000:]
+            # the device disappears: the estimator's stale watchdog reports STALE
+            stop_process(out, signal.SIGKILL)
+            assert probe.spin_until(lambda: state_of(status[-1]) == "STALE", 20.0), [state_of(s) for s in status]
+            n_raw, last_stamp = len(raw), raw[-1]
+            # the device returns: the publisher resolves it again, data and the estimator resume
+            out = start_process(outlet_command(name, *semg), ros_env, tmp_path / "outlet2.log")
+            wait_ready(tmp_path / "outlet2.log", out)
+            n_k = len(k)
+            assert probe.spin_until(lambda: len(raw) > n_raw + 30 and state_of(status[-1]) in live, 40.0), \
+                (tmp_path / "pub.log").read_text()[-2000:]
+            assert raw[-1] > last_stamp and len(k) > n_k
+        log = (tmp_path / "pub.log").read_text()
+        assert log.count("publishing channels [1, 0, 3, 2]") == 2, log      # connected twice
+        assert log.count(" lost ") == 1, log                                  # one line per state change
+        assert pub.poll() is None and est.poll() is None
+    finally:
+        assert stop_process(est) == 0
+        assert stop_process(pub) == 0, (tmp_path / "pub.log").read_text()[-3000:]
+        stop_process(out)
+
+
+def test_calibrate_live_from_lsl(ros_env, tmp_path):
+    """The test plays the subject: it reads calibrate's prompts and sets the outlet's activation."""
+    name = unique_name()
+    with open(tmp_path / "outlet.log", "wb") as olog:
+        out = subprocess.Popen(outlet_command(name, "--signal", "semg", "--levels-from-stdin", "--duration", "60",
+                                              "--seed", "4"),
+                               env=ros_env, stdin=subprocess.PIPE, stdout=olog, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_ready(tmp_path / "outlet.log", out)
+        cal = subprocess.Popen([executable("dmp-impedance"), "calibrate", "--lsl", name, "--lsl-scope", "machine",
+                                "--lsl-channels", "1,0,3,2", "--channel-names", "a,b,c,d",
+                                "--rest-s", "1.5", "--mvc-s", "1.2", "--mvc-reps", "2", "--break-s", "0.6",
+                                "--out", str(tmp_path / "calib.yaml"), "--save-recording", str(tmp_path / "rec.npz")],
+                               env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        lines = []
+        assert cal.stdout is not None and out.stdin is not None
+        for line in cal.stdout:
+            lines.append(line.rstrip())
+            if line.startswith("phase ") and not line.rstrip().endswith(" done"):
+                out.stdin.write("1.0\n" if line.startswith("phase contraction") else "0.02\n")
+                out.stdin.flush()
+        assert cal.wait(60) == 0, "\n".join(lines)
+    finally:
+        out.kill()
+        out.wait(10)
+    text = "\n".join(lines)
+    assert "phase rest: relax" in text and "phase contraction 2/2" in text and "phase break" in text
+    assert "s left" in text and "wrote" in text
+    calib = Calibration.load(tmp_path / "calib.yaml")
+    assert calib.channel_names == ["a", "b", "c", "d"] and calib.sample_rate_hz == 2000.0
+    assert np.all(calib.mvc > 10 * calib.rest), (calib.rest, calib.mvc)
+    seg = calib.segments
+    assert seg["rest"] == [0.0, 1.5] and len(seg["mvc"]) == 2 and not seg["detected"]
+    with np.load(tmp_path / "rec.npz") as z:
+        n = z["data"].shape[0]
+        assert z["data"].shape[1] == 4 and 9000 <= n < 9000 + 4 * 20   # phases counted in samples
