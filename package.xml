@@ -35,7 +35,7 @@
        the tests also use it as an independent bag reader -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-rich</exec_depend>
-  <!-- pylsl: emg_publisher source:=lsl and `dmp-impedance calibrate --lsl` (its PyPI wheel bundles liblsl) -->
+  <!-- pylsl: emg_publisher source:=lsl and the live calibration (its PyPI wheel bundles liblsl) -->
   <exec_depend>python3-pylsl-pip</exec_depend>
   <!-- launch/*.launch.py (`ros2 launch`); not needed by `dmp-impedance up`, which starts the same nodes -->
   <exec_depend>launch</exec_depend>

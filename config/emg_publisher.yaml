@@ -1,7 +1,7 @@
 # Parameters of emg_publisher (`emg_publisher --help` describes each one).
 emg_publisher:
   ros__parameters:
-    # where samples come from one of synthetic, file
+    # where samples come from one of synthetic, file, lsl
     source: synthetic
     # sample rate (synthetic; file source: used when the file has none) [Hz] range [50.0, 100000.0]
     sample_rate_hz: 2000.0
@@ -63,5 +63,20 @@ emg_publisher:
     frame_id: emg
     # start streaming only once this many /emg/raw subscribers matched (0 = start at once) range [0, 100]
     wait_for_subscribers: 0
+    # LSL source (docs/SEMG.md#lsl-real-amplifiers): the stream to resolve (empty: any name / type / source_id)
+    lsl_name: ''
+    lsl_type: EMG
+    lsl_source_id: ''
+    # a search is logged after this long; a stream silent for twice this (>= 1 s) is lost [s] range [0.05, 60.0]
+    lsl_timeout_s: 1.0
+    # stream channels to publish in output order, by 0-based index or by label (empty: all)
+    lsl_channels: []
+    lsl_channel_labels: []
+    # factor applied to every sample
+    lsl_scale: 1.0
+    # liblsl dejitters the stamps
+    lsl_dejitter: true
+    # discovery scope: one of machine, link, site, organization, global
+    lsl_scope: site
     # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md): paced by the joint-state ticks
     lockstep: false
