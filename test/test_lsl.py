@@ -154,7 +154,7 @@ def test_calibrate_live_from_lsl(ros_env, tmp_path):
         wait_ready(tmp_path / "outlet.log", out)
         cal = subprocess.Popen([executable("dmp-impedance"), "calibrate", "--lsl", name, "--lsl-scope", "machine",
                                 "--lsl-channels", "1,0,3,2", "--channel-names", "a,b,c,d",
-                                "--rest-s", "1.0", "--mvc-s", "0.8", "--mvc-reps", "2", "--break-s", "0.3",
+                                "--rest-s", "1.5", "--mvc-s", "0.8", "--mvc-reps", "2", "--break-s", "0.3",
                                 "--skip", "0.3",
                                 "--out", str(tmp_path / "calib.yaml"), "--save-recording", str(tmp_path / "rec.npz")],
                                env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -171,12 +171,12 @@ def test_calibrate_live_from_lsl(ros_env, tmp_path):
         out.wait(10)
     text = "\n".join(lines)
     assert "phase rest: relax" in text and "phase contraction 2/2" in text and "phase break" in text
-    assert "s left" in text and "wrote" in text
+    assert "  1 s left" in text and "wrote" in text      # the countdown of the 1.5 s rest
     calib = Calibration.load(tmp_path / "calib.yaml")
     assert calib.channel_names == ["a", "b", "c", "d"] and calib.sample_rate_hz == 2000.0
     assert np.all(calib.mvc > 10 * calib.rest), (calib.rest, calib.mvc)
     seg = calib.segments
-    assert seg["rest"] == [0.0, 1.0] and len(seg["mvc"]) == 2 and not seg["detected"]
+    assert seg["rest"] == [0.0, 1.5] and len(seg["mvc"]) == 2 and not seg["detected"]
     with np.load(tmp_path / "rec.npz") as z:
         n = z["data"].shape[0]
-        assert z["data"].shape[1] == 4 and 5800 <= n < 5800 + 4 * 20   # phases counted in samples
+        assert z["data"].shape[1] == 4 and 6800 <= n < 6800 + 4 * 20   # phases counted in samples
