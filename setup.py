@@ -34,6 +34,7 @@ setup(
         (f"share/{PACKAGE}/config/goals", sorted(glob("config/goals/*.yaml"))),
         (f"share/{PACKAGE}/config/objects", sorted(glob("config/objects/*.yaml"))),
         (f"share/{PACKAGE}/config/dds", sorted(glob("config/dds/*.xml"))),
+        (f"share/{PACKAGE}/config/foxglove", sorted(glob("config/foxglove/*.json"))),
         # `ros2 launch dmp_impedance <setup>.launch.py` (the node sets: dmp_impedance/experiment/setups.py)
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],

@@ -48,5 +48,6 @@ SET_SUPER_RESET = "/robot/set_super_reset"
 SET_SUPER_STOP = "/robot/set_super_stop"
 ROBOT_STATE_ENABLED = "/robot/state/enabled"
 TASK_INFO = "/task/info"
+ROBOT_MARKERS = "/robot/markers"       # visualization_msgs/MarkerArray: the arm view (frame base)
 TASK_RESET = "/task/reset"
 SIM_RESET = "/fake_baxter/reset"

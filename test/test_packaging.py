@@ -151,7 +151,8 @@ ROS_WHEELS = {
     "builtin_interfaces": "ros-jazzy-rclpy", "rcl_interfaces": "ros-jazzy-rclpy",
     "rosgraph_msgs": "ros-jazzy-rclpy",
     **{name: "ros-jazzy-common-interfaces" for name in (
-        "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs", "trajectory_msgs")},
+        "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs", "trajectory_msgs",
+        "visualization_msgs")},
 }
 
 

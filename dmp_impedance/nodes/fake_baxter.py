@@ -11,7 +11,9 @@ Interface (Baxter's names; common_interfaces types, see the README table):
 ``/robot/limb/left/joint_command`` (JointState: exactly one of position/velocity/effort),
 ``joint_command_timeout``, ``set_speed_ratio``, ``suppress_gravity_compensation``,
 ``endpoint_state/{pose,twist,wrench}``, ``gravity_compensation_torques``,
-``/robot/set_super_enable|reset|stop``, ``/robot/state``, ``/task/state``, ``/task/info``.
+``/robot/set_super_enable|reset|stop``, ``/robot/state``, ``/task/state``, ``/task/info``; and
+``/robot/markers`` (visualization_msgs/MarkerArray, frame ``base``: the arm view of
+:mod:`dmp_impedance.robot.markers`, at ``marker_rate``).
 """
 from __future__ import annotations
 
@@ -20,13 +22,14 @@ import struct
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any, Sequence
 
 import numpy as np
 import pinocchio as pin
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import Point, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import ParameterType
@@ -35,9 +38,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, Float64, UInt16
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
 
 from dmp_impedance import topics
 from dmp_impedance.lockstep import LOCKSTEP_EPOCH_NS
+from dmp_impedance.robot import markers
 from dmp_impedance.robot.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
@@ -49,6 +54,7 @@ from dmp_impedance.nodes.runtime import SPIN_TIMEOUT_S, run_node, spin_until_sto
 from dmp_impedance.wire.templates import joint_state_template, stamped_template
 from dmp_impedance.robot.physics import (
     MODE_NAMES,
+    TORQUE_MODE,
     ArmSimulator,
     PhysicsParams,
 )
@@ -65,6 +71,7 @@ VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=
 LOCKSTEP_REPORT_S = 0.05       # lockstep: a step that waits this long (wall) is reported in /robot/state
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
+MARKER_STIFFNESS_LAG_NS = 10_000_000   # lockstep: the ellipsoid uses the stiffness stamped >= 10 ms earlier
 
 
 def _check_object(value: str) -> str | None:
@@ -140,6 +147,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         Param("lockstep_observers", [], "lockstep: nodes whose grant each step also waits for, without "
               "commanding (e.g. [stiffness_estimator])", read_only=True,
               type=ParameterType.PARAMETER_STRING_ARRAY),
+        Param("marker_rate", 30.0, "rate of /robot/markers (the arm view, docs/FAKE_BAXTER.md#markers; "
+              "rounded to a whole number of joint_states periods; 0 = off)", min=0.0, max=100.0, unit="Hz"),
+        Param("marker_stiffness_topic", topics.PLAN_STIFFNESS, "joint stiffness (sensor_msgs/JointState, "
+              "position = N m/rad by joint name) behind the stiffness ellipsoid in torque mode (position/"
+              "velocity mode: the controller's position_kp); '' = none", read_only=True),
         Param("lockstep_warn_after", 5.0, "lockstep: a step that waits this long is logged with what it "
               "waits for (the run then only continues when that peer answers)", min=0.1, max=3600.0,
               unit="s"),
@@ -190,6 +202,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.pub_task = self.create_publisher(JointState, topics.TASK_STATE, tick_qos)
         self.pub_task_info = self.create_publisher(DiagnosticStatus, topics.TASK_INFO, LATCHED_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, LOCKSTEP_QOS if self.lockstep else CLOCK_QOS)
+        self.pub_markers = self.create_publisher(MarkerArray, topics.ROBOT_MARKERS, tick_qos)
         # subscriptions (latched-style inputs accept volatile and transient-local publishers)
         # The (up to 1 kHz) command stream is not handled by an executor: its subscription lives on
         # a hidden node that is never spun, and the physics thread takes the newest message before
@@ -237,6 +250,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._wrench_out = stamped_template(WrenchStamped(), ("wrench.force", "xyz"), ("wrench.torque", "xyz"))
         self._clock_out = stamped_template(Clock())
         self._pub_arm = self.arm.copy()
+        self._init_markers(p["marker_stiffness_topic"])
         self._set_rates()
         self._publish_enabled()
         self._publish_task_info()
@@ -262,6 +276,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._pub_every = max(1, int(round(1.0 / (self.params["joint_state_rate_hz"] * dt))))
         self._state_every = max(1, int(round(1.0 / (self.params["state_rate_hz"] * dt))))
         self._clock_every = max(1, int(round(self.params["clock_period"] / dt)))
+        rate = float(self.params["marker_rate"])   # a multiple of the joint_states period: same stamps
+        self._marker_every = (0 if rate <= 0.0 else
+                              self._pub_every * max(1, int(round(1.0 / (rate * self._pub_every * dt)))))
 
     def _load_task(self, name: str) -> None:
         if not name:
@@ -609,6 +626,84 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             tm.set_stamp(sec, nanosec)
             tm.blocks[0][:] = tstate
             self.pub_task.publish(tm.payload())
+        if self._marker_every and n % self._marker_every == 0:
+            self._markers_due(n, q, force, tstate)
+
+    # ------------------------------------------------------------------ /robot/markers
+    def _init_markers(self, stiffness_topic: str) -> None:
+        self._marker_arm = self.arm.copy()
+        self._marker_msg = MarkerArray(markers=[Marker() for _ in markers.LAYOUT])
+        for m, (ns, kind) in zip(self._marker_msg.markers, markers.LAYOUT):
+            m.header.frame_id = topics.BASE_FRAME
+            m.ns, m.type, m.id = ns, kind, 0
+        self._marker_pending: tuple[Any, ...] | None = None
+        self._marker_gc = self.create_guard_condition(self._on_marker_due)
+        self._k_lock = threading.Lock()
+        self._k_samples: deque[tuple[int, np.ndarray]] = deque(maxlen=500)   # (stamp ns, K by left joint)
+        if stiffness_topic:
+            self.create_subscription(JointState, stiffness_topic, self._on_stiffness, STREAM_QOS)
+
+    def _on_stiffness(self, msg: JointState) -> None:
+        names = list(msg.name)
+        try:
+            k = np.array([msg.position[names.index(j)] for j in topics.LEFT_JOINT_NAMES], dtype=float)
+        except (ValueError, IndexError):
+            return                      # not every left joint: not a joint stiffness of this arm
+        with self._k_lock:
+            self._k_samples.append((msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, k))
+
+    def _marker_stiffness(self, n: int) -> np.ndarray | None:
+        """Joint stiffness behind the ellipsoid at step ``n``: the controller gains in position/
+        velocity mode; in torque mode the newest stiffness received (lockstep: the newest stamped at
+        least 10 ms of sim time before the step, so that the choice does not depend on delivery)."""
+        if self.sim.mode != TORQUE_MODE:
+            return np.asarray(self.sim.p.kp, dtype=float)
+        with self._k_lock:
+            if not self._k_samples:
+                return None
+            if not self.lockstep:
+                return self._k_samples[-1][1]
+            limit = self.epoch_ns + n * 1_000_000 - MARKER_STIFFNESS_LAG_NS
+            return next((k for stamp, k in reversed(self._k_samples) if stamp <= limit), None)
+
+    def _markers_due(self, n: int, q: np.ndarray, force: np.ndarray, tstate: np.ndarray | None) -> None:
+        """Markers of step ``n``: built and published here in lockstep (deterministic: every
+        one, in order), else handed to the executor thread (the newest replaces one not yet sent),
+        so the ~1 ms of message building stays out of the 1 kHz loop."""
+        item = (n, q, force, tstate, self._marker_stiffness(n))
+        if self.lockstep:
+            self._publish_markers(*item)
+        else:
+            self._marker_pending = item
+            self._marker_gc.trigger()
+
+    def _on_marker_due(self) -> None:
+        item, self._marker_pending = self._marker_pending, None
+        if item is not None:
+            self._publish_markers(*item)
+
+    def _publish_markers(self, n: int, q: np.ndarray, force: np.ndarray, tstate: np.ndarray | None,
+                         k_joint: np.ndarray | None) -> None:
+        task = self.task
+        state = dict(zip(STATE_FIELDS, tstate.tolist())) if tstate is not None else None
+        shapes = markers.arm_scene(self._marker_arm, q, obj=task.obj if task is not None else None,
+                                   state=state, force=force, k_joint=k_joint)
+        sec, nanosec = self._stamp(n)
+        for m, s in zip(self._marker_msg.markers, shapes):
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+            m.action = Marker.ADD if s.visible else Marker.DELETE
+            p, o, sc, c = m.pose.position, m.pose.orientation, m.scale, m.color
+            p.x, p.y, p.z = s.position.tolist()
+            o.x, o.y, o.z, o.w = s.orientation.tolist()
+            sc.x, sc.y, sc.z = s.scale.tolist()
+            c.r, c.g, c.b, c.a = s.color
+            pts = m.points
+            if len(pts) != len(s.points):
+                m.points = pts = [Point() for _ in range(len(s.points))]
+            for pt, (x, y, z) in zip(pts, s.points.tolist()):
+                pt.x, pt.y, pt.z = x, y, z
+            m.text = s.text
+        self.pub_markers.publish(self._marker_msg)
 
     def _publish_state(self, n: int) -> None:
         s = self.sim

@@ -49,6 +49,9 @@ JOINT_NAMES: tuple[str, ...] = (
 )
 N_JOINTS = 7
 ENDPOINT = "left_gripper"
+ARM_MOUNT = "left_arm_mount"
+#: the frames a drawing of the arm joins, proximal to distal (LeftArm.fk takes each name)
+LINK_FRAMES: tuple[str, ...] = (ARM_MOUNT, *JOINT_NAMES, "left_hand", ENDPOINT)
 HALF_PI = 1.57079632679  # as written in the URDF
 
 # --------------------------------------------------------------------------- published figures
@@ -142,6 +145,7 @@ def build_model(gripper: str = "electric", armature: float | np.ndarray = 0.01) 
                              min_config=np.array([POSITION_LOWER[i]]),
                              max_config=np.array([POSITION_UPPER[i]]))
         model.appendBodyToJoint(jid, _inertia(*inertial), pin.SE3.Identity())
+        model.addJointFrame(jid, -1)        # a frame per joint (named as the joint): link drawing, fk
         parent = jid
     hand = pin.SE3(np.eye(3), np.array([0.0, 0.0, _HAND_OFFSET]))
     model.appendBodyToJoint(parent, _inertia(*_HAND_INERTIAL), hand)
@@ -158,6 +162,7 @@ def build_model(gripper: str = "electric", armature: float | np.ndarray = 0.01) 
         model.appendBodyToJoint(parent, pin.Inertia(mf, np.zeros(3), np.diag([mf * 1e-4, mf * 1e-4, mf * 1e-4])),
                                 fingers)
     model.addFrame(pin.Frame("left_hand", parent, 0, hand, pin.FrameType.OP_FRAME))
+    model.addFrame(pin.Frame(ARM_MOUNT, 0, 0, mount, pin.FrameType.FIXED_JOINT))
     tip = pin.SE3(np.eye(3), np.array([0.0, 0.0, _HAND_OFFSET + GRIPPER_OFFSETS[gripper]]))
     fid = model.addFrame(pin.Frame(ENDPOINT, parent, 0, tip, pin.FrameType.OP_FRAME))
     model.armature = np.broadcast_to(np.asarray(armature, dtype=float), (N_JOINTS,)).copy()
@@ -213,6 +218,8 @@ class LeftArm:
     def fk(self, q: np.ndarray, frame: str = ENDPOINT) -> np.ndarray:
         """Homogeneous transform base -> ``frame`` (default ``left_gripper``), 4x4."""
         q = self._q(q)
+        if frame != ENDPOINT and not self.model.existFrame(frame):
+            raise ValueError(f"no frame {frame!r} (frames: {', '.join(f.name for f in self.model.frames)})")
         fid = self.endpoint_frame if frame == ENDPOINT else self.model.getFrameId(frame)
         pin.forwardKinematics(self.model, self.data, q)
         return pin.updateFramePlacement(self.model, self.data, fid).homogeneous
