@@ -39,7 +39,7 @@ from dmp_impedance.resources import config_path
 DEMO_TOPICS = [topics.JOINT_STATES, topics.EMG_RAW, f"{topics.EMG_RAW}/info", topics.EMG_ENVELOPE,
                topics.STIFFNESS_INDICATOR, topics.STIFFNESS_JOINT, topics.STIFFNESS_DIAGNOSTICS,
                topics.TASK_STATE, topics.LEFT_JOINT_COMMAND, topics.LEFT_ENDPOINT_POSE,
-               topics.LEFT_ENDPOINT_WRENCH]
+               topics.LEFT_ENDPOINT_WRENCH, topics.ROBOT_MARKERS]
 
 
 #: lockstep: the ticks are the joint states (every step), so /clock (the ROS time of every other

@@ -34,7 +34,7 @@ PACKAGE = "dmp_impedance"
 #: what the demo records in each trial (dmp_impedance.experiment.run uses this list too)
 TRIAL_TOPICS = [topics.JOINT_STATES, topics.TASK_STATE, topics.LEFT_JOINT_COMMAND, topics.LEFT_ENDPOINT_POSE,
                 topics.LEFT_ENDPOINT_WRENCH, topics.PLAN_SETPOINT, topics.PLAN_STIFFNESS,
-                topics.PLAN_STIFFNESS_INDICATOR, topics.PLAN_PROGRESS, topics.PLAN_STATUS]
+                topics.PLAN_STIFFNESS_INDICATOR, topics.PLAN_PROGRESS, topics.PLAN_STATUS, topics.ROBOT_MARKERS]
 
 #: argument kinds: how :meth:`Setup.resolve` reads a value
 KINDS = ("text", "bool", "int", "object", "goal", "model", "path", "namespace", "lockstep")
