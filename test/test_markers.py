@@ -6,6 +6,7 @@ Jazzy type store, PIL. No mocks: real processes over DDS.
 """
 from __future__ import annotations
 
+import json
 import signal
 import time
 from pathlib import Path
@@ -24,6 +25,8 @@ from dmp_impedance.robot.task import STATE_FIELDS, CuttingObject, CuttingTask, r
 from dmp_impedance.testing.probe import ProbeNode
 from dmp_impedance.testing.processes import executable, start_process, stop_process
 from dmp_impedance.testing.ros_env import isolated_env
+
+from conftest import ROOT
 
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -243,3 +246,46 @@ def test_recorded_markers_decode_and_match_fk_and_the_ellipsoid(recorded) -> Non
         check_ellipsoid([e.pose.position.x, e.pose.position.y, e.pose.position.z], [o.x, o.y, o.z, o.w],
                         [e.scale.x, e.scale.y, e.scale.z], arm, q, k)
     assert all(v > 0 for v in seen.values()), seen
+# --------------------------------------------------------------------------- Foxglove layout
+def _leaves(node):
+    if isinstance(node, str):
+        return [node]
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def _topics_of(value) -> set[str]:
+    """Topic names in a Foxglove message path (``/topic.field...``) or a topics map."""
+    return {value.split(".")[0].split("{")[0]} if isinstance(value, str) and value.startswith("/") else set()
+
+
+def test_foxglove_layout_parses_and_names_only_published_topics() -> None:
+    from dmp_impedance.experiment.run import DEMO_TOPICS
+    from dmp_impedance.experiment.setups import TRIAL_TOPICS
+
+    path = ROOT / "config" / "foxglove" / "dmp_impedance.json"
+    doc = json.loads(path.read_text())
+    assert {"configById", "layout", "globalVariables", "userNodes"} <= set(doc)
+    leaves = _leaves(doc["layout"])
+    assert sorted(leaves) == sorted(doc["configById"]) and len(set(leaves)) == len(leaves)
+    published = {v for k, v in vars(topics).items() if k.isupper() and isinstance(v, str) and v.startswith("/")}
+    recorded_topics = set(DEMO_TOPICS) | set(TRIAL_TOPICS)
+    named: set[str] = set()
+    for pid, cfg in doc["configById"].items():
+        kind = pid.split("!")[0]
+        if kind == "3D":
+            assert cfg["followTf"] == topics.BASE_FRAME
+            assert cfg["topics"][topics.ROBOT_MARKERS]["visible"] is True
+            named |= set(cfg["topics"])
+        elif kind == "Plot":
+            assert cfg["paths"]
+            for p in cfg["paths"]:
+                named |= _topics_of(p["value"])
+    assert named and named <= published, named - published
+    assert named <= recorded_topics, f"not in the bags: {named - recorded_topics}"
+    plotted = " ".join(p["value"] for c in doc["configById"].values() for p in c.get("paths", []))
+    for want in (topics.STIFFNESS_INDICATOR, topics.PLAN_STIFFNESS_INDICATOR, topics.STIFFNESS_JOINT,
+                 topics.PLAN_STIFFNESS, topics.TASK_STATE):
+        assert want in plotted, want
+    # /task/state fields are addressed by name, as fake_baxter publishes them
+    for field in ("depth", "force_z"):
+        assert f'{topics.TASK_STATE}.position[{STATE_FIELDS.index(field)}]' in plotted
