@@ -22,6 +22,7 @@ SUBCOMMANDS = (
     "dmp_impedance.commands.robustness",
     "dmp_impedance.commands.calibrate",
     "dmp_impedance.commands.bag",
+    "dmp_impedance.commands.plot",
     "dmp_impedance.commands.up",
 )
 

@@ -289,3 +289,31 @@ def test_foxglove_layout_parses_and_names_only_published_topics() -> None:
     # /task/state fields are addressed by name, as fake_baxter publishes them
     for field in ("depth", "force_z"):
         assert f'{topics.TASK_STATE}.position[{STATE_FIELDS.index(field)}]' in plotted
+# --------------------------------------------------------------------------- plot --animate
+def test_plot_animate_writes_a_gif_with_the_expected_frames(recorded, tmp_path) -> None:
+    from PIL import Image
+
+    from dmp_impedance.cli import main
+
+    out = tmp_path / "trial.gif"
+    assert main(["plot", str(recorded["bag"]), "--animate", str(out), "--fps", "5", "--max-frames", "12"]) == 0
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.n_frames == 12
+    # every recorded marker array after --start as one frame when there are fewer than --max-frames
+    arrays = read_bag(recorded["bag"])[topics.ROBOT_MARKERS]
+    t = np.array([stamp_ns(a.markers[0].header) for a in arrays]) * 1e-9
+    start = round(float(t[-1] - t[0]) - 0.5, 3)
+    n = int(np.sum(t - t[0] >= start))
+    assert 5 < n < 40
+    out2 = tmp_path / "tail.gif"
+    assert main(["plot", str(recorded["bag"]), "--animate", str(out2), "--start", str(start),
+                 "--max-frames", "100", "--size", "320x240"]) == 0
+    with Image.open(out2) as im:
+        assert im.n_frames == n and im.size == (320, 240)
+
+
+def test_plot_refuses_a_bag_without_markers_or_joint_states(tmp_path, capsys) -> None:
+    from dmp_impedance.cli import main
+
+    assert main(["plot", str(tmp_path / "none"), "--animate", str(tmp_path / "x.gif")]) == 1
+    assert "error" in capsys.readouterr().err

@@ -114,7 +114,7 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     return -out if out[3] < 0.0 else out
 
 
-def rotation_from_quaternion(q: Sequence[float]) -> np.ndarray:
+def rotation_from_quaternion(q: Sequence[float] | np.ndarray) -> np.ndarray:
     """Rotation matrix of a quaternion (x, y, z, w)."""
     x, y, z, w = (float(v) for v in q)
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
