@@ -50,7 +50,7 @@ def check_ellipsoid(position, quat, scale, arm: LeftArm, q: np.ndarray, k: np.nd
     c, V = numpy_ellipsoid(arm, q, k)
     R = mk.rotation_from_quaternion(quat)
     assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
-    for i in range(3):   # local axis i is eigenvector i (up to its sign), diameter 2 x 20 N x c_i
+    for i in range(3):   # local axis i is eigenvector i (up to its sign), diameter 2 x 10 N x c_i
         assert abs(abs(R[:, i] @ V[:, i]) - 1.0) < 1e-6
         assert scale[i] == pytest.approx(2 * np.clip(mk.ELLIPSOID_LOAD * c[i], mk.MIN_SEMI_AXIS,
                                                      mk.MAX_SEMI_AXIS), rel=1e-6)
@@ -110,7 +110,7 @@ def test_quaternion_round_trip_and_right_handed_axes() -> None:
     ell = mk.stiffness_ellipsoid(np.diag([3e-3, 1e-3, 2e-3]))
     assert np.linalg.det(ell.axes) == pytest.approx(1.0)
     assert np.allclose(ell.compliance, [1e-3, 2e-3, 3e-3]) and np.allclose(ell.stiffness, [1000, 500, 1000 / 3])
-    assert np.allclose(ell.semi_axes, [0.02, 0.04, 0.06])          # 20 N x c_i
+    assert np.allclose(ell.semi_axes, [0.01, 0.02, 0.03])          # 10 N x c_i
 
 
 def test_block_cut_knife_and_force_follow_the_task() -> None:

@@ -112,7 +112,7 @@ def draw_scene(ax: plt.Axes, scene: Sequence[Shape]) -> list:
     if s is not None and s.visible:
         centre, w, h, angle = ellipse_shadow(s)
         out.append(ax.add_patch(Ellipse(tuple(centre), w, h, angle=angle, facecolor=mk.COLORS["stiffness"][:3],
-                                        alpha=0.35, edgecolor="C0", zorder=3)))
+                                        alpha=0.25, edgecolor="C0", zorder=0.5)))
     s = by.get("arm")
     if s is not None and len(s.points):
         (line,) = ax.plot(s.points[:, 0], s.points[:, 2], "-", color=mk.COLORS["arm"][:3], lw=4,
@@ -155,7 +155,7 @@ def render_gif(movie: Movie, path: str | Path, *, fps: int = 10, size: tuple[int
     (xl, zl) = scene_limits(movie.scenes)
     ax.set_xlim(*xl)
     ax.set_ylim(*zl)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("base x [m]", fontsize=7)
     ax.set_ylabel("base z [m]", fontsize=7)
     ax.tick_params(labelsize=6)
@@ -172,8 +172,6 @@ def render_gif(movie: Movie, path: str | Path, *, fps: int = 10, size: tuple[int
     if side:
         side[-1].set_xlabel("t [s]", fontsize=7)
     clock = ax.set_title("", fontsize=8)
-    if movie.title:
-        fig.suptitle(movie.title, fontsize=8)
     drawn: list = []
 
     def update(i: int) -> list:
@@ -183,7 +181,7 @@ def render_gif(movie: Movie, path: str | Path, *, fps: int = 10, size: tuple[int
         t = float(movie.t[i])
         for c in cursors:
             c.set_xdata([t, t])
-        clock.set_text(f"t = {t:6.2f} s   (frame {i + 1}/{n})")
+        clock.set_text(f"{movie.title}   t = {t:5.2f} s   ({i + 1}/{n})".strip())
         return drawn + cursors + [clock]
 
     anim = FuncAnimation(fig, update, frames=n, blit=False, repeat=False)

@@ -19,9 +19,9 @@ Scales (documented in docs/FAKE_BAXTER.md#markers):
 * stiffness: the translational endpoint compliance of the joint springs
   ``C = J_v K_q^-1 J_v^T`` (3x3, ``J_v`` the 3x7 positional Jacobian; ``C^-1`` is the
   endpoint stiffness ``K_x`` of the paper's eq. (7), same eigenvectors, inverse eigenvalues),
-  drawn as the ellipsoid of endpoint displacements under a :data:`ELLIPSOID_LOAD` = 20 N load in
-  any direction: semi-axis ``i`` = 20 N x ``c_i`` = 20 N / ``k_i`` along eigenvector ``i``, so a
-  stiff direction is thin (a 1000 N/m direction: 2 cm semi-axis). Each semi-axis is clamped to
+  drawn as the ellipsoid of endpoint displacements under a :data:`ELLIPSOID_LOAD` = 10 N load in
+  any direction: semi-axis ``i`` = 10 N x ``c_i`` = 10 N / ``k_i`` along eigenvector ``i``, so a
+  stiff direction is thin (a 1000 N/m direction: 1 cm semi-axis). Each semi-axis is clamped to
   [:data:`MIN_SEMI_AXIS`, :data:`MAX_SEMI_AXIS`].
 """
 from __future__ import annotations
@@ -41,7 +41,7 @@ ARROW, CUBE, SPHERE, LINE_STRIP, SPHERE_LIST = 0, 1, 2, 4, 7
 
 FORCE_SCALE = 0.01          # m per N of contact force (arrow length)
 MIN_FORCE = 0.05            # N: below this no arrow
-ELLIPSOID_LOAD = 20.0       # N: the ellipsoid is the endpoint displacement under this load
+ELLIPSOID_LOAD = 10.0       # N: the ellipsoid is the endpoint displacement under this load
 MIN_SEMI_AXIS = 0.002       # m
 MAX_SEMI_AXIS = 0.5         # m
 LINK_WIDTH = 0.03           # m
