@@ -211,8 +211,10 @@ def test_recorded_markers_decode_and_match_fk_and_the_ellipsoid(recorded) -> Non
     tasks = {stamp_ns(m.header): m for m in msgs[topics.TASK_STATE]}
     stamps = [stamp_ns(a.markers[0].header) for a in arrays]
     gaps = np.diff(stamps)
-    # ~30 Hz: every 3rd joint_states period (100 Hz) = 33 Hz; a late one is replaced, never reordered
-    assert np.all(gaps > 0) and np.all(gaps % 30_000_000 == 0) and np.mean(gaps == 30_000_000) > 0.9
+    # ~30 Hz: every 3rd joint_states period (100 Hz) = 33 Hz, on its stamps, in order (real time: an
+    # executor more than 8 arrays behind drops the oldest, so a loaded machine may show a gap)
+    assert np.all(gaps > 0) and np.all(gaps % 30_000_000 == 0)
+    assert len(stamps) >= 0.8 * ((stamps[-1] - stamps[0]) // 30_000_000 + 1)
     seen = {"cut": 0, "force": 0, "torque": 0, "position": 0}
     for arr, t in zip(arrays, stamps):
         m = {x.ns: x for x in arr.markers}

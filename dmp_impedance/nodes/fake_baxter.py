@@ -72,6 +72,7 @@ LOCKSTEP_REPORT_S = 0.05       # lockstep: a step that waits this long (wall) is
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 MARKER_STIFFNESS_LAG_NS = 10_000_000   # lockstep: the ellipsoid uses the stiffness stamped >= 10 ms earlier
+MARKER_QUEUE = 8               # marker states waiting for the executor thread (beyond: the oldest is dropped)
 
 
 def _check_object(value: str) -> str | None:
@@ -636,7 +637,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         for m, (ns, kind) in zip(self._marker_msg.markers, markers.LAYOUT):
             m.header.frame_id = topics.BASE_FRAME
             m.ns, m.type, m.id = ns, kind, 0
-        self._marker_pending: tuple[Any, ...] | None = None
+        self._marker_queue: deque[tuple[Any, ...]] = deque(maxlen=MARKER_QUEUE)   # physics -> executor
         self._marker_gc = self.create_guard_condition(self._on_marker_due)
         self._k_lock = threading.Lock()
         self._k_samples: deque[tuple[int, np.ndarray]] = deque(maxlen=500)   # (stamp ns, K by left joint)
@@ -668,19 +669,20 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _markers_due(self, n: int, q: np.ndarray, force: np.ndarray, tstate: np.ndarray | None) -> None:
         """Markers of step ``n``: built and published here in lockstep (deterministic: every
-        one, in order), else handed to the executor thread (the newest replaces one not yet sent),
-        so the ~1 ms of message building stays out of the 1 kHz loop."""
+        one, in order), else queued for the executor thread (up to MARKER_QUEUE; when it falls
+        further behind the oldest is dropped), so the ~1 ms of message building stays out of the
+        1 kHz loop."""
         item = (n, q, force, tstate, self._marker_stiffness(n))
         if self.lockstep:
             self._publish_markers(*item)
         else:
-            self._marker_pending = item
+            self._marker_queue.append(item)
             self._marker_gc.trigger()
 
     def _on_marker_due(self) -> None:
-        item, self._marker_pending = self._marker_pending, None
-        if item is not None:
-            self._publish_markers(*item)
+        queue = self._marker_queue
+        while queue:
+            self._publish_markers(*queue.popleft())
 
     def _publish_markers(self, n: int, q: np.ndarray, force: np.ndarray, tstate: np.ndarray | None,
                          k_joint: np.ndarray | None) -> None:
