@@ -24,6 +24,8 @@ fake_baxter:
     steps_per_wake: 1              # physics steps per thread wake-up
     realtime_priority: 0           # 1..99: SCHED_FIFO physics thread (needs CAP_SYS_NICE)
     max_lag: 0.1                   # s
+    marker_rate: 30.0              # Hz, /robot/markers (0 = off; docs/FAKE_BAXTER.md#markers)
+    marker_stiffness_topic: /dmp/stiffness   # joint stiffness behind the ellipsoid in torque mode
     lockstep: false                # deterministic lockstep (docs/LOCKSTEP.md); default real time
     lockstep_peers: []             # lockstep: the nodes that command the robot, e.g. [impedance_bridge]
     lockstep_observers: []         # lockstep: nodes that only must not fall behind, e.g. [bag_recorder]
