@@ -152,7 +152,8 @@ ROS_WHEELS = {
     "builtin_interfaces": "ros-jazzy-rclpy", "rcl_interfaces": "ros-jazzy-rclpy",
     "rosgraph_msgs": "ros-jazzy-rclpy",
     **{name: "ros-jazzy-common-interfaces" for name in (
-        "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs", "trajectory_msgs")},
+        "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs", "trajectory_msgs",
+        "visualization_msgs")},
 }
 
 #: ROS packages of a full ROS 2 install that are not on PyPI: <exec_depend> only; the package
