@@ -75,6 +75,11 @@ MARKER_STIFFNESS_LAG_NS = 10_000_000   # lockstep: the ellipsoid uses the stiffn
 MARKER_QUEUE = 8               # marker states waiting for the executor thread (beyond: the oldest is dropped)
 
 
+def _check_marker_rate(value: float) -> str | None:
+    """0 (off) or a rate of at least 0.1 Hz (a tiny positive rate would divide by an underflow)."""
+    return None if value == 0.0 or value >= 0.1 else f"must be 0 (off) or >= 0.1, got {value}"
+
+
 def _check_object(value: str) -> str | None:
     if not value:
         return None
@@ -149,7 +154,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "commanding (e.g. [stiffness_estimator])", read_only=True,
               type=ParameterType.PARAMETER_STRING_ARRAY),
         Param("marker_rate", 30.0, "rate of /robot/markers (the arm view, docs/FAKE_BAXTER.md#markers; "
-              "rounded to a whole number of joint_states periods; 0 = off)", min=0.0, max=100.0, unit="Hz"),
+              "rounded to a whole number of joint_states periods; 0 = off, else at least 0.1)", min=0.0,
+              max=100.0, unit="Hz", check=_check_marker_rate),
         Param("marker_stiffness_topic", topics.PLAN_STIFFNESS, "joint stiffness (sensor_msgs/JointState, "
               "position = N m/rad by joint name) behind the stiffness ellipsoid in torque mode (position/"
               "velocity mode: the controller's position_kp); '' = none", read_only=True),

@@ -209,9 +209,15 @@ def arm_scene(arm: LeftArm, q: np.ndarray, *, obj: CuttingObject | None = None,
                         text=f"{fn:.3f} N"))
     # stiffness ellipsoid
     ok = k_joint is not None and np.all(np.isfinite(k_joint)) and np.all(np.asarray(k_joint) > 0.0)
+    ell = None
     if ok:
         assert k_joint is not None
-        ell = stiffness_ellipsoid(translational_compliance(arm.jacobian(q), k_joint))
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            C = translational_compliance(arm.jacobian(q), k_joint)
+        if np.all(np.isfinite(C)):   # a stiffness so small that C overflows has no ellipsoid to show
+            ell = stiffness_ellipsoid(C)
+    if ell is not None:
+        assert k_joint is not None
         shapes.append(Shape("stiffness", SPHERE, tip.copy(), quaternion_xyzw(ell.axes), 2.0 * ell.semi_axes,
                             col["stiffness"],
                             text="k_joint=" + ",".join(f"{k:.9g}" for k in np.asarray(k_joint, dtype=float))))
