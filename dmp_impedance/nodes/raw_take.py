@@ -1,15 +1,34 @@
-"""Taking queued messages of a subscription as CDR bytes, without a trip through the executor.
+"""Taking queued messages of a subscription as CDR bytes, without a trip through the executor,
+and with the publisher's GID.
 
 rclpy has no public call for this: :func:`take_serialized` is the package's one use of the
 private ``Subscription.handle.take_message(type, raw=True)`` (with the handle held, so it cannot
 be destroyed under the call). fake_baxter's physics thread polls its joint commands with it,
 and bag_recorder drains its queues (in a callback, and once more at close).
+
+The message info rclpy 7.1.6 returns (from a take or to a callback that takes ``MessageInfo``)
+holds ``source_timestamp``, ``received_timestamp``, ``publication_sequence_number`` and
+``reception_sequence_number``, but **not** the publisher's GID, although rcl's
+``rmw_message_info_t`` carries it (``publisher_gid``, the same 16 bytes as the graph's
+``endpoint_gid``). :class:`GidTake` calls ``rcl_take_serialized_message`` through ctypes on the
+subscription's rcl handle to get it: the same take, one more key in ``info``. Command ownership
+(:mod:`dmp_impedance.ownership`) compares it with the owner's GID per message.
+:class:`GidExecutor` is a SingleThreadedExecutor whose subscriptions marked with
+:func:`use_gid_take` are taken that way, so their callbacks' ``info`` has ``publisher_gid`` too.
 """
 from __future__ import annotations
 
+import ctypes
+import sys
+from pathlib import Path
 from typing import Any, Iterator
 
+from rclpy.executors import SingleThreadedExecutor, await_or_execute
+from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
+
+RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
+_GID_SIZE = 16   # RMW_GID_STORAGE_SIZE in Jazzy
 
 
 def take_serialized(sub: Subscription, limit: int | None = None) -> Iterator[tuple[bytes, dict[str, Any]]]:
@@ -26,3 +45,130 @@ def take_serialized(sub: Subscription, limit: int | None = None) -> Iterator[tup
             return
         taken += 1
         yield got
+
+
+# --------------------------------------------------------------------------- rcl through ctypes
+class _Allocator(ctypes.Structure):
+    _fields_ = [("allocate", ctypes.c_void_p), ("deallocate", ctypes.c_void_p),
+                ("reallocate", ctypes.c_void_p), ("zero_allocate", ctypes.c_void_p), ("state", ctypes.c_void_p)]
+
+
+class _Uint8Array(ctypes.Structure):            # rcutils_uint8_array_t = rcl_serialized_message_t
+    _fields_ = [("buffer", ctypes.POINTER(ctypes.c_uint8)), ("buffer_length", ctypes.c_size_t),
+                ("buffer_capacity", ctypes.c_size_t), ("allocator", _Allocator)]
+
+
+class _Gid(ctypes.Structure):                   # rmw_gid_t (Jazzy: 16 bytes of data)
+    _fields_ = [("implementation_identifier", ctypes.c_char_p), ("data", ctypes.c_uint8 * _GID_SIZE)]
+
+
+class _MessageInfo(ctypes.Structure):           # rmw_message_info_t (Jazzy)
+    _fields_ = [("source_timestamp", ctypes.c_int64), ("received_timestamp", ctypes.c_int64),
+                ("publication_sequence_number", ctypes.c_uint64),
+                ("reception_sequence_number", ctypes.c_uint64),
+                ("publisher_gid", _Gid), ("from_intra_process", ctypes.c_bool)]
+
+
+def _load(name: str) -> ctypes.CDLL | None:
+    """rclpy's own copy of a ROS library (already loaded by rclpy; else next to the venv)."""
+    for cand in (name, str(Path(sys.prefix) / "lib" / name)):
+        try:
+            return ctypes.CDLL(cand)
+        except OSError:
+            continue
+    return None
+
+
+_rcl_lib = _load("librcl.so")
+_rcutils_lib = _load("librcutils.so")
+#: whether the per-message publisher GID is available (librcl and librcutils found)
+GID_AVAILABLE = _rcl_lib is not None and _rcutils_lib is not None
+_rcl: Any = _rcl_lib
+_rcutils: Any = _rcutils_lib
+if GID_AVAILABLE:
+    _rcutils.rcutils_get_default_allocator.restype = _Allocator
+    _rcutils.rcutils_uint8_array_init.argtypes = [ctypes.POINTER(_Uint8Array), ctypes.c_size_t,
+                                                  ctypes.POINTER(_Allocator)]
+    _rcutils.rcutils_uint8_array_fini.argtypes = [ctypes.POINTER(_Uint8Array)]
+    _rcutils.rcutils_reset_error.argtypes = []
+    _rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Uint8Array),
+                                                 ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
+    _rcl.rcl_take_serialized_message.restype = ctypes.c_int
+
+
+class GidTake:
+    """Takes of one subscription as ``(CDR bytes, info)`` with ``info['publisher_gid']`` (bytes).
+
+    One reusable serialized-message buffer (grown by rmw as needed); use it from one thread at a
+    time. Raises RuntimeError if the libraries are missing (:data:`GID_AVAILABLE`)."""
+
+    def __init__(self, sub: Subscription, capacity: int = 1024) -> None:
+        if not GID_AVAILABLE:
+            raise RuntimeError("librcl/librcutils not found: no per-message publisher GID")
+        self.sub = sub
+        self._alloc = _rcutils.rcutils_get_default_allocator()
+        self._buf = _Uint8Array()
+        if _rcutils.rcutils_uint8_array_init(ctypes.byref(self._buf), capacity, ctypes.byref(self._alloc)):
+            raise RuntimeError("rcutils_uint8_array_init failed")
+        self._info = _MessageInfo()
+        self._buf_ref = ctypes.byref(self._buf)
+        self._info_ref = ctypes.byref(self._info)
+
+    def take(self) -> tuple[bytes, dict[str, Any]] | None:
+        """The oldest queued message, or None if there is none."""
+        handle = self.sub.handle
+        with handle:
+            rc = _rcl.rcl_take_serialized_message(handle.pointer, self._buf_ref, self._info_ref, None)
+        if rc:
+            if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+                _rcutils.rcutils_reset_error()
+                raise RuntimeError(f"rcl_take_serialized_message failed: {rc}")
+            return None
+        i = self._info
+        return ctypes.string_at(self._buf.buffer, self._buf.buffer_length), {
+            "source_timestamp": i.source_timestamp, "received_timestamp": i.received_timestamp,
+            "publication_sequence_number": i.publication_sequence_number,
+            "reception_sequence_number": i.reception_sequence_number,
+            "publisher_gid": bytes(i.publisher_gid.data)}
+
+    def __iter__(self) -> Iterator[tuple[bytes, dict[str, Any]]]:
+        """Every queued message, oldest first."""
+        while (got := self.take()) is not None:
+            yield got
+
+    def close(self) -> None:
+        if self._buf.buffer:
+            _rcutils.rcutils_uint8_array_fini(self._buf_ref)
+
+
+def use_gid_take(sub: Subscription) -> Subscription:
+    """Mark ``sub`` so that a :class:`GidExecutor` takes it with :class:`GidTake` (its callback's
+    message info then holds ``publisher_gid``). A no-op without the libraries."""
+    if GID_AVAILABLE:
+        sub._dmp_gid_take = GidTake(sub)  # type: ignore[attr-defined]  # noqa: SLF001
+    return sub
+
+
+class GidExecutor(SingleThreadedExecutor):
+    """SingleThreadedExecutor that takes the subscriptions marked by :func:`use_gid_take` with
+    the publisher's GID in the message info. Overrides rclpy 7.1.6's private
+    ``Executor._take_subscription`` (same structure, another take)."""
+
+    def _take_subscription(self, sub: Subscription) -> Any:
+        taker: GidTake | None = getattr(sub, "_dmp_gid_take", None)
+        if taker is None:
+            return super()._take_subscription(sub)
+        try:
+            got = taker.take()
+        except Exception:  # noqa: BLE001 - InvalidHandle (destroyed) or a failed take: skip it
+            return None
+        if got is None:
+            return None
+        raw, info = got
+        msg = raw if sub.raw else deserialize_message(raw, sub.msg_type)
+        args = (msg,) if sub._callback_type is Subscription.CallbackType.MessageOnly else (msg, info)  # noqa: SLF001
+
+        async def _execute() -> None:
+            await await_or_execute(sub.callback, *args)
+
+        return _execute
