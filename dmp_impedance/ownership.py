@@ -25,6 +25,8 @@ Rules (docs/RELIABILITY.md#command-ownership):
 * **release** (:meth:`Ownership.release`, the nodes' ``~/release_owner``): forget the owner now;
   the next first publisher (first message, or sole publisher) becomes owner, every other one
   present is an intruder. With ``owner_name`` set the named node is owner again at once.
+* a publisher whose node name discovery has not told yet (rmw's ``_NODE_NAME_UNKNOWN_``, for a
+  few ms after it appears) is *pending*: not an intruder yet, its messages are not applied.
 * without a per-message GID (``gid=None``) a message is applied only while nothing is held and the
   subscription has at most one matched publisher.
 """
@@ -44,7 +46,7 @@ UNKNOWN = "unknown"    # from a GID not in the last graph snapshot: refresh the 
 class Publisher:
     """One publisher endpoint of the DDS graph."""
 
-    name: str              #: node name
+    name: str              #: node name ("" while discovery has not told it yet: pending)
     namespace: str         #: node namespace ("/" at the root)
     gid: bytes             #: endpoint GID (16 bytes with rmw_fastrtps)
 
@@ -98,6 +100,10 @@ class Ownership:
         """The owner's fully qualified node name ("" without owner, "?" before the graph named it)."""
         o = self.owner
         return "" if o is None else (o.node if o.name else "?")
+
+    def is_owner(self, gid: bytes) -> bool:
+        """The per-message fast path: whether ``gid`` is an endpoint of the owner's node."""
+        return gid in self._owner_gids
 
     # ------------------------------------------------------------------ events
     def publishers(self, pubs: Iterable[Publisher]) -> bool:
@@ -192,8 +198,8 @@ class Ownership:
         if owner is None and not self.owner_name:
             self.intruder = None
             return
-        foreign = [p for p in pubs if p.gid not in self._owner_gids and not (owner is not None
-                                                                            and p.same_node(owner))]
+        foreign = [p for p in pubs if p.name and p.gid not in self._owner_gids
+                   and not (owner is not None and p.same_node(owner))]
         present = {p.gid for p in foreign}
         self._counted &= present          # one that left and comes back is counted again
         for p in foreign:

@@ -117,3 +117,13 @@ def test_path_without_gid_applies_only_when_alone_and_not_held() -> None:
     o.publishers([PLANNER, ROGUE])
     o.message(PLANNER.gid)
     assert o.message(None, matched=1) == FOREIGN          # held: nothing without an identity
+
+
+def test_publisher_without_a_node_name_yet_is_pending() -> None:
+    o = Ownership(T)
+    o.publishers([PLANNER])
+    pending = Publisher("", "", b"X" * 16)
+    assert not o.publishers([PLANNER, pending]) and not o.held
+    assert o.message(pending.gid) == FOREIGN               # never applied
+    o.publishers([PLANNER, Publisher("dmp_planner", "/", b"X" * 16)])
+    assert not o.held and o.message(b"X" * 16) == OWNER    # the restarted owner, once named
