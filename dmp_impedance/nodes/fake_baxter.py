@@ -49,7 +49,8 @@ from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParamNode
 from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
-from dmp_impedance.nodes.raw_take import take_serialized
+from dmp_impedance.nodes.owned_input import OwnedInput
+from dmp_impedance.nodes.raw_take import GID_AVAILABLE, GidTake, take_serialized
 from dmp_impedance.nodes.runtime import SPIN_TIMEOUT_S, run_node, spin_until_stopped
 from dmp_impedance.wire.templates import joint_state_template, stamped_template
 from dmp_impedance.robot.physics import (
@@ -153,6 +154,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         Param("marker_stiffness_topic", topics.PLAN_STIFFNESS, "joint stiffness (sensor_msgs/JointState, "
               "position = N m/rad by joint name) behind the stiffness ellipsoid in torque mode (position/"
               "velocity mode: the controller's position_kp); '' = none", read_only=True),
+        Param("command_owner", "", "the node that may command the arm on /robot/limb/left/joint_command (name or "
+              "/ns/name); '' = the first publisher seen (docs/RELIABILITY.md#command-ownership)", read_only=True),
+        Param("ownership_check_rate", 10.0, "rate of the DDS-graph check of the joint command's publishers",
+              min=0.5, max=100.0, unit="Hz", read_only=True),
         Param("lockstep_warn_after", 5.0, "lockstep: a step that waits this long is logged with what it "
               "waits for (the run then only continues when that peer answers)", min=0.1, max=3600.0,
               unit="s"),
@@ -225,6 +230,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         else:
             self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
                                                                   self._on_command, SENSOR_QOS)
+        # command ownership (dmp_impedance.ownership): the graph at ownership_check_rate, the
+        # publisher GID of every command taken by the physics thread
+        self._owned = OwnedInput(self, topics.LEFT_JOINT_COMMAND, p["command_owner"], self._cmd_sub)
+        self._gid_take = GidTake(self._cmd_sub) if GID_AVAILABLE and not self.lockstep else None
+        self.commands_held = 0           # owner's commands ignored while an intruder is on the topic
+        self._cmd_held = False
+        self.create_timer(1.0 / p["ownership_check_rate"], self._check_ownership)
+        self.create_service(Trigger, "~/release_owner", self._srv_release_owner)
         self._sub_both(Float64, topics.LEFT_COMMAND_TIMEOUT, self._on_timeout)
         self._sub_both(Float64, topics.LEFT_SPEED_RATIO, self._on_speed_ratio)
         self._sub_both(Bool, topics.SET_SUPER_ENABLE, self._on_enable)
@@ -299,6 +312,53 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     # ------------------------------------------------------------------ inputs
     def _on_command(self, msg: JointState) -> None:
         self._command(msg.name, None, msg.position, msg.velocity, msg.effort)
+
+    # ------------------------------------------------------------------ command ownership
+    def _check_ownership(self) -> None:
+        """The ownership timer: the joint command's publishers from the graph."""
+        self._owned.refresh()
+        self._sync_hold()
+
+    def _sync_hold(self) -> None:
+        """Enter (hold the current position in position mode, Baxter's own controller) or leave
+        the intruder hold when the ownership state says so."""
+        own = self._owned.own
+        held = own.held
+        if held == self._cmd_held:
+            return
+        self._cmd_held = held
+        if held:
+            with self.lock:
+                self.sim.hold_position()
+            self.get_logger().warning(f"{own.hold_reason} (owner {own.owner_node or 'none'}): holding "
+                                      f"position, every joint command ignored ({own.intruders} intruders so far)")
+        else:
+            self.get_logger().info(f"no intruder on {own.topic} (owner {own.owner_node or 'none'}): "
+                                   "joint commands accepted again")
+        self._state_dirty = True
+
+    def _owner_accepts(self, info: Any) -> bool:
+        """Per command: applied only if it comes from the owner and no intruder is on the topic."""
+        if not self._owned.accept(info):
+            self._sync_hold()
+            return False
+        if self._cmd_held or self._owned.own.held:
+            self._sync_hold()
+            self.commands_held += 1
+            return False
+        return True
+
+    def _srv_release_owner(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        own = self._owned.own
+        old = own.owner_node or "none"
+        own.release()
+        self._owned.refresh()
+        self._sync_hold()
+        resp.success = True
+        resp.message = (f"owner {old} released; owner now {own.owner_node or 'none (the next first publisher)'}"
+                        + (f"; still holding: {own.hold_reason}" if own.held else ""))
+        self.get_logger().warning(f"release_owner: {resp.message}")
+        return resp
 
     def _command(self, names: Sequence[str], resolved: Resolved | None,
                  position: Sequence[float], velocity: Sequence[float], effort: Sequence[float]) -> None:
@@ -545,7 +605,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         return self._cmd_newest_ns
 
     def _on_raw_command(self, raw: bytes) -> None:
-        """Lockstep: one serialized joint command (taken by the physics thread's executor)."""
+        """Lockstep: one serialized joint command (taken by the physics thread's executor; no
+        message info there: ownership by the graph and the matched-publisher count)."""
+        if not self._owner_accepts(None):
+            return
         self._apply_raw_command(raw)
         if len(raw) >= 12:
             sec, nanosec = _STAMP.unpack_from(raw, 4)
@@ -558,8 +621,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         in place by :class:`JointStateReader` (no message object); any other is deserialized by
         rclpy and goes through the full validation, and its name section is remembered if valid.
         """
-        for raw, _info in take_serialized(self._cmd_sub):
-            self._apply_raw_command(raw)
+        for raw, info in (self._gid_take if self._gid_take is not None else take_serialized(self._cmd_sub)):
+            if self._owner_accepts(info):
+                self._apply_raw_command(raw)
 
     def _apply_raw_command(self, raw: bytes) -> None:
         """Validate and apply one serialized joint command (see :meth:`_poll_commands`)."""
@@ -731,6 +795,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             "effort_saturations": s.saturations, "joint_limit_steps": s.wall_hits,
             "stamp_s": "{}.{:09d}".format(*self._stamp(n)),   # header stamp of this step's messages
             "lockstep": self.lockstep, "lockstep_waiting_for": self.lockstep_waiting,
+            "command_owner": self._owned.own.owner_node, "intruders": self._owned.own.intruders,
+            "hold_reason": self._owned.own.hold_reason, "foreign_commands": self._owned.own.dropped,
+            "commands_held": self.commands_held, "owner_releases": self._owned.own.releases,
         }
         st.values = [KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
                      for k, v in vals.items()]
@@ -769,6 +836,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._running = False
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        if self._gid_take is not None:
+            self._gid_take.close()
         self.command_node.destroy_node()
 
 
