@@ -116,19 +116,20 @@ class InputWatch:
 #: the bridge's hold states, in :attr:`BridgeHealth.state`
 WAITING = "WAITING"           # an input never received yet: sending nothing
 TRACKING = "TRACKING"         # fresh joint states, setpoint and stiffness: tracking the plan
-HOLDING = "HOLDING"           # setpoint or stiffness stale: holding the measured position, k_safe
+HOLDING = "HOLDING"           # setpoint or stiffness stale, or an intruder: holding the measured position, k_safe
 NO_STATE = "NO_STATE"         # joint states stale: not commanding (the robot holds position)
 
 
 def bridge_state(state_age_s: float, setpoint_age_s: float, stiffness_age_s: float,
-                 state_timeout_s: float, setpoint_timeout_s: float) -> tuple[str, str]:
+                 state_timeout_s: float, setpoint_timeout_s: float, intrusion: str = "") -> tuple[str, str]:
     """(state, reason) of the impedance bridge from the ages [s] of its inputs (``inf`` = never
     received).
 
     WAITING until every input has arrived once (reason: the missing ones), then NO_STATE while
-    the joint states are older than ``state_timeout_s``, HOLDING while the setpoint or the
-    stiffness is older than ``setpoint_timeout_s`` (reason: the stale ones), else TRACKING
-    (reason ``""``).
+    the joint states are older than ``state_timeout_s``, HOLDING while ``intrusion`` is set
+    (reason: it, ``intruder <node> on <topic>``: a second publisher on an owned input, see
+    :mod:`dmp_impedance.ownership`) or the setpoint or the stiffness is older than
+    ``setpoint_timeout_s`` (reason: the stale ones), else TRACKING (reason ``""``).
     """
     ages = (("joint_states", state_age_s), ("setpoint", setpoint_age_s), ("stiffness", stiffness_age_s))
     missing = [n for n, a in ages if math.isinf(a)]
@@ -136,6 +137,8 @@ def bridge_state(state_age_s: float, setpoint_age_s: float, stiffness_age_s: flo
         return WAITING, ",".join(missing)
     if state_age_s > state_timeout_s:
         return NO_STATE, "joint_states"
+    if intrusion:
+        return HOLDING, intrusion
     stale = [n for n, a in ages[1:] if a > setpoint_timeout_s]
     if stale:
         return HOLDING, ",".join(stale)

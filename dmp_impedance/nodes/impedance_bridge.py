@@ -66,9 +66,11 @@ from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER
 from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
+from dmp_impedance.nodes.raw_take import GidExecutor, use_gid_take
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.torque_output import (
     OUTPUTS, BaxterOutput, Ros2ControlOutput, TorqueOutput, controller_joints_problem, controller_topic,
@@ -77,6 +79,7 @@ from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
 from rclpy.duration import Duration
+from std_srvs.srv import Trigger
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 
@@ -122,6 +125,12 @@ class ImpedanceBridge(LockstepNode):
         Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): one command per "
               "joint state, computed once the lockstep_upstream peers granted its instant; control_rate "
               "then is the physics rate", read_only=True),
+        Param("setpoint_owner", "", "the node whose /dmp/setpoint is obeyed (name or /ns/name); '' = the first "
+              "publisher seen (docs/RELIABILITY.md#command-ownership)", read_only=True),
+        Param("stiffness_owner", "", "the node whose stiffness (/dmp/stiffness, mode tele: /stiffness/joint) is "
+              "obeyed; '' = the first publisher seen", read_only=True),
+        Param("ownership_check_rate", 10.0, "rate of the DDS-graph check of the inputs' publishers", min=0.5,
+              max=100.0, unit="Hz", read_only=True),
         Param("lockstep_upstream", [], "lockstep: peers whose setpoint/stiffness each tick waits for, e.g. "
               "[dmp_planner]", type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True),
     )
@@ -188,13 +197,22 @@ class ImpedanceBridge(LockstepNode):
             self.create_subscription(JointState, js_topic, self._on_state_raw, in_qos, raw=True)
         else:
             self.create_subscription(JointState, js_topic, cast(Any, self._on_state), in_qos)
-        for msg_type, topic, cb in ((JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint),
-                                    (JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness),
-                                    (JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness)):
+        # command ownership (dmp_impedance.ownership): one owner per input, from the DDS graph (at
+        # ownership_check_rate) and the publisher GID of each message (GidExecutor's takes)
+        self.owned: dict[str, OwnedInput] = {}
+        for key, msg_type, topic, cb, owner in (
+                ("setpoint", JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, "setpoint_owner"),
+                ("plan_stiffness", JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, "stiffness_owner"),
+                ("tele_stiffness", JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, "stiffness_owner")):
             # rclpy 7.1.6's EventsExecutor (lockstep) fails on callbacks that take the message
             # info ("SystemError: null argument to internal routine"): none there
             callback: Any = (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb
-            self.create_subscription(msg_type, topic, callback, in_qos)
+            sub = self.create_subscription(msg_type, topic, callback, in_qos)
+            if not self.lockstep:
+                use_gid_take(sub)
+            self.owned[key] = OwnedInput(self, topic, self.params[owner], sub)
+        self.create_timer(1.0 / self.params["ownership_check_rate"], self._check_ownership)
+        self.create_service(Trigger, "~/release_owner", self._srv_release_owner)
         self.output: TorqueOutput = (
             Ros2ControlOutput(self.names, self.params["controller_name"], self.params["controller_joints"])
             if self.params["output"] == "ros2_control" else BaxterOutput(self.names))
@@ -223,6 +241,11 @@ class ImpedanceBridge(LockstepNode):
             f"{'lockstep' if self.lockstep else f'{self.dt * 1e3:.3g} ms'} "
             f"control period, K in "
             f"[{self.mapping.k_min.min():.1f}, {self.mapping.k_max.max():.1f}] N m/rad")
+
+    def make_executor(self) -> Any:
+        """Lockstep: the EventsExecutor; else a SingleThreadedExecutor whose takes of the owned
+        inputs carry the publisher GID (:class:`GidExecutor`)."""
+        return super().make_executor() if self.lockstep else GidExecutor()
 
     def _make_law(self) -> JointImpedanceLaw:
         p = self.params
@@ -259,7 +282,7 @@ class ImpedanceBridge(LockstepNode):
                 reason = self.reason
                 self.state, self.reason = bridge_state(
                     t * 1e-9 - self.t_state, t * 1e-9 - self.t_sp_rx, t * 1e-9 - self.t_k_rx,
-                    self.params["state_timeout"], self.params["setpoint_timeout"])
+                    self.params["state_timeout"], self.params["setpoint_timeout"], self._intrusion())
                 if self.reason != reason:   # (the status timer runs on sim time, which waits too)
                     self._publish_status()
             return
@@ -275,6 +298,51 @@ class ImpedanceBridge(LockstepNode):
             self._log_transition()
             self._publish_status()
         self.link.grant(t, self._cmd_out_ns)
+
+    # ------------------------------------------------------------------ command ownership
+    def _owned_inputs(self) -> tuple[OwnedInput, OwnedInput]:
+        """The setpoint input and the stiffness input of the current mode."""
+        return self.owned["setpoint"], self.owned["tele_stiffness" if self.params["mode"] == "tele"
+                                                  else "plan_stiffness"]
+
+    def _intrusion(self) -> str:
+        """``intruder <node> on <topic>`` of the first owned input with an intruder, else ""."""
+        for o in self._owned_inputs():
+            if o.own.held:
+                return o.own.hold_reason
+        return ""
+
+    def _check_ownership(self) -> None:
+        """The ownership timer: the inputs' publishers from the graph; a status on a change."""
+        changed = False
+        for o in self.owned.values():
+            changed = o.refresh() or changed
+        if changed:
+            for o in self._owned_inputs():
+                if o.own.held:
+                    self.get_logger().warning(f"{o.own.hold_reason} (owner {o.own.owner_node or 'none'}, "
+                                              f"{o.own.intruders} intruders so far): its messages are ignored")
+            self._publish_status()
+
+    def _from_owner(self, key: str, info: Any) -> bool:
+        """Per message: whether it comes from the owner of input ``key`` (else dropped)."""
+        return self.owned[key].accept(info)
+
+    def _srv_release_owner(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        parts = []
+        for key, o in self.owned.items():
+            old = o.own.owner_node or "none"
+            o.own.release()
+            o.refresh()
+            parts.append(f"{key}: {old} -> {o.own.owner_node or 'none (next first publisher)'}")
+        resp.success = True
+        resp.message = "owners released; " + "; ".join(parts)
+        reason = self._intrusion()
+        if reason:
+            resp.message += f"; still holding: {reason}"
+        self.get_logger().warning(f"release_owner: {resp.message}")
+        self._publish_status()
+        return resp
 
     # ------------------------------------------------------------------ inputs
     def _indices(self, names: Any, key: str) -> list[int] | None:
@@ -342,6 +410,8 @@ class ImpedanceBridge(LockstepNode):
             self._lockstep_try()
 
     def _on_setpoint(self, msg: JointTrajectory, info: Any) -> None:
+        if not self._from_owner("setpoint", info):
+            return
         if not msg.points:
             self.reject("setpoint", "trajectory without points")
             return
@@ -401,11 +471,11 @@ class ImpedanceBridge(LockstepNode):
             self.get_logger().warning(gap.describe())
 
     def _on_plan_stiffness(self, msg: JointState, info: Any) -> None:
-        if self.params["mode"] == "plan":
+        if self._from_owner("plan_stiffness", info) and self.params["mode"] == "plan":
             self._stiffness(msg, "plan_stiffness", info)
 
     def _on_tele_stiffness(self, msg: JointState, info: Any) -> None:
-        if self.params["mode"] == "tele":
+        if self._from_owner("tele_stiffness", info) and self.params["mode"] == "tele":
             self._stiffness(msg, "tele_stiffness", info)
 
     # ------------------------------------------------------------------ control loop
@@ -461,7 +531,7 @@ class ImpedanceBridge(LockstepNode):
         p = self.params
         prev = self.state
         self.state, self.reason = bridge_state(now - self.t_state, now - self.t_sp_rx, now - self.t_k_rx,
-                                               p["state_timeout"], p["setpoint_timeout"])
+                                               p["state_timeout"], p["setpoint_timeout"], self._intrusion())
         changed = self.state != prev
         if self.state in (WAITING, NO_STATE):
             if changed and self.state == NO_STATE:
@@ -506,7 +576,8 @@ class ImpedanceBridge(LockstepNode):
             log.warning("joint states stale: not commanding (robot holds position)" if self.output.release() is None
                         else "joint states stale: zero effort sent once, not commanding")
         elif self.state == HOLDING:
-            log.warning(f"setpoint/stiffness stale: holding position with safe stiffness (stale: {self.reason})")
+            log.warning(f"{self.reason}: holding position with safe stiffness" if self.reason.startswith("intruder")
+                        else f"setpoint/stiffness stale: holding position with safe stiffness (stale: {self.reason})")
         elif self.state == TRACKING:
             log.info("inputs fresh: tracking the plan" + (" again" if self.holds or self.no_state_episodes else ""))
 
@@ -520,7 +591,14 @@ class ImpedanceBridge(LockstepNode):
                 "no_state_episodes": self.no_state_episodes, "commands_sent": self.commands_sent,
                 "output": self.params["output"], "releases": self.releases,
                 "periods_skipped": self.periods_skipped, "rejected": sum(self.rejections.values()),
+                "hold_reason": reason if state == HOLDING else "",
+                "k": ",".join(f"{v:.4g}" for v in self.law.K), "q_hold": ",".join(f"{v:.6f}" for v in self.q_hold),
             }
+            sp, k_in = self._owned_inputs()
+            vals.update({"owner": sp.own.owner_node, "stiffness_owner": k_in.own.owner_node,
+                         "intruders": sp.own.intruders + k_in.own.intruders,
+                         "foreign_dropped": sum(o.own.dropped for o in self.owned.values()),
+                         "owner_releases": sp.own.releases})
             for key, w in self.watch.items():
                 age = w.age(now)
                 vals[f"{key}.age_s"] = round(age, 4) if math.isfinite(age) else "inf"
