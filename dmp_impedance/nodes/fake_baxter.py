@@ -1,5 +1,10 @@
 """``fake_baxter``: simulated Baxter with left-arm rigid-body dynamics behind Baxter's topics.
 
+Command ownership (docs/RELIABILITY.md#command-ownership): the joint command obeys one owner
+(``command_owner``, default the first publisher seen; the DDS graph and each command's publisher
+GID); a second publisher makes the arm hold its current position in position mode, every command
+ignored, until it leaves or ``~/release_owner`` is called.
+
 Physics (:mod:`dmp_impedance.robot.physics`) runs in its own thread at a fixed 1 kHz step, paced
 against the wall clock times ``real_time_factor``; the optional cutting task
 (:mod:`dmp_impedance.robot.task`) runs inside that loop. Every outgoing stamp is simulation time

@@ -37,6 +37,13 @@ longer than ``gap_log_threshold`` is logged when the message that ends it arrive
 stamps of that message and of the one before it (see
 :mod:`dmp_impedance.inputs`: tells a publisher that sent nothing from a late delivery).
 
+Command ownership (docs/RELIABILITY.md#command-ownership, :mod:`dmp_impedance.ownership`): the
+setpoint and the stiffness input each obey one owner (``setpoint_owner`` / ``stiffness_owner``,
+default the first publisher seen), told apart by the DDS graph (``ownership_check_rate``) and
+each message's publisher GID; a second publisher on either means HOLDING (measured position,
+``k_safe``) with reason ``intruder <node> on <topic>`` until it leaves or ``~/release_owner``;
+messages from a non-owner are never applied.
+
 QoS: the inputs are subscribed best-effort, keep-last (sensor data: only the newest sample
 matters, and a lost one must not hold back the next, as a reliable stream does until the
 repair); the torque commands are published reliable, keep-last 1 (see docs/QOS.md).
