@@ -167,6 +167,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "velocity mode: the controller's position_kp); '' = none", read_only=True),
         Param("command_owner", "", "the node that may command the arm on /robot/limb/left/joint_command (name or "
               "/ns/name); '' = the first publisher seen (docs/RELIABILITY.md#command-ownership)", read_only=True),
+        Param("ownership", True, "obey one commander on the joint command input (docs/RELIABILITY.md#command-"
+              "ownership); false: every publisher, as Baxter itself (for input-injection campaigns)",
+              read_only=True),
         Param("ownership_check_rate", 10.0, "rate of the DDS-graph check of the joint command's publishers",
               min=0.5, max=100.0, unit="Hz", read_only=True),
         Param("lockstep_warn_after", 5.0, "lockstep: a step that waits this long is logged with what it "
@@ -243,7 +246,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                                                                   self._on_command, SENSOR_QOS)
         # command ownership (dmp_impedance.ownership): the graph at ownership_check_rate, the
         # publisher GID of every command taken by the physics thread
-        self._owned = OwnedInput(self, topics.LEFT_JOINT_COMMAND, p["command_owner"], self._cmd_sub)
+        self._owned = OwnedInput(self, topics.LEFT_JOINT_COMMAND, p["command_owner"], self._cmd_sub,
+                                 enabled=bool(p["ownership"]))
         self._gid_take = GidTake(self._cmd_sub) if GID_AVAILABLE and not self.lockstep else None
         self.commands_held = 0           # owner's commands ignored while an intruder is on the topic
         self._cmd_held = False

@@ -136,6 +136,8 @@ class ImpedanceBridge(LockstepNode):
               "publisher seen (docs/RELIABILITY.md#command-ownership)", read_only=True),
         Param("stiffness_owner", "", "the node whose stiffness (/dmp/stiffness, mode tele: /stiffness/joint) is "
               "obeyed; '' = the first publisher seen", read_only=True),
+        Param("ownership", True, "obey one commander per command input (setpoints, stiffness; docs/RELIABILITY.md"
+              "#command-ownership); false: every publisher (for input-injection campaigns)", read_only=True),
         Param("ownership_check_rate", 10.0, "rate of the DDS-graph check of the inputs' publishers", min=0.5,
               max=100.0, unit="Hz", read_only=True),
         Param("lockstep_upstream", [], "lockstep: peers whose setpoint/stiffness each tick waits for, e.g. "
@@ -217,7 +219,8 @@ class ImpedanceBridge(LockstepNode):
             sub = self.create_subscription(msg_type, topic, callback, in_qos)
             if not self.lockstep:
                 use_gid_take(sub)
-            self.owned[key] = OwnedInput(self, topic, self.params[owner], sub)
+            self.owned[key] = OwnedInput(self, topic, self.params[owner], sub,
+                                         enabled=bool(self.params["ownership"]))
         self.create_timer(1.0 / self.params["ownership_check_rate"], self._check_ownership)
         self.create_service(Trigger, "~/release_owner", self._srv_release_owner)
         self.output: TorqueOutput = (

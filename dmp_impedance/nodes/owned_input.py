@@ -25,15 +25,21 @@ class OwnedInput:
     """Ownership of ``topic`` as seen by ``node`` (``sub``: the subscription whose messages are
     checked; ``owner_name``: the node that may command, "" = the first publisher seen)."""
 
-    def __init__(self, node: Node, topic: str, owner_name: str = "", sub: Any = None) -> None:
+    def __init__(self, node: Node, topic: str, owner_name: str = "", sub: Any = None, *,
+                 enabled: bool = True) -> None:
         self.node = node
         self.topic = topic
         self.sub = sub
+        #: False (the node's ``ownership: false``): every publisher is obeyed, as by Baxter itself;
+        #: no owner is chosen, nothing is held
+        self.enabled = enabled
         self.own = Ownership(topic, owner_name)
         self._t_unknown = -1.0
 
     def refresh(self) -> bool:
         """Read the publishers on the topic from the graph; whether owner or hold changed."""
+        if not self.enabled:
+            return False
         infos = self.node.get_publishers_info_by_topic(self.topic)
         return self.own.publishers(Publisher("" if i.node_name == UNKNOWN_NODE else i.node_name, i.node_namespace,
                                              bytes(i.endpoint_gid)) for i in infos)
@@ -41,6 +47,8 @@ class OwnedInput:
     def accept(self, info: Any) -> bool:
         """Whether the message with message info ``info`` (a dict with ``publisher_gid``, or None)
         comes from the owner; a foreign one is counted in ``own.dropped``."""
+        if not self.enabled:
+            return True
         gid = info.get("publisher_gid") if info else None
         if gid is not None and self.own.is_owner(gid):
             return True

@@ -44,10 +44,12 @@ def default_node_args(model: Path, work: Path) -> dict[str, list[str]]:
     import yaml
     q0 = yaml.safe_load(model.read_text())["demo_start"]["q"]
     return {
-        "fake_baxter": ["--ros-args", "-p", f"initial_positions:={list(q0)}"],
+        # ownership off: the fuzzer is a second publisher on every command input, and its garbage
+        # must reach each node's validation (ownership itself: test_command_ownership.py)
+        "fake_baxter": ["--ros-args", "-p", f"initial_positions:={list(q0)}", "-p", "ownership:=false"],
         "stiffness_estimator": [],
         "emg_publisher": [],
-        "impedance_bridge": [],
+        "impedance_bridge": ["--ros-args", "-p", "ownership:=false"],
         "dmp_planner": ["--ros-args", "-p", f"model_path:={model}", "-p", "tau:=3.0"],
         "bag_recorder": ["--ros-args", "-p", f"output:={work / 'bag'}", "-p", "qos_depth:=2000"],
     }
