@@ -19,7 +19,10 @@ def render() -> str:
     lines = ["# Node parameters", "",
              "Generated from the nodes' parameter declarations by `tools/gen_docs.py`; `<executable> --help`",
              "prints the same. Set them with `--ros-args -p name:=value` or `--params-file file.yaml`",
-             "(`node_name: ros__parameters: ...`); read-only ones only at start-up.", ""]
+             "(`node_name: ros__parameters: ...`); read-only ones only at start-up. **safety** marks the",
+             "parameters that bound what the arm may do (torque, stiffness and input bounds, watchdogs, rate",
+             "limits, the stiffness source): read-only, fixed once the node has started; a run-time change is",
+             "refused and logged ([SECURITY.md](SECURITY.md#safety-bounds-fixed-at-start)).", ""]
     for name in NODES:
         mod = importlib.import_module(f"dmp_impedance.nodes.{name}")
         cls = next(v for v in vars(mod).values()
@@ -36,7 +39,8 @@ def render() -> str:
                 rng = ", ".join(p.choices)
             if p.length:
                 rng = (rng + f" (length {p.length})").strip()
-            desc = p.description.replace("|", "\\|") + (" (read-only)" if p.read_only else "")
+            mark = " (**safety**, read-only)" if p.safety else " (read-only)" if p.read_only else ""
+            desc = p.description.replace("|", "\\|") + mark
             default = repr(p.default).replace("|", "\\|")
             lines.append(f"| `{p.name}` | {_TYPE_NAMES[p.ptype]} | `{default}` | {p.unit} | {rng} | {desc} |")
         lines.append("")

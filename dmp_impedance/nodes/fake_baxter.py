@@ -92,13 +92,13 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         Param("publish_clock", True, "publish rosgraph_msgs/Clock on /clock"),
         Param("clock_period", 0.001, "sim-time period of /clock messages", min=0.001, max=1.0, unit="s"),
         Param("command_timeout", 0.2, "velocity/torque command timeout -> hold position (<= 0 disables); "
-              "also set by /robot/limb/left/joint_command_timeout", min=0.0, max=60.0, unit="s"),
+              "also set by /robot/limb/left/joint_command_timeout", min=0.0, max=60.0, unit="s", safety=True),
         Param("speed_ratio", 0.3, "position-mode speed as a fraction of the velocity limits; also set by "
-              "/robot/limb/left/set_speed_ratio", min=0.0, max=1.0),
+              "/robot/limb/left/set_speed_ratio", min=0.0, max=1.0, safety=True),
         Param("suppress_timeout", 0.2, "gravity compensation returns this long after the last suppress message",
-              min=0.0, max=10.0, unit="s"),
+              min=0.0, max=10.0, unit="s", safety=True),
         Param("start_enabled", True, "start enabled (the real robot starts disabled: set false to mimic it)",
-              read_only=True),
+              safety=True),
         Param("initial_positions", [float(x) for x in NEUTRAL], "initial left-arm joint angles (s0..w2)",
               length=7, unit="rad"),
         Param("gripper", "electric", "end effector model (endpoint left_gripper)", choices=("electric", "none"),

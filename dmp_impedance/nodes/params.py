@@ -69,6 +69,11 @@ class Param:
     bound numbers and every element of numeric arrays; ``length`` fixes an array length;
     ``choices`` restricts strings; ``check`` returns a reason string for an invalid value
     (or ``None``). Doubles must be finite unless ``allow_nonfinite``.
+
+    ``safety=True`` marks a parameter that bounds what the arm may do (torque and stiffness
+    bounds, input watchdogs, rate limits, who sets the stiffness): it implies ``read_only``, so it
+    is fixed once the node has started (set it with ``--ros-args -p`` or a parameter file), and a
+    run-time change is refused with that reason (docs/SECURITY.md#safety-bounds-fixed-at-start).
     """
 
     name: str
@@ -84,6 +89,11 @@ class Param:
     check: Callable[[Any], str | None] | None = None
     allow_nonfinite: bool = False
     unit: str = ""
+    safety: bool = False
+
+    def __post_init__(self) -> None:
+        if self.safety and not self.read_only:   # a safety bound is fixed at start: one flag, one place
+            object.__setattr__(self, "read_only", True)
 
     @property
     def ptype(self) -> int:
@@ -119,6 +129,8 @@ class Param:
 
     def describe(self) -> str:
         parts = [self.description]
+        if self.safety:
+            parts.append("(safety bound, fixed at start)")
         if self.unit:
             parts.append(f"[{self.unit}]")
         if self.min is not None or self.max is not None:
@@ -284,6 +296,9 @@ class ParamNode(Node):
             spec = self._specs.get(p.name)
             if spec is None:
                 continue  # use_sim_time and other rclpy-owned parameters
+            if spec.safety:
+                return (f"parameter '{p.name}' is read-only: it bounds safety and is fixed once the node has "
+                        f"started (set it at start-up: --ros-args -p {p.name}:=...)")
             if spec.read_only:
                 return f"parameter '{p.name}' is read-only (set it at start-up: --ros-args -p {p.name}:=...)"
             if p.type_ != Parameter.Type.NOT_SET and p.type_.value != spec.ptype:

@@ -118,7 +118,7 @@ class StiffnessEstimatorNode(LockstepNode):
         Param("default_mvc_level", 0.77, "maximal co-contraction envelope level used without calibration (the "
               "synthetic level at activation 1, so that p equals the synthetic activation)", min=1e-12, unit="units"),
         Param("mapping_file", "", "indicator -> stiffness mapping (empty: config/stiffness_mapping.yaml)",
-              check=_check_file(load_mapping)),
+              check=_check_file(load_mapping), safety=True),
         Param("band_low_hz", 20.0, "band-pass low edge (high-pass only when fs < 1 kHz)", min=0.1, unit="Hz"),
         Param("band_high_hz", 450.0, "band-pass high edge", min=1.0, unit="Hz"),
         Param("bp_order", 4, "band-pass Butterworth order", min=1, max=8),
@@ -142,7 +142,8 @@ class StiffnessEstimatorNode(LockstepNode):
               min=0.0, max=60.0, unit="s"),
         Param("event_hold_s", 1.0, "transient events (gaps, drops, clipping) are reported this long",
               min=0.0, max=60.0, unit="s"),
-        Param("stale_s", 0.1, "no data this long -> STALE, K ramps to k_safe", min=0.01, max=10.0, unit="s"),
+        Param("stale_s", 0.1, "no data this long -> STALE, K ramps to k_safe", min=0.01, max=10.0, unit="s",
+              safety=True),
         Param("lockstep", False, "deterministic lockstep with fake_baxter (lockstep: true): grant the "
               "simulation up to where the stream has been processed", read_only=True),
         Param("lockstep_upstream", "emg_publisher", "lockstep: the node that publishes /emg/raw", read_only=True),

@@ -47,7 +47,7 @@ class TeleopDemonstrator(LockstepNode):
         Param("t_rest", _D.t_rest, "rest before and after the motion", min=0.0, max=60.0, unit="s", read_only=True),
         Param("rate", 100.0, "position command rate", min=1.0, max=1000.0, unit="Hz", read_only=True),
         Param("speed_ratio", 1.0, "position-mode speed ratio sent before the motion", min=0.0, max=1.0,
-              read_only=True),
+              safety=True),
         Param("start_topic", topics.EMG_RAW, "start on the first message of this sensor_msgs/Image topic "
               "('' = start at once)", read_only=True),
         Param("hold", 0.5, "keep commanding the final pose this long, then exit", min=0.0, max=60.0, unit="s",

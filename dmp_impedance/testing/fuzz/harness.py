@@ -279,8 +279,9 @@ class Harness:
 
         out: dict[str, bool] = {}
         # 1. fake_baxter: any accepted run-time parameter change crashed the node (its rosgraph Clock
-        #    message shadowed rclpy.Node._clock, used for the parameter event stamp)
-        r1, r2 = set_("fake_baxter", "speed_ratio", dbl(0.5)), set_("fake_baxter", "speed_ratio", dbl(0.3))
+        #    message shadowed rclpy.Node._clock, used for the parameter event stamp). (Found with
+        #    speed_ratio, a safety bound fixed at start since; any run-time parameter shows it.)
+        r1, r2 = set_("fake_baxter", "max_lag", dbl(0.2)), set_("fake_baxter", "max_lag", dbl(0.1))
         self.spin(0.5)
         out["fake_baxter accepts a run-time parameter change"] = bool(
             r1 and r1.successful and r2 and r2.successful) and "fake_baxter" not in self.dead_nodes()
