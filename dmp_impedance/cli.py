@@ -3,7 +3,10 @@
 Each subcommand lives in its own module under :mod:`dmp_impedance.commands` and exposes
 ``register(subparsers)``, which adds an argparse sub-parser whose ``func`` default runs it
 and returns an exit code. Expected errors (bad paths, bad files, bad values) raise
-:class:`CliError` (or ValueError/OSError) and are printed as one line, exit code 1.
+:class:`CliError` (or ValueError/OSError) and are printed as one line, exit code 1; ROS 2
+security that was requested but cannot run
+(:class:`~dmp_impedance.security.SecurityUnavailable`) is one line with exit code 2, as in the
+nodes.
 """
 from __future__ import annotations
 
@@ -11,6 +14,8 @@ import argparse
 import importlib
 import sys
 from typing import Sequence
+
+from dmp_impedance.security import SecurityUnavailable
 
 #: subcommand modules, in the order `--help` lists them
 SUBCOMMANDS = (
@@ -53,6 +58,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CliError, ValueError, OSError) as exc:
         print(f"dmp-impedance {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except SecurityUnavailable as exc:   # ROS 2 security requested but not available (as the nodes)
+        print(f"dmp-impedance {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

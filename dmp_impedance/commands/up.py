@@ -6,7 +6,8 @@ with a model and a goal file) or trial (one trial of the demo: robot, bridge, pl
 Launch arguments are options (--goal cut_firm) or ros2-launch style (goal:=cut_firm).
 
 Every node is its own process on ROS_DOMAIN_ID (--domain-id, default: the environment's, else
-0), with the package's Fast DDS profile; one log per node in --log-dir. The command waits until
+0), with the package's Fast DDS profile and its SROS2 enclave /dmp_impedance/<node> (used when
+ROS_SECURITY_ENABLE=true; docs/SECURITY.md); one log per node in --log-dir. The command waits until
 every node is in the ROS graph, then runs until Ctrl-C (or SIGTERM), which stops the nodes in
 reverse order. Exit code 0 after a clean stop, 2 on any error (bad argument, a node that
 dies or does not come up, a node that fails to stop cleanly), printed as one line.
@@ -24,6 +25,7 @@ from types import FrameType
 from typing import Any
 
 from dmp_impedance.experiment.setups import SETUPS
+from dmp_impedance.security import SecurityUnavailable
 
 #: launch argument name -> option, e.g. use_sim_time -> --use-sim-time
 OPTIONS = {a.name: "--" + a.name.replace("_", "-") for s in SETUPS.values() for a in s.arguments}
@@ -99,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     cfg = ExperimentConfig(out=log_dir, goal_files=[])
 
+    try:
+        watch = GraphWatch(env)
+    except SecurityUnavailable as exc:
+        return _fail(str(exc))
     stopping: list[int] = []
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -114,8 +120,9 @@ def run(args: argparse.Namespace) -> int:
                 params = log_dir / f"{n.name}.params.yaml"
                 _write_params(params, n.parameters)
                 sup.start(n.name, [*node_command(cfg, n.executable), "--ros-args", "-r", f"__node:={n.name}",
-                                   "-r", f"__ns:={n.ros_namespace}", "--params-file", str(params)])
-            missing = _wait_in_graph(sup, env, [n.fqn for n in nodes], args.timeout)
+                                   "-r", f"__ns:={n.ros_namespace}", "--enclave", n.enclave,
+                                   "--params-file", str(params)])
+            missing = watch.wait(sup, [n.fqn for n in nodes], args.timeout)
             if missing:
                 code = _fail(f"not in the ROS graph after {args.timeout:.0f} s: {', '.join(missing)} "
                              f"(logs in {log_dir})")
@@ -142,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         elif code == 0:
             print(f"[up] {setup.name}: stopped, {len(codes)} node(s) exited cleanly", flush=True)
     finally:
+        watch.close()
         for s, h in old.items():
             signal.signal(s, h)
     return code
@@ -164,27 +172,44 @@ def _died(sup: Any, log_dir: Path) -> str:
     return f"a node exited (logs in {log_dir})"
 
 
-def _wait_in_graph(sup: Any, env: dict[str, str], fqns: list[str], timeout: float) -> list[str]:
-    """Wait until every node of ``fqns`` is in the ROS graph of ``env``'s domain (watching the
-    children); returns the ones still missing after ``timeout`` s."""
-    import rclpy
+class GraphWatch:
+    """This command's own rclpy node on ``env``'s domain (SROS2 enclave ``/dmp_impedance/up``),
+    made before any node starts: ROS 2 security that cannot run here is one line
+    (:class:`~dmp_impedance.security.SecurityUnavailable`) before any child was started."""
 
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                                           "FASTDDS_DEFAULT_PROFILES_FILE") if k in env})
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
-    try:
-        node = rclpy.create_node("_dmp_impedance_up", context=context, start_parameter_services=False)
+    def __init__(self, env: dict[str, str]) -> None:
+        import rclpy
+
+        from dmp_impedance.security import checked, enclave_arguments
+
+        os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                                               "FASTDDS_DEFAULT_PROFILES_FILE") if k in env})
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        with checked():
+            rclpy.init(args=["--ros-args", *enclave_arguments("up")], context=self.context,
+                       domain_id=int(env["ROS_DOMAIN_ID"]))
+            try:
+                self.node = rclpy.create_node("_dmp_impedance_up", context=self.context,
+                                              start_parameter_services=False)
+            except Exception:
+                rclpy.try_shutdown(context=self.context)
+                raise
+
+    def wait(self, sup: Any, fqns: list[str], timeout: float) -> list[str]:
+        """Wait until every node of ``fqns`` is in the ROS graph (watching the children); returns
+        the ones still missing after ``timeout`` s."""
+        end = time.monotonic() + timeout
+        while True:
+            sup.check()
+            seen = {f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces()}
+            missing = [f for f in fqns if f not in seen]
+            if not missing or time.monotonic() > end:
+                return missing
+            time.sleep(0.2)
+
+    def close(self) -> None:
         try:
-            end = time.monotonic() + timeout
-            while True:
-                sup.check()
-                seen = {f"{ns.rstrip('/')}/{name}" for name, ns in node.get_node_names_and_namespaces()}
-                missing = [f for f in fqns if f not in seen]
-                if not missing or time.monotonic() > end:
-                    return missing
-                time.sleep(0.2)
+            self.node.destroy_node()
         finally:
-            node.destroy_node()
-    finally:
-        rclpy.shutdown(context=context)
+            self.rclpy.try_shutdown(context=self.context)

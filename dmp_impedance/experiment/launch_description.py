@@ -3,7 +3,9 @@
 ``launch/<setup>.launch.py`` is one call of :func:`launch_description`: every launch argument of
 the setup is declared (``DeclareLaunchArgument``), and an ``OpaqueFunction`` resolves the given
 values through the table (:meth:`Setup.resolve`: parameter files from the installed
-``share/dmp_impedance/config``, goal and object files, lockstep) into ``launch_ros`` ``Node``\\ s.
+``share/dmp_impedance/config``, goal and object files, lockstep) into ``launch_ros`` ``Node``\\ s,
+each in its SROS2 enclave (``ros_arguments=['--enclave', '/dmp_impedance/<node>']``; rcl uses it
+when ``ROS_SECURITY_ENABLE=true``).
 ``launch`` and ``launch_ros`` come with a full ROS 2 install (not with the PyPI wheels), so they
 are imported only when a launch file is run; the same node sets run without them as
 ``dmp-impedance up SETUP``.
@@ -31,7 +33,7 @@ def launch_description(setup_name: str) -> Any:
         values = {a.name: LaunchConfiguration(a.name).perform(context) for a in setup.arguments}
         config_dir = Path(get_package_share_directory(PACKAGE)) / "config"
         return [Node(package=PACKAGE, executable=n.executable, name=n.name, namespace=n.namespace or None,
-                     parameters=[n.parameters], output="screen")
+                     parameters=[n.parameters], ros_arguments=["--enclave", n.enclave], output="screen")
                 for n in setup.resolve(values, config_dir)]
 
     return LaunchDescription([

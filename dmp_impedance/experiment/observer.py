@@ -22,10 +22,18 @@ class Observer:
 
         from dmp_impedance.nodes.qos import LATCHED_QOS, SENSOR_QOS
 
+        from dmp_impedance.security import checked, enclave_arguments
+
         self.rclpy = rclpy
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("dmp_impedance_demo", context=self.context)
+        # SROS2 enclave /dmp_impedance/demo; a security failure is one line (SecurityUnavailable)
+        with checked():
+            rclpy.init(args=["--ros-args", *enclave_arguments("demo")], context=self.context, domain_id=domain_id)
+            try:
+                self.node = rclpy.create_node("dmp_impedance_demo", context=self.context)
+            except Exception:
+                rclpy.try_shutdown(context=self.context)
+                raise
         self.ex = SingleThreadedExecutor(context=self.context)
         self.ex.add_node(self.node)
         self.last: dict[str, Any] = {}

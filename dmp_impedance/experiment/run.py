@@ -328,17 +328,19 @@ class Experiment:
 
         cfg = self.cfg
         self.check_inputs()
-        for d in (self.out, self.out / "params", self.bags, self.logs):
-            d.mkdir(parents=True, exist_ok=True)
-        for f in cfg.goal_files:
-            shutil.copy2(f, self.out / "params" / f.name)
-        for name in (cfg.demo_object, cfg.trial_object):
-            shutil.copy2(self._object_path(name), self.out / "params" / Path(self._object_path(name)).name)
-        shutil.copy2(config_path("stiffness_mapping.yaml"), self.out / "params" / "stiffness_mapping.yaml")
-        t_begin = time.monotonic()
+        # this process's node first: ROS 2 security that cannot run here (SecurityUnavailable) is
+        # one line before any output is written
         self.obs = Observer(self.domain)
         results: list[TrialResult] = []
         try:
+            for d in (self.out, self.out / "params", self.bags, self.logs):
+                d.mkdir(parents=True, exist_ok=True)
+            for f in cfg.goal_files:
+                shutil.copy2(f, self.out / "params" / f.name)
+            for name in (cfg.demo_object, cfg.trial_object):
+                shutil.copy2(self._object_path(name), self.out / "params" / Path(self._object_path(name)).name)
+            shutil.copy2(config_path("stiffness_mapping.yaml"), self.out / "params" / "stiffness_mapping.yaml")
+            t_begin = time.monotonic()
             with Supervisor(self.logs, self.env) as sup:
                 self.sup = sup
                 bag = self.demonstrate(sup, self.obs)

@@ -15,6 +15,9 @@ arguments: a section ``fake_baxter:`` of a parameter file does not apply to a no
 namespace (``/robot1/fake_baxter``), a dictionary passed by launch_ros (or the file that
 ``dmp-impedance up`` writes) does.
 
+SROS2: every node runs in its enclave ``/dmp_impedance/<node name>`` (:attr:`ResolvedNode.enclave`;
+the launch files pass it as ``--enclave``, and so does ``dmp-impedance up``).
+
 Lockstep vs real time: every setup runs in real time (as on Baxter). ``trial`` alone, which holds
 the whole closed loop (robot, bridge, planner, recorder), has ``lockstep:=true`` for the demo's
 deterministic lockstep (docs/LOCKSTEP.md); a part of the loop cannot be in lockstep alone.
@@ -27,6 +30,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from dmp_impedance import topics
+from dmp_impedance.security import enclave
 from dmp_impedance.yaml_files import read_yaml_mapping
 
 PACKAGE = "dmp_impedance"
@@ -96,6 +100,12 @@ class ResolvedNode:
     def ros_namespace(self) -> str:
         """The namespace as ``-r __ns:=`` takes it (absolute)."""
         return f"/{self.namespace}" if self.namespace else "/"
+
+    @property
+    def enclave(self) -> str:
+        """The node's SROS2 enclave, ``/dmp_impedance/<node name>`` (docs/SECURITY.md#sros2; the
+        same in every namespace: one keystore entry per node of the package)."""
+        return enclave(self.name)
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,11 @@
   :func:`spin_once_guarded` too;
 * Fast DDS runs with the package's profile ``config/dds/dmp_impedance.xml`` unless
   ``FASTRTPS_DEFAULT_PROFILES_FILE`` / ``FASTDDS_DEFAULT_PROFILES_FILE`` is set
-  (:func:`dmp_impedance.resources.apply_dds_profile`).
+  (:func:`dmp_impedance.resources.apply_dds_profile`);
+* SROS2: the node runs in its enclave ``/dmp_impedance/<node name>`` unless the command line
+  names one (``--ros-args --enclave ...``); when ROS 2 security is requested but cannot run (the
+  PyPI wheels' Fast DDS has no DDS-Security, a keystore without the enclave), the node exits
+  with one line and exit code 2 (:mod:`dmp_impedance.security`).
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ from rclpy.utilities import remove_ros_args
 
 from dmp_impedance.nodes.params import ParameterError, ParamNode, help_text, params_file_problem, params_files
 from dmp_impedance.resources import apply_dds_profile
+from dmp_impedance.security import SecurityUnavailable, checked, with_enclave
 
 #: Longest a node's executor waits in one ``spin_once``: the latency with which SIGINT/SIGTERM
 #: are noticed (see :func:`install_shutdown_signals`). s.
@@ -65,7 +70,9 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
     """Run ``node_cls`` until SIGINT/SIGTERM; return the process exit code.
 
     ``--help`` prints :func:`help_text` without starting ROS. A :class:`ParameterError` at
-    start-up is reported as one line on stderr with exit code 2. ``spin`` replaces the default
+    start-up, and ROS 2 security that was requested but cannot run
+    (:class:`~dmp_impedance.security.SecurityUnavailable`), are reported as one line on stderr
+    with exit code 2. ``spin`` replaces the default
     loop (:func:`spin_until_stopped` on :meth:`ParamNode.make_executor`) for a node that needs its
     own executor or pacing; it spins through :func:`spin_until_stopped` or
     :func:`spin_once_guarded`, so the error guard is the same. With ``spin``, SIGINT/SIGTERM shut
@@ -91,19 +98,25 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
               file=sys.stderr)
         return 2
     apply_dds_profile()   # the package's Fast DDS profile unless the user chose one
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        with checked():
+            rclpy.init(args=with_enclave(argv, node_cls.NODE_NAME), signal_handler_options=SignalHandlerOptions.NO)
+    except SecurityUnavailable as exc:
+        print(f"{exe}: error: {exc}", file=sys.stderr)
+        return 2
     install_shutdown_signals(graceful=spin is None)
     node: ParamNode | None = None
     code = 0
     try:
-        node = node_cls()
+        with checked():   # the DDS participant (and with it DDS-Security) comes with the first node
+            node = node_cls()
         if spin is not None:
             spin(node)
         else:
             executor = node.make_executor() if threads <= 1 else MultiThreadedExecutor(threads)
             executor.add_node(node)
             spin_until_stopped(node, executor)
-    except ParameterError as exc:
+    except (ParameterError, SecurityUnavailable) as exc:
         print(f"{exe}: error: {exc}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
