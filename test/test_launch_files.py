@@ -262,6 +262,7 @@ def test_launch_file_declares_what_it_reads_and_builds_the_tables_nodes(
         assert got.kwargs["package"] == "dmp_impedance" and got.kwargs["name"] == want.name
         assert got.kwargs["namespace"] == "robot1"
         assert got.kwargs["parameters"] == [want.parameters]
+        assert got.kwargs["ros_arguments"] == ["--enclave", f"/dmp_impedance/{want.name}"]   # its SROS2 enclave
 
 
 # --------------------------------------------------------------------------- (c) installed

@@ -173,6 +173,8 @@ class Param:
 
 #: parameters rclpy itself reads from overrides (not declared in PARAMS)
 ROS_OWNED_PARAMETERS = ("use_sim_time", "start_type_description_service")
+#: the rclpy-owned parameter that every ParamNode refuses to change at run time (a safety bound)
+FIXED_CLOCK_PARAMETER = "use_sim_time"
 
 
 def _ros_owned(name: str) -> bool:
@@ -294,8 +296,13 @@ class ParamNode(Node):
         candidate = dict(self.params)
         for p in parameters:
             spec = self._specs.get(p.name)
+            if p.name == FIXED_CLOCK_PARAMETER and p.value != self.get_parameter(p.name).value:
+                # the clock source is a safety bound too: on sim time the node's ROS clock (timers,
+                # stamps) would follow whoever publishes /clock
+                return (f"parameter '{p.name}' is fixed once the node has started: the clock source bounds "
+                        f"safety (set it at start-up: --ros-args -p {p.name}:=...)")
             if spec is None:
-                continue  # use_sim_time and other rclpy-owned parameters
+                continue  # other rclpy-owned parameters
             if spec.safety:
                 return (f"parameter '{p.name}' is read-only: it bounds safety and is fixed once the node has "
                         f"started (set it at start-up: --ros-args -p {p.name}:=...)")
