@@ -104,19 +104,21 @@ def security_problem(exc: BaseException, environ: Mapping[str, str] | None = Non
 def checked(environ: Mapping[str, str] | None = None) -> Iterator[None]:
     """Around ``rclpy.init`` / node creation: a security failure becomes :class:`SecurityUnavailable`.
 
-    The warnings raised inside are held back and re-issued unless the block failed for security
-    (rclpy then adds a two-line ``RuntimeWarning: Failed to fini rosout publisher`` about the node
-    it could not make: noise beside the one line that says what to do)."""
-    with warnings.catch_warnings(record=True) as held:
-        warnings.simplefilter("always")
-        try:
+    The warnings raised inside are held back and re-issued (after the recording stopped) unless
+    the block failed for security (rclpy then adds a two-line ``RuntimeWarning: Failed to fini
+    rosout publisher`` about the node it could not make: noise beside the one line that says
+    what to do)."""
+    held: list[warnings.WarningMessage] = []
+    try:
+        with warnings.catch_warnings(record=True) as held:
+            warnings.simplefilter("always")
             yield
-        except Exception as exc:
-            problem = security_problem(exc, environ)
-            if problem is None:
-                _reissue(held)
-                raise
+    except Exception as exc:
+        problem = security_problem(exc, environ)
+        if problem is not None:
             raise SecurityUnavailable(problem) from None
+        _reissue(held)
+        raise
     _reissue(held)
 
 

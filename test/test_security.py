@@ -81,6 +81,24 @@ def test_security_errors_are_recognised_from_rcl_and_rmw_text() -> None:
     assert security_problem(RuntimeError("context is invalid"), env) is None
 
 
+def test_checked_passes_other_errors_and_warnings_through_once() -> None:
+    import warnings
+
+    from dmp_impedance.security import SecurityUnavailable, checked
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        with pytest.raises(ValueError, match="not security"), checked({}):
+            warnings.warn("kept", UserWarning, stacklevel=1)
+            raise ValueError("not security")
+        with checked({}):
+            warnings.warn("kept too", UserWarning, stacklevel=1)
+        with pytest.raises(SecurityUnavailable, match="no DDS-Security"), checked({}):
+            warnings.warn("Failed to fini rosout publisher", RuntimeWarning, stacklevel=1)
+            raise RuntimeError("This Fast DDS version doesn't have the security libraries")
+    assert [str(w.message) for w in seen] == ["kept", "kept too"]
+
+
 # --------------------------------------------------------------------------- security requested
 @pytest.fixture(scope="module")
 def keystore(tmp_path_factory: pytest.TempPathFactory) -> Path:
