@@ -97,20 +97,21 @@ class ImpedanceBridge(LockstepNode):
     PARAMS = (
         Param("control_rate", 1000.0, "torque command rate", min=10.0, max=5000.0, unit="Hz", read_only=True),
         Param("mode", "plan", "stiffness source: plan (/dmp/stiffness) or tele (/stiffness/joint)",
-              choices=("plan", "tele")),
-        Param("damping_ratio", 0.7, "zeta in D = 2 zeta sqrt(K M_jj)", min=0.0, max=5.0),
+              choices=("plan", "tele"), safety=True),
+        Param("damping_ratio", 0.7, "zeta in D = 2 zeta sqrt(K M_jj)", min=0.0, max=5.0, safety=True),
         Param("damping", [], "fixed per-joint damping (7 values) instead of damping_ratio; [] = ratio",
               type=ParameterType.PARAMETER_DOUBLE_ARRAY, min=0.0, max=1000.0, unit="N m s/rad",
-              check=lambda v: None if len(v) in (0, 7) else "needs 0 or 7 values"),
+              check=lambda v: None if len(v) in (0, 7) else "needs 0 or 7 values", safety=True),
         Param("setpoint_timeout", 0.1, "setpoint/stiffness age that triggers position hold", min=0.001,
-              max=10.0, unit="s"),
+              max=10.0, unit="s", safety=True),
         Param("state_timeout", 0.1, "joint-state age after which commanding stops", min=0.001, max=10.0,
-              unit="s"),
+              unit="s", safety=True),
         Param("max_extrapolation", 0.02, "setpoint advanced along qd_d by at most this", min=0.0, max=0.5,
-              unit="s"),
-        Param("effort_scale", 1.0, "torque limit as a fraction of Baxter's effort limits", min=0.01, max=1.0),
+              unit="s", safety=True),
+        Param("effort_scale", 1.0, "torque limit as a fraction of Baxter's effort limits", min=0.01, max=1.0,
+              safety=True),
         Param("mapping_file", "", "indicator -> stiffness mapping ('' = config/stiffness_mapping.yaml)",
-              read_only=True),
+              safety=True),
         Param("command_stamp", "now", "header.stamp of torque commands (output baxter): now (time of "
               "computation) or input (stamp of the newest stiffness input used: end-to-end latency tracing)",
               choices=("now", "input")),
@@ -137,7 +138,7 @@ class ImpedanceBridge(LockstepNode):
         Param("stiffness_owner", "", "the node whose stiffness (/dmp/stiffness, mode tele: /stiffness/joint) is "
               "obeyed; '' = the first publisher seen", read_only=True),
         Param("ownership", True, "obey one commander per command input (setpoints, stiffness; docs/RELIABILITY.md"
-              "#command-ownership); false: every publisher (for input-injection campaigns)", read_only=True),
+              "#command-ownership); false: every publisher (for input-injection campaigns)", safety=True),
         Param("ownership_check_rate", 10.0, "rate of the DDS-graph check of the inputs' publishers", min=0.5,
               max=100.0, unit="Hz", read_only=True),
         Param("lockstep_upstream", [], "lockstep: peers whose setpoint/stiffness each tick waits for, e.g. "
