@@ -43,6 +43,8 @@ NOT_A_BOUND = {
     ("bag_recorder", "max_duration"): "recording length",
     ("bag_recorder", "max_drain"): "recorder batching",
     ("emg_publisher", "max_amplitude"): "synthetic signal amplitude",
+    ("emg_publisher", "lsl_timeout_s"): "how long to wait for an LSL stream before it counts as lost (the "
+                                        "estimator's stale_s bounds what reaches the robot)",
     ("emg_publisher", "max_burst_chunks"): "sensor stream catch-up after a stall",
     ("bag_player", "wait_timeout"): "waiting for subscribers before playback",
     ("bag_player", "ack_timeout"): "waiting for acknowledgements at the end",

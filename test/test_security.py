@@ -210,6 +210,8 @@ def subscribed_and_served() -> dict[str, set[str]]:
 #: the non-literal subscriptions of the code and the text that explains each in the doc
 DYNAMIC = {("bag_recorder", "<topic>"): "`topics`", ("impedance_bridge", "<topic>"): "`/stiffness/joint`",
            ("fake_baxter", "<topic>"): "`/robot/set_super_enable`",
+           ("fake_baxter", "<stiffness_topic>"): "`marker_stiffness_topic`",
+           ("impedance_bridge", "<js_topic>"): "`joint_states_topic`",
            ("teleop_demonstrator", "<p['start_topic']>"): "`start_topic`"}
 
 
