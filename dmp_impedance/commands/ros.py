@@ -434,8 +434,14 @@ def run_topic_list(args: argparse.Namespace) -> int:
 
     with Session() as s:
         topics = s.settled(lambda: sorted(s.node.get_topic_names_and_types()), args.spin_time, args.timeout)
-    for name, types in topics:
-        if args.all or not topic_or_service_is_hidden(name):
+    return _print_names(topics, args, topic_or_service_is_hidden)
+
+
+def _print_names(names_and_types: list[tuple[str, list[str]]], args: argparse.Namespace,
+                 hidden: Any) -> int:
+    """Print ``name`` (or ``name [types]`` with ``-t``) of each entry, hidden ones only with ``-a``."""
+    for name, types in names_and_types:
+        if args.all or not hidden(name):
             print(f"{name} [{', '.join(types)}]" if args.show_types else name)
     return 0
 
@@ -447,10 +453,7 @@ def run_service_list(args: argparse.Namespace) -> int:
 
     with Session() as s:
         services = s.settled(lambda: sorted(s.node.get_service_names_and_types()), args.spin_time, args.timeout)
-    for name, types in services:
-        if args.all or not topic_or_service_is_hidden(name):
-            print(f"{name} [{', '.join(types)}]" if args.show_types else name)
-    return 0
+    return _print_names(services, args, topic_or_service_is_hidden)
 
 
 def run_node_list(args: argparse.Namespace) -> int:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import matplotlib
 
@@ -29,6 +29,18 @@ class Trace:
     t_signals: np.ndarray | None = None         # time axis of z/fz/depth if it differs from t
     extra: dict = field(default_factory=dict)
 
+
+def _save(fig: Any, note: str | None, path: str | Path) -> Path:
+    """Put ``note`` (small, at the bottom) under the figure, save it at 110 dpi, close it."""
+    if note:
+        fig.text(0.01, 0.0, note, fontsize=7, va="bottom", ha="left", wrap=True)
+        engine = fig.get_layout_engine()
+        assert isinstance(engine, ConstrainedLayoutEngine)  # subplots(constrained_layout=True)
+        engine.set(rect=(0, 0.04, 1, 0.96))
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 def plot_fig5(traces: Sequence[Trace], path: str | Path, title: str = "", *, thickness: float | None = None,
               note: str = "") -> Path:
@@ -69,15 +81,7 @@ def plot_fig5(traces: Sequence[Trace], path: str | Path, title: str = "", *, thi
     axes[-1].set_xlabel("time [s]")
     if title:
         axes[0].set_title(title)
-    if note:
-        fig.text(0.01, 0.0, note, fontsize=7, va="bottom", ha="left", wrap=True)
-        engine = fig.get_layout_engine()
-        assert isinstance(engine, ConstrainedLayoutEngine)  # subplots(constrained_layout=True)
-        engine.set(rect=(0, 0.04, 1, 0.96))
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, note, path)
 
 
 @dataclass
@@ -215,12 +219,4 @@ def plot_demonstrations(stiffness: "Spread", joints: "Spread", path: str | Path,
         ax.grid(alpha=0.3)
     if title:
         axes[0].set_title(title, fontsize=9)
-    if note:
-        fig.text(0.01, 0.0, note, fontsize=7, va="bottom", ha="left", wrap=True)
-        engine = fig.get_layout_engine()
-        assert isinstance(engine, ConstrainedLayoutEngine)  # subplots(constrained_layout=True)
-        engine.set(rect=(0, 0.04, 1, 0.96))
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, note, path)
