@@ -216,7 +216,12 @@ def test_recorded_markers_decode_and_match_fk_and_the_ellipsoid(recorded) -> Non
     assert np.all(gaps > 0) and np.all(gaps % 30_000_000 == 0)
     assert len(stamps) >= 0.8 * ((stamps[-1] - stamps[0]) // 30_000_000 + 1)
     seen = {"cut": 0, "force": 0, "torque": 0, "position": 0}
-    for arr, t in zip(arrays, stamps):
+    # the recorder subscribes topic by topic: arrays before its first (or after its last) joint
+    # state have no partner in the bag; inside that span every one must have one
+    t_first, t_last = min(js), max(js)
+    inside = [(arr, t) for arr, t in zip(arrays, stamps) if t_first <= t <= t_last]
+    assert len(inside) >= len(arrays) - 5, (len(inside), len(arrays))
+    for arr, t in inside:
         m = {x.ns: x for x in arr.markers}
         assert [(x.ns, x.type) for x in arr.markers] == list(mk.LAYOUT)
         assert all(x.header.frame_id == "base" and stamp_ns(x.header) == t for x in arr.markers)
