@@ -217,8 +217,8 @@ def test_recorded_markers_decode_and_match_fk_and_the_ellipsoid(recorded) -> Non
     assert len(stamps) >= 0.8 * ((stamps[-1] - stamps[0]) // 30_000_000 + 1)
     seen = {"cut": 0, "force": 0, "torque": 0, "position": 0}
     # the recorder subscribes topic by topic: arrays before its first (or after its last) joint
-    # state have no partner in the bag; inside that span every one must have one
-    t_first, t_last = min(js), max(js)
+    # and task state have no partner in the bag; inside that span every one must have both
+    t_first, t_last = max(min(js), min(tasks)), min(max(js), max(tasks))
     inside = [(arr, t) for arr, t in zip(arrays, stamps) if t_first <= t <= t_last]
     assert len(inside) >= len(arrays) - 5, (len(inside), len(arrays))
     for arr, t in inside:
