@@ -430,30 +430,26 @@ def run_topic_hz(args: argparse.Namespace) -> int:
 def run_topic_list(args: argparse.Namespace) -> int:
     """``topic list [-t] [-a]``: every topic in the graph (with its types; hidden ones, a name
     part starting with ``_``, only with ``--all``)."""
-    from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
-
-    with Session() as s:
-        topics = s.settled(lambda: sorted(s.node.get_topic_names_and_types()), args.spin_time, args.timeout)
-    return _print_names(topics, args, topic_or_service_is_hidden)
-
-
-def _print_names(names_and_types: list[tuple[str, list[str]]], args: argparse.Namespace,
-                 hidden: Any) -> int:
-    """Print ``name`` (or ``name [types]`` with ``-t``) of each entry, hidden ones only with ``-a``."""
-    for name, types in names_and_types:
-        if args.all or not hidden(name):
-            print(f"{name} [{', '.join(types)}]" if args.show_types else name)
-    return 0
+    return _list_graph(args, lambda node: node.get_topic_names_and_types())
 
 
 def run_service_list(args: argparse.Namespace) -> int:
     """``service list [-t] [-a]``: every service in the graph (with its types; hidden ones, a name
     part starting with ``_``, only with ``--all``)."""
+    return _list_graph(args, lambda node: node.get_service_names_and_types())
+
+
+def _list_graph(args: argparse.Namespace, query: Callable[[Any], list[tuple[str, list[str]]]]) -> int:
+    """Print ``name`` (or ``name [types]`` with ``-t``) of each entry of ``query(node)`` once the
+    graph has settled; hidden names only with ``-a``."""
     from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
     with Session() as s:
-        services = s.settled(lambda: sorted(s.node.get_service_names_and_types()), args.spin_time, args.timeout)
-    return _print_names(services, args, topic_or_service_is_hidden)
+        entries = s.settled(lambda: sorted(query(s.node)), args.spin_time, args.timeout)
+    for name, types in entries:
+        if args.all or not topic_or_service_is_hidden(name):
+            print(f"{name} [{', '.join(types)}]" if args.show_types else name)
+    return 0
 
 
 def run_node_list(args: argparse.Namespace) -> int:
