@@ -479,13 +479,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         return resp
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        # (command_timeout, speed_ratio, suppress_timeout are safety bounds, fixed at start;
+        # Baxter's own topics still change the timeout and speed ratio in use)
         with self.lock:
-            if "command_timeout" in changed:
-                self.sim.command_timeout = float(changed["command_timeout"])
-            if "speed_ratio" in changed:
-                self.sim.speed_ratio = float(changed["speed_ratio"])
-            if "suppress_timeout" in changed:
-                self.sim.p.suppress_timeout = float(changed["suppress_timeout"])
             if "initial_positions" in changed:
                 self.q0 = np.array(changed["initial_positions"], dtype=float)
             if "stall_time" in changed and self.task is not None:

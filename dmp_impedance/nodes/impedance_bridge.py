@@ -270,13 +270,7 @@ class ImpedanceBridge(LockstepNode):
         if "gap_log_threshold" in changed:
             for w in self.watch.values():
                 w.gap_threshold_s = float(changed["gap_log_threshold"])
-        if {"damping_ratio", "damping", "effort_scale", "max_extrapolation"} & changed.keys():
-            with self._lock:
-                k = self.law.K.copy()
-                self.law = self._make_law()
-                self.law.reset(k)
-
-
+        # (the law's parameters are safety bounds, fixed at start: no law to rebuild here)
 
     # ------------------------------------------------------------------ lockstep
     def _upstream_received(self, _peer: str) -> int:
