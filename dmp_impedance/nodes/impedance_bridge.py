@@ -61,9 +61,10 @@ import struct
 import sys
 import threading
 import time
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
+import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -77,7 +78,7 @@ from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
-from dmp_impedance.nodes.raw_take import GidExecutor, use_gid_take
+from dmp_impedance.nodes.polled_inputs import PolledInputs
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.torque_output import (
     OUTPUTS, BaxterOutput, Ros2ControlOutput, TorqueOutput, controller_joints_problem, controller_topic,
@@ -201,15 +202,22 @@ class ImpedanceBridge(LockstepNode):
         self._pending_ns: int | None = None
         self._sp_newest_ns = self._k_newest_ns = self._cmd_out_ns = 0
         in_qos = LOCKSTEP_QOS if self.lockstep else SENSOR_QOS
-        if self.lockstep:   # the tick: read in place (dmp_impedance.wire.cdr), no message object
-            self._js_reader = JointStateReader()
-            self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
-            self.create_subscription(JointState, js_topic, self._on_state_raw, in_qos, raw=True)
-        else:
-            self.create_subscription(JointState, js_topic, cast(Any, self._on_state), in_qos)
+        # joint states read in place (dmp_impedance.wire.cdr), no message object
+        self._js_reader = JointStateReader()
+        self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
+        # Real time: the inputs are not handled by an executor. Their subscriptions live on a
+        # hidden node that is never spun, and the control thread takes what has arrived at the
+        # start of every period (ControlInputs): one thread owns the hot path, so no callback
+        # holds the GIL when a period is due and no message costs an executor wake-up.
+        # Lockstep: the EventsExecutor calls them (each joint state is a tick).
+        self.input_node = None if self.lockstep else rclpy.create_node(
+            "_impedance_bridge_input", context=self.context, start_parameter_services=False, enable_rosout=False)
+        sub_node: Any = self if self.input_node is None else self.input_node
+        js_sub = sub_node.create_subscription(JointState, js_topic, self._on_state_raw, in_qos, raw=True)
         # command ownership (dmp_impedance.ownership): one owner per input, from the DDS graph (at
-        # ownership_check_rate) and the publisher GID of each message (GidExecutor's takes)
+        # ownership_check_rate) and the publisher GID of each message (GidTake's takes)
         self.owned: dict[str, OwnedInput] = {}
+        subs: dict[str, Any] = {}
         for key, msg_type, topic, cb, owner in (
                 ("setpoint", JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, "setpoint_owner"),
                 ("plan_stiffness", JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, "stiffness_owner"),
@@ -217,12 +225,17 @@ class ImpedanceBridge(LockstepNode):
             # rclpy 7.1.6's EventsExecutor (lockstep) fails on callbacks that take the message
             # info ("SystemError: null argument to internal routine"): none there
             callback: Any = (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb
-            sub = self.create_subscription(msg_type, topic, callback, in_qos)
-            if not self.lockstep:
-                use_gid_take(sub)
-            self.owned[key] = OwnedInput(self, topic, self.params[owner], sub,
+            subs[key] = sub_node.create_subscription(msg_type, topic, callback, in_qos)
+            self.owned[key] = OwnedInput(self, topic, self.params[owner], subs[key],
                                          enabled=bool(self.params["ownership"]))
-        self.create_timer(1.0 / self.params["ownership_check_rate"], self._check_ownership)
+        stiffness_key = "tele_stiffness" if self.params["mode"] == "tele" else "plan_stiffness"
+        self.inputs = None if self.lockstep else PolledInputs(
+            raw=[(js_sub, self._on_state_raw)],
+            messages=[(subs["setpoint"], self._on_setpoint),
+                      (subs[stiffness_key], getattr(self, f"_on_{stiffness_key}"))],
+            reject=lambda topic, exc: self.reject("malformed", f"message on {topic} could not be deserialized: {exc}"))
+        if self.lockstep:   # real time: the control thread refreshes ownership (see _control_loop)
+            self.create_timer(1.0 / self.params["ownership_check_rate"], self._check_ownership)
         self.create_service(Trigger, "~/release_owner", self._srv_release_owner)
         self.output: TorqueOutput = (
             Ros2ControlOutput(self.names, self.params["controller_name"], self.params["controller_joints"])
@@ -230,15 +243,22 @@ class ImpedanceBridge(LockstepNode):
         self.pub = self.create_publisher(self.output.msg_type, self.output.topic,
                                          LOCKSTEP_QOS if self.lockstep else COMMAND_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS)
-        self._status_lock = threading.Lock()     # the control thread and the timer both publish it
-        self.create_timer(1.0 / self.params["status_rate"], self._publish_status)
+        self._status_lock = threading.Lock()     # the control thread and the service both publish it
         self.dt = 1.0 / self.params["control_rate"]
         self._periodic = PeriodicLoop(self.dt)   # wall-clock pacing of the control loop
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
         # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
-        # and a torque held that long destabilises the damping term. Subscriptions stay on the
-        # executor; the shared state is plain numpy arrays replaced under a lock.
-        self._lock = threading.Lock()
+        # and a torque held that long destabilises the damping term. The same thread takes the
+        # inputs (PolledInputs) and, after the period's command, publishes the status at
+        # status_rate and reads the ownership graph at ownership_check_rate, so the executor
+        # thread (services, parameters) rarely needs the GIL. Lockstep: timers on sim time.
+        self._status_every = max(1, round(self.params["control_rate"] / self.params["status_rate"]))
+        self._ownership_every = max(1, round(self.params["control_rate"] / self.params["ownership_check_rate"]))
+        if self.lockstep:
+            self.create_timer(1.0 / self.params["status_rate"], self._publish_status)
+        # the state shared with the executor thread (status, ~/release_owner): re-entrant, as
+        # the input handlers take it inside the control thread's period
+        self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._control_loop, name="impedance_control", daemon=True)
         if self.lockstep:
@@ -252,11 +272,6 @@ class ImpedanceBridge(LockstepNode):
             f"{'lockstep' if self.lockstep else f'{self.dt * 1e3:.3g} ms'} "
             f"control period, K in "
             f"[{self.mapping.k_min.min():.1f}, {self.mapping.k_max.max():.1f}] N m/rad")
-
-    def make_executor(self) -> Any:
-        """Lockstep: the EventsExecutor; else a SingleThreadedExecutor whose takes of the owned
-        inputs carry the publisher GID (:class:`GidExecutor`)."""
-        return super().make_executor() if self.lockstep else GidExecutor()
 
     def _make_law(self) -> JointImpedanceLaw:
         p = self.params
@@ -320,8 +335,9 @@ class ImpedanceBridge(LockstepNode):
     def _check_ownership(self) -> None:
         """The ownership timer: the inputs' publishers from the graph; a status on a change."""
         changed = False
-        for o in self.owned.values():
-            changed = o.refresh() or changed
+        with self._lock:
+            for o in self._owned_inputs():
+                changed = o.refresh() or changed
         if changed:
             for o in self._owned_inputs():
                 if o.own.held:
@@ -335,11 +351,12 @@ class ImpedanceBridge(LockstepNode):
 
     def _srv_release_owner(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         parts = []
-        for key, o in self.owned.items():
-            old = o.own.owner_node or "none"
-            o.own.release()
-            o.refresh()
-            parts.append(f"{key}: {old} -> {o.own.owner_node or 'none (next first publisher)'}")
+        with self._lock:   # the control thread checks each message against the owner
+            for key, o in self.owned.items():
+                old = o.own.owner_node or "none"
+                o.own.release()
+                o.refresh()
+                parts.append(f"{key}: {old} -> {o.own.owner_node or 'none (next first publisher)'}")
         resp.success = True
         resp.message = "owners released; " + "; ".join(parts)
         reason = self._intrusion()
@@ -372,20 +389,21 @@ class ImpedanceBridge(LockstepNode):
         self._accept_state(np.asarray(msg.position)[idx], np.asarray(msg.velocity)[idx], msg.header.stamp.sec,
                            msg.header.stamp.nanosec, info)
 
-    def _on_state_raw(self, raw: bytes) -> None:
-        """Lockstep: a joint state as bytes; a name list seen before is not parsed again."""
+    def _on_state_raw(self, raw: bytes, info: Any = None) -> None:
+        """A joint state as CDR bytes (``info``: its message info, None in lockstep); a name
+        list seen before is not parsed again."""
         view = self._js_reader.read(raw)
         known = None if view is None else self._js_index.get(view[0])
         if view is None or known is None or len(view[1]) != known[1] or len(view[2]) != known[1]:
             msg = self.deserialize_or_reject(raw, JointState, "joint_states", "joint state")
             if msg is None:
                 return
-            self._on_state(msg, None)
+            self._on_state(msg, info)
             if view is not None and self._state_index is not None and self._state_index[0] == tuple(msg.name):
                 self._js_index[view[0]] = (np.array(self._state_index[1]), len(msg.name))
             return
         sec, nanosec = _STAMP.unpack_from(raw, 4)
-        self._accept_state(view[1][known[0]], view[2][known[0]], sec, nanosec, None)
+        self._accept_state(view[1][known[0]], view[2][known[0]], sec, nanosec, info)
 
     def _accept_state(self, q: np.ndarray, qd: np.ndarray, sec: int, nanosec: int, info: Any) -> None:
         """Validate and record one joint state (joint order of the bridge)."""
@@ -490,21 +508,32 @@ class ImpedanceBridge(LockstepNode):
         return self._periodic.skipped
 
     def _control_loop(self) -> None:
+        """Real time: one period per wake-up: take the inputs that arrived, compute and publish
+        the command; after it, the status (every ``_status_every`` periods) and the ownership
+        graph (every ``_ownership_every``)."""
         loop = self._periodic
         loop.enter()
         loop.anchor()
+        inputs = self.inputs
+        assert inputs is not None
+        k = 0
         while not self._stop.is_set() and self.context.ok():
             try:
                 with self._lock:
+                    inputs.poll()
                     payload, changed = self._on_timer()
                 # publish outside the lock: a publish that blocks in the middleware must never
-                # keep the subscription callbacks from recording fresh inputs
+                # keep the service thread from reading the status
                 if payload is not None:
                     self.pub.publish(payload)
                     self.commands_sent += 1
+                k += 1
                 if changed:
                     self._log_transition()
+                if changed or k % self._status_every == 0:
                     self._publish_status()
+                if k % self._ownership_every == 0:
+                    self._check_ownership()
             except Exception as exc:  # noqa: BLE001 - never let the loop die silently: log, keep the watchdogs
                 if not self.context.ok():
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
@@ -519,6 +548,9 @@ class ImpedanceBridge(LockstepNode):
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
+        if self.inputs is not None and self.input_node is not None and not self._thread.is_alive():
+            self.inputs.close()
+            self.input_node.destroy_node()
         release = self._release() if self.context.ok() else None
         if release is not None:
             # a forward controller would apply the last torque for good: zero, delivered (reliable)
