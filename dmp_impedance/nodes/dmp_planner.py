@@ -48,7 +48,7 @@ from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 from dmp_impedance.experiment.goals import goal_problem
 from dmp_impedance.lockstep import FOREVER_NS
-from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
@@ -199,6 +199,12 @@ class DmpPlanner(LockstepNode):
             self.skill.set_tau(self._tau())
         self.get_logger().info(f"goal updated: {changed}")
         self._publish_status()
+
+    def make_executor(self) -> Any:
+        """rclpy's EventsExecutor, in real time too: the planner's work is one timer at
+        ``setpoint_rate`` and the joint states; the SingleThreadedExecutor spent more CPU on
+        its wait sets than the plan and the publications (py-spy of a trial)."""
+        return lockstep_executor()
 
     # ------------------------------------------------------------------ inputs
     def _on_joint_states(self, msg: JointState) -> None:
