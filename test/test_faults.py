@@ -185,8 +185,9 @@ def test_qos_of_every_publisher_subscriber_pair_matches(faults) -> None:
     for topic in RECORDED:
         rec = [i for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == "bag_recorder"]
         assert [i.qos_profile.reliability.name for i in rec] == ["RELIABLE"], (topic, rec)
+    # (the bridge's control thread takes its inputs from a hidden node of its own: nodes/polled_inputs.py)
     bridge_in = [i for i in node.get_subscriptions_info_by_topic("/robot/joint_states")
-                 if i.node_name == "impedance_bridge"]
+                 if i.node_name in ("impedance_bridge", "_impedance_bridge_input")]
     assert [i.qos_profile.reliability.name for i in bridge_in] == ["BEST_EFFORT"]
 
 
