@@ -31,8 +31,9 @@ Status: ``/impedance_bridge/status`` (diagnostic_msgs/DiagnosticStatus, latched;
 of state and at ``status_rate``): ``message`` = state, WAITING (no setpoint / joint states yet),
 TRACKING, HOLDING (setpoint or stiffness stale) or NO_STATE (joint states stale); values: state,
 reason (the stale inputs), hold/no-state episode counters, commands sent, output, releases
-(zero-effort commands of ``output: ros2_control``), control periods skipped, rejected inputs
-and, per input, its age [s], message count, gap count and longest gap [s]. Every receive gap
+(zero-effort commands of ``output: ros2_control``), control periods skipped, the control
+loop's wake-up lateness (p50 and p99 over its newest 4096 periods [ms]: time from a period's
+deadline to its start), rejected inputs and, per input, its age [s], message count, gap count and longest gap [s]. Every receive gap
 longer than ``gap_log_threshold`` is logged when the message that ends it arrives, with the
 stamps of that message and of the one before it (see
 :mod:`dmp_impedance.inputs`: tells a publisher that sent nothing from a late delivery).
@@ -561,8 +562,11 @@ class ImpedanceBridge(LockstepNode):
             self.pub.wait_for_all_acked(Duration(seconds=1.0))
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
         # print, not the rclpy logger: the context is already shut down when close() runs
+        late = "" if self.lockstep else (
+            f"; wake-up lateness p50 {_ms(self._periodic.lateness_percentile(50))} ms, "
+            f"p99 {_ms(self._periodic.lateness_percentile(99))} ms")
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
-              f"{self.periods_skipped}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
+              f"{self.periods_skipped}{late}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
 
     def _on_timer(self) -> tuple[bytes | None, bool]:
         """One control period (called with the lock held): (torque command bytes to publish or
@@ -631,6 +635,8 @@ class ImpedanceBridge(LockstepNode):
                 "no_state_episodes": self.no_state_episodes, "commands_sent": self.commands_sent,
                 "output": self.params["output"], "releases": self.releases,
                 "periods_skipped": self.periods_skipped, "rejected": sum(self.rejections.values()),
+                "period_lateness_p50_ms": _ms(self._periodic.lateness_percentile(50)),
+                "period_lateness_p99_ms": _ms(self._periodic.lateness_percentile(99)),
                 "hold_reason": reason if state == HOLDING else "",
                 "k": ",".join(f"{v:.4g}" for v in self.law.K), "q_hold": ",".join(f"{v:.6f}" for v in self.q_hold),
             }
@@ -662,6 +668,11 @@ def _info_times(info: Any) -> tuple[float, float, float]:
     if not info:
         return math.nan, math.nan, math.nan
     return info["source_timestamp"] * 1e-9, info["received_timestamp"] * 1e-9, time.time()
+
+
+def _ms(seconds: float) -> str:
+    """``seconds`` in ms with 3 decimals ("nan" when not known)."""
+    return f"{seconds * 1e3:.3f}"
 
 
 def _stamp_s(msg: Any) -> float:

@@ -14,6 +14,11 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
+
+#: periods whose wake-up lateness :class:`PeriodicLoop` keeps (the newest ones)
+LATENESS_WINDOW = 4096
+
 
 def name_native_thread() -> None:
     """Give the calling OS thread its Python thread name (``top -H``, /proc/<pid>/task/*/comm).
@@ -42,6 +47,10 @@ class PeriodicLoop:
         self.skipped = 0
         self.t0 = time.monotonic()
         self.n = 0
+        #: wake-up lateness of the newest periods of :meth:`wait` [s]: time from a period's
+        #: deadline to the moment the loop runs it (ring buffer, :data:`LATENESS_WINDOW` long)
+        self.lateness = np.zeros(LATENESS_WINDOW)
+        self.wakeups = 0
 
     def enter(self, logger: Any = None, priority: int = 0, what: str = "thread") -> None:
         """Set up the calling thread (call first thing in the loop's thread): its OS name
@@ -90,3 +99,11 @@ class PeriodicLoop:
                 self.skipped += missed
                 self.n += missed
             time.sleep(0)
+        self.lateness[self.wakeups % LATENESS_WINDOW] = time.monotonic() - (self.t0 + self.n * self.period)
+        self.wakeups += 1
+
+    def lateness_percentile(self, q: float) -> float:
+        """The ``q``-th percentile of the wake-up lateness over the newest periods [s] (NaN
+        before the first)."""
+        n = min(self.wakeups, LATENESS_WINDOW)
+        return float(np.percentile(self.lateness[:n], q)) if n else float("nan")
