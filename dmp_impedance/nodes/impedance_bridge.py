@@ -34,8 +34,9 @@ reason (the stale inputs), hold/no-state episode counters, commands sent, output
 (zero-effort commands of ``output: ros2_control``), control periods skipped, the control
 loop's wake-up lateness (p50 and p99 over its newest 4096 periods [ms]: time from a period's
 deadline to its start), rejected inputs and, per input, its age [s], message count, gap
-count and longest gap [s]. Every receive gap longer than ``gap_log_threshold`` is logged when the message that ends it arrives, with the
-stamps of that message and of the one before it (see
+count and longest gap [s]. Every receive gap longer than ``gap_log_threshold`` is logged
+when the message that ends it arrives, with the stamps of that message and of the one before
+it (see
 :mod:`dmp_impedance.inputs`: tells a publisher that sent nothing from a late delivery).
 
 Command ownership (docs/RELIABILITY.md#command-ownership, :mod:`dmp_impedance.ownership`): the
