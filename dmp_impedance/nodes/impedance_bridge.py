@@ -129,9 +129,9 @@ class ImpedanceBridge(LockstepNode):
         Param("joint_states_topic", topics.JOINT_STATES, "measured joint states (sensor_msgs/JointState with "
               "position and velocity, any joint order; ros2_control's joint_state_broadcaster: /joint_states)",
               read_only=True),
-        Param("realtime_priority", 0, "1..99: the control thread runs SCHED_FIFO at this priority (needs "
-              "CAP_SYS_NICE or an rtprio limit, else a warning and normal scheduling); 0 = normal scheduling",
-              min=0, max=99, read_only=True),
+        Param("realtime_priority", 50, "1..99: the control thread runs SCHED_FIFO at this priority (as "
+              "ros2_control_node's loop; needs CAP_SYS_NICE or an rtprio limit, else a warning and normal "
+              "scheduling); 0 = normal scheduling", min=0, max=99, read_only=True),
         Param("status_rate", 10.0, "rate of /impedance_bridge/status (also sent on every state change)",
               min=0.1, max=100.0, unit="Hz", read_only=True),
         Param("gap_log_threshold", 0.05, "an input receive gap longer than this is logged and counted",
