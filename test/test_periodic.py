@@ -1,0 +1,45 @@
+"""PeriodicLoop (nodes/periodic.py): absolute deadlines, skipped periods, the lateness record."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from dmp_impedance.nodes.periodic import LATENESS_WINDOW, PeriodicLoop
+
+
+def test_lateness_is_recorded_per_wakeup_and_never_negative() -> None:
+    loop = PeriodicLoop(0.001)
+    assert math.isnan(loop.lateness_percentile(99))
+    loop.anchor()
+    for _ in range(50):
+        loop.wait()
+    assert loop.wakeups == 50
+    late = loop.lateness[:50]
+    # time.sleep never returns before its deadline, and a skipped period's lateness is measured
+    # from the deadline of the period actually run: every value is >= 0
+    assert np.all(late >= 0.0)
+    assert loop.lateness_percentile(0) == late.min() and loop.lateness_percentile(100) == late.max()
+
+
+def test_a_stall_skips_the_periods_already_past_and_counts_them() -> None:
+    loop = PeriodicLoop(0.001)
+    loop.anchor()
+    loop.wait()                 # returns at or after the deadline of period 1
+    skipped = loop.skipped
+    n_before = loop.n
+    time.sleep(0.0105)          # the thread is held up: at least 9 more deadlines pass
+    loop.wait()
+    assert loop.skipped - skipped >= 9
+    assert loop.n - n_before == 1 + loop.skipped - skipped    # the periods past are skipped, not run
+    assert loop.lateness[1] >= 0.0
+
+
+def test_the_lateness_window_is_a_ring() -> None:
+    loop = PeriodicLoop(1e-6)       # every deadline already past: no sleeping
+    loop.anchor()
+    for _ in range(LATENESS_WINDOW + 10):
+        loop.wait()
+    assert loop.wakeups == LATENESS_WINDOW + 10
+    assert np.isfinite(loop.lateness_percentile(50))
