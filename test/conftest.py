@@ -5,6 +5,7 @@ host, so parallel runs (and other sessions on the machine) never cross-talk.
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -18,6 +19,13 @@ from dmp_impedance.testing.ros_env import isolated_env, next_domain
 # environment) runs with the package's Fast DDS profile, as the nodes do by default; set before
 # any participant exists (Fast DDS reads the file once per process).
 apply_dds_profile()
+
+# A child that a test starts without an isolated environment of its own (a CLI that fails before
+# any node, say) would sit on domain 0 (the demo: 100 + pid % 100), where another pytest-xdist
+# worker's child could be too: default both to a domain of this worker's share
+# (dmp_impedance.testing.ros_env). Tests that want a domain of their own still take one.
+for _key in ("ROS_DOMAIN_ID", "DMP_IMPEDANCE_DOMAIN_ID"):
+    os.environ.setdefault(_key, str(next_domain()))
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent

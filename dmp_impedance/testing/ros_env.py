@@ -3,6 +3,10 @@
 Every ROS process of a test runs on its own ``ROS_DOMAIN_ID`` with discovery limited to this
 host, so parallel runs (and other sessions on the machine) never cross-talk. Tests take domains
 20..99: clear of the default domain 0 and of the demo's 100..199.
+
+Under pytest-xdist (``pytest -n N``; the worker ``gwK`` of N has ``PYTEST_XDIST_WORKER=gwK`` and
+``PYTEST_XDIST_WORKER_COUNT=N`` in its environment, and so have its children) worker K takes only
+the ids 20 + K + N*j: two workers never share a domain, however many each uses.
 """
 from __future__ import annotations
 
@@ -10,12 +14,28 @@ import itertools
 import os
 import random
 
-_domains = itertools.count(random.Random(os.getpid()).randrange(0, 80))
+FIRST, COUNT = 20, 80   # test domains FIRST .. FIRST + COUNT - 1
+
+
+def worker_slot(environ: dict[str, str] | None = None) -> tuple[int, int]:
+    """(index K, count N) of this pytest-xdist worker; (0, 1) outside xdist."""
+    e = os.environ if environ is None else environ
+    name, count = e.get("PYTEST_XDIST_WORKER", ""), e.get("PYTEST_XDIST_WORKER_COUNT", "")
+    if not (name.startswith("gw") and name[2:].isdigit() and count.isdigit() and int(count) > 0):
+        return 0, 1
+    k, n = int(name[2:]), int(count)
+    if not 0 <= k < n <= COUNT:
+        raise RuntimeError(f"pytest-xdist worker {name} of {count}: at most {COUNT} workers have test domains")
+    return k, n
+
+
+_domains = itertools.count(random.Random(os.getpid()).randrange(0, COUNT))
 
 
 def next_domain() -> int:
-    """The next test domain id, 20..99 (the start is drawn per process)."""
-    return 20 + next(_domains) % 80
+    """The next test domain id, 20..99, of this worker's share (the start is drawn per process)."""
+    k, n = worker_slot()
+    return FIRST + k + n * (next(_domains) % (COUNT // n))
 
 
 def isolated_env(domain: int | None = None, base: dict[str, str] | None = None) -> dict[str, str]:
