@@ -64,3 +64,20 @@ def demo():
     from dmp_impedance.robot.task import CuttingObject
 
     return CuttingObject.load("demo_object")
+
+
+# --------------------------------------------------------------------------- pytest-xdist order
+#: the modules that take longest (their own figures: about 30 s and more of one core each), run
+#: first on pytest-xdist workers so that none of them starts last and leaves the other core idle.
+#: `tools/run.sh test` distributes whole files (--dist loadfile: a module's fixtures are set up on
+#: one worker, once) in this order; the order changes no result.
+LONGEST_FIRST = ("test_demo_e2e", "test_fuzz", "test_faults", "test_bag_nodes", "test_ros_cli",
+                 "test_planner_bridge", "test_emg_nodes", "test_launch_files", "test_lsl")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist, the modules of :data:`LONGEST_FIRST` first (stable sort)."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))

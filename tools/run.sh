@@ -2,7 +2,8 @@
 # One entry point for a fresh machine (Debian/Ubuntu x86_64, Python >= 3.11, no ROS):
 #   bash tools/run.sh demo [ARGS...]   install everything, then run the main job
 #   bash tools/run.sh test [ARGS...]   install everything, run the static gates (tools/gates.sh:
-#                                      ruff, mypy; seconds), then the whole test suite
+#                                      ruff, mypy; seconds), then the whole test suite on two
+#                                      pytest-xdist workers (ARGS go to pytest; -n 0: one process)
 # Installing is idempotent: a virtual environment `.venv` at the checkout root gets the pinned
 # requirements (ROS 2 Jazzy wheels included) and this package in editable mode; it is redone
 # only when requirements.txt, constraints.txt or setup.py change. `test` and `install` also
@@ -76,5 +77,6 @@ case "$cmd" in
   demo) exec "$venv/bin/dmp-impedance" demo "$@" ;;
   test)
     bash "$root/tools/gates.sh" || { echo "[run.sh] a static gate failed: tests not run" >&2; exit 1; }
-    exec "$venv/bin/python" -m pytest "$@" ;;
+    # two workers (pytest-xdist; `-n 0` in ARGS runs in this one process), whole files each
+    exec "$venv/bin/python" -m pytest -n 2 --dist loadfile --no-loadscope-reorder "$@" ;;
 esac
