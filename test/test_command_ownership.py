@@ -138,8 +138,12 @@ def logs(stack) -> str:
 
 
 def wait_tracking(w: Watch, timeout: float = 30.0) -> bool:
-    return w.wait(timeout, state="TRACKING", owner="/commander", stiffness_owner="/commander",
-                  robot_mode="torque", robot_command_owner="/impedance_bridge", robot_hold_reason="")
+    """Until the bridge tracks the commander, the robot obeys the bridge, and the watch has a joint
+    state (its best-effort subscription can match after the latched statuses on a busy machine:
+    the tests copy ``w.q`` next)."""
+    return (w.wait(timeout, state="TRACKING", owner="/commander", stiffness_owner="/commander",
+                   robot_mode="torque", robot_command_owner="/impedance_bridge", robot_hold_reason="")
+            and w.spin_until(lambda: len(w.q_seen) > 0, timeout))
 
 
 def hold_torque_matches(w: Watch, k_safe: np.ndarray) -> tuple[bool, str]:
