@@ -66,18 +66,59 @@ def demo():
     return CuttingObject.load("demo_object")
 
 
-# --------------------------------------------------------------------------- pytest-xdist order
-#: the modules that take longest (their own figures: about 30 s and more of one core each), run
-#: first on pytest-xdist workers so that none of them starts last and leaves the other core idle.
-#: `tools/run.sh test` distributes whole files (--dist loadfile: a module's fixtures are set up on
-#: one worker, once) in this order; the order changes no result.
-LONGEST_FIRST = ("test_demo_e2e", "test_fuzz", "test_faults", "test_bag_nodes", "test_ros_cli",
-                 "test_planner_bridge", "test_emg_nodes", "test_launch_files", "test_lsl")
+# --------------------------------------------------------------------------- pytest-xdist workers
+# `tools/run.sh test` runs the suite on two pytest-xdist workers, whole modules each (--dist
+# loadfile: a module's fixtures are set up once, on one worker; pytest-xdist 3.8's loadgroup does
+# not group under pytest 9, which names items by `_id`), the workers taking modules in the
+# collection order set here. The two stacks that take more than a core each (HEAVY) must never run
+# beside a module whose nodes run in real time (REALTIME): on two cores such a stack is starved
+# (a 100 Hz stream was seen at 24 Hz beside test_faults), beside a busy loop (the lockstep demo,
+# another real-time stack) it is not. A lock held for the whole module (cpu_share: fcntl.flock,
+# HEAVY exclusive, REALTIME shared) makes sure of it; the order makes the waits for it short:
+# the HEAVY modules first, one after the other on one worker, beside the lockstep demo and the
+# modules without real-time nodes on the other, then the REALTIME modules, longest first.
+# Outside pytest-xdist none of this applies. The order changes no result.
+HEAVY = ("test_faults", "test_fuzz")
+#: modules whose nodes run in real time (their assertions need the machine to keep up), longest first
+REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_nodes", "test_launch_files",
+            "test_lsl", "test_fake_baxter", "test_markers", "test_packaging", "test_command_ownership",
+            "test_ros2_control_output", "test_safety_bounds", "test_bag_filter", "test_lockstep")
+#: the first modules taken: HEAVY[0] by one worker, the demo and the next by the other (a worker
+#: takes another module when it has two tests left), HEAVY[1] by the first when it gets there
+FIRST = (HEAVY[0], "test_demo_e2e", "test_cut_prediction", HEAVY[1])
+
+
+def _xdist_worker() -> bool:
+    return bool(os.environ.get("PYTEST_XDIST_WORKER"))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under pytest-xdist, the modules of :data:`LONGEST_FIRST` first (stable sort)."""
-    if not os.environ.get("PYTEST_XDIST_WORKER"):
+    """Under pytest-xdist: FIRST, the modules without real-time nodes, then REALTIME (stable sort)."""
+    if not _xdist_worker():
         return
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))
+    first = {name: i for i, name in enumerate(FIRST)}
+    realtime = {name: i for i, name in enumerate(REALTIME)}
+
+    def rank(item: pytest.Item) -> tuple[int, int]:
+        stem = item.path.stem
+        if stem in first:
+            return 0, first[stem]
+        return (2, realtime[stem]) if stem in realtime else (1, 0)
+
+    items.sort(key=rank)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cpu_share(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """Under pytest-xdist, the module holds the lock ``cpu.lock`` (in the run's base directory,
+    shared by the workers) exclusively if it is HEAVY, shared if it is REALTIME, for all its
+    tests (set up before, torn down after its other module fixtures)."""
+    stem = request.path.stem
+    if not _xdist_worker() or (stem not in HEAVY and stem not in REALTIME):
+        yield
+        return
+    import fcntl
+
+    with open(tmp_path_factory.getbasetemp().parent / "cpu.lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX if stem in HEAVY else fcntl.LOCK_SH)
+        yield

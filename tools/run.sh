@@ -77,6 +77,7 @@ case "$cmd" in
   demo) exec "$venv/bin/dmp-impedance" demo "$@" ;;
   test)
     bash "$root/tools/gates.sh" || { echo "[run.sh] a static gate failed: tests not run" >&2; exit 1; }
-    # two workers (pytest-xdist; `-n 0` in ARGS runs in this one process), whole files each
+    # two workers (pytest-xdist; `-n 0` in ARGS runs in this one process), whole modules each, in
+    # the order test/conftest.py sets (which also keeps some modules from running side by side)
     exec "$venv/bin/python" -m pytest -n 2 --dist loadfile --no-loadscope-reorder "$@" ;;
 esac
