@@ -74,18 +74,19 @@ def demo():
 # beside a module whose nodes run in real time (REALTIME): on two cores such a stack is starved
 # (a 100 Hz stream was seen at 24 Hz beside test_faults), beside a busy loop (the lockstep demo,
 # another real-time stack) it is not. A lock held for the whole module (cpu_share: fcntl.flock,
-# HEAVY exclusive, REALTIME shared) makes sure of it; the order makes the waits for it short:
-# the HEAVY modules first, one after the other on one worker, beside the lockstep demo and the
-# modules without real-time nodes on the other, then the REALTIME modules, longest first.
+# HEAVY exclusive, REALTIME shared) makes sure of it; the order keeps the waits for it short:
+# test_faults beside the modules without nodes, then test_fuzz beside the lockstep demo (both at
+# once took the demo from ~110 s to 177 s), then the REALTIME modules, longest first.
 # Outside pytest-xdist none of this applies. The order changes no result.
 HEAVY = ("test_faults", "test_fuzz")
 #: modules whose nodes run in real time (their assertions need the machine to keep up), longest first
 REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_nodes", "test_launch_files",
             "test_lsl", "test_fake_baxter", "test_markers", "test_packaging", "test_command_ownership",
             "test_ros2_control_output", "test_safety_bounds", "test_bag_filter", "test_lockstep")
-#: the first modules taken: HEAVY[0] by one worker, the demo and the next by the other (a worker
-#: takes another module when it has two tests left), HEAVY[1] by the first when it gets there
-FIRST = (HEAVY[0], "test_demo_e2e", "test_cut_prediction", HEAVY[1])
+#: the collection order: groups of modules (in the listed order inside a group); the modules
+#: named nowhere (no nodes, seconds each) go where None is
+ORDER = ((HEAVY[0],), ("test_cut_prediction", "test_demo_inputs", "test_several_demos", "test_security", None),
+         (HEAVY[1], "test_demo_e2e"), REALTIME)
 
 
 def _xdist_worker() -> bool:
@@ -93,19 +94,11 @@ def _xdist_worker() -> bool:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under pytest-xdist: FIRST, the modules without real-time nodes, then REALTIME (stable sort)."""
+    """Under pytest-xdist: the modules in ORDER (stable sort)."""
     if not _xdist_worker():
         return
-    first = {name: i for i, name in enumerate(FIRST)}
-    realtime = {name: i for i, name in enumerate(REALTIME)}
-
-    def rank(item: pytest.Item) -> tuple[int, int]:
-        stem = item.path.stem
-        if stem in first:
-            return 0, first[stem]
-        return (2, realtime[stem]) if stem in realtime else (1, 0)
-
-    items.sort(key=rank)
+    rank = {name: (g, i) for g, names in enumerate(ORDER) for i, name in enumerate(names)}
+    items.sort(key=lambda item: rank.get(item.path.stem, rank[None]))
 
 
 @pytest.fixture(scope="module", autouse=True)
