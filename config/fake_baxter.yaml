@@ -21,7 +21,7 @@ fake_baxter:
     wall_damping: 20.0             # N m s/rad
     task_object: ""                # "", demo_object, hard_object or a YAML path
     stall_time: 0.5                # s
-    steps_per_wake: 1              # physics steps per thread wake-up
+    steps_per_wake: 20             # at most this many physics steps per thread wake-up
     realtime_priority: 0           # 1..99: SCHED_FIFO physics thread (needs CAP_SYS_NICE)
     max_lag: 0.1                   # s
     marker_rate: 30.0              # Hz, /robot/markers (0 = off; docs/FAKE_BAXTER.md#markers)

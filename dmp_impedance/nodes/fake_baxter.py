@@ -36,6 +36,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import ParameterType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -78,7 +79,12 @@ LOCKSTEP_REPORT_S = 0.05       # lockstep: a step that waits this long (wall) is
 _NAME_CACHE_SIZE = 64          # validated joint-name lists remembered (beyond: validated every time)
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 MARKER_STIFFNESS_LAG_NS = 10_000_000   # lockstep: the ellipsoid uses the stiffness stamped >= 10 ms earlier
-MARKER_QUEUE = 8               # marker states waiting for the executor thread (beyond: the oldest is dropped)
+#: real time: the joint command subscription (best-effort keep-last 64: every command received
+#: between two wake-ups of the physics thread, up to steps_per_wake = 20 of them at 1 kHz, waits
+#: in the reader's queue; a lost one is replaced by the next one 1 ms later)
+COMMAND_IN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64, reliability=ReliabilityPolicy.BEST_EFFORT,
+                            durability=DurabilityPolicy.VOLATILE)
+MARKER_QUEUE = 8               # marker states waiting for the markers thread (beyond: the oldest is dropped)
 
 
 def _check_marker_rate(value: float) -> str | None:
@@ -140,8 +146,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "hard_object) or a YAML path; changing it at run time puts a fresh block", check=_check_object),
         Param("stall_time", 0.5, "task: 'stalled' after this long in contact without progress", min=0.01,
               max=60.0, unit="s"),
-        Param("steps_per_wake", 1, "physics steps per wake-up of the physics thread (1 = wake every "
-              "1 ms; 2 halves the wake-ups, commands then act up to 1 ms later)", min=1, max=20, read_only=True),
+        Param("steps_per_wake", 20, "real time: at most this many physics steps per wake-up of the physics "
+              "thread. It wakes at every step that publishes (joint_states rate, /clock while listened to, "
+              "/robot/state) and at least every steps_per_wake steps, and replays the joint commands received "
+              "since: each acts on the 1 ms step after its reception stamp, as with a wake-up every 1 ms",
+              min=1, max=20, read_only=True),
         Param("realtime_priority", 0, "SCHED_FIFO priority of the physics thread (1..99; 0 = normal "
               "scheduling). Needs CAP_SYS_NICE (root or rtprio limits); on failure a warning, normal "
               "scheduling", min=0, max=99, read_only=True),
@@ -225,10 +234,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.pub_markers = self.create_publisher(MarkerArray, topics.ROBOT_MARKERS, tick_qos)
         # subscriptions (latched-style inputs accept volatile and transient-local publishers)
         # The (up to 1 kHz) command stream is not handled by an executor: its subscription lives on
-        # a hidden node that is never spun, and the physics thread takes the newest message before
-        # every step (~1.3 us per empty poll), so a command acts on the very next 1 ms step and
-        # costs no executor wake-up. Best-effort keep-last 5: a lost command is replaced by the next
-        # one 1 ms later instead of holding it back until a reliable repair.
+        # a hidden node that is never spun: the physics thread takes the queued commands at each
+        # wake-up and applies each before the 1 ms step after its reception stamp (see _loop), so a
+        # command costs no executor wake-up. Best-effort (COMMAND_IN_QOS): a lost command is
+        # replaced by the next one 1 ms later instead of holding it back until a reliable repair.
         self.command_node = rclpy.create_node("_fake_baxter_command", context=self.context,
                                               start_parameter_services=False, enable_rosout=False)
         # Lockstep: the physics thread spins the hidden node itself (it waits for the grants and
@@ -243,7 +252,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                                      sub_node=self.command_node)
         else:
             self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
-                                                                  self._on_command, SENSOR_QOS)
+                                                                  self._on_command, COMMAND_IN_QOS)
         # command ownership (dmp_impedance.ownership): the graph at ownership_check_rate, the
         # publisher GID of every command taken by the physics thread
         self._owned = OwnedInput(self, topics.LEFT_JOINT_COMMAND, p["command_owner"], self._cmd_sub,
@@ -289,6 +298,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._steps_per_wake = int(self.params["steps_per_wake"])
         self._thread = threading.Thread(target=self._loop_guarded, name="physics", daemon=True)
         self._thread.start()
+        # real time: markers are built in their own thread (the main node's EventsExecutor, see
+        # _spin, has no guard conditions); lockstep builds them in the physics thread
+        self._marker_thread = threading.Thread(target=self._marker_loop, name="markers", daemon=True)
+        if not self.lockstep:
+            self._marker_thread.start()
         pacing = (f"lockstep with {list(self.link.book.grants) or 'no peers'}" if self.lockstep
                   else f"rtf {p['real_time_factor']}")
         self.get_logger().info(
@@ -508,35 +522,79 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         """Pace ``sim.step`` against the wall clock; publish on sim-time multiples.
 
         A :class:`PeriodicLoop` of one step's wall time (``dt / real_time_factor``), anchored at
-        the step count ``n0``: each wake-up runs every step due by then (one at a time, so each
-        publication keeps its sim stamp), then sleeps until ``steps_per_wake`` steps later. A
-        change of the real-time factor re-anchors it; so does a lag beyond ``max_lag`` (the
-        steps behind are skipped, counted in :attr:`overruns`)."""
+        the step count ``n0``: step ``n`` is due at the deadline of period ``n - n0``. The thread
+        wakes only at the steps that publish (:meth:`_next_wake`: joint_states, /clock while
+        listened to, /robot/state; at most ``steps_per_wake`` steps apart), so each publication
+        leaves at the wall time of its sim stamp. A wake-up computes every step due, one at a time,
+        and replays the joint commands received since the last one (:meth:`_take_commands`): a
+        command acts on the first step whose deadline is at or after its reception stamp, the
+        step a thread woken every 1 ms would have applied it to. A change of the real-time factor
+        re-anchors the loop; so does a lag beyond ``max_lag`` (the steps behind are skipped,
+        counted in :attr:`overruns`; the commands received meanwhile act on the next step)."""
         pacer = PeriodicLoop(self.sim.dt / float(self.params["real_time_factor"]))
         pacer.enter(self.get_logger(), int(self.params["realtime_priority"]), "physics thread")
         self._resync = True
         n0 = 0
-        sim, poll, step = self.sim, self._poll_commands, self.sim._step  # noqa: SLF001
-        rtf_t, rtf_n = time.monotonic(), sim.steps
+        sim, step, advance, apply = self.sim, self.sim._step, self._advance, self._apply_taken  # noqa: SLF001
+        monotonic, monotonic_ns, time_ns = time.monotonic, time.monotonic_ns, time.time_ns
+        rtf_t, rtf_n = monotonic(), sim.steps
+        held: list[tuple[int, bytes, Any]] = []     # commands received after the last step computed
         while self._running:
             if self._resync:
-                pacer.anchor(time.monotonic(), sim.dt / float(self.params["real_time_factor"]))
+                pacer.anchor(monotonic(), sim.dt / float(self.params["real_time_factor"]))
                 n0 = sim.steps
                 self._resync = False
-            now = time.monotonic()
+            now = monotonic()
             due = n0 + pacer.due(now)
             if (due - sim.steps) * pacer.period > self.params["max_lag"]:
                 self.overruns += 1
                 pacer.anchor(now)
                 n0 = sim.steps
                 due = n0
-            while sim.steps < due and self._running:
-                poll()
-                self._advance(step)   # one step at a time so publications keep their sim stamp
+            if sim.steps < due:
+                cmds = self._take_commands(held)
+                # deadline of step n on the system clock (the reception stamps' clock) [ns]
+                base_ns = pacer.t0 * 1e9 + (time_ns() - monotonic_ns()) - n0 * pacer.period * 1e9
+                period_ns = pacer.period * 1e9
+                i, n_cmds = 0, len(cmds)
+                while sim.steps < due and self._running:
+                    limit = base_ns + (sim.steps + 1) * period_ns
+                    while i < n_cmds and cmds[i][0] <= limit:
+                        apply(cmds[i])
+                        i += 1
+                    advance(step)   # one step at a time so publications keep their sim stamp
+                held = cmds[i:]
             if now - rtf_t >= 1.0:
                 self.rtf_measured = (sim.steps - rtf_n) * sim.dt / (now - rtf_t)
                 rtf_t, rtf_n = now, sim.steps
-            pacer.sleep_until(sim.steps + self._steps_per_wake - n0)
+            pacer.sleep_until(self._next_wake(sim.steps) - n0)
+
+    def _next_wake(self, n: int) -> int:
+        """The first step after ``n`` that publishes something on a period (joint_states,
+        /clock while listened to, /robot/state), at most ``steps_per_wake`` steps later."""
+        nxt = n + self._steps_per_wake
+        every = self._pub_every
+        nxt = min(nxt, n - n % every + every)
+        every = self._state_every
+        nxt = min(nxt, n - n % every + every)
+        if self._clock_listeners:
+            every = self._clock_every
+            nxt = min(nxt, n - n % every + every)
+        return nxt
+
+    def _take_commands(self, held: list[tuple[int, bytes, Any]]) -> list[tuple[int, bytes, Any]]:
+        """``held`` and every joint command queued now, oldest first, as ``(reception stamp
+        [ns, system clock], CDR bytes, message info)`` (stamp 0 if the middleware gives none:
+        then it acts on the next step)."""
+        out = held
+        for raw, info in (self._gid_take if self._gid_take is not None else take_serialized(self._cmd_sub)):
+            out.append((int(info.get("received_timestamp", 0)), raw, info))
+        return out
+
+    def _apply_taken(self, cmd: tuple[int, bytes, Any]) -> None:
+        """Apply one command of :meth:`_take_commands` if its publisher may command the arm."""
+        if self._owner_accepts(cmd[2]):
+            self._apply_raw_command(cmd[1])
 
     def _advance(self, step: Any) -> None:
         """One physics step (``step``: the simulator's step method) and the publications due at
@@ -625,19 +683,13 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             sec, nanosec = _STAMP.unpack_from(raw, 4)
             self._cmd_newest_ns = max(self._cmd_newest_ns, sec * 1_000_000_000 + nanosec)
 
-    def _poll_commands(self) -> None:
-        """Take every pending joint command (oldest first) and apply it.
+    def _apply_raw_command(self, raw: bytes) -> None:
+        """Validate and apply one serialized joint command.
 
         Commands are taken as CDR bytes: a message whose name section was validated before is read
         in place by :class:`JointStateReader` (no message object); any other is deserialized by
         rclpy and goes through the full validation, and its name section is remembered if valid.
         """
-        for raw, info in (self._gid_take if self._gid_take is not None else take_serialized(self._cmd_sub)):
-            if self._owner_accepts(info):
-                self._apply_raw_command(raw)
-
-    def _apply_raw_command(self, raw: bytes) -> None:
-        """Validate and apply one serialized joint command (see :meth:`_poll_commands`)."""
         view = self._cmd_reader.read(raw)
         resolved = None if view is None else self._cmd_check.by_cdr.get(view[0])
         if view is not None and resolved is not None:
@@ -712,8 +764,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         for m, (ns, kind) in zip(self._marker_msg.markers, markers.LAYOUT):
             m.header.frame_id = topics.BASE_FRAME
             m.ns, m.type, m.id = ns, kind, 0
-        self._marker_queue: deque[tuple[Any, ...]] = deque(maxlen=MARKER_QUEUE)   # physics -> executor
-        self._marker_gc = self.create_guard_condition(self._on_marker_due)
+        self._marker_queue: deque[tuple[Any, ...]] = deque(maxlen=MARKER_QUEUE)   # physics -> markers thread
+        self._marker_wake = threading.Event()   # real time: set when a marker state is queued
         self._k_lock = threading.Lock()
         self._k_samples: deque[tuple[int, np.ndarray]] = deque(maxlen=500)   # (stamp ns, K by left joint)
         if stiffness_topic:
@@ -744,7 +796,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _markers_due(self, n: int, q: np.ndarray, force: np.ndarray, tstate: np.ndarray | None) -> None:
         """Markers of step ``n``: built and published here in lockstep (deterministic: every
-        one, in order), else queued for the executor thread (up to MARKER_QUEUE; when it falls
+        one, in order), else queued for the markers thread (up to MARKER_QUEUE; when it falls
         further behind the oldest is dropped), so the ~1 ms of message building stays out of the
         1 kHz loop."""
         item = (n, q, force, tstate, self._marker_stiffness(n))
@@ -752,7 +804,20 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             self._publish_markers(*item)
         else:
             self._marker_queue.append(item)
-            self._marker_gc.trigger()
+            self._marker_wake.set()
+
+    def _marker_loop(self) -> None:
+        """Real time: publish the queued marker states whenever the physics thread queues one."""
+        name_native_thread()
+        try:
+            while self._running:
+                self._marker_wake.wait()
+                self._marker_wake.clear()
+                if self._running:
+                    self._on_marker_due()
+        except Exception:
+            if self._running and self.context.ok():
+                raise
 
     def _on_marker_due(self) -> None:
         queue = self._marker_queue
@@ -847,15 +912,24 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._running = False
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        self._marker_wake.set()
+        if self._marker_thread.is_alive():
+            self._marker_thread.join(timeout=2.0)
         if self._gid_take is not None:
             self._gid_take.close()
         self.command_node.destroy_node()
 
 
 def _spin(node: FakeBaxter) -> None:
-    """Main node's executor in the main thread; physics (and the command polling) in its own."""
+    """Main node's executor in the main thread; physics (and the command taking) in its own.
+
+    Real time: rclpy's EventsExecutor (C++ event queue). The SingleThreadedExecutor rebuilds its
+    wait set of every entity in Python at each wake-up (~1 ms here for this node's ~40
+    subscriptions, services, timers and their QoS events), at ~40 wake-ups/s (markers 30 Hz,
+    ownership check 10 Hz): about 5 % of a core. Lockstep: the SingleThreadedExecutor as before."""
     sys.setswitchinterval(1e-3)   # the physics thread waits at most ~1 ms for the GIL
-    executor = SingleThreadedExecutor(context=node.context)
+    executor: Any = (SingleThreadedExecutor(context=node.context) if node.lockstep
+                     else EventsExecutor(context=node.context))
     executor.add_node(node)
     try:
         spin_until_stopped(node, executor)
