@@ -34,7 +34,7 @@ import numpy as np
 import pinocchio as pin
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
@@ -51,6 +51,7 @@ from dmp_impedance.lockstep import LOCKSTEP_EPOCH_NS
 from dmp_impedance.robot import markers
 from dmp_impedance.robot.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.wire.cdr import JointStateReader
+from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cdr
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParamNode
 from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
@@ -760,10 +761,6 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     # ------------------------------------------------------------------ /robot/markers
     def _init_markers(self, stiffness_topic: str) -> None:
         self._marker_arm = self.arm.copy()
-        self._marker_msg = MarkerArray(markers=[Marker() for _ in markers.LAYOUT])
-        for m, (ns, kind) in zip(self._marker_msg.markers, markers.LAYOUT):
-            m.header.frame_id = topics.BASE_FRAME
-            m.ns, m.type, m.id = ns, kind, 0
         self._marker_queue: deque[tuple[Any, ...]] = deque(maxlen=MARKER_QUEUE)   # physics -> markers thread
         self._marker_wake = threading.Event()   # real time: set when a marker state is queued
         self._k_lock = threading.Lock()
@@ -830,31 +827,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         state = dict(zip(STATE_FIELDS, tstate.tolist())) if tstate is not None else None
         shapes = markers.arm_scene(self._marker_arm, q, obj=task.obj if task is not None else None,
                                    state=state, force=force, k_joint=k_joint)
-        sec, nanosec = self._stamp(n)
-        for m, s in zip(self._marker_msg.markers, shapes):
-            m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
-            m.action = Marker.ADD if s.visible else Marker.DELETE
-            p, o, sc, c = m.pose.position, m.pose.orientation, m.scale, m.color
-            p.x, p.y, p.z = s.position.tolist()
-            o.x, o.y, o.z, o.w = s.orientation.tolist()
-            sc.x, sc.y, sc.z = s.scale.tolist()
-            c.r, c.g, c.b, c.a = s.color
-            pts = m.points
-            if len(pts) != len(s.points):
-                m.points = pts = [Point() for _ in range(len(s.points))]
-            for pt, (x, y, z) in zip(pts, s.points.tolist()):
-                pt.x, pt.y, pt.z = x, y, z
-            m.text = s.text
-        self.pub_markers.publish(self._marker_msg)
+        # serialized directly (dmp_impedance.wire.cdr_writer): rclpy's conversion of the message
+        # object costs ~15x more
+        self.pub_markers.publish(marker_array_cdr(*self._stamp(n), topics.BASE_FRAME, markers.LAYOUT, shapes,
+                                                  Marker.ADD, Marker.DELETE))
 
     def _publish_state(self, n: int) -> None:
         s = self.sim
         enabled = s.enabled
-        st = DiagnosticStatus()
-        st.name = "robot"
-        st.hardware_id = "fake_baxter"
-        st.level = DiagnosticStatus.WARN if self.stopped else DiagnosticStatus.OK
-        st.message = "stopped" if self.stopped else ("enabled" if enabled else "disabled")
         vals = {
             "ready": enabled, "enabled": enabled, "stopped": self.stopped, "error": self.error,
             "estop_button": 0, "estop_source": 4 if self.stopped else 0,
@@ -875,9 +855,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             "hold_reason": self._owned.own.hold_reason, "foreign_commands": self._owned.own.dropped,
             "commands_held": self.commands_held, "owner_releases": self._owned.own.releases,
         }
-        st.values = [KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
-                     for k, v in vals.items()]
-        self.pub_state.publish(st)
+        # serialized directly (dmp_impedance.wire.cdr_writer): ~6x cheaper than rclpy's conversion
+        self.pub_state.publish(diagnostic_status_cdr(
+            (DiagnosticStatus.WARN if self.stopped else DiagnosticStatus.OK)[0], "robot",
+            "stopped" if self.stopped else ("enabled" if enabled else "disabled"), "fake_baxter",
+            [(k, str(v).lower() if isinstance(v, bool) else str(v)) for k, v in vals.items()]))
 
     def joint_states_jitter_p99(self) -> float:
         """p99 of |wall period - nominal period| of the last <= 1000 joint_states publications [s]."""
