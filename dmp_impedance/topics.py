@@ -40,7 +40,7 @@ PLAN_PROGRESS = "/dmp/progress"
 BRIDGE_STATUS = "/impedance_bridge/status"
 TASK_STATE = "/task/state"
 CLOCK = "/clock"
-LOCKSTEP_GRANT = "/lockstep/grant"     # sensor_msgs/TimeReference (dmp_impedance.lockstep)
+LOCKSTEP_GRANT = "/lockstep/grant"     # prefix of /lockstep/grant/<node> (TimeReference; dmp_impedance.lockstep)
 # --- fake_baxter extras (Baxter names) ---------------------------------------------------
 JOINT_STATE_RATE = "/robot/joint_state_publish_rate"
 LEFT_SUPPRESS_CUFF = "/robot/limb/left/suppress_cuff_interaction"
@@ -51,3 +51,9 @@ TASK_INFO = "/task/info"
 ROBOT_MARKERS = "/robot/markers"       # visualization_msgs/MarkerArray: the arm view (frame base)
 TASK_RESET = "/task/reset"
 SIM_RESET = "/fake_baxter/reset"
+
+
+def lockstep_grant(node: str) -> str:
+    """The topic of ``node``'s lockstep grants: ``/lockstep/grant/<node>`` (one topic per peer, so
+    that a node receives only the grants it waits for)."""
+    return f"{LOCKSTEP_GRANT}/{node}"

@@ -55,7 +55,7 @@ class Observer:
 
     def wait_recorded(self, t_s: float, sup: Supervisor, timeout: float = 60.0) -> None:
         """Lockstep: spin until the recorder has recorded the joint state of sim time ``t_s`` (the
-        output stamp of its grants; subscribed only meanwhile: the bridge grants at 1 kHz)."""
+        output stamp of its grants on /lockstep/grant/bag_recorder; subscribed only meanwhile)."""
         from sensor_msgs.msg import TimeReference
 
         from dmp_impedance.nodes.qos import LOCKSTEP_QOS
@@ -65,7 +65,8 @@ class Observer:
         def on_grant(msg: Any) -> None:
             if msg.source == "bag_recorder":
                 recorded[0] = max(recorded[0], msg.time_ref.sec * 1_000_000_000 + msg.time_ref.nanosec)
-        sub = self.node.create_subscription(TimeReference, topics.LOCKSTEP_GRANT, on_grant, LOCKSTEP_QOS)
+        sub = self.node.create_subscription(TimeReference, topics.lockstep_grant("bag_recorder"), on_grant,
+                                            LOCKSTEP_QOS)
         try:
             if not self.spin_until(lambda: recorded[0] >= round(t_s * 1e9) - 500, timeout, sup):
                 raise RuntimeError(f"the recorder did not record up to sim time {t_s:.3f} s within "

@@ -238,9 +238,12 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if self.lockstep:
             self._cmd_sub = self.command_node.create_subscription(
                 JointState, topics.LEFT_JOINT_COMMAND, self._on_raw_command, LOCKSTEP_QOS, raw=True)
-            self.link = LockstepLink(self, [n for n in p["lockstep_peers"] if n],
-                                     observers=[n for n in p["lockstep_observers"] if n], publish=False,
-                                     sub_node=self.command_node)
+            peers = [n for n in p["lockstep_peers"] if n]
+            self.link = LockstepLink(self, peers, observers=[n for n in p["lockstep_observers"] if n],
+                                     publish=False, sub_node=self.command_node)
+            # the robot obeys one commander: with one peer, its joint command stamped t stands for
+            # its grant until t (docs/LOCKSTEP.md: one message per step instead of two)
+            self._commander = peers[0] if len(peers) == 1 else None
         else:
             self._cmd_sub = self.command_node.create_subscription(JointState, topics.LEFT_JOINT_COMMAND,
                                                                   self._on_command, SENSOR_QOS)
@@ -617,13 +620,18 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _on_raw_command(self, raw: bytes) -> None:
         """Lockstep: one serialized joint command (taken by the physics thread's executor; no
-        message info there: ownership by the graph and the matched-publisher count)."""
+        message info there: ownership by the graph and the matched-publisher count). With one
+        lockstep peer, a command stamped t is also that peer's grant until t (output t)."""
         if not self._owner_accepts(None):
             return
         self._apply_raw_command(raw)
         if len(raw) >= 12:
             sec, nanosec = _STAMP.unpack_from(raw, 4)
-            self._cmd_newest_ns = max(self._cmd_newest_ns, sec * 1_000_000_000 + nanosec)
+            t_ns = sec * 1_000_000_000 + nanosec
+            if t_ns > self._cmd_newest_ns:
+                self._cmd_newest_ns = t_ns
+                if self._commander is not None:   # the command is its grant until its stamp
+                    self.link.book.update(self._commander, t_ns, t_ns)
 
     def _poll_commands(self) -> None:
         """Take every pending joint command (oldest first) and apply it.

@@ -295,14 +295,15 @@ class ImpedanceBridge(LockstepNode):
         self._tick_ns = t
         with self._lock:
             payload, changed = self._on_timer()
-        if payload is not None:
+        if payload is not None:   # the command stamped t is the grant until t (fake_baxter's one peer)
             self.pub.publish(payload)
             self.commands_sent += 1
             self._cmd_out_ns = t
         if changed:
             self._log_transition()
             self._publish_status()
-        self.link.grant(t, self._cmd_out_ns)
+        if payload is None:
+            self.link.grant(t, self._cmd_out_ns)
 
     # ------------------------------------------------------------------ command ownership
     def _owned_inputs(self) -> tuple[OwnedInput, OwnedInput]:

@@ -57,11 +57,12 @@ class LockstepNode(ParamNode):
 class LockstepLink:
     """A node's end of the lockstep protocol (:mod:`dmp_impedance.lockstep`).
 
-    Publishes this node's grants on ``/lockstep/grant`` (unless ``publish`` is false: the time
-    master only listens) and keeps the newest grant of each peer in ``upstream`` (a
-    :class:`GrantBook`); ``on_grant`` is called after a grant changed the book. The grant
-    subscription is created on ``sub_node`` (default: ``node``), e.g. a node spun by the thread
-    that waits for the grants.
+    Publishes this node's grants on ``/lockstep/grant/<node name>`` (unless ``publish`` is false:
+    the time master only listens) and keeps the newest grant of each peer in ``upstream`` (a
+    :class:`GrantBook`) from that peer's grant topic (so a node receives only the grants it waits
+    for: not its own, nor those of the other peers); ``on_grant`` is called after a grant changed
+    the book. The grant subscriptions are created on ``sub_node`` (default: ``node``), e.g. a node
+    spun by the thread that waits for the grants.
     """
 
     def __init__(self, node: Node, upstream: Sequence[str] = (), *, observers: Sequence[str] = (),
@@ -82,9 +83,10 @@ class LockstepLink:
         self._output_at = self._buf.find(_TIME.pack(*_SENTINEL_OUTPUT))
         if min(self._until_at, self._output_at) < 0:
             raise RuntimeError("lockstep grant template: stamps not found in the serialized sample")
-        self.pub = node.create_publisher(TimeReference, topics.LOCKSTEP_GRANT, GRANT_QOS) if publish else None
-        if self.book:
-            (sub_node or node).create_subscription(TimeReference, topics.LOCKSTEP_GRANT, self._on_grant,
+        self.pub = (node.create_publisher(TimeReference, topics.lockstep_grant(self.name), GRANT_QOS)
+                    if publish else None)
+        for peer in self.book.grants:
+            (sub_node or node).create_subscription(TimeReference, topics.lockstep_grant(peer), self._on_grant,
                                                    LOCKSTEP_QOS, raw=True)
 
     def _on_grant(self, raw: bytes) -> None:

@@ -1,0 +1,103 @@
+"""Speed of a lockstep trial (issue 18, item 4): wall time per simulated second, per-process CPU.
+
+    python benchmarks/lockstep_bench.py MODEL_YAML [--goal config/goals/cut_demo.yaml] [--runs 1]
+        [--out /tmp/lockstep_bench]
+
+Runs the demo's trial (:meth:`dmp_impedance.experiment.run.Experiment.trial`: fake_baxter,
+impedance_bridge, dmp_planner and bag_recorder in lockstep, every node its own process) with a
+trained model (e.g. the ``model.yaml`` of a ``dmp-impedance demo`` output) and reports, for the
+execution phase (from the plan's start to the end of its analysis window, as sim time reported
+by fake_baxter): its wall time, its sim time, their ratio, and each node's CPU over that phase
+[% of one core]. The trial bag stays in ``--out`` (compare two with
+``benchmarks/lockstep_compare.py``-style per-stamp checks).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from dmp_impedance.experiment.config import ExperimentConfig
+from dmp_impedance.experiment.observer import Observer
+from dmp_impedance.experiment.run import Experiment
+from dmp_impedance.experiment.supervisor import Supervisor
+
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` [s] (0 when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None) -> dict[str, object]:
+    cfg = ExperimentConfig(out=out, goal_files=[goal], lockstep=True)
+    marks: list[tuple[float, float, dict[str, float]]] = []   # (wall, sim, CPU by node): first, newest
+    box: list[Any] = []   # the supervisor and the experiment, once there
+    spies: list[subprocess.Popen] = []
+
+    def progress(_phase: str, _done: float, _total: float) -> None:
+        sup, ex = box
+        sim = ex.obs.sim_time()
+        if sim != sim:   # no task state yet
+            return
+        mark = (time.monotonic(), sim, {c.name.split("_", 2)[-1]: cpu_s(c.proc.pid)
+                                        for c in sup.children if c.proc.poll() is None})
+        first = not marks
+        marks[1:] = [mark]
+        if first and profile is not None:   # sample every node's Python stacks over the phase
+            profile.mkdir(parents=True, exist_ok=True)
+            for c in sup.children:
+                spies.append(subprocess.Popen(
+                    [str(Path(sys.executable).parent / "py-spy"), "record", "--native", "-r", "200",
+                     "-d", "5", "-f", "raw", "-o", str(profile / f"{c.name.split('_', 2)[-1]}.txt"),
+                     "-p", str(c.proc.pid)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
+    exp = Experiment(cfg, report=lambda m: print(f"[bench] {m}", flush=True), progress=progress)
+    exp.obs = Observer(exp.domain)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    exp.bags.mkdir(parents=True, exist_ok=True)
+    try:
+        with Supervisor(exp.logs, exp.env) as sup:
+            box.extend((sup, exp))
+            exp.sup = sup
+            result = exp.trial(sup, exp.obs, model, goal)
+    finally:
+        exp.obs.close()
+        for spy in spies:
+            spy.wait()
+    (t0, s0, c0), (t1, s1, c1) = marks
+    wall, sim = t1 - t0, s1 - s0
+    cpu = {k: round(100.0 * (c1[k] - c0[k]) / wall, 1) for k in c0 if k in c1}
+    return {"wall_s": round(wall, 3), "sim_s": round(sim, 3), "wall_per_sim": round(wall / sim, 3),
+            "ms_per_step": round(1e3 * wall / (sim * 1000.0), 4), "cpu_percent": cpu,
+            "final_depth_mm": round(1e3 * result.final_depth_m, 4), "uptime": os.getloadavg()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("model", type=Path)
+    ap.add_argument("--goal", type=Path, default=Path(__file__).resolve().parent.parent / "config" / "goals"
+                    / "cut_demo.yaml")
+    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--profile", type=Path, default=None,
+                    help="directory for py-spy stacks of every node (5 s from the plan start; needs py-spy)")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/lockstep_bench"))
+    args = ap.parse_args()
+    for i in range(args.runs):
+        out = args.out / f"run{i}"
+        print(json.dumps(run_trial(args.model.resolve(), args.goal.resolve(), out,
+                                   args.profile / f"run{i}" if args.profile else None)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
