@@ -54,6 +54,8 @@ from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREA
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from dmp_impedance.experiment.training import demonstration_from_bag, train
+from dmp_impedance.wire.cdr import JointStateReader
+from dmp_impedance.wire.templates import TrajectoryPointTemplate, joint_state_template
 
 DOUBLES = ParameterType.PARAMETER_DOUBLE_ARRAY
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
@@ -123,8 +125,10 @@ class DmpPlanner(LockstepNode):
         self.pub_indicator = self.create_publisher(JointState, topics.PLAN_STIFFNESS_INDICATOR, out_qos)
         self.pub_progress = self.create_publisher(JointState, topics.PLAN_PROGRESS, out_qos)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.PLAN_STATUS, LATCHED_QOS)
-        if self.lockstep:   # bytes: only the stamp is read at every tick, the message at setpoint ticks
+        if self.lockstep:   # bytes: only the stamp is read at every tick, the positions at setpoint ticks
             self._js_raw: bytes | None = None
+            self._js_reader = JointStateReader()
+            self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
             self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states_raw, LOCKSTEP_QOS,
                                      raw=True)
         else:
@@ -144,6 +148,11 @@ class DmpPlanner(LockstepNode):
         self._k = JointState(name=self._names)
         self._p = JointState(name=["stiffness_indicator"])
         self._prog = JointState(name=["phase", "progress", "tracking_error", "time"])
+        if self.lockstep:   # the same messages as serialized templates (values written in place)
+            self._sp_out = TrajectoryPointTemplate(self._names)
+            self._k_out = joint_state_template(self._names, "", ("position", "velocity"))
+            self._p_out = joint_state_template(self._p.name, "", ("position", "velocity"))
+            self._prog_out = joint_state_template(self._prog.name, "", ("position",))
         self._publish_status()
         self.get_logger().info(
             f"skill: {n} joints + {self.skill.n_stiffness} stiffness, tau {self.skill.tau:.2f} s; "
@@ -235,15 +244,27 @@ class DmpPlanner(LockstepNode):
             self._lockstep_tick()
 
     def _take_js(self) -> None:
-        """Lockstep: the measured state from the newest tick's message (if not yet read)."""
-        if self._js_raw is not None:
-            raw, self._js_raw = self._js_raw, None
+        """Lockstep: the measured state from the newest tick's message (if not yet read), read in
+        place (:class:`JointStateReader`) once its name list was validated by a full read."""
+        if self._js_raw is None:
+            return
+        raw, self._js_raw = self._js_raw, None
+        view = self._js_reader.read(raw)
+        known = None if view is None else self._js_index.get(view[0])
+        if view is None or known is None or len(view[1]) != known[1]:
             msg = self.deserialize_or_reject(raw, JointState, "joint_states", "joint state")
             if msg is None:
                 return
             self._on_joint_states(msg)
-
-
+            if view is not None and all(n in msg.name for n in self._names) and len(msg.position) == len(msg.name):
+                self._js_index[view[0]] = (np.array([list(msg.name).index(n) for n in self._names]), len(msg.name))
+            return
+        q = view[1][known[0]]
+        if not np.isfinite(q).all():
+            self.reject("joint_states", "non-finite joint positions")
+            return
+        self.q_meas = q
+        self.q_meas_time = self._now()
 
     def _lockstep_tick(self) -> None:
         """Lockstep: step the plan if the tick reached the setpoint grid, then grant up to the next."""
@@ -333,28 +354,54 @@ class DmpPlanner(LockstepNode):
         pt.velocities = out.qd.tolist()
         pt.accelerations = out.qdd.tolist()
         elapsed = now - self.t_start
-        pt.time_from_start = Duration(sec=int(elapsed), nanosec=int((elapsed % 1.0) * 1e9))
-        self.pub_setpoint.publish(sp)
-        self._k.header.stamp = stamp
-        self._k.position = [float(v) for v in K]
-        self._k.velocity = [float(v) for v in kd]
-        self.pub_stiffness.publish(self._k)
-        if self.lockstep:   # the bridge may go on: what follows is for monitors and recorders
-            self.link.grant(self._next_ns - 1, self._out_ns)
-        if self.indicator_model:
-            self._p.header.stamp = stamp
-            self._p.position = [float(out.k[0])]
-            self._p.velocity = [float(out.kd[0])]
-            self.pub_indicator.publish(self._p)
+        from_start = (int(elapsed), int((elapsed % 1.0) * 1e9))
         alpha = self.skill.dmp.alpha_s
         progress = min(1.0, -math.log(max(out.s, 1e-300)) / alpha)
-        self._prog.header.stamp = stamp
-        self._prog.position = [float(out.s), progress, self.tracking_error, elapsed]
-        self.pub_progress.publish(self._prog)
+        if self.lockstep:   # the same bytes from templates (a message object costs ~0.1-0.2 ms here)
+            self._publish_lockstep(stamp.sec, stamp.nanosec, out, K, kd, from_start, progress, elapsed)
+        else:
+            pt.time_from_start = Duration(sec=from_start[0], nanosec=from_start[1])
+            self.pub_setpoint.publish(sp)
+            self._k.header.stamp = stamp
+            self._k.position = [float(v) for v in K]
+            self._k.velocity = [float(v) for v in kd]
+            self.pub_stiffness.publish(self._k)
+            if self.indicator_model:
+                self._p.header.stamp = stamp
+                self._p.position = [float(out.k[0])]
+                self._p.velocity = [float(out.kd[0])]
+                self.pub_indicator.publish(self._p)
+            self._prog.header.stamp = stamp
+            self._prog.position = [float(out.s), progress, self.tracking_error, elapsed]
+            self.pub_progress.publish(self._prog)
         if progress >= 1.0 and self.state == "RUNNING":
             self.state = "DONE"
             self._publish_status()
             self.get_logger().info(f"plan finished after {elapsed:.2f} s; holding the final setpoint")
+
+    def _publish_lockstep(self, sec: int, nanosec: int, out: Any, K: np.ndarray, kd: np.ndarray,
+                          from_start: tuple[int, int], progress: float, elapsed: float) -> None:
+        """Lockstep: setpoint and stiffness, the grant (the bridge may go on), then the indicator and
+        the progress for monitors and recorders; every message the bytes of the object path."""
+        sp = self._sp_out
+        sp.set(sec, nanosec, out.q, out.qd, out.qdd, from_start)
+        self.pub_setpoint.publish(sp.payload())
+        k = self._k_out
+        k.set_stamp(sec, nanosec)
+        k.blocks[0][:] = K
+        k.blocks[1][:] = kd
+        self.pub_stiffness.publish(k.payload())
+        self.link.grant(self._next_ns - 1, self._out_ns)
+        if self.indicator_model:
+            p = self._p_out
+            p.set_stamp(sec, nanosec)
+            p.blocks[0][0] = out.k[0]
+            p.blocks[1][0] = out.kd[0]
+            self.pub_indicator.publish(p.payload())
+        g = self._prog_out
+        g.set_stamp(sec, nanosec)
+        g.blocks[0][:] = (out.s, progress, self.tracking_error, elapsed)
+        self.pub_progress.publish(g.payload())
 
     def _publish_status(self, message: str = "") -> None:
         levels = {"IDLE": DiagnosticStatus.OK, "RUNNING": DiagnosticStatus.OK, "DONE": DiagnosticStatus.OK,

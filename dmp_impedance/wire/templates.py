@@ -9,20 +9,24 @@ thread woken every millisecond), bytes ~1.4 us.
 """
 from __future__ import annotations
 
+import struct
 from typing import Any, Sequence
 
 import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dmp_impedance import topics
 from dmp_impedance.wire.serialization import encode
 from dmp_impedance.wire.cdr import MessageTemplate
 
-__all__ = ["float64_array_template", "joint_state_template", "stamped_template"]
+__all__ = ["TrajectoryPointTemplate", "float64_array_template", "joint_state_template", "stamped_template"]
 
 _SENTINEL_STAMP = (1_234_567_890, 987_654_321)
+_SENTINEL_DURATION = (1_357_924_680, 864_209_753)
+_DURATION = struct.Struct("<iI")   # builtin_interfaces/Duration (sec int32, nanosec uint32)
 
 
 def _sentinels(*sizes: int) -> list[np.ndarray]:
@@ -76,3 +80,37 @@ def float64_array_template(n: int) -> MessageTemplate:
         raise ValueError("a Float64MultiArray template needs at least one value")
     (block,) = _sentinels(n)
     return MessageTemplate(encode(Float64MultiArray(data=block.tolist()), canonical=True), None, [block])
+
+
+class TrajectoryPointTemplate:
+    """trajectory_msgs/JointTrajectory with fixed ``joint_names`` (frame_id '') and one point whose
+    positions, velocities and accelerations hold one value per joint (effort empty): the bytes
+    of that message object as published (the setpoint stream of ``dmp_planner``)."""
+
+    __slots__ = ("_t", "_from_start_at")
+
+    def __init__(self, joint_names: Sequence[str]) -> None:
+        n = len(joint_names)
+        blocks = _sentinels(n, n, n)
+        pt = JointTrajectoryPoint(positions=blocks[0].tolist(), velocities=blocks[1].tolist(),
+                                  accelerations=blocks[2].tolist())
+        pt.time_from_start.sec, pt.time_from_start.nanosec = _SENTINEL_DURATION
+        sample = _with_stamp(JointTrajectory(joint_names=list(joint_names), points=[pt]))
+        self._t = MessageTemplate(sample, _SENTINEL_STAMP, blocks)
+        self._from_start_at = MessageTemplate._find(sample, _DURATION.pack(*_SENTINEL_DURATION), 4)  # noqa: SLF001
+        self.set(0, 0, np.zeros(n), np.zeros(n), np.zeros(n), (0, 0))
+
+    def set(self, sec: int, nanosec: int, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+            from_start: tuple[int, int]) -> None:
+        """Write the stamp, the point's positions [rad], velocities [rad/s], accelerations
+        [rad/s^2] and its time_from_start (sec, nanosec)."""
+        t = self._t
+        t.set_stamp(sec, nanosec)
+        t.blocks[0][:] = q
+        t.blocks[1][:] = qd
+        t.blocks[2][:] = qdd
+        _DURATION.pack_into(t._buf, self._from_start_at, *from_start)  # noqa: SLF001 - the same buffer
+
+    def payload(self) -> bytes:
+        """The current message as bytes (a copy)."""
+        return self._t.payload()
