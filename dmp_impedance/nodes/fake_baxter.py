@@ -725,7 +725,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._k_lock = threading.Lock()
         self._k_samples: deque[tuple[int, np.ndarray]] = deque(maxlen=500)   # (stamp ns, K by left joint)
         if stiffness_topic:
-            self.create_subscription(JointState, stiffness_topic, self._on_stiffness, STREAM_QOS)
+            # lockstep: taken by the physics thread's executor (the 200 Hz stream on the main thread's
+            # executor kept the physics thread waiting for the GIL)
+            node = self.command_node if self.lockstep else self
+            node.create_subscription(JointState, stiffness_topic, self._on_stiffness, STREAM_QOS)
 
     def _on_stiffness(self, msg: JointState) -> None:
         names = list(msg.name)
