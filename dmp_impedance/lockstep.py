@@ -10,7 +10,7 @@ Protocol (sim time in integer nanoseconds; ``t_n = epoch + n dt``, dt = 1 ms):
 
 * The **time master** (``fake_baxter``) has computed the state at ``t_n``. It publishes
   ``/robot/joint_states`` and ``/clock`` stamped ``t_n``.
-* Every **peer** answers with a *grant* on ``/lockstep/grant`` (``sensor_msgs/TimeReference``):
+* Every **peer** answers with a *grant* on ``/lockstep/grant/<its name>`` (``sensor_msgs/TimeReference``):
   ``header.stamp`` = *until*: the peer has done everything it will do for all instants
   ``<= until`` (it needs to see no tick before ``until`` + dt); ``time_ref`` = *output*: the stamp
   of the newest message it published that a consumer must have before acting on ``until``
@@ -21,10 +21,13 @@ Protocol (sim time in integer nanoseconds; ``t_n = epoch + n dt``, dt = 1 ms):
   announces travel on different topics, so either may arrive first). *Observers* are peers whose
   grant alone counts: nodes that must not fall behind the simulation without commanding it
   (the sEMG estimator, whose input queue would otherwise overflow under load).
+* **Command as grant**: with one peer (the robot obeys one commander), its joint command stamped
+  ``t`` is also its grant until ``t`` (output ``t``): the bridge grants explicitly only for a tick
+  it does not command.
 * A peer may itself wait for **upstream** peers before acting on a tick, with the same rule on
   the upstream's data (``impedance_bridge`` waits for ``dmp_planner``'s setpoints).
 
-Peers grant as far ahead as they can: the bridge commands every step (``until = t_n``); the
+Peers grant as far ahead as they can: the bridge commands every step (its command: ``until = t_n``); the
 planner streams at 200 Hz and grants up to just before its next tick. All links of the protocol
 are reliable and transient-local, so a peer that joins late still receives the tick and the data
 it has to answer, and no datagram loss can stall the protocol beyond one retransmission.

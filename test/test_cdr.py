@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 
 from dmp_impedance.wire.serialization import encode
 from dmp_impedance.wire.cdr import JointStateReader, MessageTemplate
-from dmp_impedance.wire.templates import joint_state_template, stamped_template
+from dmp_impedance.wire.templates import TrajectoryPointTemplate, joint_state_template, stamped_template
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 _text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)
@@ -157,6 +157,28 @@ def test_templates_write_exactly_what_rclpy_serializes():
 
     clock = stamped_template(Clock())
     _check_template(clock, lambda s, n, _v: Clock(clock=Time(sec=s, nanosec=n)), rng)
+
+
+def test_trajectory_template_writes_exactly_what_the_message_object_encodes():
+    """dmp_planner's lockstep setpoints: the template's bytes are the message object's (canonical
+    CDR, as published and recorded) for any values, stamp and time_from_start."""
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    rng = np.random.default_rng(5)
+    names = [f"left_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]
+    t = TrajectoryPointTemplate(names)
+    for _ in range(20):
+        q, qd, qdd = rng.normal(size=(3, 7))
+        sec, nanosec = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9))
+        from_start = (int(rng.integers(0, 100)), int(rng.integers(0, 10**9)))
+        t.set(sec, nanosec, q, qd, qdd, from_start)
+        pt = JointTrajectoryPoint(positions=q.tolist(), velocities=qd.tolist(), accelerations=qdd.tolist())
+        pt.time_from_start.sec, pt.time_from_start.nanosec = from_start
+        msg = JointTrajectory(joint_names=names, points=[pt])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        assert t.payload() == encode(msg, canonical=True)
+        back = deserialize_message(t.payload(), JointTrajectory)
+        assert list(back.points[0].positions) == q.tolist() and back.header.stamp.nanosec == nanosec
 
 
 def test_template_refuses_a_sentinel_it_cannot_place():

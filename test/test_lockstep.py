@@ -82,9 +82,13 @@ def _offline_states(n_steps: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def test_fake_baxter_in_lockstep_is_its_offline_physics_bit_for_bit(ros_env: dict, tmp_path: Path) -> None:
+@pytest.mark.parametrize("grants", [True, False], ids=["command_and_grant", "command_only"])
+def test_fake_baxter_in_lockstep_is_its_offline_physics_bit_for_bit(ros_env: dict, tmp_path: Path,
+                                                                    grants: bool) -> None:
     """A commander in this process, joining after fake_baxter: the first tick reaches it (transient
-    local), each step waits for its grant and command, and the run is the offline run exactly."""
+    local), each step waits for its grant and command, and the run is the offline run exactly.
+    Without explicit grants the same: fake_baxter's one peer's command stamped t is its grant
+    until t."""
     from sensor_msgs.msg import JointState
 
     from dmp_impedance.nodes.lockstep_link import LockstepLink
@@ -110,7 +114,8 @@ def test_fake_baxter_in_lockstep_is_its_offline_physics_bit_for_bit(ros_env: dic
                     cmd.header.stamp = msg.header.stamp
                     cmd.effort = _torque(n).tolist()
                     pub.publish(cmd)
-                    link.grant(t, t)
+                    if grants:
+                        link.grant(t, t)
             probe.node.create_subscription(JointState, JOINT_STATES, on_state, LOCKSTEP_QOS)
             assert probe.spin_until(lambda: len(states) > N_STEPS, 120.0), \
                 f"{len(states)} of {N_STEPS + 1} steps ({(tmp_path / 'fake_baxter.log').read_text()[-2000:]})"
