@@ -9,7 +9,7 @@ bag_recorder:
     compression: zstd          # MCAP chunk compression: zstd | lz4 | none
     chunk_size: 1048576        # [B] uncompressed chunk size
     flush_period: 1.0          # [s] close the chunk in progress at least this often (crash loses <= this)
-    qos_depth: 10000           # KEEP_LAST depth of the recording subscriptions (1 s at 10 kHz)
+    qos_depth: 60000           # KEEP_LAST depth of the recording subscriptions (2 s at 30 kHz)
     overwrite: false           # replace an existing bag at output
     max_duration: 0.0          # [s] stop and finalize after this long; 0 = until SIGINT/SIGTERM
     max_drain: 1000            # messages taken per subscription wake-up

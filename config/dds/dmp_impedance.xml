@@ -18,9 +18,24 @@
   writer has unacknowledged samples, one small HEARTBEAT datagram per matched reliable reader every
   5 ms. (The control path is subscribed best-effort anyway: there a loss is simply the next sample
   5-10 ms later; this profile bounds the stall of what must stay reliable: bags, status, services.)
+
+  Resource limits: Fast DDS caps every reader and writer history at 5000 samples by default
+  (max_samples), whatever KEEP_LAST depth rmw asks for; rmw_fastrtps does not raise it. A
+  bag_recorder subscription of depth 60000 (2 s at 30 kHz) or a deep load publisher silently got
+  5000, so a stall of 0.17 s at 30 kHz already overflowed it (measured: a reader of depth 20000 held
+  5116 samples; with this limit all 20000). The limit only raises the cap (200000 samples, twice
+  the recorder's and player's largest qos_depth); memory still grows with use (100 allocated).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->
+        <max_samples>200000</max_samples>
+        <max_instances>10</max_instances>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
     <times>
       <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
       <heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod>
@@ -29,6 +44,14 @@
     </times>
   </data_writer>
   <data_reader profile_name="dmp_impedance_reader" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->
+        <max_samples>200000</max_samples>
+        <max_instances>10</max_instances>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
     <times>
       <initialAcknackDelay><sec>0</sec><nanosec>1000000</nanosec></initialAcknackDelay>
       <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>

@@ -31,6 +31,14 @@
   <!-- Reliable writers and readers: the times of dmp_impedance.xml (heartbeat every 5 ms, no
        response delays; see there why). -->
   <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->
+        <max_samples>200000</max_samples>
+        <max_instances>10</max_instances>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
     <times>
       <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
       <heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod>
@@ -39,6 +47,14 @@
     </times>
   </data_writer>
   <data_reader profile_name="dmp_impedance_reader" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->
+        <max_samples>200000</max_samples>
+        <max_instances>10</max_instances>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
     <times>
       <initialAcknackDelay><sec>0</sec><nanosec>1000000</nanosec></initialAcknackDelay>
       <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>

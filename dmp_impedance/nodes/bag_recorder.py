@@ -97,7 +97,8 @@ class BagRecorder(ParamNode):
               unit="B", read_only=True),
         Param("flush_period", 1.0, "close the chunk in progress at least this often (bounds "
               "what a crash can lose); 0 = only when full", min=0.0, max=3600.0, unit="s"),
-        Param("qos_depth", 10000, "KEEP_LAST depth of the recording subscriptions", min=1,
+        Param("qos_depth", 60000, "KEEP_LAST depth of the recording subscriptions (60000: a stall "
+              "of 2 s at 30 kHz; the package's DDS profile lifts Fast DDS's 5000-sample cap)", min=1,
               max=100000, read_only=True),
         Param("overwrite", False, "replace an existing bag at output", read_only=True),
         Param("max_duration", 0.0, "stop and finalize after this long (0 = until "
@@ -253,10 +254,21 @@ class BagRecorder(ParamNode):
                 write(cid, clock.now().nanoseconds, data, info["source_timestamp"])
             else:
                 write(cid, info["received_timestamp"], data, info["source_timestamp"])
-            # batch: take what else is queued now, without a trip through the executor
-            for data, i in take_serialized(callback.sub, drain):  # type: ignore[attr-defined]
-                t = clock.now().nanoseconds if sim else i["received_timestamp"]
-                write(cid, t, data, i["source_timestamp"])
+            # batch: take what else is queued now, without a trip through the executor; the
+            # handle is held once for the whole drain, the loop stays in this frame
+            sub = callback.sub  # type: ignore[attr-defined]
+            handle = sub.handle
+            take, msg_type = handle.take_message, sub.msg_type
+            n = 1
+            with handle:
+                while n < drain:
+                    got = take(msg_type, True)
+                    if got is None:
+                        break
+                    data, i = got
+                    write(cid, clock.now().nanoseconds if sim else i["received_timestamp"], data,
+                          i["source_timestamp"])
+                    n += 1
             if tick and len(data) >= 12:   # recorded up to this stamp (granted by a timer)
                 sec, nanosec = _STAMP.unpack_from(data, 4)
                 self._recorded_ns = sec * 1_000_000_000 + nanosec

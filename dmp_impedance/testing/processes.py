@@ -82,6 +82,7 @@ def publish_load(argv: list[str] | None = None) -> None:
     """
     import argparse
     import json
+    import struct
     import time
 
     import numpy as np
@@ -89,6 +90,8 @@ def publish_load(argv: list[str] | None = None) -> None:
     from rclpy.duration import Duration
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image, JointState
+
+    from dmp_impedance.wire.serialization import encode
 
     ap = argparse.ArgumentParser(description="load publisher of the bag tests and benchmark")
     ap.add_argument("--js-topic", default="/robot/joint_states")
@@ -117,7 +120,15 @@ def publish_load(argv: list[str] | None = None) -> None:
     time.sleep(0.3)  # matched: let the reliable handshake complete
     print("publishing", flush=True)
     names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
-    js = JointState(name=names, position=[0.0] * 7, velocity=[0.0] * 7, effort=[0.0] * 7)
+    # JointState goes out as CDR bytes (one template, stamp and position[0] written in place):
+    # a third of the CPU of converting a message per sample, so that one process reaches tens of kHz
+    sentinel = 1234567.890625
+    js = JointState(name=names, position=[sentinel] + [0.1 * j for j in range(6)], velocity=[0.0] * 7,
+                    effort=[0.0] * 7)
+    js_cdr = bytearray(encode(js))
+    pos0 = js_cdr.index(struct.pack("<d", sentinel))
+    stamp_pack = struct.Struct("<iI").pack_into   # header.stamp, right after the 4-byte encapsulation
+    pos_pack = struct.Struct("<d").pack_into
     img = Image(height=20, width=4, encoding="64FC1", is_bigendian=0, step=32)
     img.header.frame_id = "emg"
     counts = {k: 0 for k in pubs}
@@ -137,14 +148,13 @@ def publish_load(argv: list[str] | None = None) -> None:
             time.sleep(t - now)
         else:
             late = max(late, now - t)
-        stamp = node.get_clock().now().to_msg()
         i = counts[k]
         if k == "js":
-            js.header.stamp = stamp
-            js.position = [float(i)] + [0.1 * j for j in range(6)]
-            pubs["js"].publish(js)
+            stamp_pack(js_cdr, 4, *divmod(time.time_ns(), 1_000_000_000))
+            pos_pack(js_cdr, pos0, float(i))
+            pubs["js"].publish(bytes(js_cdr))
         else:
-            img.header.stamp = stamp
+            img.header.stamp = node.get_clock().now().to_msg()
             img.data = (rng.standard_normal((20, 4)) + i).tobytes()
             pubs["emg"].publish(img)
         counts[k] += 1
