@@ -8,7 +8,10 @@
    JointState at a given rate plus EMG chunks at 100 Hz to a ``bag_recorder`` process for
    ``--step-duration`` seconds per rate; a rate passes when every message published (and
    acknowledged) is in the bag. The highest passing rate is then run once for ``--sustain``
-   seconds. Recorder CPU time is read from /proc.
+   seconds. Recorder CPU time is read from /proc. ``--publishers N`` splits the JointState
+   rate over N publisher processes (one topic each; one rclpy process reaches about 30 kHz at
+   90 % of a core); ``--code DIR`` measures another checkout's recorder and DDS profile (e.g.
+   previous main) with this checkout's publishers. Both sides use the checkout's DDS profile.
 
 Usage: ``python benchmarks/bag_bench.py [--rates 2000,5000,8000] [--sustain 60] [--out FILE]``.
 Writes a markdown report (default ``benchmarks/BAG_RESULTS.md``).
@@ -157,36 +160,60 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
-                 pub_depth: int = 10000) -> dict:
+                 pub_depth: int = 0, publishers: int = 1, code: str = "") -> dict:
+    """One recorder run: ``publishers`` load publisher processes share ``js_rate`` (topics
+    /robot/joint_states, /robot/joint_states_1, ...; EMG from the first), KEEP_LAST ``pub_depth``
+    (0: 2 s of each one's rate). ``code``: a checkout whose bag_recorder and DDS profile are used
+    (default: this one); the publishers always run this checkout's load publisher."""
     env = isolated_env(domain)
+    profile = Path(code or ROOT) / "config" / "dds" / "dmp_impedance.xml"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile)
+    rec_env = dict(env, PYTHONPATH=code) if code else env
+    per_rate = js_rate / publishers
+    depth = pub_depth or max(1000, int(2.0 * per_rate))
     out = workdir / f"rec_{int(js_rate)}_{int(duration)}"
     rec = start_process([executable("bag_recorder"), "--ros-args", "-p", f"output:={out}", "-p",
-                         "topics:=[/robot/joint_states, /emg/raw]"], env, out.with_name(out.name + ".log"))
+                         "topics:=[/robot/joint_states*, /emg/raw]"], rec_env, out.with_name(out.name + ".log"))
+    pubs = []
     try:
-        pub = subprocess.run(load_publisher_command("--js-rate", str(js_rate), "--emg-rate", "100",
-                                                    "--duration", str(duration), "--depth", str(pub_depth)),
-                             env=env, capture_output=True, text=True, timeout=duration + 120)
+        for k in range(publishers):
+            topic = "/robot/joint_states" + (f"_{k}" if k else "")
+            pubs.append(subprocess.Popen(
+                load_publisher_command("--js-topic", topic, "--js-rate", str(per_rate), "--emg-rate",
+                                       "100" if k == 0 else "0", "--duration", str(duration),
+                                       "--depth", str(depth)),
+                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        outs = [p.communicate(timeout=duration + 120) for p in pubs]
         cpu = _cpu_seconds(rec.pid)
     finally:
+        for p in pubs:
+            if p.poll() is None:
+                p.kill()
         stop_process(rec, signal.SIGINT, 60.0)
-    line = [x for x in pub.stdout.splitlines() if x.startswith("{")]
-    res = json.loads(line[-1]) if line else {"error": pub.stderr[-500:]}
+    results = []
+    for stdout, stderr in outs:
+        line = [x for x in stdout.splitlines() if x.startswith("{")]
+        results.append(json.loads(line[-1]) if line else {"error": stderr[-500:]})
     from dmp_impedance.bags.reader import bag_info
 
     info = bag_info(out)
     counts = {t.name: t.message_count for t in info.topics}
-    sent = res.get("counts", {})
-    recorded = {"js": counts.get("/robot/joint_states", 0), "emg": counts.get("/emg/raw", 0)}
-    total = sum(sent.values()) if sent else 0
-    elapsed = res.get("elapsed", duration)
+    sent = {"js": sum(r.get("counts", {}).get("js", 0) for r in results),
+            "emg": sum(r.get("counts", {}).get("emg", 0) for r in results)}
+    ok = all("counts" in r for r in results)
+    recorded = {"js": sum(n for t, n in counts.items() if t.startswith("/robot/joint_states")),
+                "emg": counts.get("/emg/raw", 0)}
+    total = sum(sent.values())
+    elapsed = max((r.get("elapsed", duration) for r in results), default=duration)
     shutil.rmtree(out, ignore_errors=True)
     return {"js_rate": js_rate, "duration": duration, "sent": sent, "recorded": recorded,
-            "pub_depth": pub_depth, "load": os.getloadavg()[0],
-            "acked": res.get("acked"), "zero_loss": bool(sent) and recorded == sent,
+            "pub_depth": depth, "publishers": publishers, "load": os.getloadavg()[0],
+            "acked": all(r.get("acked") for r in results), "zero_loss": ok and total > 0 and recorded == sent,
             "aggregate_rate": total / elapsed if elapsed else 0.0, "elapsed": elapsed,
-            "max_late": res.get("max_late"), "recorder_cpu_s": cpu,
+            "max_late": max((r.get("max_late") or 0 for r in results), default=0),
+            "recorder_cpu_s": cpu,
             "recorder_cpu_pct": 100.0 * cpu / elapsed if elapsed else float("nan"),
-            "error": res.get("error")}
+            "error": next((r["error"] for r in results if "error" in r), None)}
 
 
 def machine() -> dict:
@@ -219,23 +246,24 @@ def report(m: dict, writes: list[dict], steps: list[dict], sustained: list[dict]
                      f"{r['rate']:,.0f} | {r['size'] / 1e6:.2f} | "
                      + ", ".join(f"{x:.3f}" for x in r["runs"]) + " |")
     lines += ["", "## Recorder: zero-loss throughput (bag_recorder with default parameters)",
-              "", "JointState at the given rate plus 100 Hz EMG chunks from one rclpy publisher "
-              "process (RELIABLE, KEEP_LAST = pub depth); the recorder subscribes RELIABLE, "
-              "KEEP_LAST(qos_depth = 10000). Pass = every published message is in the bag. "
+              "", "JointState at the given rate (shared by 'pubs' rclpy publisher processes, one "
+              "topic each) plus 100 Hz EMG chunks (RELIABLE, KEEP_LAST = pub depth, each); the "
+              "recorder subscribes RELIABLE, KEEP_LAST(qos_depth, default 60000). Pass = every "
+              "published message is in the bag. "
               "'aggregate sent' is what the publisher achieved (sent / its loop time); "
               "'max lateness' is the publisher's worst delay against its schedule (it then "
               "catches up in a burst). Load = 1-min load average after the run.", "",
               "| JointState rate (Hz) | duration (s) | aggregate sent (msg/s) | sent js/emg | "
-              "recorded js/emg | zero loss | recorder CPU (%) | pub depth | publisher max "
+              "recorded js/emg | zero loss | recorder CPU (%) | pubs | pub depth | publisher max "
               "lateness (ms) | load |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in steps + sustained:
         sent = s["sent"]
         lines.append(
             f"| {s['js_rate']:.0f} | {s['duration']:.0f} | {s['aggregate_rate']:,.0f} | "
             f"{sent.get('js', 0)}/{sent.get('emg', 0)} | {s['recorded']['js']}/{s['recorded']['emg']} | "
             f"{'yes' if s['zero_loss'] else 'NO'} | {s['recorder_cpu_pct']:.0f} | "
-            f"{s['pub_depth']} | {1000 * (s['max_late'] or 0):.1f} | {s['load']:.1f} |")
+            f"{s['publishers']} | {s['pub_depth']} | {1000 * (s['max_late'] or 0):.1f} | {s['load']:.1f} |")
     for s in sustained:
         lines += ["", f"**Sustained {s['duration']:.0f} s run at {s['js_rate']:.0f} Hz "
                   f"JointState + 100 Hz EMG:** {s['aggregate_rate']:,.0f} msg/s aggregate, "
@@ -256,18 +284,24 @@ def main() -> int:
     ap.add_argument("--sustain-rates", default="",
                     help="JointState rates [Hz] for the sustained run, descending; the first "
                     "with zero loss ends the search (default: the best step rate)")
-    ap.add_argument("--pub-depth", type=int, default=10000, help="publisher KEEP_LAST depth")
+    ap.add_argument("--pub-depth", type=int, default=0,
+                    help="publisher KEEP_LAST depth (0: 2 s of each publisher's rate)")
+    ap.add_argument("--publishers", type=int, default=1,
+                    help="load publisher processes sharing the JointState rate (one topic each)")
+    ap.add_argument("--code", default="", help="checkout whose bag_recorder and DDS profile are "
+                    "measured (e.g. previous main); the load publishers are this checkout's")
+    ap.add_argument("--skip-write", action="store_true", help="only the recorder runs")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "BAG_RESULTS.md"))
     args = ap.parse_args()
     m = machine()
     print(f"machine: {m}", flush=True)
-    writes = bench_write(args.n, args.repeat)
+    writes = [] if args.skip_write else bench_write(args.n, args.repeat)
     workdir = Path(tempfile.mkdtemp(prefix="bagbench_rec_"))
     domain = random.randrange(200, 230)
     steps = []
     best = None
     for rate in [float(r) for r in args.rates.split(",") if r]:
-        s = run_recorder(rate, args.step_duration, workdir, domain, args.pub_depth)
+        s = run_recorder(rate, args.step_duration, workdir, domain, args.pub_depth, args.publishers, args.code)
         steps.append(s)
         print(f"  recorder {rate:.0f} Hz: {s}", flush=True)
         if s["zero_loss"]:
@@ -281,7 +315,7 @@ def main() -> int:
         else:
             candidates = [best] if best is not None else []
         for rate in candidates:  # descending: stop at the first rate with zero loss
-            s = run_recorder(rate, args.sustain, workdir, domain, args.pub_depth)
+            s = run_recorder(rate, args.sustain, workdir, domain, args.pub_depth, args.publishers, args.code)
             sustained.append(s)
             print(f"  sustained {rate:.0f} Hz: {s}", flush=True)
             if s["zero_loss"]:
