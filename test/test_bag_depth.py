@@ -44,7 +44,9 @@ def test_default_histories_hold_the_recorders_largest_depth(profile):
 def test_recorder_stalled_through_20000_samples_loses_none(tmp_path, ros_env):
     """The recorder is stopped (SIGSTOP) while 20000 JointStates are published, then continued:
     the publisher's history (40000) keeps them unacknowledged, the repair burst lands in the
-    recorder's 60000-deep history. With Fast DDS's default cap both held 5000."""
+    recorder's 60000-deep history. (With Fast DDS's default 5000-sample cap this passes too, but
+    only because the publisher's writes block once 5000 are unacknowledged: back-pressure on
+    the publisher instead of depth.)"""
     bag = tmp_path / "stall"
     rec = start_process([executable("bag_recorder"), "--ros-args", "-p", f"output:={bag}",
                          "-p", "topics:=[/robot/joint_states]"], ros_env, tmp_path / "recorder.log")

@@ -21,10 +21,12 @@
 
   Resource limits: Fast DDS caps every reader and writer history at 5000 samples by default
   (max_samples), whatever KEEP_LAST depth rmw asks for; rmw_fastrtps does not raise it. A
-  bag_recorder subscription of depth 60000 (2 s at 30 kHz) or a deep load publisher silently got
-  5000, so a stall of 0.17 s at 30 kHz already overflowed it (measured: a reader of depth 20000 held
-  5116 samples; with this limit all 20000). The limit only raises the cap (200000 samples, twice
-  the recorder's and player's largest qos_depth); memory still grows with use (100 allocated).
+  bag_recorder subscription of depth 60000 (2 s at 30 kHz) or a deep publisher silently got 5000
+  (measured: a reader of depth 20000 that took nothing held 5116 samples; with this limit all
+  20000). A full capped history does not drop samples: the publisher's write blocks until they
+  are acknowledged, so a recorder stall of 0.17 s at 30 kHz stalled its publisher. The limit only
+  raises the cap (200000 samples, twice the recorder's and player's largest qos_depth); memory
+  still grows with use (100 samples allocated at first).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
