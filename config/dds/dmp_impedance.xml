@@ -23,8 +23,9 @@
   (max_samples), whatever KEEP_LAST depth rmw asks for; rmw_fastrtps does not raise it. A
   bag_recorder subscription of depth 60000 (2 s at 30 kHz) or a deep publisher silently got 5000
   (measured: a reader of depth 20000 that took nothing held 5116 samples; with this limit all
-  20000). A full capped history does not drop samples: the publisher's write blocks until they
-  are acknowledged, so a recorder stall of 0.17 s at 30 kHz stalled its publisher. The limit only
+  20000). A full capped history does not drop samples: the publisher's writes slow down instead
+  (200-300 us per write against 78 us with this limit, 20000 samples to a reader that took none,
+  benchmarks/BAG_RESULTS.md 2026-12-17). The limit only
   raises the cap (200000 samples, twice the recorder's and player's largest qos_depth); memory
   still grows with use (100 samples allocated at first).
 -->
