@@ -18,9 +18,27 @@
   writer has unacknowledged samples, one small HEARTBEAT datagram per matched reliable reader every
   5 ms. (The control path is subscribed best-effort anyway: there a loss is simply the next sample
   5-10 ms later; this profile bounds the stall of what must stay reliable: bags, status, services.)
+
+  Resource limits: Fast DDS caps every reader and writer history at 5000 samples by default
+  (max_samples), whatever KEEP_LAST depth rmw asks for; rmw_fastrtps does not raise it. A
+  bag_recorder subscription of depth 60000 (2 s at 30 kHz) or a deep publisher silently got 5000
+  (measured: a reader of depth 20000 that took nothing held 5116 samples; with this limit all
+  20000). A full capped history does not drop samples: the publisher's writes slow down instead
+  (200-300 us per write against 78 us with this limit, 20000 samples to a reader that took none,
+  benchmarks/BAG_RESULTS.md 2026-12-17). The limit only
+  raises the cap (200000 samples, twice the recorder's and player's largest qos_depth); memory
+  still grows with use (100 samples allocated at first).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->
+        <max_samples>200000</max_samples>
+        <max_instances>10</max_instances>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
     <times>
       <initialHeartbeatDelay><sec>0</sec><nanosec>1000000</nanosec></initialHeartbeatDelay>
       <heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod>
@@ -29,6 +47,14 @@
     </times>
   </data_writer>
   <data_reader profile_name="dmp_impedance_reader" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->
+        <max_samples>200000</max_samples>
+        <max_instances>10</max_instances>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
     <times>
       <initialAcknackDelay><sec>0</sec><nanosec>1000000</nanosec></initialAcknackDelay>
       <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
