@@ -11,7 +11,8 @@ chunk produced (middleware reception timestamp at a subscriber of the command to
 fake_baxter receives it). The bridge runs with ``command_stamp:=input`` so each command carries
 the stamp of the stiffness sample it used, and the estimator stamps that sample with the
 chunk's last-sample time, which ties the command to its chunk. Stages reported:
-chunk -> stiffness published, stiffness -> command published, command -> received.
+chunk -> stiffness published, stiffness -> command published, command -> received (medians,
+and under ``latency_ms.stages`` each stage's p50 / p90 / p99 / max).
 
 Soak: the same loop plus bag_recorder for --soak seconds at real time: RSS of every node
 sampled every 10 s (slope by least squares over the second half, MB per 10 min), command and
@@ -156,6 +157,17 @@ class Probe(ProbeNode):
                 every()
 
 
+#: (name, column from, column to) of the latency samples (chunk pub, k pub, cmd pub, cmd recv)
+STAGES = (("chunk_to_stiffness", 0, 1), ("stiffness_to_command", 1, 2), ("command_transport", 2, 3),
+          ("end_to_end", 0, 3))
+
+
+def stage_stats(ms: np.ndarray) -> dict[str, float]:
+    """p50 / p90 / p99 / max of one stage's latencies [ms]."""
+    return {"p50": float(np.percentile(ms, 50)), "p90": float(np.percentile(ms, 90)),
+            "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+
+
 def run(args: argparse.Namespace) -> dict:
     domain = 150 + os.getpid() % 40
     env = isolated_env(domain)
@@ -210,6 +222,7 @@ def run(args: argparse.Namespace) -> dict:
             "chunk_to_stiffness": float(np.median((s[:, 1] - s[:, 0]) / 1e6)),
             "stiffness_to_command": float(np.median((s[:, 2] - s[:, 1]) / 1e6)),
             "command_transport": float(np.median((s[:, 3] - s[:, 2]) / 1e6)),
+            "stages": {name: stage_stats((s[:, b] - s[:, a]) / 1e6) for name, a, b in STAGES},
         }
     minutes = sorted(probe.per_minute)
     result["rates_per_minute"] = {"chunks": [probe.per_minute[m][0] for m in minutes],

@@ -187,6 +187,79 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         assert stop_process(est) == 0
 
 
+def test_estimator_outputs_are_the_algorithms_bit_for_bit_over_dds(ros_env, collector, tmp_path):
+    """A fixed chunk sequence into the node process gives exactly the stiffness, indicator, group
+    indices and envelope of :class:`StiffnessEstimator` run here on the same chunks: the node's
+    codec (chunks read from their bytes, big-endian ones through rclpy; outputs written into
+    serialized templates) changes no value."""
+    from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
+    from dmp_impedance.nodes.stiffness_estimator import (HEALTH_PARAMS, StiffnessEstimatorNode,
+                                                          filter_kwargs)
+
+    mapping = load_mapping()
+    names = ["a", "b", "c", "d"]
+    est = start_process([executable("stiffness_estimator"), "--ros-args", "-p", "sample_rate_hz:=2000.0",
+                         "-p", "channel_names:=a,b,c,d", "-p", "stale_s:=10.0"], ros_env, tmp_path / "est.log")
+    defaults = {p.name: p.default for p in StiffnessEstimatorNode.PARAMS}
+    ref = StiffnessEstimator(2000.0, names, mapping, default_rest=defaults["default_rest_level"],
+                             default_mvc=defaults["default_mvc_level"], filter_kwargs=filter_kwargs(defaults),
+                             health=HealthConfig(full_scale=0.0, **{k: defaults[k] for k in HEALTH_PARAMS}))
+    c = collector
+    raw_pub = c.node.create_publisher(Image, "/emg/raw", STREAM_QOS)
+    gen = SyntheticEmg(2000.0, 4, ActivationProfile([0.0, 0.6, 1.2], [0.1, 0.9, 0.4]), seed=11)
+    t0 = time.time_ns() + 5_000_000_000
+    expected = {}   # stiffness stamp -> (k, [p, group indices], envelope bytes)
+    try:
+        assert c.spin_until(lambda: raw_pub.get_subscription_count() > 0 and c.status, 30.0)
+        for i in range(160):
+            x = gen.generate(20)
+            if 100 <= i < 104:
+                x[3:9, 0] = np.nan                 # sanitised (and the channel excluded: > 5 %)
+            ns = t0 + i * 10_000_000
+            msg = chunk_to_image(x, ns)
+            if i % 40 == 7:                        # big-endian chunks: rclpy's message object path
+                msg.is_bigendian = 1
+                msg.data = x.astype(">f8").tobytes()
+            raw_pub.publish(msg)
+            out = ref.process_chunk(ns, x)
+            assert out is not None
+            expected[out.stamp_ns] = (out.k.tolist(), [out.p, *out.group_indices.tolist()],
+                                      np.ascontiguousarray(out.envelope, dtype="<f8").tobytes())
+            if i == 120:
+                raw_pub.publish(msg)               # a duplicate: dropped by both
+                bad = chunk_to_image(x, ns + 1)
+                bad.encoding = "32FC1"             # rejected (layout)
+                raw_pub.publish(bad)
+            c.spin(0.01)
+        last = max(expected)
+        assert c.spin_until(lambda: any(stamp_ns(m.header.stamp) == last for m in c.k), 20.0), \
+            (tmp_path / "est.log").read_text()[-2000:]
+        c.spin(0.3)
+        got_k = {stamp_ns(m.header.stamp): m for m in c.k if stamp_ns(m.header.stamp) in expected}
+        got_p = {stamp_ns(m.header.stamp): m for m in c.p if stamp_ns(m.header.stamp) in expected}
+        got_env = {stamp_ns(m.header.stamp) + 19 * 500_000: m for m in c.env}
+        # a starved test process may miss a few (keep-last 50): most, and every one received, equal
+        assert len(got_k) >= 120 and len(got_p) >= 120 and len(set(got_env) & set(expected)) >= 120
+        for ns, m in got_k.items():
+            assert list(m.name) == list(mapping.joint_names)
+            assert list(m.position) == expected[ns][0], ns
+            assert len(m.velocity) == 0 and len(m.effort) == 0 and m.header.frame_id == ""
+        for ns, m in got_p.items():
+            assert list(m.name) == ["p", "a+b", "c+d"]
+            assert list(m.position) == expected[ns][1], ns
+        for ns, m in got_env.items():
+            if ns in expected:
+                assert (m.height, m.width, m.step, m.encoding, m.is_bigendian) == (20, 4, 32, "64FC1", 0)
+                assert m.header.frame_id == "emg" and bytes(m.data) == expected[ns][2], ns
+        # the stiffness moved (past warm-up) and a channel was excluded on the way
+        assert len({tuple(v[0]) for v in expected.values()}) > 50
+        st = c.last_status()
+        assert int(st["duplicates"]) == 1 and int(st["rejected_layout"]) == 1, st
+        assert int(st["nonfinite_samples"]) == 4 * 6 and int(st["chunks"]) == 160, st
+    finally:
+        assert stop_process(est) == 0
+
+
 def test_help_and_bad_parameters(ros_env, tmp_path):
     (tmp_path / "m.yaml").write_text("version: 1\njoint_names: [a]\nk_min: [2.0]\nk_max: [1.0]\n")
     (tmp_path / "bad.yaml").write_text("stiffness_estimator: [\n")

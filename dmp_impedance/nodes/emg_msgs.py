@@ -9,8 +9,9 @@
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -44,7 +45,18 @@ def chunk_to_image(chunk: np.ndarray, first_sample_ns: int, frame_id: str = FRAM
     return msg
 
 
-def image_layout_error(msg: Image, n_channels: int | None = None) -> str | None:
+class ChunkLike(Protocol):
+    """What :func:`image_layout_error` and :func:`image_to_chunk` read: an ``Image`` or a :class:`RawChunk`."""
+
+    encoding: str
+    height: int
+    width: int
+    step: int
+    is_bigendian: int
+    data: Any
+
+
+def image_layout_error(msg: ChunkLike, n_channels: int | None = None) -> str | None:
     """Why ``msg`` is not a valid sEMG chunk (with ``n_channels`` columns), or ``None``."""
     if msg.encoding != ENCODING:
         return f"encoding '{msg.encoding}', expected '{ENCODING}'"
@@ -59,11 +71,103 @@ def image_layout_error(msg: Image, n_channels: int | None = None) -> str | None:
     return None
 
 
-def image_to_chunk(msg: Image) -> np.ndarray:
+def image_to_chunk(msg: ChunkLike) -> np.ndarray:
     """Image 64FC1 -> ``(height, width)`` float64 array (validate with :func:`image_layout_error`)."""
     dt = ">f8" if msg.is_bigendian else "<f8"
     arr = np.frombuffer(msg.data, dtype=dt).reshape(msg.height, msg.width)
     return arr.astype(np.float64) if msg.is_bigendian else arr
+
+
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")       # builtin_interfaces/Time: int32 sec, uint32 nanosec
+_CDR_LE = b"\x00\x01"               # encapsulation CDR_LE; alignment is relative to the 4 bytes after it
+_ENC = ENCODING.encode()
+
+
+class RawChunk:
+    """An sEMG chunk read from its serialized ``sensor_msgs/Image`` bytes (:class:`ChunkReader`).
+
+    The fields :func:`image_layout_error` and :func:`image_to_chunk` read, the stamp of the
+    first sample [ns], and where the sample bytes are in ``buf``: ``buf[:data_offset]`` is the
+    whole message before them (header, layout fields, the data length), and nothing follows them.
+    """
+
+    __slots__ = ("buf", "stamp_ns", "height", "width", "step", "data_offset", "data")
+    encoding = ENCODING
+    is_bigendian = 0
+
+    def __init__(self, buf: bytes, stamp_ns: int, height: int, width: int, step: int, data_offset: int,
+                 count: int) -> None:
+        self.buf, self.stamp_ns = buf, stamp_ns
+        self.height, self.width, self.step = height, width, step
+        self.data_offset = data_offset
+        self.data = memoryview(buf)[data_offset:data_offset + count]
+
+    def with_data(self, values: np.ndarray) -> bytes:
+        """The serialized Image of the same header and layout with ``values`` (float64, as many
+        bytes as the chunk's data) as its data: e.g. the envelope of this chunk."""
+        return self.buf[:self.data_offset] + np.ascontiguousarray(values, dtype="<f8").tobytes()
+
+
+class ChunkReader:
+    """Reads the serialized ``sensor_msgs/Image`` of an sEMG chunk without a message object.
+
+    Deliberately narrow, as :class:`dmp_impedance.wire.cdr.JointStateReader`: only plain
+    little-endian XCDR1 bytes of a ``64FC1`` little-endian chunk whose data end the buffer exactly,
+    with a UTF-8 frame_id without NUL, are read; anything else returns ``None`` and the caller
+    deserializes with rclpy (which stays the reference, layout errors included). A steady stream
+    costs one comparison: after a full read, the bytes between the stamp and the samples (frame_id,
+    height, width, encoding, is_bigendian, step, the data length) and the total length are
+    remembered; a message with the same ones has the same layout.
+    """
+
+    __slots__ = ("_layout",)
+
+    def __init__(self) -> None:
+        # (length, bytes from offset 12 to the data, height, width, step, data offset, data count)
+        self._layout: tuple[int, bytes, int, int, int, int, int] | None = None
+
+    def read(self, buf: bytes) -> RawChunk | None:
+        """The chunk in ``buf``, or None (not certain: deserialize with rclpy)."""
+        lay = self._layout
+        if lay is not None and len(buf) == lay[0] and buf.startswith(lay[1], 12) and buf[:2] == _CDR_LE:
+            sec, nsec = _STAMP.unpack_from(buf, 4)
+            return RawChunk(buf, sec * 1_000_000_000 + nsec, lay[2], lay[3], lay[4], lay[5], lay[6])
+        try:
+            return self._read(buf)
+        except (struct.error, ValueError, IndexError):
+            return None
+
+    def _read(self, buf: bytes) -> RawChunk | None:
+        if buf[:2] != _CDR_LE or len(buf) < 16:
+            return None
+        end = len(buf) - 4                               # relative offsets: from byte 4
+        sec, nsec = _STAMP.unpack_from(buf, 4)
+        length = _U32.unpack_from(buf, 12)[0]            # frame_id: uint32 length incl. NUL, bytes
+        if length == 0 or 12 + length > end:
+            return None
+        frame = buf[16:15 + length]
+        if buf[15 + length] != 0 or b"\x00" in frame:
+            return None
+        frame.decode()                                   # rclpy refuses non-UTF-8 (ValueError: fallback)
+        r = (12 + length + 3) & ~3
+        height, width, length = struct.unpack_from("<III", buf, 4 + r)
+        r += 12
+        if length != len(_ENC) + 1 or r + length > end or buf[4 + r:4 + r + length] != _ENC + b"\x00":
+            return None
+        r += length
+        is_bigendian = buf[4 + r]
+        r += 1
+        r = (r + 3) & ~3
+        step = _U32.unpack_from(buf, 4 + r)[0]
+        r = (r + 4 + 3) & ~3
+        count = _U32.unpack_from(buf, 4 + r)[0]
+        r += 4
+        if is_bigendian != 0 or r + count != end:
+            return None
+        offset = 4 + r
+        self._layout = (len(buf), buf[12:offset], height, width, step, offset, count)
+        return RawChunk(buf, sec * 1_000_000_000 + nsec, height, width, step, offset, count)
 
 
 @dataclass

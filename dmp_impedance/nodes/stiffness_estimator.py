@@ -33,6 +33,9 @@ from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.emg_msgs import (
+    ChunkLike,
+    ChunkReader,
+    RawChunk,
     StreamInfo,
     image_layout_error,
     image_to_chunk,
@@ -41,7 +44,10 @@ from dmp_impedance.nodes.emg_msgs import (
     stamp_ns,
     time_msg,
 )
+from dmp_impedance.nodes.lockstep_link import lockstep_executor
 from dmp_impedance.robot.stiffness_map import load_mapping
+from dmp_impedance.wire.cdr import MessageTemplate
+from dmp_impedance.wire.templates import joint_state_template
 
 
 #: diagnostic_msgs level of each estimator state
@@ -181,6 +187,9 @@ class StiffnessEstimatorNode(LockstepNode):
         self.p = 0.0
         self._p_msg = joint_state(["p"], np.zeros(1), 0)
         self._k_msg = joint_state(self.mapping.joint_names, self.k, 0)
+        # the outputs as serialized templates written in place (names -> template)
+        self._templates: dict[tuple[str, ...], MessageTemplate] = {}
+        self._reader = ChunkReader()
         self._names_for: StiffnessEstimator | None = None
         self._last_out_ns = -1
         self._env_msg = Image(encoding="64FC1", is_bigendian=0)
@@ -189,11 +198,18 @@ class StiffnessEstimatorNode(LockstepNode):
             self._configure(StreamInfo(self.params["sample_rate_hz"], _csv_names(self.params["channel_names"]),
                                        self.params["pairs"], source="parameters"))
         self.create_subscription(DiagnosticStatus, topics.EMG_RAW_INFO, self._on_info, LATCHED_QOS)
-        self.create_subscription(Image, topics.EMG_RAW, self._on_raw, LOCKSTEP_QOS if self.lockstep else STREAM_QOS)
+        self.create_subscription(Image, topics.EMG_RAW, self._on_raw, LOCKSTEP_QOS if self.lockstep else STREAM_QOS,
+                                 raw=True)
         if self.lockstep:
             self.link = LockstepLink(self, [self.params["lockstep_upstream"]], on_grant=self._lockstep_try)
         self.create_timer(0.01, self._on_timer)
         self._publish_status(force=True)
+
+    def make_executor(self) -> Any:
+        """rclpy's EventsExecutor (C++ event queue), in lockstep and at real time alike: a chunk
+        is one subscription callback, and the SingleThreadedExecutor's wake-up (a wait set
+        rebuilt over every entity of the node) cost more than the chunk's processing."""
+        return lockstep_executor()
 
     # ------------------------------------------------------------------ configuration
     def check_parameters(self, params: dict[str, Any]) -> str | None:
@@ -318,16 +334,28 @@ class StiffnessEstimatorNode(LockstepNode):
         if g.until_ns >= 0 and self.link.book.ready(g.until_ns, self._received):
             self.link.grant(g.until_ns + int(self.params["lockstep_lookahead"] * 1e9), self._out_ns)
 
-    def _on_raw(self, msg: Image) -> None:
+    def _on_raw(self, raw: bytes) -> None:
+        """A chunk as serialized bytes: read in place (:class:`ChunkReader`), else by rclpy."""
+        t0 = time.perf_counter()
+        chunk = self._reader.read(raw)
+        msg: ChunkLike | None = chunk
+        if chunk is not None:
+            ns = chunk.stamp_ns
+        else:
+            msg = self.deserialize_or_reject(raw, Image, "malformed", "/emg/raw chunk")
+            if msg is None:
+                return
+            ns = stamp_ns(msg.header.stamp)
         if self.lockstep:
-            self._rx_ns = max(self._rx_ns, stamp_ns(msg.header.stamp))
-            self._on_chunk(msg)
+            self._rx_ns = max(self._rx_ns, ns)
+            self._on_chunk(msg, ns, t0)
             self._lockstep_try()
         else:
-            self._on_chunk(msg)
+            self._on_chunk(msg, ns, t0)
 
-    def _on_chunk(self, msg: Image) -> None:
-        t0 = time.perf_counter()
+    def _on_chunk(self, msg: Any, first_ns: int, t0: float) -> None:
+        """One chunk (``msg``: a :class:`RawChunk` or an ``Image``, first sample at ``first_ns``),
+        received at ``time.perf_counter() == t0``."""
         est = self.est
         if est is None:
             self.reject("not_configured", self.fault or "no /emg/raw/info received yet (or set sample_rate_hz "
@@ -339,7 +367,7 @@ class StiffnessEstimatorNode(LockstepNode):
             return
         data = image_to_chunk(msg)
         try:
-            out = est.process_chunk(stamp_ns(msg.header.stamp), data)
+            out = est.process_chunk(first_ns, data)
         except ValueError as exc:  # pragma: no cover - layout checked above
             self.reject("layout", str(exc))
             return
@@ -350,15 +378,27 @@ class StiffnessEstimatorNode(LockstepNode):
         self.k, self.p = out.k, out.p
         self._out_ns = out.stamp_ns
         self._publish_values(out.stamp_ns, out.p, out.group_indices, out.k)  # K first: lowest latency
-        if self.params["publish_envelope"]:
-            env = self._env_msg
-            env.header = msg.header
-            env.height, env.width, env.step = msg.height, msg.width, msg.step
-            env.data = np.ascontiguousarray(out.envelope, dtype="<f8").tobytes()
-            self.env_pub.publish(env)
+        if self.params["publish_envelope"] and out.envelope is not None:
+            if isinstance(msg, RawChunk):   # same header and layout, the envelope as data
+                self.env_pub.publish(msg.with_data(out.envelope))
+            else:
+                env = self._env_msg
+                env.header = msg.header
+                env.height, env.width, env.step = msg.height, msg.width, msg.step
+                env.data = np.ascontiguousarray(out.envelope, dtype="<f8").tobytes()
+                self.env_pub.publish(env)
         self._proc_us.append((time.perf_counter() - t0) * 1e6)
         if out.level != self._last_level:
             self._publish_status(force=True)
+
+    def _template(self, names: tuple[str, ...]) -> MessageTemplate:
+        """The serialized JointState naming ``names`` with one position per name (cached)."""
+        t = self._templates.get(names)
+        if t is None:
+            if len(self._templates) >= 16:
+                self._templates.clear()
+            t = self._templates[names] = joint_state_template(names, "", ("position",))
+        return t
 
     def _publish_values(self, ns: int, p: float, groups: np.ndarray, k: np.ndarray) -> None:
         if ns <= self._last_out_ns and self._last_out_ns - ns < 1_000_000_000:
@@ -373,14 +413,26 @@ class StiffnessEstimatorNode(LockstepNode):
         if est is not None and est is not self._names_for:
             self._names_for = est
             self._p_msg.name = ["p"] + ["+".join(est.channel_names[i] for i in g) for g in est.groups]
-        stamp = time_msg(ns)
-        self._k_msg.header.stamp = stamp
-        self._k_msg.name = list(self.mapping.joint_names)
-        self._k_msg.position = k.tolist()
-        self.k_pub.publish(self._k_msg)
-        self._p_msg.header.stamp = stamp
-        self._p_msg.position = [float(p)] + groups.tolist() if len(self._p_msg.name) == 1 + len(groups) else [float(p)]
-        self.p_pub.publish(self._p_msg)
+        sec, nsec = divmod(int(ns), 1_000_000_000)
+        if not -2 ** 31 <= sec < 2 ** 31:
+            time_msg(ns)    # raises as a message's stamp would (a builtin_interfaces/Time is int32 s)
+        # published from serialized templates written in place: the same message as the
+        # JointState objects (self._k_msg / self._p_msg), without rclpy's conversion of each field
+        kt = self._template(tuple(self.mapping.joint_names))
+        kt.set_stamp(sec, nsec)
+        kt.blocks[0][:] = k     # (the mapping, a safety bound, is fixed at start: as many as names)
+        self.k_pub.publish(kt.payload())
+        names = self._p_msg.name
+        if len(names) == 1 + len(groups):
+            pt = self._template(tuple(names))
+            pt.set_stamp(sec, nsec)
+            pt.blocks[0][0] = p
+            pt.blocks[0][1:] = groups
+            self.p_pub.publish(pt.payload())
+        else:   # names of another stream (a fault while stale): the indicator alone
+            self._p_msg.header.stamp = time_msg(ns)
+            self._p_msg.position = [float(p)]
+            self.p_pub.publish(self._p_msg)
 
     def _on_timer(self) -> None:
         now = time.monotonic()
