@@ -54,6 +54,10 @@ from dmp_impedance.wire.templates import joint_state_template
 DIAG_LEVEL = {"OK": DiagnosticStatus.OK, "WARMUP": DiagnosticStatus.WARN, "DEGRADED": DiagnosticStatus.WARN,
               "STALE": DiagnosticStatus.STALE, "FAULT": DiagnosticStatus.ERROR}
 
+#: the status timer leaves the periodic status to the chunk callback while chunks arrived within
+#: this long, unless it is overdue by as much [s]
+STATUS_GRACE_S = 0.05
+
 FILTER_PARAMS = ("band_low_hz", "band_high_hz", "bp_order", "notch_hz", "notch_q", "notch_harmonics", "ma_ms",
                  "lp_hz", "lp_order")
 HEALTH_PARAMS = ("clip_fraction", "nonfinite_fraction", "flat_window_s", "flat_ratio", "flat_min_std",
@@ -388,8 +392,9 @@ class StiffnessEstimatorNode(LockstepNode):
                 env.data = np.ascontiguousarray(out.envelope, dtype="<f8").tobytes()
                 self.env_pub.publish(env)
         self._proc_us.append((time.perf_counter() - t0) * 1e6)
-        if out.level != self._last_level:
-            self._publish_status(force=True)
+        # the periodic status too goes out here, right after the outputs (the next chunk is a
+        # chunk period away), not from the timer at a phase where it would delay a chunk
+        self._publish_status(force=out.level != self._last_level)
 
     def _template(self, names: tuple[str, ...]) -> MessageTemplate:
         """The serialized JointState naming ``names`` with one position per name (cached)."""
@@ -450,12 +455,16 @@ class StiffnessEstimatorNode(LockstepNode):
             self._publish_values(self.get_clock().now().nanoseconds, self.p, groups, self.k)
             if self._last_level != "STALE" and self.fault is None:
                 self._publish_status(force=True)
-        self._publish_status()
+        # while chunks arrive, the chunk callback publishes the periodic status (the timer only
+        # when that is overdue by STATUS_GRACE_S, e.g. a slow chunk rate)
+        self._publish_status(late_s=STATUS_GRACE_S if silent < STATUS_GRACE_S else 0.0)
 
     # ------------------------------------------------------------------ status
-    def _publish_status(self, force: bool = False) -> None:
+    def _publish_status(self, force: bool = False, late_s: float = 0.0) -> None:
+        """Publish the status if ``force``d or ``status_period_s`` (+ ``late_s``) s have passed
+        since the last one."""
         now = time.monotonic()
-        if not force and now - self._last_status < self.params["status_period_s"]:
+        if not force and now - self._last_status < self.params["status_period_s"] + late_s:
             return
         self._last_status = now
         est = self.est
