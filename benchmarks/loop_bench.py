@@ -12,7 +12,8 @@ fake_baxter receives it). The bridge runs with ``command_stamp:=input`` so each 
 the stamp of the stiffness sample it used, and the estimator stamps that sample with the
 chunk's last-sample time, which ties the command to its chunk. Stages reported:
 chunk -> stiffness published, stiffness -> command published, command -> received (medians,
-and under ``latency_ms.stages`` each stage's p50 / p90 / p99 / max).
+and under ``latency_ms.stages`` each stage's p50 / p90 / p99 / max); each node's CPU (% of one
+core over the measured span) and the estimator's own processing time per chunk (its status).
 
 Soak: the same loop plus bag_recorder for --soak seconds at real time: RSS of every node
 sampled every 10 s (slope by least squares over the second half, MB per 10 min), command and
@@ -53,6 +54,15 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (NaN once it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def machine() -> str:
     return f"{cpu_model()}, {os.cpu_count()} cores, {platform.python_version()}, {platform.platform()}"
 
@@ -85,6 +95,11 @@ class Probe(ProbeNode):
         self.node.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_cmd, COMMAND_QOS,
                                       raw=True)
         self.node.create_subscription(JointState, "/robot/joint_states", self._on_state, STREAM_QOS)
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from dmp_impedance.nodes.qos import LATCHED_QOS
+        self.est_status: dict[str, str] = {}
+        self.node.create_subscription(DiagnosticStatus, "/stiffness/status", self._on_est_status, LATCHED_QOS)
         self.sp = self.node.create_publisher(JointTrajectory, "/dmp/setpoint", STREAM_QOS)
 
     @staticmethod
@@ -129,6 +144,9 @@ class Probe(ProbeNode):
             if abs(k - key) < 1000:
                 return k
         return key
+
+    def _on_est_status(self, msg) -> None:
+        self.est_status = {v.key: v.value for v in msg.values}
 
     def _on_state(self, msg) -> None:
         names = list(msg.name)
@@ -197,6 +215,7 @@ def run(args: argparse.Namespace) -> dict:
         probe.per_minute.clear()
         pids = {c.name: c.proc.pid for c in sup.children}
         rss: dict[str, list[tuple[float, float]]] = {n: [] for n in pids}
+        cpu0 = {n: cpu_s(pid) for n, pid in pids.items()}
         t_start = time.monotonic()
         next_rss = t_start
         while time.monotonic() - t_start < duration:
@@ -206,6 +225,8 @@ def run(args: argparse.Namespace) -> dict:
                 next_rss += 10.0
                 for n, pid in pids.items():
                     rss[n].append((time.monotonic() - t_start, rss_mb(pid)))
+        cpu = {n: (cpu_s(pid) - cpu0[n]) / (time.monotonic() - t_start) * 100.0 for n, pid in pids.items()}
+        est_status = dict(probe.est_status)
         counts_probe = {"/emg/raw": probe.n_chunks}
         sup.stop(emg)
         probe.spin_for(1.0, probe.publish_setpoint)
@@ -236,6 +257,10 @@ def run(args: argparse.Namespace) -> dict:
             slopes[n] = {"rss_start_mb": float(arr[0, 1]), "rss_end_mb": float(arr[-1, 1]),
                          "slope_mb_per_10min": float(slope)}
     result["rss"] = slopes
+    result["cpu_percent_of_a_core"] = {n: round(v, 1) for n, v in cpu.items()}
+    # the estimator's own figure (its status): chunk callback start -> outputs published [us],
+    # over its last 2000 chunks
+    result["estimator_proc_us"] = {k: est_status.get(f"proc_us_{k}") for k in ("p50", "p99", "max")}
     if args.soak:
         from dmp_impedance.bags.reader import bag_info
 
