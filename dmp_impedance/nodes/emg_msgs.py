@@ -6,6 +6,10 @@
 * stream info (latched ``<topic>/info``): ``diagnostic_msgs/DiagnosticStatus`` with key/values
   ``sample_rate_hz``, ``channel_names`` (comma separated), ``pairs`` (e.g. ``0-1,2-3``),
   ``units``, plus ``chunk_size``, ``full_scale`` (0 = unknown) and ``source``.
+
+:class:`ChunkReader` reads a chunk from its serialized bytes (the estimator's raw subscription)
+without building a message object; :func:`image_layout_error` and :func:`image_to_chunk` take
+either.
 """
 from __future__ import annotations
 

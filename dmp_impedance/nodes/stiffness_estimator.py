@@ -6,6 +6,13 @@ publishes ``/emg/envelope`` (same layout and stamp), ``/stiffness/indicator`` an
 ``/stiffness/status`` (DiagnosticStatus, OK / WARMUP / DEGRADED / STALE / FAULT with the reasons).
 All algorithms are in :class:`dmp_impedance.emg.estimator.StiffnessEstimator`; this node only wires them.
 
+Latency (chunk -> stiffness, issue 18): the node spins rclpy's EventsExecutor, takes the chunks
+as serialized bytes and reads them in place (:class:`dmp_impedance.nodes.emg_msgs.ChunkReader`;
+rclpy deserializes whatever it is not certain about), publishes K and p from serialized
+templates written in place (:mod:`dmp_impedance.wire.templates`) and the envelope as the chunk's
+own bytes with the envelope as data; the periodic status goes out right after a chunk's outputs.
+The values are those of the message objects (test_emg_nodes checks them bit for bit).
+
 Lockstep (``lockstep: true``, :mod:`dmp_impedance.lockstep`): a peer downstream of the stream's
 publisher ``lockstep_upstream``: once it has processed every chunk that publisher announced, it
 grants what the publisher granted plus ``lockstep_lookahead`` (an observer of the simulation: it
