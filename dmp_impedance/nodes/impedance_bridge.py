@@ -75,10 +75,10 @@ from dmp_impedance import topics
 from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
 from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
-from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.periodic import PeriodicLoop
+from dmp_impedance.nodes.periodic import PeriodicLoop, raise_middleware_threads
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.polled_inputs import PolledInputs
 from dmp_impedance.nodes.runtime import run_node
@@ -270,13 +270,20 @@ class ImpedanceBridge(LockstepNode):
             self.link = LockstepLink(self, [n for n in self.params["lockstep_upstream"] if n],
                                      on_grant=self._lockstep_try)
         else:
-            sys.setswitchinterval(5e-4)  # let the control thread take the GIL within 0.5 ms (default 5 ms)
+            sys.setswitchinterval(1e-4)  # the control thread waits at most ~0.1 ms for the GIL (default 5 ms)
             self._thread.start()
         self.get_logger().info(
             f"mode {self.params['mode']}, commands on {self.output.topic}, "
             f"{'lockstep' if self.lockstep else f'{self.dt * 1e3:.3g} ms'} "
             f"control period, K in "
             f"[{self.mapping.k_min.min():.1f}, {self.mapping.k_max.max():.1f}] N m/rad")
+
+    def make_executor(self) -> Any:
+        """rclpy's EventsExecutor in both modes. In real time it serves only services and
+        parameters (the control thread takes the inputs), and it waits in C++: the
+        SingleThreadedExecutor rebuilt its wait set in Python at every wake-up (the shutdown
+        check every 0.1 s included), holding the GIL when a control period fell due."""
+        return lockstep_executor()
 
     def _make_law(self) -> JointImpedanceLaw:
         p = self.params
@@ -518,7 +525,11 @@ class ImpedanceBridge(LockstepNode):
         the command; after it, the status (every ``_status_every`` periods) and the ownership
         graph (every ``_ownership_every``)."""
         loop = self._periodic
-        loop.enter(self.get_logger(), int(self.params["realtime_priority"]), "control thread")
+        priority = int(self.params["realtime_priority"])
+        loop.enter(self.get_logger(), priority, "control thread")
+        if priority > 0:   # the inputs' delivery: Fast DDS's receive threads just below the loop
+            raised = raise_middleware_threads(max(1, priority - 1))
+            self.get_logger().info(f"{raised} Fast DDS threads at SCHED_FIFO priority {max(1, priority - 1)}")
         loop.anchor()
         inputs = self.inputs
         assert inputs is not None

@@ -32,6 +32,34 @@ def name_native_thread() -> None:
         pass
 
 
+def raise_middleware_threads(priority: int, logger: Any = None, prefix: str = "dds.") -> int:
+    """Run this process's middleware threads (Fast DDS names them ``dds.shm.<port>``,
+    ``dds.udp.<port>``, ``dds.ev.<n>`` ...: the threads that take a sample off shared memory or a
+    socket into the reader's history) SCHED_FIFO at ``priority``; returns how many were raised.
+
+    A control thread at FIFO priority runs on time, but its inputs only reach it after a
+    receive thread ran; under the normal scheduler that thread waits behind every other runnable
+    task for a slice (the tail of the input's delivery). Without the right: a warning on
+    ``logger``, nothing changed."""
+    raised = 0
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return 0
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+            if name.startswith(prefix):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+                raised += 1
+        except (OSError, AttributeError, ValueError) as exc:
+            if logger is not None:
+                logger.warning(f"middleware thread {tid} not raised to SCHED_FIFO {priority} ({exc})")
+            return raised
+    return raised
+
+
 class PeriodicLoop:
     """Periods of ``period`` seconds on ``time.monotonic``, at absolute deadlines.
 
