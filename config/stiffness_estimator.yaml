@@ -59,6 +59,8 @@ stiffness_estimator:
     event_hold_s: 1.0
     # no data this long -> STALE, K ramps to k_safe [s] range [0.01, 10.0]
     stale_s: 0.1
+    # SCHED_FIFO priority of the chunk thread and the Fast DDS receive threads (0 = normal; needs CAP_SYS_NICE, else warned)
+    realtime_priority: 50
     # publish /emg/envelope chunks
     publish_envelope: true
     # status publication period (also on every state change) [s] range [0.01, 10.0]

@@ -32,6 +32,23 @@ def name_native_thread() -> None:
         pass
 
 
+def realtime_thread(priority: int, logger: Any = None, what: str = "thread") -> bool:
+    """With ``priority`` > 0, run the calling thread SCHED_FIFO at that priority; whether it
+    does. Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger`` and normal
+    scheduling."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        if logger is not None:
+            logger.warning(f"realtime_priority {priority} not applied ({exc}); normal scheduling")
+        return False
+    if logger is not None:
+        logger.info(f"{what}: SCHED_FIFO priority {priority}")
+    return True
+
+
 def raise_middleware_threads(priority: int, logger: Any = None, prefix: str = "dds.") -> int:
     """Run this process's middleware threads (Fast DDS names them ``dds.shm.<port>``,
     ``dds.udp.<port>``, ``dds.ev.<n>`` ...: the threads that take a sample off shared memory or a
@@ -86,15 +103,7 @@ class PeriodicLoop:
         Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger``, normal
         scheduling."""
         name_native_thread()
-        if priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
-            if logger is not None:
-                logger.info(f"{what}: SCHED_FIFO priority {priority}")
-        except (OSError, AttributeError) as exc:
-            if logger is not None:
-                logger.warning(f"realtime_priority {priority} not applied ({exc}); normal scheduling")
+        realtime_thread(priority, logger, what)
 
     def anchor(self, now: float | None = None, period: float | None = None) -> None:
         """Period 0 starts at ``now`` (default: ``time.monotonic()``); optionally a new period."""

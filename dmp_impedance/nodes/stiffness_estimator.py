@@ -37,6 +37,7 @@ from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
 from dmp_impedance.nodes.params import Param, ParameterError
+from dmp_impedance.nodes.periodic import raise_middleware_threads, realtime_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.emg_msgs import (
@@ -166,6 +167,9 @@ class StiffnessEstimatorNode(LockstepNode):
         Param("lockstep_upstream", "emg_publisher", "lockstep: the node that publishes /emg/raw", read_only=True),
         Param("lockstep_lookahead", 0.2, "lockstep: how far the simulation may run ahead of the chunks "
               "processed (the input queue holds 100 chunks)", min=0.0, max=0.9, unit="s", read_only=True),
+        Param("realtime_priority", 50, "1..99: the thread that runs the chunk callbacks and this process's "
+              "Fast DDS receive threads run SCHED_FIFO at this priority (needs CAP_SYS_NICE, else a warning "
+              "and normal scheduling; docs/REALTIME.md); 0 = normal scheduling", min=0, max=99, read_only=True),
         Param("publish_envelope", True, "publish /emg/envelope chunks"),
         Param("status_period_s", 0.1, "status publication period (also on every state change)",
               min=0.01, max=10.0, unit="s"),
@@ -173,6 +177,11 @@ class StiffnessEstimatorNode(LockstepNode):
 
     def __init__(self) -> None:
         super().__init__()
+        priority = int(self.params["realtime_priority"])
+        if not self.lockstep and realtime_thread(priority, self.get_logger(), "chunk thread"):
+            # run_node spins this node in the thread that constructs it; the chunks reach it
+            # through the Fast DDS receive threads, which exist once the node does
+            raise_middleware_threads(max(1, priority - 1), self.get_logger())
         try:
             self.mapping = load_mapping(self.params["mapping_file"] or None)
         except (OSError, ValueError) as exc:
