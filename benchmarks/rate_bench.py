@@ -43,7 +43,7 @@ COMMAND_TOPIC = "/robot/limb/left/joint_command"
 NODES = ("fake_baxter", "impedance_bridge", "dmp_planner", "bag_recorder", "teleop_demonstrator",
          "emg_publisher", "stiffness_estimator", "dmp-impedance")
 SENT_RE = re.compile(r"sent (\d+) torque commands; control periods skipped (\d+)"
-                     r"(?:; wake-up lateness p50 ([\d.]+) ms, p99 ([\d.]+) ms)?")
+                     r"(?: \((\d+) after the first command\))?(?:; wake-up lateness p50 ([\d.]+) ms, p99 ([\d.]+) ms)?")
 
 
 def _stat(pid: int) -> tuple[int, int, float] | None:
@@ -111,14 +111,16 @@ def run_demo(code: Path, out: Path, busy: int, domain: int) -> dict:
             cpu.setdefault(name, [0.0, 0.0])
             cpu[name][0] += ticks / CLK_TCK
             cpu[name][1] += last - start
-    sent = skipped = 0
+    sent = skipped = skipped_cmd = 0
     late_p99 = []
     for log in sorted((out / "logs").glob("*impedance_bridge*.log")):
         for m in SENT_RE.finditer(log.read_text(errors="replace")):
             sent += int(m.group(1))
             skipped += int(m.group(2))
-            if m.group(4):
-                late_p99.append(float(m.group(4)))
+            if m.group(3):
+                skipped_cmd += int(m.group(3))
+            if m.group(5):
+                late_p99.append(float(m.group(5)))
     intervals = []
     for bag in sorted((out / "bags").glob("trial_*")):
         intervals.append(command_intervals(bag))
@@ -128,6 +130,8 @@ def run_demo(code: Path, out: Path, busy: int, domain: int) -> dict:
         "wall_s": round(wall, 1), "load_before": round(load_before, 2), "busy": busy,
         "commands_sent": sent, "periods_skipped": skipped,
         "rate_pct": round(100.0 * sent / max(1, sent + skipped), 2),
+        "periods_skipped_commanding": skipped_cmd,
+        "rate_commanding_pct": round(100.0 * sent / max(1, sent + skipped_cmd), 2),
         "intervals": int(len(dt)),
         "jitter_p50_ms": round(float(np.percentile(dev, 50)) * 1e3, 3) if len(dt) else None,
         "jitter_p99_ms": round(float(np.percentile(dev, 99)) * 1e3, 3) if len(dt) else None,

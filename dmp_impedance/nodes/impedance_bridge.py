@@ -194,6 +194,7 @@ class ImpedanceBridge(LockstepNode):
         self.q_hold = np.zeros(n)
         self.zero = np.zeros(n)
         self.commands_sent = 0
+        self.periods_skipped_commanding = 0   # periods skipped after the first command (real time)
         self.releases = 0             # release commands sent (output ros2_control: zero effort)
         self._commanding = False      # a torque was sent since the last release
         gap = self.params["gap_log_threshold"]
@@ -556,10 +557,12 @@ class ImpedanceBridge(LockstepNode):
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
                 self.reject("control_loop", f"{type(exc).__name__}: {exc}")
             # behind: skip the control periods already past instead of running them back to
-            # back (a burst of commands computed from the same state helps nobody, and it
-            # would keep the subscription thread from the GIL: stale inputs, then a hold);
-            # then still hand the GIL to the subscription thread
+            # back (a burst of commands computed from the same state helps nobody); then
+            # still hand the GIL to the other threads
+            skipped = loop.skipped
             loop.wait()
+            if self.commands_sent:   # skipped once commanding began (not while WAITING at start-up)
+                self.periods_skipped_commanding += loop.skipped - skipped
 
     def close(self) -> None:
         self._stop.set()
@@ -579,7 +582,8 @@ class ImpedanceBridge(LockstepNode):
             f"; wake-up lateness p50 {_ms(self._periodic.lateness_percentile(50))} ms, "
             f"p99 {_ms(self._periodic.lateness_percentile(99))} ms")
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
-              f"{self.periods_skipped}{late}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
+              f"{self.periods_skipped} ({self.periods_skipped_commanding} after the first command){late}; "
+              f"rejected inputs: {rejected}", file=sys.stderr, flush=True)
 
     def _on_timer(self) -> tuple[bytes | None, bool]:
         """One control period (called with the lock held): (torque command bytes to publish or
@@ -647,7 +651,9 @@ class ImpedanceBridge(LockstepNode):
                 "state": state, "reason": reason, "mode": self.params["mode"], "holds": self.holds,
                 "no_state_episodes": self.no_state_episodes, "commands_sent": self.commands_sent,
                 "output": self.params["output"], "releases": self.releases,
-                "periods_skipped": self.periods_skipped, "rejected": sum(self.rejections.values()),
+                "periods_skipped": self.periods_skipped,
+                "periods_skipped_commanding": self.periods_skipped_commanding,
+                "rejected": sum(self.rejections.values()),
                 "period_lateness_p50_ms": _ms(self._periodic.lateness_percentile(50)),
                 "period_lateness_p99_ms": _ms(self._periodic.lateness_percentile(99)),
                 "hold_reason": reason if state == HOLDING else "",
