@@ -75,10 +75,10 @@ from dmp_impedance import topics
 from dmp_impedance.robot.baxter import EFFORT_LIMIT, JOINT_NAMES, POSITION_LOWER, POSITION_UPPER, LeftArm
 from dmp_impedance.robot.impedance import JointImpedanceLaw
 from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatch, bridge_state
-from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.periodic import PeriodicLoop
+from dmp_impedance.nodes.periodic import PeriodicLoop, raise_middleware_threads
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.polled_inputs import PolledInputs
 from dmp_impedance.nodes.runtime import run_node
@@ -194,6 +194,7 @@ class ImpedanceBridge(LockstepNode):
         self.q_hold = np.zeros(n)
         self.zero = np.zeros(n)
         self.commands_sent = 0
+        self.periods_skipped_commanding = 0   # periods skipped after the first command (real time)
         self.releases = 0             # release commands sent (output ros2_control: zero effort)
         self._commanding = False      # a torque was sent since the last release
         gap = self.params["gap_log_threshold"]
@@ -270,13 +271,20 @@ class ImpedanceBridge(LockstepNode):
             self.link = LockstepLink(self, [n for n in self.params["lockstep_upstream"] if n],
                                      on_grant=self._lockstep_try)
         else:
-            sys.setswitchinterval(5e-4)  # let the control thread take the GIL within 0.5 ms (default 5 ms)
+            sys.setswitchinterval(1e-4)  # the control thread waits at most ~0.1 ms for the GIL (default 5 ms)
             self._thread.start()
         self.get_logger().info(
             f"mode {self.params['mode']}, commands on {self.output.topic}, "
             f"{'lockstep' if self.lockstep else f'{self.dt * 1e3:.3g} ms'} "
             f"control period, K in "
             f"[{self.mapping.k_min.min():.1f}, {self.mapping.k_max.max():.1f}] N m/rad")
+
+    def make_executor(self) -> Any:
+        """rclpy's EventsExecutor in both modes. In real time it serves only services and
+        parameters (the control thread takes the inputs), and it waits in C++: the
+        SingleThreadedExecutor rebuilt its wait set in Python at every wake-up (the shutdown
+        check every 0.1 s included), holding the GIL when a control period fell due."""
+        return lockstep_executor()
 
     def _make_law(self) -> JointImpedanceLaw:
         p = self.params
@@ -518,7 +526,11 @@ class ImpedanceBridge(LockstepNode):
         the command; after it, the status (every ``_status_every`` periods) and the ownership
         graph (every ``_ownership_every``)."""
         loop = self._periodic
-        loop.enter(self.get_logger(), int(self.params["realtime_priority"]), "control thread")
+        priority = int(self.params["realtime_priority"])
+        loop.enter(self.get_logger(), priority, "control thread")
+        if priority > 0:   # the inputs' delivery: Fast DDS's receive threads just below the loop
+            raised = raise_middleware_threads(max(1, priority - 1))
+            self.get_logger().info(f"{raised} Fast DDS threads at SCHED_FIFO priority {max(1, priority - 1)}")
         loop.anchor()
         inputs = self.inputs
         assert inputs is not None
@@ -545,10 +557,12 @@ class ImpedanceBridge(LockstepNode):
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
                 self.reject("control_loop", f"{type(exc).__name__}: {exc}")
             # behind: skip the control periods already past instead of running them back to
-            # back (a burst of commands computed from the same state helps nobody, and it
-            # would keep the subscription thread from the GIL: stale inputs, then a hold);
-            # then still hand the GIL to the subscription thread
+            # back (a burst of commands computed from the same state helps nobody); then
+            # still hand the GIL to the other threads
+            skipped = loop.skipped
             loop.wait()
+            if self.commands_sent:   # skipped once commanding began (not while WAITING at start-up)
+                self.periods_skipped_commanding += loop.skipped - skipped
 
     def close(self) -> None:
         self._stop.set()
@@ -568,7 +582,8 @@ class ImpedanceBridge(LockstepNode):
             f"; wake-up lateness p50 {_ms(self._periodic.lateness_percentile(50))} ms, "
             f"p99 {_ms(self._periodic.lateness_percentile(99))} ms")
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
-              f"{self.periods_skipped}{late}; rejected inputs: {rejected}", file=sys.stderr, flush=True)
+              f"{self.periods_skipped} ({self.periods_skipped_commanding} after the first command){late}; "
+              f"rejected inputs: {rejected}", file=sys.stderr, flush=True)
 
     def _on_timer(self) -> tuple[bytes | None, bool]:
         """One control period (called with the lock held): (torque command bytes to publish or
@@ -636,7 +651,9 @@ class ImpedanceBridge(LockstepNode):
                 "state": state, "reason": reason, "mode": self.params["mode"], "holds": self.holds,
                 "no_state_episodes": self.no_state_episodes, "commands_sent": self.commands_sent,
                 "output": self.params["output"], "releases": self.releases,
-                "periods_skipped": self.periods_skipped, "rejected": sum(self.rejections.values()),
+                "periods_skipped": self.periods_skipped,
+                "periods_skipped_commanding": self.periods_skipped_commanding,
+                "rejected": sum(self.rejections.values()),
                 "period_lateness_p50_ms": _ms(self._periodic.lateness_percentile(50)),
                 "period_lateness_p99_ms": _ms(self._periodic.lateness_percentile(99)),
                 "hold_reason": reason if state == HOLDING else "",

@@ -32,6 +32,51 @@ def name_native_thread() -> None:
         pass
 
 
+def realtime_thread(priority: int, logger: Any = None, what: str = "thread") -> bool:
+    """With ``priority`` > 0, run the calling thread SCHED_FIFO at that priority; whether it
+    does. Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger`` and normal
+    scheduling."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        if logger is not None:
+            logger.warning(f"realtime_priority {priority} not applied ({exc}); normal scheduling")
+        return False
+    if logger is not None:
+        logger.info(f"{what}: SCHED_FIFO priority {priority}")
+    return True
+
+
+def raise_middleware_threads(priority: int, logger: Any = None, prefix: str = "dds.") -> int:
+    """Run this process's middleware threads (Fast DDS names them ``dds.shm.<port>``,
+    ``dds.udp.<port>``, ``dds.ev.<n>`` ...: the threads that take a sample off shared memory or a
+    socket into the reader's history) SCHED_FIFO at ``priority``; returns how many were raised.
+
+    A control thread at FIFO priority runs on time, but its inputs only reach it after a
+    receive thread ran; under the normal scheduler that thread waits behind every other runnable
+    task for a slice (the tail of the input's delivery). Without the right: a warning on
+    ``logger``, nothing changed."""
+    raised = 0
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return 0
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+            if name.startswith(prefix):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+                raised += 1
+        except (OSError, AttributeError, ValueError) as exc:
+            if logger is not None:
+                logger.warning(f"middleware thread {tid} not raised to SCHED_FIFO {priority} ({exc})")
+            return raised
+    return raised
+
+
 class PeriodicLoop:
     """Periods of ``period`` seconds on ``time.monotonic``, at absolute deadlines.
 
@@ -58,15 +103,7 @@ class PeriodicLoop:
         Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger``, normal
         scheduling."""
         name_native_thread()
-        if priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
-            if logger is not None:
-                logger.info(f"{what}: SCHED_FIFO priority {priority}")
-        except (OSError, AttributeError) as exc:
-            if logger is not None:
-                logger.warning(f"realtime_priority {priority} not applied ({exc}); normal scheduling")
+        realtime_thread(priority, logger, what)
 
     def anchor(self, now: float | None = None, period: float | None = None) -> None:
         """Period 0 starts at ``now`` (default: ``time.monotonic()``); optionally a new period."""
