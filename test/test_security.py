@@ -212,7 +212,8 @@ DYNAMIC = {("bag_recorder", "<topic>"): "`topics`", ("impedance_bridge", "<topic
            ("fake_baxter", "<topic>"): "`/robot/set_super_enable`",
            ("fake_baxter", "<stiffness_topic>"): "`marker_stiffness_topic`",
            ("impedance_bridge", "<js_topic>"): "`joint_states_topic`",
-           ("teleop_demonstrator", "<p['start_topic']>"): "`start_topic`"}
+           ("teleop_demonstrator", "<p['start_topic']>"): "`start_topic`",
+           ("lockstep_link", "<topics.lockstep_grant(peer)>"): "`/lockstep/grant/<peer>`"}
 
 
 def test_the_threat_model_lists_every_entry_point() -> None:
