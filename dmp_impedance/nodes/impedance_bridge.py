@@ -78,7 +78,7 @@ from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatc
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.periodic import PeriodicLoop, raise_middleware_threads
+from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.polled_inputs import PolledInputs
 from dmp_impedance.nodes.runtime import run_node
@@ -213,7 +213,7 @@ class ImpedanceBridge(LockstepNode):
         self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
         # Real time: the inputs are not handled by an executor. Their subscriptions live on a
         # hidden node that is never spun, and the control thread takes what has arrived at the
-        # start of every period (ControlInputs): one thread owns the hot path, so no callback
+        # start of every period (PolledInputs): one thread owns the hot path, so no callback
         # holds the GIL when a period is due and no message costs an executor wake-up.
         # Lockstep: the EventsExecutor calls them (each joint state is a tick).
         self.input_node = None if self.lockstep else rclpy.create_node(
@@ -526,11 +526,8 @@ class ImpedanceBridge(LockstepNode):
         the command; after it, the status (every ``_status_every`` periods) and the ownership
         graph (every ``_ownership_every``)."""
         loop = self._periodic
-        priority = int(self.params["realtime_priority"])
-        loop.enter(self.get_logger(), priority, "control thread")
-        if priority > 0:   # the inputs' delivery: Fast DDS's receive threads just below the loop
-            raised = raise_middleware_threads(max(1, priority - 1))
-            self.get_logger().info(f"{raised} Fast DDS threads at SCHED_FIFO priority {max(1, priority - 1)}")
+        # the inputs' delivery too: Fast DDS's receive threads just below the loop
+        loop.enter(self.get_logger(), int(self.params["realtime_priority"]), "control thread", middleware=True)
         loop.anchor()
         inputs = self.inputs
         assert inputs is not None

@@ -32,10 +32,13 @@ def name_native_thread() -> None:
         pass
 
 
-def realtime_thread(priority: int, logger: Any = None, what: str = "thread") -> bool:
+def realtime_thread(priority: int, logger: Any = None, what: str = "thread", *,
+                    middleware: bool = False) -> bool:
     """With ``priority`` > 0, run the calling thread SCHED_FIFO at that priority; whether it
-    does. Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger`` and normal
-    scheduling."""
+    does. With ``middleware``, once it does, also this process's middleware receive threads one
+    priority lower (:func:`raise_middleware_threads`: the thread's inputs are delivered before
+    it needs them). Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger`` and
+    normal scheduling."""
     if priority <= 0:
         return False
     try:
@@ -46,6 +49,11 @@ def realtime_thread(priority: int, logger: Any = None, what: str = "thread") -> 
         return False
     if logger is not None:
         logger.info(f"{what}: SCHED_FIFO priority {priority}")
+    if middleware:
+        lower = max(1, priority - 1)
+        raised = raise_middleware_threads(lower, logger)
+        if logger is not None:
+            logger.info(f"{raised} Fast DDS threads at SCHED_FIFO priority {lower}")
     return True
 
 
@@ -97,13 +105,13 @@ class PeriodicLoop:
         self.lateness = np.zeros(LATENESS_WINDOW)
         self.wakeups = 0
 
-    def enter(self, logger: Any = None, priority: int = 0, what: str = "thread") -> None:
+    def enter(self, logger: Any = None, priority: int = 0, what: str = "thread", *,
+              middleware: bool = False) -> None:
         """Set up the calling thread (call first thing in the loop's thread): its OS name
-        (:func:`name_native_thread`) and, with ``priority`` > 0, SCHED_FIFO at that priority.
-        Without the right (CAP_SYS_NICE, rtprio limits) a warning on ``logger``, normal
-        scheduling."""
+        (:func:`name_native_thread`) and, with ``priority`` > 0, SCHED_FIFO at that priority
+        (``middleware``: the middleware threads too; see :func:`realtime_thread`)."""
         name_native_thread()
-        realtime_thread(priority, logger, what)
+        realtime_thread(priority, logger, what, middleware=middleware)
 
     def anchor(self, now: float | None = None, period: float | None = None) -> None:
         """Period 0 starts at ``now`` (default: ``time.monotonic()``); optionally a new period."""

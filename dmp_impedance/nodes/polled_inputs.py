@@ -17,7 +17,7 @@ either way.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
@@ -81,10 +81,6 @@ class PolledInputs:
                 assert src.msg_handler is not None
                 src.msg_handler(msg, info)
         return n
-
-    def subscriptions(self) -> Iterator[Subscription]:
-        for src in self._sources:
-            yield src.sub
 
     def close(self) -> None:
         """Free the take buffers (before the subscriptions' node is destroyed)."""

@@ -37,7 +37,7 @@ from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.periodic import raise_middleware_threads, realtime_thread
+from dmp_impedance.nodes.periodic import realtime_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.emg_msgs import (
@@ -177,11 +177,11 @@ class StiffnessEstimatorNode(LockstepNode):
 
     def __init__(self) -> None:
         super().__init__()
-        priority = int(self.params["realtime_priority"])
-        if not self.lockstep and realtime_thread(priority, self.get_logger(), "chunk thread"):
+        if not self.lockstep:
             # run_node spins this node in the thread that constructs it; the chunks reach it
             # through the Fast DDS receive threads, which exist once the node does
-            raise_middleware_threads(max(1, priority - 1), self.get_logger())
+            realtime_thread(int(self.params["realtime_priority"]), self.get_logger(), "chunk thread",
+                            middleware=True)
         try:
             self.mapping = load_mapping(self.params["mapping_file"] or None)
         except (OSError, ValueError) as exc:
