@@ -43,7 +43,8 @@ COMMAND_TOPIC = "/robot/limb/left/joint_command"
 NODES = ("fake_baxter", "impedance_bridge", "dmp_planner", "bag_recorder", "teleop_demonstrator",
          "emg_publisher", "stiffness_estimator", "dmp-impedance")
 SENT_RE = re.compile(r"sent (\d+) torque commands; control periods skipped (\d+)"
-                     r"(?: \((\d+) after the first command\))?(?:; wake-up lateness p50 ([\d.]+) ms, p99 ([\d.]+) ms)?")
+                     r"(?: \((\d+) after the first command\))?(?:; wake-up lateness p50 ([\d.]+) ms, p99 ([\d.]+) ms)?"
+                     r"(?:; work per period p50 ([\d.]+) ms, p99 ([\d.]+) ms)?")
 
 
 def _stat(pid: int) -> tuple[int, int, float] | None:
@@ -112,7 +113,7 @@ def run_demo(code: Path, out: Path, busy: int, domain: int) -> dict:
             cpu[name][0] += ticks / CLK_TCK
             cpu[name][1] += last - start
     sent = skipped = skipped_cmd = 0
-    late_p99 = []
+    late_p99, work_p99 = [], []
     for log in sorted((out / "logs").glob("*impedance_bridge*.log")):
         for m in SENT_RE.finditer(log.read_text(errors="replace")):
             sent += int(m.group(1))
@@ -121,6 +122,8 @@ def run_demo(code: Path, out: Path, busy: int, domain: int) -> dict:
                 skipped_cmd += int(m.group(3))
             if m.group(5):
                 late_p99.append(float(m.group(5)))
+            if m.group(7):
+                work_p99.append(float(m.group(7)))
     intervals = []
     for bag in sorted((out / "bags").glob("trial_*")):
         intervals.append(command_intervals(bag))
@@ -138,6 +141,7 @@ def run_demo(code: Path, out: Path, busy: int, domain: int) -> dict:
         "jitter_max_ms": round(float(dev.max()) * 1e3, 2) if len(dt) else None,
         "gaps_over_1_5ms": int((dt > 1.5e-3).sum()),
         "lateness_p99_ms_per_trial": late_p99,
+        "work_p99_ms_per_trial": work_p99,
         "cpu_pct": {n: round(100.0 * t / life, 1) for n, (t, life) in sorted(cpu.items())},
     }
 

@@ -43,3 +43,24 @@ def test_the_lateness_window_is_a_ring() -> None:
         loop.wait()
     assert loop.wakeups == LATENESS_WINDOW + 10
     assert np.isfinite(loop.lateness_percentile(50))
+
+
+def test_the_work_of_each_period_is_recorded_from_its_wake_up_to_the_next_wait() -> None:
+    loop = PeriodicLoop(0.005)
+    late, work = loop.percentiles((50.0, 99.0))
+    assert np.isnan(late).all() and np.isnan(work).all()      # nothing before the first period
+    loop.anchor()
+    loop.wait()                     # period 1 starts
+    late, work = loop.percentiles((50.0,))
+    assert np.isfinite(late).all() and np.isnan(work).all()   # its work is known once it ends
+    for busy in (0.002, 0.0, 0.002):
+        end = time.monotonic() + busy
+        while time.monotonic() < end:     # the period's work: busy, not sleeping
+            pass
+        loop.wait()
+    work = loop.work[:3]
+    # measured with time.monotonic: at least the busy time (whatever else the machine does),
+    # the idle period not negative
+    assert work[0] >= 0.002 and work[2] >= 0.002 and work[1] >= 0.0
+    _, (w0, w100) = loop.percentiles((0.0, 100.0))
+    assert w0 == work.min() and w100 == work.max()

@@ -32,8 +32,9 @@ of state and at ``status_rate``): ``message`` = state, WAITING (no setpoint / jo
 TRACKING, HOLDING (setpoint or stiffness stale) or NO_STATE (joint states stale); values: state,
 reason (the stale inputs), hold/no-state episode counters, commands sent, output, releases
 (zero-effort commands of ``output: ros2_control``), control periods skipped, the control
-loop's wake-up lateness (p50 and p99 over its newest 4096 periods [ms]: time from a period's
-deadline to its start), rejected inputs and, per input, its age [s], message count, gap
+loop's wake-up lateness and work time (p50 and p99 over its newest 4096 periods [ms]: time
+from a period's deadline to its start, and from its start to the end of what it did: command,
+status, graph read), rejected inputs and, per input, its age [s], message count, gap
 count and longest gap [s]. Every receive gap longer than ``gap_log_threshold`` is logged
 when the message that ends it arrives, with the stamps of that message and of the one before
 it (see
@@ -67,7 +68,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -86,6 +87,7 @@ from dmp_impedance.nodes.torque_output import (
     OUTPUTS, BaxterOutput, Ros2ControlOutput, TorqueOutput, controller_joints_problem, controller_topic,
     topic_problem)
 from dmp_impedance.wire.cdr import JointStateReader
+from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
 from rclpy.duration import Duration
@@ -249,6 +251,7 @@ class ImpedanceBridge(LockstepNode):
         self.pub = self.create_publisher(self.output.msg_type, self.output.topic,
                                          LOCKSTEP_QOS if self.lockstep else COMMAND_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS)
+        self._fqn = self.get_fully_qualified_name()   # the status's hardware_id
         self._status_lock = threading.Lock()     # the control thread and the service both publish it
         self.dt = 1.0 / self.params["control_rate"]
         self._periodic = PeriodicLoop(self.dt)   # wall-clock pacing of the control loop
@@ -260,6 +263,7 @@ class ImpedanceBridge(LockstepNode):
         # thread (services, parameters) rarely needs the GIL. Lockstep: timers on sim time.
         self._status_every = max(1, round(self.params["control_rate"] / self.params["status_rate"]))
         self._ownership_every = max(1, round(self.params["control_rate"] / self.params["ownership_check_rate"]))
+        self._ownership_phase = self._ownership_every // 2   # half-way between two status periods
         if self.lockstep:
             self.create_timer(1.0 / self.params["status_rate"], self._publish_status)
         # the state shared with the executor thread (status, ~/release_owner): re-entrant, as
@@ -545,9 +549,11 @@ class ImpedanceBridge(LockstepNode):
                 k += 1
                 if changed:
                     self._log_transition()
+                # the status and the graph read (each a few 100 us) in different periods, so
+                # that neither pushes the next period's start past its deadline
                 if changed or k % self._status_every == 0:
                     self._publish_status()
-                if k % self._ownership_every == 0:
+                if k % self._ownership_every == self._ownership_phase:
                     self._check_ownership()
             except Exception as exc:  # noqa: BLE001 - never let the loop die silently: log, keep the watchdogs
                 if not self.context.ok():
@@ -575,9 +581,10 @@ class ImpedanceBridge(LockstepNode):
             self.pub.wait_for_all_acked(Duration(seconds=1.0))
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
         # print, not the rclpy logger: the context is already shut down when close() runs
+        (late50, late99), (work50, work99) = self._periodic.percentiles((50.0, 99.0))
         late = "" if self.lockstep else (
-            f"; wake-up lateness p50 {_ms(self._periodic.lateness_percentile(50))} ms, "
-            f"p99 {_ms(self._periodic.lateness_percentile(99))} ms")
+            f"; wake-up lateness p50 {_ms(late50)} ms, p99 {_ms(late99)} ms; "
+            f"work per period p50 {_ms(work50)} ms, p99 {_ms(work99)} ms")
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
               f"{self.periods_skipped} ({self.periods_skipped_commanding} after the first command){late}; "
               f"rejected inputs: {rejected}", file=sys.stderr, flush=True)
@@ -639,9 +646,11 @@ class ImpedanceBridge(LockstepNode):
         elif self.state == TRACKING:
             log.info("inputs fresh: tracking the plan" + (" again" if self.holds or self.no_state_episodes else ""))
 
-    def status(self) -> DiagnosticStatus:
-        """The current :class:`DiagnosticStatus` (state, reason, counters, input ages)."""
+    def status_values(self) -> tuple[int, str, list[tuple[str, str]]]:
+        """The current status as (level, message, key-value pairs): state, reason, counters,
+        the loop's wake-up lateness and work time, input ages."""
         now = self._now()
+        (late50, late99), (work50, work99) = self._periodic.percentiles((50.0, 99.0))
         with self._lock:
             state, reason = self.state, self.reason
             vals: dict[str, Any] = {
@@ -651,8 +660,8 @@ class ImpedanceBridge(LockstepNode):
                 "periods_skipped": self.periods_skipped,
                 "periods_skipped_commanding": self.periods_skipped_commanding,
                 "rejected": sum(self.rejections.values()),
-                "period_lateness_p50_ms": _ms(self._periodic.lateness_percentile(50)),
-                "period_lateness_p99_ms": _ms(self._periodic.lateness_percentile(99)),
+                "period_lateness_p50_ms": _ms(late50), "period_lateness_p99_ms": _ms(late99),
+                "period_work_p50_ms": _ms(work50), "period_work_p99_ms": _ms(work99),
                 "hold_reason": reason if state == HOLDING else "",
                 "k": ",".join(f"{v:.4g}" for v in self.law.K), "q_hold": ",".join(f"{v:.6f}" for v in self.q_hold),
             }
@@ -668,14 +677,18 @@ class ImpedanceBridge(LockstepNode):
                 vals[f"{key}.gaps"] = w.gaps
                 vals[f"{key}.longest_gap_s"] = round(w.longest_gap_s, 4)
                 vals[f"{key}.gap_causes"] = ",".join(f"{c}:{n}" for c, n in sorted(w.gaps_by_cause.items()))
-        st = DiagnosticStatus(name="impedance_bridge", hardware_id=self.get_fully_qualified_name(), message=state)
-        st.level = DiagnosticStatus.OK if state == TRACKING else DiagnosticStatus.WARN
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in vals.items()]
-        return st
+        level = DiagnosticStatus.OK if state == TRACKING else DiagnosticStatus.WARN   # a 1-byte bytes
+        return level[0], state, [(k, str(v)) for k, v in vals.items()]
 
     def _publish_status(self) -> None:
+        """Publish the status, encoded by hand (:func:`~dmp_impedance.wire.cdr_writer.diagnostic_status_cdr`,
+        byte-identical to rclpy's serialization of the message: test_cdr_writer): it goes out of
+        the control thread at ``status_rate``, and building ~35 KeyValue objects for rclpy to
+        convert cost about 0.5 ms there (measured), half a control period."""
+        level, message, values = self.status_values()
+        payload = diagnostic_status_cdr(level, "impedance_bridge", message, self._fqn, values)
         with self._status_lock:
-            self.pub_status.publish(self.status())
+            self.pub_status.publish(payload)
 
 
 def _info_times(info: Any) -> tuple[float, float, float]:

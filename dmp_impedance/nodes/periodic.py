@@ -103,7 +103,11 @@ class PeriodicLoop:
         #: wake-up lateness of the newest periods of :meth:`wait` [s]: time from a period's
         #: deadline to the moment the loop runs it (ring buffer, :data:`LATENESS_WINDOW` long)
         self.lateness = np.zeros(LATENESS_WINDOW)
+        #: work time of the same periods [s]: from the wake-up to the next :meth:`wait` (what
+        #: the period computed and published; above ``period`` the next one starts late)
+        self.work = np.zeros(LATENESS_WINDOW)
         self.wakeups = 0
+        self._woke = 0.0
 
     def enter(self, logger: Any = None, priority: int = 0, what: str = "thread", *,
               middleware: bool = False) -> None:
@@ -135,7 +139,10 @@ class PeriodicLoop:
         has passed, skip the periods already past (counted in :attr:`skipped`) and only hand
         the GIL to other threads."""
         self.n += 1
-        delay = self.t0 + self.n * self.period - time.monotonic()
+        now = time.monotonic()
+        if self.wakeups:
+            self.work[(self.wakeups - 1) % LATENESS_WINDOW] = now - self._woke
+        delay = self.t0 + self.n * self.period - now
         if delay > 0:
             time.sleep(delay)
         else:
@@ -144,11 +151,22 @@ class PeriodicLoop:
                 self.skipped += missed
                 self.n += missed
             time.sleep(0)
-        self.lateness[self.wakeups % LATENESS_WINDOW] = time.monotonic() - (self.t0 + self.n * self.period)
+        self._woke = time.monotonic()
+        self.lateness[self.wakeups % LATENESS_WINDOW] = self._woke - (self.t0 + self.n * self.period)
         self.wakeups += 1
 
     def lateness_percentile(self, q: float) -> float:
         """The ``q``-th percentile of the wake-up lateness over the newest periods [s] (NaN
         before the first)."""
+        return float(self.percentiles((q,))[0][0])
+
+    def percentiles(self, qs: tuple[float, ...] = (50.0, 99.0)) -> tuple[np.ndarray, np.ndarray]:
+        """(wake-up lateness, work time) at the percentiles ``qs`` over the newest periods
+        [s], each an array like ``qs`` (NaN before the first period; the work time of a
+        period is known once it ended). One sort per ring."""
         n = min(self.wakeups, LATENESS_WINDOW)
-        return float(np.percentile(self.lateness[:n], q)) if n else float("nan")
+        done = min(max(self.wakeups - 1, 0), LATENESS_WINDOW)
+        nan = np.full(len(qs), np.nan)
+        late = np.percentile(self.lateness[:n], qs) if n else nan
+        work = np.percentile(self.work[:done], qs) if done else nan
+        return np.asarray(late), np.asarray(work)
