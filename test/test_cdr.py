@@ -11,9 +11,10 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dmp_impedance.wire.serialization import encode
-from dmp_impedance.wire.cdr import JointStateReader, MessageTemplate
+from dmp_impedance.wire.cdr import JointStateReader, JointTrajectoryReader, MessageTemplate
 from dmp_impedance.wire.templates import TrajectoryPointTemplate, joint_state_template, stamped_template
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -99,6 +100,62 @@ def test_reader_views_are_read_only():
     _, _, _, e = JointStateReader().read(raw)
     with pytest.raises(ValueError):
         e[0] = 0.0
+
+
+def _trajectory(frame_id: str, names: list[str], points: list[tuple[list[float], list[float], list[float]]],
+                sec: int = 7, nanosec: int = 11) -> JointTrajectory:
+    m = JointTrajectory(joint_names=names)
+    m.header.frame_id = frame_id
+    m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+    for pos, vel, acc in points:
+        pt = JointTrajectoryPoint(positions=pos, velocities=vel, accelerations=acc)
+        pt.time_from_start.sec, pt.time_from_start.nanosec = 0, 5_000_000
+        m.points.append(pt)
+    return m
+
+
+@settings(max_examples=300, deadline=None)
+@given(frame_id=_text, names=st.lists(_text, max_size=8),
+       points=st.lists(st.tuples(_floats, _floats, _floats), max_size=3),
+       sec=st.integers(-2**31, 2**31 - 1), nanosec=st.integers(0, 2**32 - 1))
+def test_trajectory_reader_agrees_with_rclpy_on_any_trajectory(frame_id, names, points, sec, nanosec):
+    raw = serialize_message(_trajectory(frame_id, names, points, sec, nanosec))
+    ref = deserialize_message(raw, JointTrajectory)
+    reader = JointTrajectoryReader()
+    for _ in range(2):                      # the first read walks the bytes, the second uses the layout memo
+        view = reader.read(raw)
+        assert view is not None
+        section, p, v, n = view
+        assert n == len(ref.points)
+        first = ref.points[0] if ref.points else JointTrajectoryPoint()
+        assert _same(p, first.positions) and _same(v, first.velocities)
+        # the name section depends on the names only, and is the JointState reader's for them
+        other = serialize_message(_msg(frame_id + "x", list(ref.joint_names), [1.0], [], [], 1, 2))
+        assert JointStateReader().read(other)[0] == section
+
+
+def test_trajectory_reader_memo_follows_the_counts_and_refuses_what_it_cannot_be_sure_of():
+    reader = JointTrajectoryReader()
+    names = ["left_s0", "left_s1"]
+    a = serialize_message(_trajectory("", names, [([1.0, 2.0], [3.0, 4.0], [])]))
+    b = serialize_message(_trajectory("", names, [([1.0, 2.0], [], [5.0, 6.0])]))   # same length, other arrays
+    c = serialize_message(_trajectory("", names, [([9.0, 8.0], [7.0, 6.0], [])], sec=99))
+    for raw, pos, vel in ((a, [1.0, 2.0], [3.0, 4.0]), (b, [1.0, 2.0], []), (a, [1.0, 2.0], [3.0, 4.0]),
+                          (c, [9.0, 8.0], [7.0, 6.0])):
+        _, p, v, n = reader.read(raw)
+        assert (p.tolist(), v.tolist(), n) == (pos, vel, 1)
+    with pytest.raises(ValueError):
+        reader.read(a)[1][0] = 0.0                               # read-only views
+    assert JointTrajectoryReader().read(b"\x00\x00" + a[2:]) is None      # big-endian
+    exact = a[:a.index(np.array([3.0, 4.0]).tobytes()) + 16 + 16]    # + accelerations, effort [], Duration
+    assert deserialize_message(exact, JointTrajectory).points[0].velocities.tolist() == [3.0, 4.0]
+    assert reader.read(exact)[2].tolist() == [3.0, 4.0]
+    for cut in range(len(exact)):           # every truncation, with and without the header/names memo
+        assert JointTrajectoryReader().read(exact[:cut]) is None
+        assert reader.read(exact[:cut]) is None
+    broken = bytearray(a)
+    broken[a.index(b"left_s0") + 7] = ord("x")                  # a name without its NUL
+    assert JointTrajectoryReader().read(bytes(broken)) is None
 
 
 def _check_template(t: MessageTemplate, make, rng: np.random.Generator) -> None:

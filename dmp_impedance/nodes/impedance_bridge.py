@@ -86,7 +86,7 @@ from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.nodes.torque_output import (
     OUTPUTS, BaxterOutput, Ros2ControlOutput, TorqueOutput, controller_joints_problem, controller_topic,
     topic_problem)
-from dmp_impedance.wire.cdr import JointStateReader
+from dmp_impedance.wire.cdr import JointStateReader, JointTrajectoryReader
 from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
@@ -190,7 +190,7 @@ class ImpedanceBridge(LockstepNode):
         self.t_sp_rx = -math.inf
         self.k_cmd = self.mapping.k_safe.copy()
         self.t_k_rx = -math.inf
-        self.k_stamp = None
+        self.k_stamp: tuple[int, int] | None = None   # (sec, nanosec) of the newest stiffness
         self.have_setpoint = False
         self.holding = False
         self.q_hold = np.zeros(n)
@@ -212,7 +212,14 @@ class ImpedanceBridge(LockstepNode):
         in_qos = LOCKSTEP_QOS if self.lockstep else SENSOR_QOS
         # joint states read in place (dmp_impedance.wire.cdr), no message object
         self._js_reader = JointStateReader()
-        self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
+        # real time: the setpoint and the stiffness read in place too (rclpy's deserialization
+        # of the two cost ~0.25 ms of every 5th period at 200 Hz, measured: the commands of
+        # those periods went out that much later)
+        self._sp_reader = JointTrajectoryReader()
+        self._k_reader = JointStateReader()
+        # name section (dmp_impedance.wire.cdr) -> (index into the message's names, n names),
+        # filled when a message with those names was accepted through rclpy's deserializer
+        self._name_index: dict[bytes, tuple[np.ndarray, int]] = {}
         # Real time: the inputs are not handled by an executor. Their subscriptions live on a
         # hidden node that is never spun, and the control thread takes what has arrived at the
         # start of every period (PolledInputs): one thread owns the hot path, so no callback
@@ -239,8 +246,9 @@ class ImpedanceBridge(LockstepNode):
         stiffness_key = "tele_stiffness" if self.params["mode"] == "tele" else "plan_stiffness"
         self.inputs = None if self.lockstep else PolledInputs(
             raw=[(js_sub, self._on_state_raw)],
-            messages=[(subs["setpoint"], self._on_setpoint),
-                      (subs[stiffness_key], getattr(self, f"_on_{stiffness_key}"))],
+            owned_raw=[(subs["setpoint"], self._on_setpoint_raw),
+                       (subs[stiffness_key], getattr(self, f"_on_{stiffness_key}_raw"))],
+            messages=[],
             reject=lambda topic, exc: self.reject("malformed", f"message on {topic} could not be deserialized: {exc}"))
         if self.lockstep:   # real time: the control thread refreshes ownership (see _control_loop)
             self.create_timer(1.0 / self.params["ownership_check_rate"], self._check_ownership)
@@ -411,14 +419,14 @@ class ImpedanceBridge(LockstepNode):
         """A joint state as CDR bytes (``info``: its message info, None in lockstep); a name
         list seen before is not parsed again."""
         view = self._js_reader.read(raw)
-        known = None if view is None else self._js_index.get(view[0])
+        known = None if view is None else self._name_index.get(view[0])
         if view is None or known is None or len(view[1]) != known[1] or len(view[2]) != known[1]:
             msg = self.deserialize_or_reject(raw, JointState, "joint_states", "joint state")
             if msg is None:
                 return
             self._on_state(msg, info)
             if view is not None and self._state_index is not None and self._state_index[0] == tuple(msg.name):
-                self._js_index[view[0]] = (np.array(self._state_index[1]), len(msg.name))
+                self._name_index[view[0]] = (np.array(self._state_index[1]), len(msg.name))
             return
         sec, nanosec = _STAMP.unpack_from(raw, 4)
         self._accept_state(view[1][known[0]], view[2][known[0]], sec, nanosec, info)
@@ -450,9 +458,37 @@ class ImpedanceBridge(LockstepNode):
         if self.lockstep:
             self._lockstep_try()
 
+    def _known_names(self, section: bytes, names: Any) -> None:
+        """Remember the index of the bridge's joints in ``names`` for the name section."""
+        if section not in self._name_index and all(n in names for n in self.names):
+            if len(self._name_index) >= 16:
+                self._name_index.clear()
+            self._name_index[section] = (np.array([list(names).index(n) for n in self.names]), len(names))
+
     def _on_setpoint(self, msg: JointTrajectory, info: Any) -> None:
+        if self._from_owner("setpoint", info):
+            self._setpoint(msg, info)
+
+    def _on_setpoint_raw(self, raw: bytes, info: Any) -> None:
+        """A setpoint as CDR bytes with its message info (real time): read in place
+        (:class:`~dmp_impedance.wire.cdr.JointTrajectoryReader`) once its joint names were
+        seen, else through rclpy."""
         if not self._from_owner("setpoint", info):
             return
+        view = self._sp_reader.read(raw)
+        known = None if view is None or not view[3] else self._name_index.get(view[0])
+        if view is None or known is None:
+            msg = self.deserialize_or_reject(raw, JointTrajectory, "malformed", "setpoint")
+            if msg is not None:
+                self._setpoint(msg, info)
+                if view is not None:
+                    self._known_names(view[0], msg.joint_names)
+            return
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
+        self._accept_setpoint(known[0], known[1], view[1], view[2], sec, nanosec, info)
+
+    def _setpoint(self, msg: JointTrajectory, info: Any) -> None:
+        """A setpoint message (lockstep, and a real-time message not read in place)."""
         if not msg.points:
             self.reject("setpoint", "trajectory without points")
             return
@@ -460,51 +496,79 @@ class ImpedanceBridge(LockstepNode):
         if idx is None:
             return
         pt = msg.points[0]
-        n = len(msg.joint_names)
-        if len(pt.positions) != n or len(pt.velocities) not in (0, n):
+        self._accept_setpoint(np.array(idx), len(msg.joint_names), np.asarray(pt.positions),
+                              np.asarray(pt.velocities), msg.header.stamp.sec, msg.header.stamp.nanosec, info)
+
+    def _accept_setpoint(self, idx: np.ndarray, n: int, positions: np.ndarray, velocities: np.ndarray,
+                         sec: int, nanosec: int, info: Any) -> None:
+        """Validate and record the first point of a setpoint (``idx``: the bridge's joints among
+        the ``n`` of the message)."""
+        if len(positions) != n or len(velocities) not in (0, n):
             self.reject("setpoint_size", f"positions/velocities must have {n} values")
             return
-        q = np.asarray(pt.positions)[idx]
-        qd = np.asarray(pt.velocities)[idx] if len(pt.velocities) else np.zeros(len(idx))
+        q = positions[idx]
+        qd = velocities[idx] if len(velocities) else np.zeros(len(idx))
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self.reject("setpoint", "non-finite setpoint")
             return
         if np.any(q < POSITION_LOWER) or np.any(q > POSITION_UPPER):
             self.reject("setpoint_limits", "setpoint outside the joint limits: clamped")
             np.clip(q, POSITION_LOWER, POSITION_UPPER, out=q)
-        now = _stamp_s(msg) if self.lockstep else self._now()
+        stamp = sec + 1e-9 * nanosec
+        now = stamp if self.lockstep else self._now()
         with self._lock:
             self.q_d[:] = q
             self.qd_d[:] = qd
-            self.t_sp_stamp = _stamp_s(msg)
+            self.t_sp_stamp = stamp
             self.t_sp_rx = now
             self.have_setpoint = True
-            gap = self.watch["setpoint"].received(now, self.t_sp_stamp, *_info_times(info))
+            gap = self.watch["setpoint"].received(now, stamp, *_info_times(info))
         self._log_gap(gap)
         if self.lockstep:
-            self._sp_newest_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self._sp_newest_ns = sec * 1_000_000_000 + nanosec
             self._lockstep_try()
 
     def _stiffness(self, msg: JointState, key: str, info: Any) -> None:
+        """A stiffness message (lockstep, and a real-time message not read in place)."""
         idx = self._indices(msg.name, key)
-        if idx is None:
+        if idx is not None:
+            self._accept_stiffness(key, np.array(idx), len(msg.name), np.asarray(msg.position),
+                                   msg.header.stamp.sec, msg.header.stamp.nanosec, info)
+
+    def _stiffness_raw(self, raw: bytes, key: str, info: Any) -> None:
+        """A stiffness as CDR bytes (real time): read in place once its joint names were seen."""
+        view = self._k_reader.read(raw)
+        known = None if view is None else self._name_index.get(view[0])
+        if view is None or known is None:
+            msg = self.deserialize_or_reject(raw, JointState, "malformed", "stiffness")
+            if msg is not None:
+                self._stiffness(msg, key, info)
+                if view is not None:
+                    self._known_names(view[0], msg.name)
             return
-        if len(msg.position) != len(msg.name):
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
+        self._accept_stiffness(key, known[0], known[1], view[1], sec, nanosec, info)
+
+    def _accept_stiffness(self, key: str, idx: np.ndarray, n: int, values: np.ndarray, sec: int, nanosec: int,
+                          info: Any) -> None:
+        """Validate and record a stiffness (``idx``: the bridge's joints among the ``n`` names)."""
+        if len(values) != n:
             self.reject(key, "stiffness values must match the names")
             return
-        k = np.asarray(msg.position)[idx]
+        k = values[idx]
         if not np.isfinite(k).all():
             self.reject(key, "non-finite stiffness")
             return
-        now = _stamp_s(msg) if self.lockstep else self._now()
+        stamp = sec + 1e-9 * nanosec
+        now = stamp if self.lockstep else self._now()
         with self._lock:
             self.k_cmd[:] = k  # clamped and rate-limited by the law
             self.t_k_rx = now
-            self.k_stamp = msg.header.stamp
-            gap = self.watch["stiffness"].received(now, _stamp_s(msg), *_info_times(info))
+            self.k_stamp = (sec, nanosec)
+            gap = self.watch["stiffness"].received(now, stamp, *_info_times(info))
         self._log_gap(gap)
         if self.lockstep:
-            self._k_newest_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self._k_newest_ns = sec * 1_000_000_000 + nanosec
             self._lockstep_try()
 
     def _log_gap(self, gap: Any) -> None:
@@ -518,6 +582,14 @@ class ImpedanceBridge(LockstepNode):
     def _on_tele_stiffness(self, msg: JointState, info: Any) -> None:
         if self._from_owner("tele_stiffness", info) and self.params["mode"] == "tele":
             self._stiffness(msg, "tele_stiffness", info)
+
+    def _on_plan_stiffness_raw(self, raw: bytes, info: Any) -> None:
+        if self._from_owner("plan_stiffness", info) and self.params["mode"] == "plan":
+            self._stiffness_raw(raw, "plan_stiffness", info)
+
+    def _on_tele_stiffness_raw(self, raw: bytes, info: Any) -> None:
+        if self._from_owner("tele_stiffness", info) and self.params["mode"] == "tele":
+            self._stiffness_raw(raw, "tele_stiffness", info)
 
     # ------------------------------------------------------------------ control loop
     @property
@@ -620,7 +692,7 @@ class ImpedanceBridge(LockstepNode):
             if self.lockstep:
                 cmd.set_stamp(*divmod(self._tick_ns, 1_000_000_000))
             elif p["command_stamp"] == "input" and self.k_stamp is not None and self.state == TRACKING:
-                cmd.set_stamp(self.k_stamp.sec, self.k_stamp.nanosec)
+                cmd.set_stamp(*self.k_stamp)
             else:
                 cmd.set_stamp(*self.get_clock().now().seconds_nanoseconds())
         self._commanding = True

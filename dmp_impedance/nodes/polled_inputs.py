@@ -53,13 +53,17 @@ class PolledInputs:
     """Subscriptions taken by :meth:`poll` (call it from the one thread that uses them).
 
     ``raw``: (subscription, handler of the CDR bytes) pairs, taken without the publisher GID;
-    ``messages``: (subscription, handler of the deserialized message) pairs, taken with it.
-    A message that cannot be deserialized goes to ``reject`` (topic, exception) and is dropped.
+    ``owned_raw``: the same, taken with it (a handler that reads the bytes in place and checks
+    the publisher); ``messages``: (subscription, handler of the deserialized message) pairs,
+    taken with it. A message that cannot be deserialized goes to ``reject`` (topic, exception)
+    and is dropped. Topics are polled in that order.
     """
 
     def __init__(self, raw: Sequence[tuple[Subscription, RawHandler]],
-                 messages: Sequence[tuple[Subscription, MessageHandler]], reject: Rejecter) -> None:
+                 messages: Sequence[tuple[Subscription, MessageHandler]], reject: Rejecter,
+                 owned_raw: Sequence[tuple[Subscription, RawHandler]] = ()) -> None:
         self._sources = ([_Source(s, h, None, gid=False) for s, h in raw]
+                         + [_Source(s, h, None, gid=True) for s, h in owned_raw]
                          + [_Source(s, None, h, gid=True) for s, h in messages])
         self._reject = reject
 

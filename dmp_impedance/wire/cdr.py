@@ -26,6 +26,14 @@ count, then the elements (an empty sequence adds no alignment padding)::
     JointState = std_msgs/Header header      # int32 sec, uint32 nanosec, string frame_id
                  string[] name
                  float64[] position, velocity, effort
+    JointTrajectory = std_msgs/Header header
+                      string[] joint_names
+                      JointTrajectoryPoint[] points   # float64[] positions, velocities,
+                                                      # accelerations, effort;
+                                                      # builtin_interfaces/Duration time_from_start
+
+:class:`JointTrajectoryReader` reads the first point of a JointTrajectory (the bridge's setpoint)
+the same way.
 """
 from __future__ import annotations
 
@@ -33,7 +41,7 @@ import struct
 
 import numpy as np
 
-__all__ = ["JointStateReader", "MessageTemplate"]
+__all__ = ["JointStateReader", "JointTrajectoryReader", "MessageTemplate"]
 
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")                  # builtin_interfaces/Time: int32 sec, uint32 nanosec
@@ -87,20 +95,10 @@ class JointStateReader:
         length = _U32.unpack_from(buf, _HEADER + 8)[0]
         if length == 0 or 12 + length > end:
             return None
-        r = (12 + length + 3) & ~3                    # name: uint32 count, aligned to 4
-        count = _U32.unpack_from(buf, _HEADER + r)[0]
-        if count > (end - r) // 5:                    # every string takes >= 5 bytes
+        got = _names(buf, 12 + length, end)           # without the padding (whose bytes are arbitrary)
+        if got is None:
             return None
-        pieces = [buf[_HEADER + r:_HEADER + r + 4]]
-        r += 4
-        for _ in range(count):
-            r = (r + 3) & ~3
-            length = _U32.unpack_from(buf, _HEADER + r)[0]
-            if length == 0 or r + 4 + length > end or buf[_HEADER + r + 3 + length] != 0:
-                return None
-            pieces.append(buf[_HEADER + r:_HEADER + r + 4 + length])
-            r += 4 + length
-        names = b"".join(pieces)                      # without the padding (whose bytes are arbitrary)
+        names, r = got
         arrays: list[np.ndarray] = []
         data = []                                     # (slot, absolute offset, count) of non-empty arrays
         for slot in range(3):                         # position, velocity, effort
@@ -125,6 +123,92 @@ class JointStateReader:
             self._layout = (len(buf), buf[12:offset], names, template, slot, offset, count,
                             buf[offset + 8 * count:])
         return names, arrays[0], arrays[1], arrays[2]
+
+
+def _names(buf: bytes, r: int, end: int) -> tuple[bytes, int] | None:
+    """The string sequence at relative offset ``r`` (aligned to 4 here): (its bytes without
+    padding, relative offset after it), or None when it is not well formed."""
+    r = (r + 3) & ~3
+    count = _U32.unpack_from(buf, _HEADER + r)[0]
+    if count > (end - r) // 5:                    # every string takes >= 5 bytes
+        return None
+    pieces = [buf[_HEADER + r:_HEADER + r + 4]]
+    r += 4
+    for _ in range(count):
+        r = (r + 3) & ~3
+        length = _U32.unpack_from(buf, _HEADER + r)[0]
+        if length == 0 or r + 4 + length > end or buf[_HEADER + r + 3 + length] != 0:
+            return None
+        pieces.append(buf[_HEADER + r:_HEADER + r + 4 + length])
+        r += 4 + length
+    return b"".join(pieces), r
+
+
+class JointTrajectoryReader:
+    """Reads JointTrajectory CDR bytes into ``(name_section, positions, velocities, points)`` of
+    its first point (``points``: how many it has; with none the arrays are empty).
+
+    As :class:`JointStateReader`: ``name_section`` is the ``joint_names`` sequence without
+    padding (a cache key), the arrays are read-only float64 views into the buffer, and anything
+    it is not certain about (every point's four arrays and ``time_from_start`` must lie within the
+    bytes) returns ``None``: the caller deserializes with rclpy. The header and names of a
+    stream repeat: when the bytes from ``frame_id`` to the points are those of the previous
+    message, they are not parsed again.
+    """
+
+    __slots__ = ("_prefix", "_names", "_points_at")
+
+    def __init__(self) -> None:
+        self._prefix = b""          # bytes from offset 12 (frame_id) to the points count
+        self._names = b""
+        self._points_at = 0         # relative offset of the points count
+
+    def read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, int] | None:
+        """The name section, the first point's positions and velocities, and the number of
+        points of ``buf``; None when the bytes are not plain little-endian XCDR1 of a
+        JointTrajectory."""
+        try:
+            return self._read(buf)
+        except (struct.error, ValueError, IndexError):
+            return None
+
+    def _read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, int] | None:
+        if buf[:2] != _CDR_LE:
+            return None
+        end = len(buf) - _HEADER
+        if self._points_at and buf.startswith(self._prefix, 12):
+            names, r = self._names, self._points_at
+        else:
+            length = _U32.unpack_from(buf, _HEADER + 8)[0]      # header: stamp, frame_id
+            if length == 0 or 12 + length > end:
+                return None
+            got = _names(buf, 12 + length, end)
+            if got is None:
+                return None
+            names, r = got
+            r = (r + 3) & ~3
+            self._prefix, self._names, self._points_at = buf[12:_HEADER + r], names, r
+        points = _U32.unpack_from(buf, _HEADER + r)[0]
+        r += 4
+        if points > (end - r) // 24:                  # every point takes >= 4 counts + a Duration
+            return None
+        first: list[np.ndarray] = [_EMPTY, _EMPTY]
+        for i in range(points):
+            for j in range(4):                        # positions, velocities, accelerations, effort
+                r = (r + 3) & ~3
+                count = _U32.unpack_from(buf, _HEADER + r)[0]
+                r += 4
+                if count:
+                    r = (r + 7) & ~7
+                    if r + 8 * count > end:
+                        return None
+                    if i == 0 and j < 2:
+                        first[j] = np.frombuffer(buf, "<f8", count, _HEADER + r)
+                    r += 8 * count
+            r = ((r + 3) & ~3) + 8                    # time_from_start: int32 sec, uint32 nanosec
+            if r > end:
+                return None
+        return names, first[0], first[1], points
 
 
 class MessageTemplate:
