@@ -1,10 +1,12 @@
 """Speed of a lockstep trial (issue 18, item 4): wall time per simulated second, per-process CPU.
 
     python benchmarks/lockstep_bench.py MODEL_YAML [--goal config/goals/cut_demo.yaml] [--runs 1]
-        [--out /tmp/lockstep_bench]
+        [--out /tmp/lockstep_bench] [--separate-processes]
 
 Runs the demo's trial (:meth:`dmp_impedance.experiment.run.Experiment.trial`: fake_baxter,
-impedance_bridge, dmp_planner and bag_recorder in lockstep, every node its own process) with a
+impedance_bridge, dmp_planner and bag_recorder in lockstep; the first three composed in one
+process, ``lockstep_loop``, as the demo runs them, or with ``--separate-processes`` one process
+each; the recorder always its own) with a
 trained model (e.g. the ``model.yaml`` of a ``dmp-impedance demo`` output) and reports, for the
 execution phase (from the plan's start to the end of its analysis window, as sim time reported
 by fake_baxter): its wall time, its sim time, their ratio, and each node's CPU over that phase
@@ -39,8 +41,9 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _TICK
 
 
-def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None) -> dict[str, object]:
-    cfg = ExperimentConfig(out=out, goal_files=[goal], lockstep=True)
+def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None,
+              separate_processes: bool = False) -> dict[str, object]:
+    cfg = ExperimentConfig(out=out, goal_files=[goal], lockstep=True, separate_processes=separate_processes)
     marks: list[tuple[float, float, dict[str, float]]] = []   # (wall, sim, CPU by node): first, newest
     box: list[Any] = []   # the supervisor and the experiment, once there
     spies: list[subprocess.Popen] = []
@@ -92,11 +95,14 @@ def main() -> None:
     ap.add_argument("--profile", type=Path, default=None,
                     help="directory for py-spy stacks of every node (5 s from the plan start; needs py-spy)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/lockstep_bench"))
+    ap.add_argument("--separate-processes", action="store_true",
+                    help="the loop's three nodes as separate processes (default: composed in one, as the demo)")
     args = ap.parse_args()
     for i in range(args.runs):
         out = args.out / f"run{i}"
         print(json.dumps(run_trial(args.model.resolve(), args.goal.resolve(), out,
-                                   args.profile / f"run{i}" if args.profile else None)), flush=True)
+                                   args.profile / f"run{i}" if args.profile else None,
+                                   args.separate_processes)), flush=True)
 
 
 if __name__ == "__main__":

@@ -4,12 +4,14 @@ Demonstration (teleoperated cut + sEMG co-contraction) recorded to an MCAP bag -
 from that bag -> generalisation of the stiffness goal to the goal files (default
 config/goals/cut_{demo,firm,hard}.yaml: 0.65 demonstrated, 0.8, 0.9) -> execution of each in
 torque mode on a new, harder object -> summary table, summary.json, figures, model and bags in
---out. Every node runs as its own process on an isolated ROS domain.
+--out. The nodes run as processes on an isolated ROS domain.
 
 The simulation runs in deterministic lockstep (docs/LOCKSTEP.md): it advances only when the
 nodes that command the robot have answered each step, so two runs give the same numbers bit for
 bit whatever the load. --realtime runs it against the wall clock instead, asynchronous like
-Baxter (the results then vary slightly with timing).
+Baxter (the results then vary slightly with timing). In lockstep each trial's loop (fake_baxter,
+impedance_bridge, dmp_planner) runs composed in one process (docs/LOCKSTEP.md#process-layout;
+about twice as fast); --separate-processes runs one process each, with the same results.
 
 --demos N records N demonstrations (bags/demonstration_<i>): the first by the nominal tutor, the
 others with the tutor's motion duration and start scaled by seeded factors in [0.92, 1.08] and
@@ -55,6 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ROS_DOMAIN_ID for all nodes (default: a free-ish id from the process id)")
     p.add_argument("--realtime", action="store_true",
                    help="simulate against the wall clock (asynchronous, like Baxter) instead of in lockstep")
+    p.add_argument("--separate-processes", action="store_true",
+                   help="lockstep: run each trial's fake_baxter, impedance_bridge and dmp_planner as separate "
+                        "processes instead of composed in one (the same results, slower; real time always "
+                        "runs separate processes)")
     p.add_argument("--offline", action="store_true", help="no ROS: learn the built-in arrays and plan only")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing --out directory of an earlier run (default: refuse)")
@@ -120,7 +126,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         console = Console(stderr=args.json, soft_wrap=True, width=160)
     cfg = ExperimentConfig(out=args.out, goal_files=files, demo_object=args.demo_object,
                            trial_object=args.object, demo_duration=args.duration, domain_id=args.domain_id,
-                           lockstep=not args.realtime, n_demos=args.demos)
+                           lockstep=not args.realtime, n_demos=args.demos,
+                           separate_processes=args.separate_processes)
     try:   # every input file before any work (not after ~25 s of demonstration and training)
         Experiment(cfg).check_inputs()
     except ValueError as exc:

@@ -30,6 +30,10 @@ class ExperimentConfig:
     domain_id: int | None = None
     #: deterministic lockstep simulation (dmp_impedance.lockstep); False: real time, as on Baxter
     lockstep: bool = True
+    #: lockstep: run a trial's loop (fake_baxter, impedance_bridge, dmp_planner) as separate
+    #: processes instead of composed in one (dmp_impedance.nodes.lockstep_loop; the same results,
+    #: faster); real time always runs separate processes
+    separate_processes: bool = False
     exe_dir: Path | None = None          # where the console scripts are (default: next to python)
     #: executable name -> command prefix, e.g. {"fake_baxter": ["ip", "netns", "exec", "robot"]}
     #: (distributed runs, see benchmarks/distributed_demo.sh); default from $DMP_IMPEDANCE_NODE_PREFIX
@@ -61,6 +65,54 @@ def node_prefix_from_env(environ: Any) -> dict[str, list[str]]:
 def node_command(cfg: ExperimentConfig, name: str) -> list[str]:
     """Start of the command line of executable ``name``: its prefix (if any) + its path."""
     return [*cfg.node_prefix.get(name, []), executable_path(cfg, name)]
+
+
+#: the composed lockstep loop of a trial (:mod:`dmp_impedance.nodes.lockstep_loop`) and its nodes
+LOOP_NAME = "lockstep_loop"
+LOOP_NODES = ("fake_baxter", "impedance_bridge", "dmp_planner")
+
+
+def loop_command(cfg: ExperimentConfig) -> list[str]:
+    """Start of the command line of the composed loop: the loop nodes' common prefix (if any;
+    ``DMP_IMPEDANCE_NODE_PREFIX`` may name ``lockstep_loop`` itself) + this Python running the
+    module (no console script needed)."""
+    prefix = cfg.node_prefix.get(LOOP_NAME, cfg.node_prefix.get(LOOP_NODES[0], []))
+    return [*prefix, sys.executable, "-m", f"dmp_impedance.nodes.{LOOP_NAME}"]
+
+
+def composable(cfg: ExperimentConfig) -> bool:
+    """Whether a trial's loop runs composed: lockstep, not ``separate_processes``, and the loop
+    nodes without distinct command prefixes (a distributed run puts them in different places)."""
+    prefixes = {tuple(cfg.node_prefix.get(n, [])) for n in LOOP_NODES}
+    return cfg.lockstep and not cfg.separate_processes and len(prefixes) == 1
+
+
+def composed_ros_args(per_node: dict[str, list[str]]) -> list[str]:
+    """One ``--ros-args`` section for nodes composed in one process from each node's own
+    (``-p name:=value`` and ``--params-file FILE`` items): every parameter rule qualified by its
+    node's name (``-p node:name:=value``), and each parameter file's section for that node
+    (``node``, ``/node`` or ``/**``, as :func:`~dmp_impedance.experiment.setups.node_section`
+    reads it) as such rules, so a file's ``/**`` section still reaches only the node it was given to."""
+    import yaml
+
+    from dmp_impedance.experiment.setups import node_section
+
+    out = ["--ros-args"]
+    for node, args in per_node.items():
+        i = 0
+        while i < len(args):
+            kind, value = args[i], args[i + 1] if i + 1 < len(args) else ""
+            if kind == "-p":
+                out += ["-p", f"{node}:{value}"]
+            elif kind == "--params-file":
+                for name, v in node_section(Path(value), node).items():
+                    if v != []:   # an empty list is no override at all (rclpy cannot type it)
+                        text = yaml.safe_dump(v, default_flow_style=True, width=1 << 30).strip()
+                        out += ["-p", f"{node}:{name}:={text.removesuffix(chr(10) + '...')}"]
+            else:
+                raise ValueError(f"{node}: cannot compose the argument {kind!r} (only -p and --params-file)")
+            i += 2
+    return out
 
 
 def executable_path(cfg: ExperimentConfig, name: str) -> str:

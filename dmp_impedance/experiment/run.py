@@ -14,9 +14,11 @@
 4. Outcome from the trial bags: success, final depth, peak z force, duration.
 
 Every node is its own process (:class:`dmp_impedance.experiment.supervisor.Supervisor`) on one isolated
-ROS domain; this process joins the domain with a small rclpy node to call services and to
-follow the trial (:class:`~dmp_impedance.experiment.observer.Observer`); the outcome comes from
-the trial bags (:mod:`dmp_impedance.experiment.analysis`).
+ROS domain, except a lockstep trial's loop (fake_baxter, impedance_bridge, dmp_planner): composed in
+one process (:mod:`dmp_impedance.nodes.lockstep_loop`; ``separate_processes`` for one each).
+This process joins the domain with a small rclpy node to call services and to follow the trial
+(:class:`~dmp_impedance.experiment.observer.Observer`); the outcome comes from the trial bags
+(:mod:`dmp_impedance.experiment.analysis`).
 """
 from __future__ import annotations
 
@@ -32,7 +34,8 @@ import numpy as np
 
 from dmp_impedance import topics
 from dmp_impedance.experiment.analysis import TrialResult, analyse_trial
-from dmp_impedance.experiment.config import ExperimentConfig, node_command, ros_environment
+from dmp_impedance.experiment.config import (LOOP_NAME, ExperimentConfig, composable, composed_ros_args,
+                                             loop_command, node_command, ros_environment)
 from dmp_impedance.experiment.goals import load_goal_file
 from dmp_impedance.experiment.observer import Observer
 from dmp_impedance.experiment.setups import TRIAL_TOPICS  # also recorded by the `trial` setup
@@ -261,15 +264,17 @@ class Experiment:
         tag = goal_file.stem
         self._recorder(sup, bag, TRIAL_TOPICS, f"{tag}_bag_recorder")
         lock = self._lockstep_args
-        sup.start(f"{tag}_fake_baxter", [*node_command(cfg, "fake_baxter"), "--ros-args",
-                                        "-p", f"task_object:={self._object_path(cfg.trial_object)}",
-                                        "-p", f"initial_positions:={q0}",
-                                        *lock(FB_CLOCK, "lockstep_peers:=[impedance_bridge]",
-                                              "lockstep_observers:=[bag_recorder]")])
-        sup.start(f"{tag}_impedance_bridge", [*node_command(cfg, "impedance_bridge"), "--ros-args",
-                                             *lock("lockstep_upstream:=[dmp_planner]")])
-        sup.start(f"{tag}_dmp_planner", [*node_command(cfg, "dmp_planner"), "--ros-args", "-p", f"model_path:={model}",
-                                        *lock(), "--params-file", str(goal_file)])
+        loop = {"fake_baxter": ["-p", f"task_object:={self._object_path(cfg.trial_object)}",
+                                "-p", f"initial_positions:={q0}",
+                                *lock(FB_CLOCK, "lockstep_peers:=[impedance_bridge]",
+                                      "lockstep_observers:=[bag_recorder]")],
+                "impedance_bridge": lock("lockstep_upstream:=[dmp_planner]"),
+                "dmp_planner": ["-p", f"model_path:={model}", *lock(), "--params-file", str(goal_file)]}
+        if composable(cfg):   # one process, one DDS participant (dmp_impedance.nodes.lockstep_loop)
+            sup.start(f"{tag}_{LOOP_NAME}", [*loop_command(cfg), *composed_ros_args(loop)])
+        else:
+            for name, args in loop.items():
+                sup.start(f"{tag}_{name}", [*node_command(cfg, name), "--ros-args", *args])
         obs.reset()
         # the robot's and the planner's latched status (in lockstep the simulation waits at its
         # first instant until the plan starts: there is no stream of joint states to count yet)

@@ -36,6 +36,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import ParameterType
@@ -53,7 +54,7 @@ from dmp_impedance.robot.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cdr
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
-from dmp_impedance.nodes.params import Param, ParamNode
+from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
 from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.owned_input import OwnedInput
@@ -187,9 +188,16 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               unit="s"),
     )
 
-    def __init__(self) -> None:
+    def __init__(self, physics_nodes: Sequence[Node] = ()) -> None:
+        """``physics_nodes``: lockstep only, the other nodes of a composed process
+        (:mod:`dmp_impedance.nodes.lockstep_loop`) that the physics thread's executor spins, with
+        this node itself: every callback of the loop then runs in the physics thread, one step
+        after another, with no wake-up of another thread or process in between."""
         super().__init__()
         p = self.params
+        self._physics_nodes = (self, *physics_nodes) if physics_nodes else ()
+        if physics_nodes and not p["lockstep"]:
+            raise ParameterError("fake_baxter composed with other nodes (physics_nodes) runs only in lockstep")
         self.arm = LeftArm(p["gripper"], p["armature"])
         phys = PhysicsParams(damping=np.array(p["damping"]), kp=np.array(p["position_kp"]),
                              kd=np.array(p["position_kd"]), wall_stiffness=p["wall_stiffness"],
@@ -639,7 +647,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         thread spins the hidden node, which holds the command and grant subscriptions."""
         name_native_thread()
         executor = lockstep_executor(self.context)
-        executor.add_node(self.command_node)
+        for node in (self.command_node, *self._physics_nodes):
+            executor.add_node(node)
         sim, step, book = self.sim, self.sim._step, self.link.book  # noqa: SLF001
         received = self._received_command_ns
         with self.lock:
@@ -911,6 +920,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if self._gid_take is not None:
             self._gid_take.close()
         self.command_node.destroy_node()
+
+
+def physics_alive(node: FakeBaxter) -> bool:
+    """Whether ``node``'s physics thread runs (a composed process ends when it died)."""
+    return node._thread.is_alive()  # noqa: SLF001
 
 
 def _spin(node: FakeBaxter) -> None:

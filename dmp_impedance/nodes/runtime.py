@@ -78,8 +78,32 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
     :func:`spin_once_guarded`, so the error guard is the same. With ``spin``, SIGINT/SIGTERM shut
     the context down at once (see :func:`install_shutdown_signals`).
     """
+    def default_spin(node: ParamNode) -> None:
+        executor = node.make_executor() if threads <= 1 else MultiThreadedExecutor(threads)
+        executor.add_node(node)
+        spin_until_stopped(node, executor)
+
+    return run_nodes(lambda nodes: nodes.append(node_cls()), argv, name=node_cls.NODE_NAME,
+                     help_for=lambda exe: help_text(node_cls, exe),
+                     spin=lambda nodes: (spin or default_spin)(nodes[0]), graceful=spin is None)
+
+
+def run_nodes(build: Callable[[list[ParamNode]], None], argv: Sequence[str] | None, *, name: str,
+              help_for: Callable[[str], str], spin: Callable[[list[ParamNode]], None],
+              graceful: bool) -> int:
+    """Run the nodes of one process (one rclpy context: one DDS participant) until SIGINT/SIGTERM
+    or until ``spin`` returns; return the process exit code. :func:`run_node` is this with one node;
+    :mod:`dmp_impedance.nodes.lockstep_loop` composes several.
+
+    ``build`` creates the nodes and appends each to the list it is given as soon as it exists (a
+    failure of a later one still closes the earlier ones); ``spin`` runs them; afterwards every
+    node is closed (:meth:`ParamNode.close`) and destroyed, the latest built first. ``name``: the
+    process's SROS2 enclave name and the executable name of its messages; ``help_for(exe)``: the
+    ``--help`` text; ``graceful``: see :func:`install_shutdown_signals`. Errors as in
+    :func:`run_node`.
+    """
     argv = list(sys.argv if argv is None else argv)
-    exe = argv[0].rsplit("/", 1)[-1] if argv else node_cls.NODE_NAME
+    exe = argv[0].rsplit("/", 1)[-1] if argv else name
     for path in params_files(argv):
         problem = params_file_problem(path)
         if problem:
@@ -91,7 +115,7 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         print(f"{exe}: error: {str(exc).splitlines()[0].split(', at /')[0]}", file=sys.stderr)
         return 2
     if "-h" in user_args or "--help" in user_args:
-        print(help_text(node_cls, exe))
+        print(help_for(exe))
         return 0
     if user_args:
         print(f"{exe}: error: unexpected arguments {user_args} (use --ros-args -p name:=value)",
@@ -100,22 +124,17 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
     apply_dds_profile()   # the package's Fast DDS profile unless the user chose one
     try:
         with checked():
-            rclpy.init(args=with_enclave(argv, node_cls.NODE_NAME), signal_handler_options=SignalHandlerOptions.NO)
+            rclpy.init(args=with_enclave(argv, name), signal_handler_options=SignalHandlerOptions.NO)
     except SecurityUnavailable as exc:
         print(f"{exe}: error: {exc}", file=sys.stderr)
         return 2
-    install_shutdown_signals(graceful=spin is None)
-    node: ParamNode | None = None
+    install_shutdown_signals(graceful=graceful)
+    nodes: list[ParamNode] = []
     code = 0
     try:
         with checked():   # the DDS participant (and with it DDS-Security) comes with the first node
-            node = node_cls()
-        if spin is not None:
-            spin(node)
-        else:
-            executor = node.make_executor() if threads <= 1 else MultiThreadedExecutor(threads)
-            executor.add_node(node)
-            spin_until_stopped(node, executor)
+            build(nodes)
+        spin(nodes)
     except (ParameterError, SecurityUnavailable) as exc:
         print(f"{exe}: error: {exc}", file=sys.stderr)
         code = 2
@@ -125,15 +144,17 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
         # SIGINT/SIGTERM shut the rclpy context down while the executor or a callback was using
         # it ("context is invalid", "context is not valid"): a normal shutdown, not a crash.
         # Anything raised while the context is still up propagates.
-        if node is None or node.context.ok():
+        if not nodes or nodes[0].context.ok():
             raise
     finally:
-        if node is not None:
-            try:
-                node.close()
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            for node in reversed(nodes):
+                try:
+                    node.close()
+                finally:
+                    node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
     return code
 
 
