@@ -21,7 +21,6 @@ CONSOLE_SCRIPTS = [
     "bag_recorder = dmp_impedance.nodes.bag_recorder:main",
     "bag_player = dmp_impedance.nodes.bag_player:main",
     "fake_baxter = dmp_impedance.nodes.fake_baxter:main",
-    "lockstep_loop = dmp_impedance.nodes.lockstep_loop:main",
 ]
 
 setup(
