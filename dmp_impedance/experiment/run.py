@@ -308,9 +308,12 @@ class Experiment:
         if not obs.spin_until(finished, tau * 10 + 60.0, sup, tick=tick):
             raise RuntimeError(f"trial {tag}: the plan did not finish (planner {obs.last.get('plan_status')})")
         t_done = obs.sim_time()
+        if cfg.lockstep:   # the plan's end exactly (the task state seen here may be some steps older)
+            t_done = float(obs.status_values("plan_status").get("done_stamp_s", t_done))
         obs.spin_until(lambda: obs.sim_time() >= t_done + cfg.settle, cfg.settle * 10 + 30.0, sup, tick=tick)
-        if cfg.lockstep:   # the analysis window (settle s after the plan's end) is in the bag
-            obs.wait_recorded(t_done + cfg.settle, sup)
+        if cfg.lockstep:   # the analysis window (settle s after the plan's end) is in the bag, with the
+            # task state of its last instant (another topic than the ticks the recorder's grants count)
+            obs.wait_recorded(t_done + cfg.settle + 0.02, sup)
         sup.stop_all()
         result = analyse_trial(bag, goal, goal_file, t_start=0.0, settle=cfg.settle)
         z = np.asarray(result.series["tip_z"])

@@ -115,6 +115,7 @@ class DmpPlanner(LockstepNode):
         self.q_meas_time = -math.inf
         self.running = False
         self.state = "IDLE"
+        self._done_at = ""      # DONE: the stamp [s] of the first progress 1 (status done_stamp_s)
         self.tracking_error = 0.0
         self._names = list(self.skill.joint_names)
         self._next_ns = 0              # lockstep: the next instant of the setpoint grid
@@ -382,6 +383,7 @@ class DmpPlanner(LockstepNode):
             self.pub_progress.publish(self._prog)
         if progress >= 1.0 and self.state == "RUNNING":
             self.state = "DONE"
+            self._done_at = f"{stamp.sec}.{stamp.nanosec:09d}"   # the stamp of the first progress 1
             self._publish_status()
             self.get_logger().info(f"plan finished after {elapsed:.2f} s; holding the final setpoint")
 
@@ -420,6 +422,8 @@ class DmpPlanner(LockstepNode):
                      KeyValue(key="stiffness_goal", value=str(list(p["stiffness_goal"]))),
                      KeyValue(key="joint_goal", value=str(list(p["joint_goal"]))),
                      KeyValue(key="tau", value=f"{self._tau():.6g}")]
+        if self.state == "DONE":   # sim (lockstep) or ROS time [s] at which the plan's phase ran out
+            st.values.append(KeyValue(key="done_stamp_s", value=self._done_at))
         self.pub_status.publish(st)
 
 
