@@ -6,6 +6,7 @@ The judge of the strong test is the separate-process run of the same trial (the 
 before composition, still ``--separate-processes``): the trial result and every recorded data
 message, compared per header stamp by ``benchmarks/lockstep_compare.py``.
 """
+# ruff: noqa: F811 - the fixture offline_model is imported, and the tests take it as an argument
 from __future__ import annotations
 
 import json
@@ -19,26 +20,12 @@ from pathlib import Path
 import pytest
 
 from conftest import ROOT
+from test_launch_files import model as offline_model  # noqa: F401 - a fixture: a skill learned offline
 from dmp_impedance.experiment.config import composed_ros_args
 from dmp_impedance.testing.processes import start_process, stop_process
 
 GOAL = ROOT / "config" / "goals" / "cut_demo.yaml"
 LOOP = [sys.executable, "-m", "dmp_impedance.nodes.lockstep_loop"]
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A skill learned offline from the built-in demonstration (as `dmp-impedance demo --offline`)."""
-    from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
-    from dmp_impedance.experiment.demonstration import CutDemonstration
-    from dmp_impedance.robot.baxter import LeftArm
-
-    arm = LeftArm()
-    t, q, p = CutDemonstration().sample(1000.0, arm)
-    path = tmp_path_factory.mktemp("model") / "model.yaml"
-    ImpedanceDMP(7, 1, 30, joint_names=list(arm.joint_names), stiffness_names=["stiffness_indicator"]).fit(
-        t, q, p).save(path)
-    return path
 
 
 # --------------------------------------------------------------------------- arguments (no ROS)
@@ -67,19 +54,20 @@ def test_help_lists_every_composed_node() -> None:
 
 
 # --------------------------------------------------------------------------- the process
-def test_real_time_is_refused_and_parameters_are_per_node(ros_env: dict, model: Path) -> None:
+def test_real_time_is_refused_and_parameters_are_per_node(ros_env: dict, offline_model: Path) -> None:
     """Composed only in lockstep: one error line, exit code 2; an unqualified rule reaches every
     node (here one the bridge does not have: its error names it)."""
     lock = ["-p", "impedance_bridge:lockstep:=true", "-p", "dmp_planner:lockstep:=true",
-            "-p", f"dmp_planner:model_path:={model}"]
+            "-p", f"dmp_planner:model_path:={offline_model}"]
     res = subprocess.run([*LOOP, "--ros-args", *lock], env=ros_env, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "only in lockstep" in res.stderr and "Traceback" not in res.stderr, res.stderr
-    res = subprocess.run([*LOOP, "--ros-args", *lock, "-p", f"model_path:={model}"], env=ros_env,
+    res = subprocess.run([*LOOP, "--ros-args", *lock, "-p", f"model_path:={offline_model}"], env=ros_env,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "unknown parameter 'model_path' for impedance_bridge" in res.stderr, res.stderr
 
 
-def test_sigint_stops_the_loop_with_the_nodes_exit_summaries(ros_env: dict, model: Path, tmp_path: Path) -> None:
+def test_sigint_stops_the_loop_with_the_nodes_exit_summaries(ros_env: dict, offline_model: Path,
+                                                             tmp_path: Path) -> None:
     """Waiting at the first instant (no planner start): SIGINT ends the process with code 0, each
     node closed (the bridge's summary line) and no callback failing on a context that is gone."""
     args = composed_ros_args({
@@ -87,7 +75,7 @@ def test_sigint_stops_the_loop_with_the_nodes_exit_summaries(ros_env: dict, mode
                         "-p", "lockstep_peers:=[impedance_bridge]"],
         "impedance_bridge": ["-p", "lockstep:=true", "-p", "use_sim_time:=true",
                              "-p", "lockstep_upstream:=[dmp_planner]"],
-        "dmp_planner": ["-p", "lockstep:=true", "-p", "use_sim_time:=true", "-p", f"model_path:={model}"]})
+        "dmp_planner": ["-p", "lockstep:=true", "-p", "use_sim_time:=true", "-p", f"model_path:={offline_model}"]})
     log = tmp_path / "loop.log"
     proc = start_process([*LOOP, *args], ros_env, log)
     try:
@@ -104,7 +92,7 @@ def test_sigint_stops_the_loop_with_the_nodes_exit_summaries(ros_env: dict, mode
     assert "Traceback" not in text and "FATAL" not in text, text
 
 
-def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dict, model: Path,
+def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dict, offline_model: Path,
                                                                     tmp_path: Path) -> None:
     """One trial of the demo (robot, bridge, planner, recorder in lockstep) with the loop composed
     (the demo's default) and as three processes: the same result, the same recorded messages."""
@@ -123,7 +111,7 @@ def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dic
         exp.bags.mkdir(parents=True)
         try:
             with Supervisor(exp.logs, exp.env) as sup:
-                result = exp.trial(sup, exp.obs, model, GOAL)
+                result = exp.trial(sup, exp.obs, offline_model, GOAL)
         finally:
             exp.obs.close()
         logs = sorted(p.name for p in exp.logs.iterdir())
