@@ -2,7 +2,7 @@
 
 Enclaves (docs/SECURITY.md#sros2): every executable runs in ``/dmp_impedance/<node name>``
 (:func:`enclave`), the ``dmp-impedance`` commands' own nodes in ``/dmp_impedance/demo`` and
-``/dmp_impedance/up``. Launch files and ``dmp-impedance up`` pass ``--enclave`` explicitly;
+``/dmp_impedance/up``, the lockstep demo's composed trial loop in ``/dmp_impedance/lockstep_loop``. Launch files and ``dmp-impedance up`` pass ``--enclave`` explicitly;
 :func:`dmp_impedance.nodes.runtime.run_node` adds it when a command line has none, so
 ``ros2 run`` gets the same enclave.
 
@@ -25,8 +25,11 @@ from typing import Iterator, Mapping, Sequence
 
 #: the keystore directory under ``enclaves/`` that holds this package's enclaves
 ENCLAVE_ROOT = "/dmp_impedance"
-#: the enclaves of the ``dmp-impedance`` commands' own rclpy nodes
-COMMAND_ENCLAVES = ("demo", "up")
+#: the enclaves of the processes that are not one node of the package: the ``dmp-impedance``
+#: commands' own rclpy nodes, and the lockstep demo's composed trial loop
+#: (:mod:`dmp_impedance.nodes.lockstep_loop`: fake_baxter, impedance_bridge and dmp_planner in
+#: one process, so one enclave publishes the simulated robot's commands)
+COMMAND_ENCLAVES = ("demo", "up", "lockstep_loop")
 
 
 class SecurityUnavailable(Exception):
