@@ -37,7 +37,7 @@ class Monitor:
     def __init__(self, domain: int) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
@@ -49,7 +49,10 @@ class Monitor:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node("fault_monitor", context=self.context)
-        self.ex = SingleThreadedExecutor(context=self.context)
+        # rclpy's EventsExecutor (C++ event queue): the monitor takes every torque command (1 kHz)
+        # and joint state; the SingleThreadedExecutor rebuilds its wait set in Python for each
+        # one, which made this process the largest CPU user of test_faults.py
+        self.ex = EventsExecutor(context=self.context)
         self.ex.add_node(self.node)
         self.n_cmd = 0
         self.n_cmd_bad = 0              # non-finite, wrong size or beyond the effort limits
