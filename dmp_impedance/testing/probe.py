@@ -18,7 +18,7 @@ class ProbeNode:
 
     def __init__(self, name: str, domain: int | None = None, use_sim_time: bool = False) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from rclpy.parameter import Parameter
 
         self.rclpy = rclpy
@@ -29,7 +29,10 @@ class ProbeNode:
             rclpy.init(context=self.context, domain_id=domain)
         overrides = [Parameter("use_sim_time", value=True)] if use_sim_time else []
         self.node = rclpy.create_node(name, context=self.context, parameter_overrides=overrides)
-        self.ex = SingleThreadedExecutor(context=self.context)
+        # rclpy's EventsExecutor (C++ event queue) when spun on the caller's thread: probes take
+        # 1 kHz streams, and the SingleThreadedExecutor rebuilds its wait set in Python for every
+        # callback (:meth:`spin_in_background` swaps it for one)
+        self.ex = EventsExecutor(context=self.context)
         self.ex.add_node(self.node)
         #: held while :meth:`record` appends: take it to read a consistent snapshot of several
         #: recordings while the node spins in the background
@@ -58,6 +61,14 @@ class ProbeNode:
         """Spin on a daemon thread from now until :meth:`close`, for callers that sleep or
         publish on their own thread while messages keep arriving; :meth:`spin_until`,
         :meth:`spin` and :meth:`call` then wait instead of spinning."""
+        # a SingleThreadedExecutor here: rclpy's EventsExecutor spinning on a second thread keeps
+        # the caller's thread from running (its spin() did not return to the GIL in 20 s)
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.ex.remove_node(self.node)
+        self.ex.shutdown()
+        self.ex = SingleThreadedExecutor(context=self.context)
+        self.ex.add_node(self.node)
         self._spinner = threading.Thread(target=self.ex.spin, daemon=True)
         self._spinner.start()
 
