@@ -72,6 +72,10 @@ install_deps
 if [ "$cmd" != demo ]; then install_dev_deps; fi
 export PATH="$venv/bin:$PATH"
 export MPLBACKEND=Agg
+# the package's byte code, compiled once: where PYTHONDONTWRITEBYTECODE is set (this machine's
+# environment has it) every node process of the test suite (~200) would otherwise compile the
+# package's modules again when it imports them (0.02-0.05 CPU s each)
+"$venv/bin/python" -m compileall -q -j 0 "$root/dmp_impedance" >/dev/null
 case "$cmd" in
   install) echo "[run.sh] environment ready: $venv" ;;
   demo) exec "$venv/bin/dmp-impedance" demo "$@" ;;
