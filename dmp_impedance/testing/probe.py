@@ -61,8 +61,8 @@ class ProbeNode:
         """Spin on a daemon thread from now until :meth:`close`, for callers that sleep or
         publish on their own thread while messages keep arriving; :meth:`spin_until`,
         :meth:`spin` and :meth:`call` then wait instead of spinning."""
-        # a SingleThreadedExecutor here: rclpy's EventsExecutor spinning on a second thread keeps
-        # the caller's thread from running (its spin() did not return to the GIL in 20 s)
+        # a SingleThreadedExecutor here: with rclpy's EventsExecutor.spin() on a second thread the
+        # caller's thread stopped running (rclpy 7.1.6: nothing was recorded, close() hung)
         from rclpy.executors import SingleThreadedExecutor
 
         self.ex.remove_node(self.node)
