@@ -86,7 +86,7 @@ REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_n
 #: the collection order: groups of modules (in the listed order inside a group); the modules
 #: named nowhere (no nodes, seconds each) go where None is
 ORDER = ((HEAVY[0],), ("test_cut_prediction", "test_demo_inputs", "test_several_demos", "test_security", None),
-         (HEAVY[1], "test_demo_e2e"), REALTIME)
+         (HEAVY[1], "test_demo_e2e", "test_lockstep_loop"), REALTIME)
 
 
 def _xdist_worker() -> bool:
