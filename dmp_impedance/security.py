@@ -2,7 +2,8 @@
 
 Enclaves (docs/SECURITY.md#sros2): every executable runs in ``/dmp_impedance/<node name>``
 (:func:`enclave`), the ``dmp-impedance`` commands' own nodes in ``/dmp_impedance/demo`` and
-``/dmp_impedance/up``, the lockstep demo's composed trial loop in ``/dmp_impedance/lockstep_loop``. Launch files and ``dmp-impedance up`` pass ``--enclave`` explicitly;
+``/dmp_impedance/up``, the lockstep demo's composed trial loop in
+``/dmp_impedance/lockstep_loop``. Launch files and ``dmp-impedance up`` pass ``--enclave`` explicitly;
 :func:`dmp_impedance.nodes.runtime.run_node` adds it when a command line has none, so
 ``ros2 run`` gets the same enclave.
 
