@@ -85,6 +85,8 @@ MARKER_STIFFNESS_LAG_NS = 10_000_000   # lockstep: the ellipsoid uses the stiffn
 #: in the reader's queue; a lost one is replaced by the next one 1 ms later)
 COMMAND_IN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64, reliability=ReliabilityPolicy.BEST_EFFORT,
                             durability=DurabilityPolicy.VOLATILE)
+#: a joint command taken by the physics thread: (reception stamp [ns], CDR bytes, publisher GID)
+Taken = tuple[int, bytes, bytes | None]
 MARKER_QUEUE = 8               # marker states waiting for the markers thread (beyond: the oldest is dropped)
 
 
@@ -207,6 +209,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.epoch_ns = LOCKSTEP_EPOCH_NS if self.lockstep else time.time_ns()
         self._cmd_check = JointCommandCheck(topics.LEFT_JOINT_NAMES, cache_size=_NAME_CACHE_SIZE)
         self._cmd_reader = JointStateReader()
+        #: (reader layout, mode, (indices, mask)) of the last command read in place and accepted
+        self._cmd_plan: tuple[object, int, Resolved] | None = None
         self._cmd_full = np.zeros(7)
         self.commands_accepted = 0
         self.overruns = 0
@@ -370,9 +374,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                                    "joint commands accepted again")
         self._state_dirty = True
 
-    def _owner_accepts(self, info: Any) -> bool:
-        """Per command: applied only if it comes from the owner and no intruder is on the topic."""
-        if not self._owned.accept(info):
+    def _owner_accepts(self, gid: bytes | None) -> bool:
+        """Per command: applied only if it comes from the owner (publisher GID ``gid``; None:
+        unknown) and no intruder is on the topic."""
+        if not self._owned.accept_gid(gid):
             self._sync_hold()
             return False
         if self._cmd_held or self._owned.own.held:
@@ -397,15 +402,27 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                  position: Sequence[float], velocity: Sequence[float], effort: Sequence[float]) -> None:
         """Validate (:class:`JointCommandCheck`) and apply one joint command (``resolved``: the
         cached (index, mask) of names already validated, or None to resolve ``names``)."""
-        if not self.sim.enabled or self.stopped:
-            self.reject("disabled", "joint command while the robot is disabled (publish true on "
-                        f"{topics.SET_SUPER_ENABLE})")
+        if self._rejected_disabled():
             return
         checked = self._cmd_check.check(names, resolved, position, velocity, effort)
         if isinstance(checked, Rejection):
             self.reject(checked.key, checked.reason)
             return
-        mode, (idx_arr, mask), values = checked
+        mode, resolved, values = checked
+        self._apply_command(mode, resolved, values)
+
+    def _rejected_disabled(self) -> bool:
+        """Reject (counted) a joint command that comes while the robot is disabled or stopped."""
+        if self.sim.enabled and not self.stopped:
+            return False
+        self.reject("disabled", "joint command while the robot is disabled (publish true on "
+                    f"{topics.SET_SUPER_ENABLE})")
+        return True
+
+    def _apply_command(self, mode: int, resolved: Resolved, values: np.ndarray) -> None:
+        """Apply one validated command: ``values`` [rad, rad/s or N m] for the joints of
+        ``resolved`` (indices, mask) in ``mode``."""
+        idx_arr, mask = resolved
         full = self._cmd_full
         full[idx_arr] = values
         with self.lock:
@@ -542,7 +559,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         sim, step, advance, apply = self.sim, self.sim._step, self._advance, self._apply_taken  # noqa: SLF001
         monotonic, monotonic_ns, time_ns = time.monotonic, time.monotonic_ns, time.time_ns
         rtf_t, rtf_n = monotonic(), sim.steps
-        held: list[tuple[int, bytes, Any]] = []     # commands received after the last step computed
+        held: list[Taken] = []     # commands received after the last step computed
         while self._running:
             if self._resync:
                 pacer.anchor(monotonic(), sim.dt / float(self.params["real_time_factor"]))
@@ -586,16 +603,19 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             nxt = min(nxt, n - n % every + every)
         return nxt
 
-    def _take_commands(self, held: list[tuple[int, bytes, Any]]) -> list[tuple[int, bytes, Any]]:
+    def _take_commands(self, held: list[Taken]) -> list[Taken]:
         """``held`` and every joint command queued now, oldest first, as ``(reception stamp
-        [ns, system clock], CDR bytes, message info)`` (stamp 0 if the middleware gives none:
-        then it acts on the next step)."""
+        [ns, system clock], CDR bytes, publisher GID or None)`` (stamp 0 if the middleware gives
+        none: then it acts on the next step)."""
         out = held
-        for raw, info in (self._gid_take if self._gid_take is not None else take_serialized(self._cmd_sub)):
-            out.append((int(info.get("received_timestamp", 0)), raw, info))
+        if self._gid_take is not None:
+            self._gid_take.drain(out)
+        else:
+            for raw, info in take_serialized(self._cmd_sub):
+                out.append((int(info.get("received_timestamp", 0)), raw, None))
         return out
 
-    def _apply_taken(self, cmd: tuple[int, bytes, Any]) -> None:
+    def _apply_taken(self, cmd: Taken) -> None:
         """Apply one command of :meth:`_take_commands` if its publisher may command the arm."""
         if self._owner_accepts(cmd[2]):
             self._apply_raw_command(cmd[1])
@@ -698,11 +718,35 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         Commands are taken as CDR bytes: a message whose name section was validated before is read
         in place by :class:`JointStateReader` (no message object); any other is deserialized by
         rclpy and goes through the full validation, and its name section is remembered if valid.
+        A steady stream (every byte but the stamp and the values as in the last command read in
+        place and accepted) only has its values checked (``_cmd_plan``).
         """
-        view = self._cmd_reader.read(raw)
+        reader = self._cmd_reader
+        plan = self._cmd_plan
+        if plan is not None and plan[0] is reader.layout:
+            values = reader.values(raw)
+            if values is not None:   # names, mode and lengths as the command the plan came from
+                if self._rejected_disabled():
+                    return
+                bad = self._cmd_check.check_values(plan[1], values)
+                if bad is not None:
+                    self.reject(bad.key, bad.reason)
+                    return
+                self._apply_command(plan[1], plan[2], values)
+                return
+        view = reader.read(raw)
         resolved = None if view is None else self._cmd_check.by_cdr.get(view[0])
         if view is not None and resolved is not None:
-            self._command((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]  # arrays
+            if self._rejected_disabled():
+                return
+            checked = self._cmd_check.check((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]
+            if isinstance(checked, Rejection):
+                self.reject(checked.key, checked.reason)
+                return
+            # a stream of commands with this CDR layout (JointStateReader.values) has these names,
+            # this mode and these lengths: only the values remain to check
+            self._cmd_plan = (reader.layout, checked[0], checked[1])
+            self._apply_command(*checked)
             return
         msg = self.deserialize_or_reject(raw, JointState, "malformed", "joint command")
         if msg is None:

@@ -47,9 +47,12 @@ class OwnedInput:
     def accept(self, info: Any) -> bool:
         """Whether the message with message info ``info`` (a dict with ``publisher_gid``, or None)
         comes from the owner; a foreign one is counted in ``own.dropped``."""
+        return self.accept_gid(info.get("publisher_gid") if info else None)
+
+    def accept_gid(self, gid: bytes | None) -> bool:
+        """:meth:`accept` of a message whose publisher GID is ``gid`` (None: unknown)."""
         if not self.enabled:
             return True
-        gid = info.get("publisher_gid") if info else None
         if gid is not None and self.own.is_owner(gid):
             return True
         matched = self.sub.get_publisher_count() if self.sub is not None else 1

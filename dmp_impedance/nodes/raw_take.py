@@ -113,6 +113,9 @@ class GidTake:
         self._info = _MessageInfo()
         self._buf_ref = ctypes.byref(self._buf)
         self._info_ref = ctypes.byref(self._info)
+        #: address of the 16 GID bytes inside the reused message info (read by :meth:`drain`)
+        self._gid_at = (ctypes.addressof(self._info) + _MessageInfo.publisher_gid.offset
+                        + _Gid.data.offset)
 
     def take(self) -> tuple[bytes, dict[str, Any]] | None:
         """The oldest queued message, or None if there is none."""
@@ -130,6 +133,29 @@ class GidTake:
             "publication_sequence_number": i.publication_sequence_number,
             "reception_sequence_number": i.reception_sequence_number,
             "publisher_gid": bytes(i.publisher_gid.data)}
+
+    def drain(self, out: list[tuple[int, bytes, bytes | None]]) -> int:
+        """Append every queued message, oldest first, to ``out`` as ``(received_timestamp [ns],
+        CDR bytes, publisher GID)``; returns how many. The same takes as :meth:`take` without a
+        dict per message and with the subscription's handle held once for the whole queue (the
+        1 kHz command stream of fake_baxter: ~10 messages per wake-up)."""
+        handle = self.sub.handle
+        take = _rcl.rcl_take_serialized_message
+        buf, buf_ref, info, info_ref = self._buf, self._buf_ref, self._info, self._info_ref
+        string_at, gid_at, append = ctypes.string_at, self._gid_at, out.append
+        n = 0
+        with handle:
+            ptr = handle.pointer
+            while True:
+                rc = take(ptr, buf_ref, info_ref, None)
+                if rc:
+                    if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+                        _rcutils.rcutils_reset_error()
+                        raise RuntimeError(f"rcl_take_serialized_message failed: {rc}")
+                    return n
+                append((info.received_timestamp, string_at(buf.buffer, buf.buffer_length),
+                        string_at(gid_at, _GID_SIZE)))
+                n += 1
 
     def __iter__(self) -> Iterator[tuple[bytes, dict[str, Any]]]:
         """Every queued message, oldest first."""

@@ -100,7 +100,15 @@ class JointCommandCheck:
                 return got
             resolved = got
         values = np.asarray(vals, dtype=float)
+        bad = self.check_values(mode, values)
+        return (mode, resolved, values) if bad is None else bad
+
+    @staticmethod
+    def check_values(mode: int, values: np.ndarray) -> Rejection | None:
+        """The value check of :meth:`check` alone (float64 ``values``): a Rejection if one is NaN
+        or infinite. For a stream whose names, mode and lengths were checked once (the same
+        CDR layout, :meth:`dmp_impedance.wire.cdr.JointStateReader.values`)."""
         # the sum is finite when every value is (a finite sum may still overflow: then check each)
         if not math.isfinite(_sum(values)) and not np.isfinite(values).all():
             return Rejection("non_finite", f"{MODE_NAMES[mode]} command contains NaN/inf")
-        return mode, resolved, values
+        return None

@@ -79,6 +79,21 @@ class JointStateReader:
         except (struct.error, ValueError, IndexError):
             return None
 
+    @property
+    def layout(self) -> object:
+        """The remembered layout (an opaque token; a new object whenever a full read replaces it,
+        None before the first): a caller may key what it derived from a read on it."""
+        return self._layout
+
+    def values(self, buf: bytes) -> np.ndarray | None:
+        """The one non-empty array of ``buf`` (a read-only view; empty if none) when ``buf`` has
+        the remembered :attr:`layout`, else None (then :meth:`read` it). The steady-stream path
+        without the name section and the tuple of :meth:`read`."""
+        lay = self._layout
+        if lay is not None and len(buf) == lay[0] and buf.startswith(lay[1], 12) and buf.endswith(lay[7]):
+            return np.frombuffer(buf, "<f8", lay[6], lay[5]) if lay[6] else _EMPTY
+        return None
+
     def _read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None:
         if buf[:2] != _CDR_LE:
             return None
