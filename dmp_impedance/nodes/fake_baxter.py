@@ -303,6 +303,12 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._running = True
         self._resync = True
         self._clock_listeners = bool(p["publish_clock"])   # re-checked every 100 steps
+        # real time: the side streams are built and published only while a subscription is matched
+        # (re-checked every 100 steps with /clock; a volatile message sent to no reader reaches
+        # nobody). Lockstep publishes every one (transient local: a late reader gets them too).
+        self._side_pubs = (self.pub_pose, self.pub_twist, self.pub_wrench, self.pub_grav, self.pub_task,
+                           self.pub_markers)
+        self._listened = [True] * len(self._side_pubs)   # until the first check
         self._steps_per_wake = int(self.params["steps_per_wake"])
         self._thread = threading.Thread(target=self._loop_guarded, name="physics", daemon=True)
         self._thread.start()
@@ -639,6 +645,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
             self._clock_listeners = (self.params["publish_clock"]
                                      and self.pub_clock.get_subscription_count() > 0)
+            if not self.lockstep:   # the side streams too (see __init__)
+                self._listened = [pub.get_subscription_count() > 0 for pub in self._side_pubs]
         if (self.lockstep or self._clock_listeners) and n % self._clock_every == 0:
             self._publish_clock(n)
         if sim.timeouts != self._n_timeouts:
@@ -778,36 +786,41 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         sec, nanosec = self._stamp(n)
         self._publish_js(n, q, qd, tau)
         arm = self._pub_arm
-        # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
-        # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)
-        xyzquat = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q)))
-        pose = self._pose_out
-        pose.set_stamp(sec, nanosec)
-        pose.blocks[0][:] = xyzquat[:3]
-        pose.blocks[1][:] = xyzquat[3:]
-        self.pub_pose.publish(pose.payload())
-        twist = arm.jacobian(q) @ qd
-        tw = self._twist_out
-        tw.set_stamp(sec, nanosec)
-        tw.blocks[0][:] = twist[:3]
-        tw.blocks[1][:] = twist[3:]
-        self.pub_twist.publish(tw.payload())
-        wr = self._wrench_out
-        wr.set_stamp(sec, nanosec)
-        wr.blocks[0][:] = force
-        self.pub_wrench.publish(wr.payload())
-        g = self._grav_out
-        g.set_stamp(sec, nanosec)
-        g.blocks[0][:] = q
-        g.blocks[1][:] = qd
-        g.blocks[2][:] = grav
-        self.pub_grav.publish(g.payload())
-        if tstate is not None:
+        pose_on, twist_on, wrench_on, grav_on, task_on, markers_on = self._listened
+        if pose_on:
+            # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
+            # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)
+            xyzquat = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q)))
+            pose = self._pose_out
+            pose.set_stamp(sec, nanosec)
+            pose.blocks[0][:] = xyzquat[:3]
+            pose.blocks[1][:] = xyzquat[3:]
+            self.pub_pose.publish(pose.payload())
+        if twist_on:
+            twist = arm.jacobian(q) @ qd
+            tw = self._twist_out
+            tw.set_stamp(sec, nanosec)
+            tw.blocks[0][:] = twist[:3]
+            tw.blocks[1][:] = twist[3:]
+            self.pub_twist.publish(tw.payload())
+        if wrench_on:
+            wr = self._wrench_out
+            wr.set_stamp(sec, nanosec)
+            wr.blocks[0][:] = force
+            self.pub_wrench.publish(wr.payload())
+        if grav_on:
+            g = self._grav_out
+            g.set_stamp(sec, nanosec)
+            g.blocks[0][:] = q
+            g.blocks[1][:] = qd
+            g.blocks[2][:] = grav
+            self.pub_grav.publish(g.payload())
+        if tstate is not None and task_on:
             tm = self._task_out
             tm.set_stamp(sec, nanosec)
             tm.blocks[0][:] = tstate
             self.pub_task.publish(tm.payload())
-        if self._marker_every and n % self._marker_every == 0:
+        if self._marker_every and n % self._marker_every == 0 and markers_on:
             self._markers_due(n, q, force, tstate)
 
     # ------------------------------------------------------------------ /robot/markers
