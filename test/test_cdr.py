@@ -70,6 +70,32 @@ def test_name_sections_differ_for_different_names_and_the_memo_never_mixes_strea
     assert len({seen[a], seen[b], seen[c]}) == 3 and seen[a] == seen[d]
 
 
+def test_values_reads_a_steady_stream_and_only_the_remembered_layout():
+    """JointStateReader.values: the one non-empty array of a message with the layout of the last
+    full read (same names, frame, counts; any stamp and values), None for any other layout."""
+    names = ["s0", "s1", "e0"]
+    reader = JointStateReader()
+    assert reader.layout is None and reader.values(serialize_message(JointState(name=names, effort=[1.0] * 3))) is None
+    first = JointState(name=names, effort=[1.0, 2.0, 3.0])
+    reader.read(serialize_message(first))
+    token = reader.layout
+    for k in range(5):
+        msg = JointState(name=names, effort=[0.5 * k, -1e300, float(k)])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 17 + k, 999_999_999 - k
+        raw = serialize_message(msg)
+        got = reader.values(raw)
+        assert got is not None and got.tolist() == [0.5 * k, -1e300, float(k)]
+        assert got.tolist() == reader.read(raw)[3].tolist() and reader.layout is token
+    for other in (JointState(name=names, velocity=[1.0] * 3), JointState(name=["s0", "s1", "e1"], effort=[1.0] * 3),
+                  JointState(name=names, effort=[1.0] * 2), JointState(name=names[:2], effort=[1.0] * 2)):
+        assert reader.values(serialize_message(other)) is None
+    reader.read(serialize_message(JointState(name=names, velocity=[4.0, 5.0, 6.0])))   # a new layout
+    assert reader.layout is not token
+    got = reader.values(serialize_message(JointState(name=names, velocity=[7.0, 8.0, 9.0])))
+    assert got is not None and got.tolist() == [7.0, 8.0, 9.0]
+    assert reader.values(serialize_message(first)) is None
+
+
 def test_reader_refuses_what_it_cannot_be_sure_of():
     raw = serialize_message(_msg("base", ["left_s0", "left_s1"], [], [], [1.0, 2.0]))
     raw = raw[:raw.index(np.array([1.0, 2.0]).tobytes()) + 16]    # without rmw_serialize's spare bytes

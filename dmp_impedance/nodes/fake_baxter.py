@@ -217,7 +217,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.rtf_measured = 0.0
         self._state_dirty = True
         self._n_timeouts = 0
-        self._js_wall = np.zeros(1000)      # wall times of the last joint_states publications
+        self._js_period = np.zeros(999)     # wall periods between the last 1000 joint_states publications
+        self._js_last = 0.0                 # wall time of the newest one
         self._js_count = 0
         self._t_timeout = math.nan
         # publishers
@@ -778,7 +779,13 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         js.blocks[1][li] = qd
         js.blocks[2][li] = tau
         self.pub_js.publish(js.payload())
-        self._js_wall[self._js_count % len(self._js_wall)] = time.monotonic()
+        self._note_js_wall(time.monotonic())
+
+    def _note_js_wall(self, now: float) -> None:
+        """Record a joint_states publication at wall time ``now`` [s] (for the jitter p99)."""
+        if self._js_count:
+            self._js_period[(self._js_count - 1) % len(self._js_period)] = now - self._js_last
+        self._js_last = now
         self._js_count += 1
 
     def _publish(self, n: int, snap: tuple[Any, ...]) -> None:
@@ -931,13 +938,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def joint_states_jitter_p99(self) -> float:
         """p99 of |wall period - nominal period| of the last <= 1000 joint_states publications [s]."""
-        n = min(self._js_count, len(self._js_wall))
-        if n < 3:
+        if self._js_count < 3:
             return math.nan
-        i = self._js_count % len(self._js_wall)
-        w = np.roll(self._js_wall, -i)[-n:] if n == len(self._js_wall) else self._js_wall[:n]
+        periods = self._js_period[:min(self._js_count - 1, len(self._js_period))]   # (order: irrelevant)
         nominal = self._pub_every * self.sim.dt / float(self.params["real_time_factor"])
-        return float(np.percentile(np.abs(np.diff(w) - nominal), 99))
+        return float(np.percentile(np.abs(periods - nominal), 99))
 
     def _publish_enabled(self) -> None:
         self.pub_enabled.publish(Bool(data=bool(self.sim.enabled)))

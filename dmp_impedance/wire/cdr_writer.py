@@ -38,6 +38,12 @@ _AFTER_POINTS = (_U32.pack(0) + _U32.pack(1) + b"\x00" + bytes(3)      # colors 
 _AFTER_TEXT = _U32.pack(1) + b"\x00" + bytes(3) + _U32.pack(1) + b"\x00" + bytes(3) + _U32.pack(0) + b"\x00"
 
 
+#: CDR strings (uint32 length with the NUL, bytes, NUL) of the KeyValue keys seen (a status
+#: repeats its keys; at most _KEYS_MAX remembered)
+_KEYS: dict[str, bytes] = {}
+_KEYS_MAX = 256
+
+
 def _string(out: bytearray, s: bytes) -> None:
     """Append a CDR string (4-aligned uint32 length with the NUL, bytes, NUL)."""
     pad = -(len(out) - 4) % 4
@@ -65,9 +71,25 @@ def diagnostic_status_cdr(level: int, name: str, message: str, hardware_id: str,
     _string(out, hardware_id.encode())
     _align(out, 4)
     out += _U32.pack(len(values))
-    for k, v in values:
-        _string(out, k.encode())
-        _string(out, v.encode())
+    zeros, pack, keys = _ZEROS, _U32.pack, _KEYS
+    for k, v in values:          # _string inlined (36 pairs at 10 Hz in fake_baxter)
+        pad = -len(out) % 4      # (len - 4) % 4: alignment after the encapsulation header
+        if pad:
+            out += zeros[:pad]
+        key = keys.get(k)
+        if key is None:
+            kb = k.encode()
+            key = pack(len(kb) + 1) + kb + b"\x00"
+            if len(keys) < _KEYS_MAX:
+                keys[k] = key
+        out += key
+        pad = -len(out) % 4
+        if pad:
+            out += zeros[:pad]
+        vb = v.encode()
+        out += pack(len(vb) + 1)
+        out += vb
+        out += b"\x00"
     return bytes(out)
 
 
