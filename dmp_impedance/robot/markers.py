@@ -27,6 +27,7 @@ Scales (documented in docs/FAKE_BAXTER.md#markers):
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -110,7 +111,7 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
         s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
     out = np.array(q)
-    out /= np.linalg.norm(out)
+    out /= math.sqrt(out.dot(out))   # = np.linalg.norm (its 1-D code), without its overhead
     return -out if out[3] < 0.0 else out
 
 
@@ -141,13 +142,28 @@ def stiffness_ellipsoid(compliance: np.ndarray, load: float = ELLIPSOID_LOAD) ->
     return Ellipsoid(V, c, 1.0 / c, semi)
 
 
+#: frame ids of LINK_FRAMES by model (a model's frames never change once built)
+_LINK_FRAME_IDS: "weakref.WeakKeyDictionary[pin.Model, tuple[int, ...]]" = weakref.WeakKeyDictionary()
+
+
+def _link_frame_ids(model: pin.Model) -> tuple[int, ...]:
+    ids = _LINK_FRAME_IDS.get(model)
+    if ids is None:
+        for name in LINK_FRAMES:
+            if not model.existFrame(name):
+                raise ValueError(f"the model has no frame {name!r}")
+        ids = _LINK_FRAME_IDS[model] = tuple(model.getFrameId(name) for name in LINK_FRAMES)
+    return ids
+
+
 def link_frames(arm: LeftArm, q: np.ndarray) -> np.ndarray:
     """Placements (len(LINK_FRAMES), 4, 4) of the link frames at ``q`` (one FK pass)."""
     model, data = arm.model, arm.data
     pin.forwardKinematics(model, data, np.asarray(q, dtype=float))
     out = np.empty((len(LINK_FRAMES), 4, 4))
-    for i, name in enumerate(LINK_FRAMES):
-        out[i] = pin.updateFramePlacement(model, data, model.getFrameId(name)).homogeneous
+    update = pin.updateFramePlacement
+    for i, fid in enumerate(_link_frame_ids(model)):
+        out[i] = update(model, data, fid).homogeneous
     return out
 
 
@@ -156,7 +172,7 @@ def blade_pose(tool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     up = -z of the tool frame, edge = base x made orthogonal to up."""
     up = -tool[:3, 2]
     edge = np.array([1.0, 0.0, 0.0]) - up[0] * up
-    n = float(np.linalg.norm(edge))
+    n = math.sqrt(edge.dot(edge))
     edge = tool[:3, 0] if n < 1e-6 else edge / n
     normal = np.array([up[1] * edge[2] - up[2] * edge[1], up[2] * edge[0] - up[0] * edge[2],
                        up[0] * edge[1] - up[1] * edge[0]])     # up x edge (np.cross: 50 us)
@@ -203,7 +219,7 @@ def arm_scene(arm: LeftArm, q: np.ndarray, *, obj: CuttingObject | None = None,
         shapes.append(Shape("cut", CUBE, np.zeros(3), _IDENTITY_Q, np.full(3, 1e-3), col["cut"], visible=False))
     # contact force
     f = np.zeros(3) if force is None else np.asarray(force, dtype=float)
-    fn = float(np.linalg.norm(f))
+    fn = math.sqrt(f.dot(f))
     shapes.append(Shape("force", ARROW, np.zeros(3), _IDENTITY_Q, np.array([0.008, 0.016, 0.0]), col["force"],
                         np.vstack([tip, tip + FORCE_SCALE * f]), visible=fn >= MIN_FORCE,
                         text=f"{fn:.3f} N"))
