@@ -86,6 +86,8 @@ MARKER_STIFFNESS_LAG_NS = 10_000_000   # lockstep: the ellipsoid uses the stiffn
 #: in the reader's queue; a lost one is replaced by the next one 1 ms later)
 COMMAND_IN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=64, reliability=ReliabilityPolicy.BEST_EFFORT,
                             durability=DurabilityPolicy.VOLATILE)
+#: a joint command taken by the physics thread: (reception stamp [ns], CDR bytes, publisher GID)
+Taken = tuple[int, bytes, bytes | None]
 MARKER_QUEUE = 8               # marker states waiting for the markers thread (beyond: the oldest is dropped)
 
 
@@ -215,13 +217,16 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.epoch_ns = LOCKSTEP_EPOCH_NS if self.lockstep else time.time_ns()
         self._cmd_check = JointCommandCheck(topics.LEFT_JOINT_NAMES, cache_size=_NAME_CACHE_SIZE)
         self._cmd_reader = JointStateReader()
+        #: (reader layout, mode, (indices, mask)) of the last command read in place and accepted
+        self._cmd_plan: tuple[object, int, Resolved] | None = None
         self._cmd_full = np.zeros(7)
         self.commands_accepted = 0
         self.overruns = 0
         self.rtf_measured = 0.0
         self._state_dirty = True
         self._n_timeouts = 0
-        self._js_wall = np.zeros(1000)      # wall times of the last joint_states publications
+        self._js_period = np.zeros(999)     # wall periods between the last 1000 joint_states publications
+        self._js_last = 0.0                 # wall time of the newest one
         self._js_count = 0
         self._t_timeout = math.nan
         # publishers
@@ -307,6 +312,12 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._running = True
         self._resync = True
         self._clock_listeners = bool(p["publish_clock"])   # re-checked every 100 steps
+        # real time: the side streams are built and published only while a subscription is matched
+        # (re-checked every 100 steps with /clock; a volatile message sent to no reader reaches
+        # nobody). Lockstep publishes every one (transient local: a late reader gets them too).
+        self._side_pubs = (self.pub_pose, self.pub_twist, self.pub_wrench, self.pub_grav, self.pub_task,
+                           self.pub_markers)
+        self._listened = [True] * len(self._side_pubs)   # until the first check
         self._steps_per_wake = int(self.params["steps_per_wake"])
         self._thread = threading.Thread(target=self._loop_guarded, name="physics", daemon=True)
         self._thread.start()
@@ -378,9 +389,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                                    "joint commands accepted again")
         self._state_dirty = True
 
-    def _owner_accepts(self, info: Any) -> bool:
-        """Per command: applied only if it comes from the owner and no intruder is on the topic."""
-        if not self._owned.accept(info):
+    def _owner_accepts(self, gid: bytes | None) -> bool:
+        """Per command: applied only if it comes from the owner (publisher GID ``gid``; None:
+        unknown) and no intruder is on the topic."""
+        if not self._owned.accept_gid(gid):
             self._sync_hold()
             return False
         if self._cmd_held or self._owned.own.held:
@@ -405,15 +417,27 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                  position: Sequence[float], velocity: Sequence[float], effort: Sequence[float]) -> None:
         """Validate (:class:`JointCommandCheck`) and apply one joint command (``resolved``: the
         cached (index, mask) of names already validated, or None to resolve ``names``)."""
-        if not self.sim.enabled or self.stopped:
-            self.reject("disabled", "joint command while the robot is disabled (publish true on "
-                        f"{topics.SET_SUPER_ENABLE})")
+        if self._rejected_disabled():
             return
         checked = self._cmd_check.check(names, resolved, position, velocity, effort)
         if isinstance(checked, Rejection):
             self.reject(checked.key, checked.reason)
             return
-        mode, (idx_arr, mask), values = checked
+        mode, resolved, values = checked
+        self._apply_command(mode, resolved, values)
+
+    def _rejected_disabled(self) -> bool:
+        """Reject (counted) a joint command that comes while the robot is disabled or stopped."""
+        if self.sim.enabled and not self.stopped:
+            return False
+        self.reject("disabled", "joint command while the robot is disabled (publish true on "
+                    f"{topics.SET_SUPER_ENABLE})")
+        return True
+
+    def _apply_command(self, mode: int, resolved: Resolved, values: np.ndarray) -> None:
+        """Apply one validated command: ``values`` [rad, rad/s or N m] for the joints of
+        ``resolved`` (indices, mask) in ``mode``."""
+        idx_arr, mask = resolved
         full = self._cmd_full
         full[idx_arr] = values
         with self.lock:
@@ -550,7 +574,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         sim, step, advance, apply = self.sim, self.sim._step, self._advance, self._apply_taken  # noqa: SLF001
         monotonic, monotonic_ns, time_ns = time.monotonic, time.monotonic_ns, time.time_ns
         rtf_t, rtf_n = monotonic(), sim.steps
-        held: list[tuple[int, bytes, Any]] = []     # commands received after the last step computed
+        held: list[Taken] = []     # commands received after the last step computed
         while self._running:
             if self._resync:
                 pacer.anchor(monotonic(), sim.dt / float(self.params["real_time_factor"]))
@@ -594,16 +618,19 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             nxt = min(nxt, n - n % every + every)
         return nxt
 
-    def _take_commands(self, held: list[tuple[int, bytes, Any]]) -> list[tuple[int, bytes, Any]]:
+    def _take_commands(self, held: list[Taken]) -> list[Taken]:
         """``held`` and every joint command queued now, oldest first, as ``(reception stamp
-        [ns, system clock], CDR bytes, message info)`` (stamp 0 if the middleware gives none:
-        then it acts on the next step)."""
+        [ns, system clock], CDR bytes, publisher GID or None)`` (stamp 0 if the middleware gives
+        none: then it acts on the next step)."""
         out = held
-        for raw, info in (self._gid_take if self._gid_take is not None else take_serialized(self._cmd_sub)):
-            out.append((int(info.get("received_timestamp", 0)), raw, info))
+        if self._gid_take is not None:
+            self._gid_take.drain(out)
+        else:
+            for raw, info in take_serialized(self._cmd_sub):
+                out.append((int(info.get("received_timestamp", 0)), raw, None))
         return out
 
-    def _apply_taken(self, cmd: tuple[int, bytes, Any]) -> None:
+    def _apply_taken(self, cmd: Taken) -> None:
         """Apply one command of :meth:`_take_commands` if its publisher may command the arm."""
         if self._owner_accepts(cmd[2]):
             self._apply_raw_command(cmd[1])
@@ -627,6 +654,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
             self._clock_listeners = (self.params["publish_clock"]
                                      and self.pub_clock.get_subscription_count() > 0)
+            if not self.lockstep:   # the side streams too (see __init__)
+                self._listened = [pub.get_subscription_count() > 0 for pub in self._side_pubs]
         if (self.lockstep or self._clock_listeners) and n % self._clock_every == 0:
             self._publish_clock(n)
         if sim.timeouts != self._n_timeouts:
@@ -707,11 +736,35 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         Commands are taken as CDR bytes: a message whose name section was validated before is read
         in place by :class:`JointStateReader` (no message object); any other is deserialized by
         rclpy and goes through the full validation, and its name section is remembered if valid.
+        A steady stream (every byte but the stamp and the values as in the last command read in
+        place and accepted) only has its values checked (``_cmd_plan``).
         """
-        view = self._cmd_reader.read(raw)
+        reader = self._cmd_reader
+        plan = self._cmd_plan
+        if plan is not None and plan[0] is reader.layout:
+            values = reader.values(raw)
+            if values is not None:   # names, mode and lengths as the command the plan came from
+                if self._rejected_disabled():
+                    return
+                bad = self._cmd_check.check_values(plan[1], values)
+                if bad is not None:
+                    self.reject(bad.key, bad.reason)
+                    return
+                self._apply_command(plan[1], plan[2], values)
+                return
+        view = reader.read(raw)
         resolved = None if view is None else self._cmd_check.by_cdr.get(view[0])
         if view is not None and resolved is not None:
-            self._command((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]  # arrays
+            if self._rejected_disabled():
+                return
+            checked = self._cmd_check.check((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]
+            if isinstance(checked, Rejection):
+                self.reject(checked.key, checked.reason)
+                return
+            # a stream of commands with this CDR layout (JointStateReader.values) has these names,
+            # this mode and these lengths: only the values remain to check
+            self._cmd_plan = (reader.layout, checked[0], checked[1])
+            self._apply_command(*checked)
             return
         msg = self.deserialize_or_reject(raw, JointState, "malformed", "joint command")
         if msg is None:
@@ -735,7 +788,13 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         js.blocks[1][li] = qd
         js.blocks[2][li] = tau
         self.pub_js.publish(js.payload())
-        self._js_wall[self._js_count % len(self._js_wall)] = time.monotonic()
+        self._note_js_wall(time.monotonic())
+
+    def _note_js_wall(self, now: float) -> None:
+        """Record a joint_states publication at wall time ``now`` [s] (for the jitter p99)."""
+        if self._js_count:
+            self._js_period[(self._js_count - 1) % len(self._js_period)] = now - self._js_last
+        self._js_last = now
         self._js_count += 1
 
     def _publish(self, n: int, snap: tuple[Any, ...]) -> None:
@@ -743,36 +802,41 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         sec, nanosec = self._stamp(n)
         self._publish_js(n, q, qd, tau)
         arm = self._pub_arm
-        # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
-        # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)
-        xyzquat = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q)))
-        pose = self._pose_out
-        pose.set_stamp(sec, nanosec)
-        pose.blocks[0][:] = xyzquat[:3]
-        pose.blocks[1][:] = xyzquat[3:]
-        self.pub_pose.publish(pose.payload())
-        twist = arm.jacobian(q) @ qd
-        tw = self._twist_out
-        tw.set_stamp(sec, nanosec)
-        tw.blocks[0][:] = twist[:3]
-        tw.blocks[1][:] = twist[3:]
-        self.pub_twist.publish(tw.payload())
-        wr = self._wrench_out
-        wr.set_stamp(sec, nanosec)
-        wr.blocks[0][:] = force
-        self.pub_wrench.publish(wr.payload())
-        g = self._grav_out
-        g.set_stamp(sec, nanosec)
-        g.blocks[0][:] = q
-        g.blocks[1][:] = qd
-        g.blocks[2][:] = grav
-        self.pub_grav.publish(g.payload())
-        if tstate is not None:
+        pose_on, twist_on, wrench_on, grav_on, task_on, markers_on = self._listened
+        if pose_on:
+            # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
+            # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)
+            xyzquat = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q)))
+            pose = self._pose_out
+            pose.set_stamp(sec, nanosec)
+            pose.blocks[0][:] = xyzquat[:3]
+            pose.blocks[1][:] = xyzquat[3:]
+            self.pub_pose.publish(pose.payload())
+        if twist_on:
+            twist = arm.jacobian(q) @ qd
+            tw = self._twist_out
+            tw.set_stamp(sec, nanosec)
+            tw.blocks[0][:] = twist[:3]
+            tw.blocks[1][:] = twist[3:]
+            self.pub_twist.publish(tw.payload())
+        if wrench_on:
+            wr = self._wrench_out
+            wr.set_stamp(sec, nanosec)
+            wr.blocks[0][:] = force
+            self.pub_wrench.publish(wr.payload())
+        if grav_on:
+            g = self._grav_out
+            g.set_stamp(sec, nanosec)
+            g.blocks[0][:] = q
+            g.blocks[1][:] = qd
+            g.blocks[2][:] = grav
+            self.pub_grav.publish(g.payload())
+        if tstate is not None and task_on:
             tm = self._task_out
             tm.set_stamp(sec, nanosec)
             tm.blocks[0][:] = tstate
             self.pub_task.publish(tm.payload())
-        if self._marker_every and n % self._marker_every == 0:
+        if self._marker_every and n % self._marker_every == 0 and markers_on:
             self._markers_due(n, q, force, tstate)
 
     # ------------------------------------------------------------------ /robot/markers
@@ -883,13 +947,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def joint_states_jitter_p99(self) -> float:
         """p99 of |wall period - nominal period| of the last <= 1000 joint_states publications [s]."""
-        n = min(self._js_count, len(self._js_wall))
-        if n < 3:
+        if self._js_count < 3:
             return math.nan
-        i = self._js_count % len(self._js_wall)
-        w = np.roll(self._js_wall, -i)[-n:] if n == len(self._js_wall) else self._js_wall[:n]
+        periods = self._js_period[:min(self._js_count - 1, len(self._js_period))]   # (order: irrelevant)
         nominal = self._pub_every * self.sim.dt / float(self.params["real_time_factor"])
-        return float(np.percentile(np.abs(np.diff(w) - nominal), 99))
+        return float(np.percentile(np.abs(periods - nominal), 99))
 
     def _publish_enabled(self) -> None:
         self.pub_enabled.publish(Bool(data=bool(self.sim.enabled)))
