@@ -77,7 +77,7 @@ class Probe(ProbeNode):
 
         from dmp_impedance.nodes.qos import COMMAND_QOS, STREAM_QOS
 
-        super().__init__("loop_probe", domain)
+        super().__init__("loop_probe", domain, events=False)   # its callbacks take the message info
         self.deser = deserialize_message
         self.Image, self.JointState, self.JointTrajectory = Image, JointState, JointTrajectory
         self.lag_ns = int(round((chunk - 1) / fs * 1e9))    # stiffness stamp = chunk stamp + this

@@ -13,11 +13,15 @@ class ProbeNode:
     :meth:`record` subscribes and keeps what arrives; other subscriptions and publishers go on
     :attr:`node`. :meth:`spin` / :meth:`spin_until` run the callbacks on the caller's thread,
     unless :meth:`spin_in_background` started a thread that spins until :meth:`close`.
-    ``use_sim_time`` makes :attr:`node`'s clock follow ``/clock``.
+    ``use_sim_time`` makes :attr:`node`'s clock follow ``/clock``. ``events``: spin rclpy's
+    EventsExecutor (default); False for callbacks that take the message info, which rclpy
+    7.1.6's EventsExecutor cannot call ("SystemError: null argument to internal routine").
     """
 
-    def __init__(self, name: str, domain: int | None = None, use_sim_time: bool = False) -> None:
+    def __init__(self, name: str, domain: int | None = None, use_sim_time: bool = False,
+                 events: bool = True) -> None:
         import rclpy
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.experimental import EventsExecutor
         from rclpy.parameter import Parameter
 
@@ -32,7 +36,7 @@ class ProbeNode:
         # rclpy's EventsExecutor (C++ event queue) when spun on the caller's thread: probes take
         # 1 kHz streams, and the SingleThreadedExecutor rebuilds its wait set in Python for every
         # callback (:meth:`spin_in_background` swaps it for one)
-        self.ex = EventsExecutor(context=self.context)
+        self.ex: Any = (EventsExecutor if events else SingleThreadedExecutor)(context=self.context)
         self.ex.add_node(self.node)
         #: held while :meth:`record` appends: take it to read a consistent snapshot of several
         #: recordings while the node spins in the background
