@@ -196,6 +196,10 @@ def _check_template(t: MessageTemplate, make, rng: np.random.Generator) -> None:
         msg = make(sec, nanosec, values)
         payload = t.payload()
         assert payload == encode(msg, canonical=True)
+        t.set_stamp(0, 0)                                       # the same write in one call
+        for b in t.blocks:
+            b.fill(0.0)
+        assert t.filled(sec, nanosec, *values) == payload
         assert deserialize_message(payload, type(msg)) == msg
         name = type(msg).__module__.split(".")[0] + "/msg/" + type(msg).__name__
         TS.deserialize_cdr(payload, name)            # raises on any size mismatch

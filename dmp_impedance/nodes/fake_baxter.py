@@ -807,35 +807,16 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             # [x y z qx qy qz qw]. Not pin.Quaternion(T[:3, :3]): built from a C-ordered numpy matrix
             # it leaks 80 B per call (eigenpy, pin 4.1.0): 4.8 MB / 10 min at 100 Hz (issue 8 soak)
             xyzquat = pin.SE3ToXYZQUAT(pin.SE3(arm.fk(q)))
-            pose = self._pose_out
-            pose.set_stamp(sec, nanosec)
-            pose.blocks[0][:] = xyzquat[:3]
-            pose.blocks[1][:] = xyzquat[3:]
-            self.pub_pose.publish(pose.payload())
+            self.pub_pose.publish(self._pose_out.filled(sec, nanosec, xyzquat[:3], xyzquat[3:]))
         if twist_on:
             twist = arm.jacobian(q) @ qd
-            tw = self._twist_out
-            tw.set_stamp(sec, nanosec)
-            tw.blocks[0][:] = twist[:3]
-            tw.blocks[1][:] = twist[3:]
-            self.pub_twist.publish(tw.payload())
+            self.pub_twist.publish(self._twist_out.filled(sec, nanosec, twist[:3], twist[3:]))
         if wrench_on:
-            wr = self._wrench_out
-            wr.set_stamp(sec, nanosec)
-            wr.blocks[0][:] = force
-            self.pub_wrench.publish(wr.payload())
+            self.pub_wrench.publish(self._wrench_out.filled(sec, nanosec, force))
         if grav_on:
-            g = self._grav_out
-            g.set_stamp(sec, nanosec)
-            g.blocks[0][:] = q
-            g.blocks[1][:] = qd
-            g.blocks[2][:] = grav
-            self.pub_grav.publish(g.payload())
+            self.pub_grav.publish(self._grav_out.filled(sec, nanosec, q, qd, grav))
         if tstate is not None and task_on:
-            tm = self._task_out
-            tm.set_stamp(sec, nanosec)
-            tm.blocks[0][:] = tstate
-            self.pub_task.publish(tm.payload())
+            self.pub_task.publish(self._task_out.filled(sec, nanosec, tstate))
         if self._marker_every and n % self._marker_every == 0 and markers_on:
             self._markers_due(n, q, force, tstate)
 

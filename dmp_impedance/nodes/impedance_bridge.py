@@ -59,6 +59,7 @@ in the law and the watchdogs is then sim time from message stamps, so a run is d
 """
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import sys
@@ -235,8 +236,10 @@ class ImpedanceBridge(LockstepNode):
         subs: dict[str, Any] = {}
         for key, msg_type, topic, cb, owner in (
                 ("setpoint", JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, "setpoint_owner"),
-                ("plan_stiffness", JointState, topics.PLAN_STIFFNESS, self._on_plan_stiffness, "stiffness_owner"),
-                ("tele_stiffness", JointState, topics.STIFFNESS_JOINT, self._on_tele_stiffness, "stiffness_owner")):
+                ("plan_stiffness", JointState, topics.PLAN_STIFFNESS,
+                 functools.partial(self._on_stiffness, "plan_stiffness"), "stiffness_owner"),
+                ("tele_stiffness", JointState, topics.STIFFNESS_JOINT,
+                 functools.partial(self._on_stiffness, "tele_stiffness"), "stiffness_owner")):
             # rclpy 7.1.6's EventsExecutor (lockstep) fails on callbacks that take the message
             # info ("SystemError: null argument to internal routine"): none there
             callback: Any = (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb
@@ -247,9 +250,7 @@ class ImpedanceBridge(LockstepNode):
         self.inputs = None if self.lockstep else PolledInputs(
             raw=[(js_sub, self._on_state_raw)],
             owned_raw=[(subs["setpoint"], self._on_setpoint_raw),
-                       (subs[stiffness_key], getattr(self, f"_on_{stiffness_key}_raw"))],
-            messages=[],
-            reject=lambda topic, exc: self.reject("malformed", f"message on {topic} could not be deserialized: {exc}"))
+                       (subs[stiffness_key], functools.partial(self._on_stiffness_raw, stiffness_key))])
         if self.lockstep:   # real time: the control thread refreshes ownership (see _control_loop)
             self.create_timer(1.0 / self.params["ownership_check_rate"], self._check_ownership)
         self.create_service(Trigger, "~/release_owner", self._srv_release_owner)
@@ -425,8 +426,8 @@ class ImpedanceBridge(LockstepNode):
             if msg is None:
                 return
             self._on_state(msg, info)
-            if view is not None and self._state_index is not None and self._state_index[0] == tuple(msg.name):
-                self._name_index[view[0]] = (np.array(self._state_index[1]), len(msg.name))
+            if view is not None:
+                self._known_names(view[0], msg.name)
             return
         sec, nanosec = _STAMP.unpack_from(raw, 4)
         self._accept_state(view[1][known[0]], view[2][known[0]], sec, nanosec, info)
@@ -575,21 +576,18 @@ class ImpedanceBridge(LockstepNode):
         if gap is not None:
             self.get_logger().warning(gap.describe())
 
-    def _on_plan_stiffness(self, msg: JointState, info: Any) -> None:
-        if self._from_owner("plan_stiffness", info) and self.params["mode"] == "plan":
-            self._stiffness(msg, "plan_stiffness", info)
+    def _stiffness_in_mode(self, key: str, info: Any) -> bool:
+        """Whether a stiffness on input ``key`` (plan_stiffness / tele_stiffness) is used: from
+        its owner, and the input of the current mode."""
+        return self._from_owner(key, info) and self.params["mode"] == key.split("_", 1)[0]
 
-    def _on_tele_stiffness(self, msg: JointState, info: Any) -> None:
-        if self._from_owner("tele_stiffness", info) and self.params["mode"] == "tele":
-            self._stiffness(msg, "tele_stiffness", info)
+    def _on_stiffness(self, key: str, msg: JointState, info: Any) -> None:
+        if self._stiffness_in_mode(key, info):
+            self._stiffness(msg, key, info)
 
-    def _on_plan_stiffness_raw(self, raw: bytes, info: Any) -> None:
-        if self._from_owner("plan_stiffness", info) and self.params["mode"] == "plan":
-            self._stiffness_raw(raw, "plan_stiffness", info)
-
-    def _on_tele_stiffness_raw(self, raw: bytes, info: Any) -> None:
-        if self._from_owner("tele_stiffness", info) and self.params["mode"] == "tele":
-            self._stiffness_raw(raw, "tele_stiffness", info)
+    def _on_stiffness_raw(self, key: str, raw: bytes, info: Any) -> None:
+        if self._stiffness_in_mode(key, info):
+            self._stiffness_raw(raw, key, info)
 
     # ------------------------------------------------------------------ control loop
     @property

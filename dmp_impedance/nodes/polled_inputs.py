@@ -19,31 +19,23 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterable, Sequence
 
-from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 
 from dmp_impedance.nodes.raw_take import GID_AVAILABLE, GidTake, take_serialized
 
 #: a handler of raw input: (CDR bytes, message info)
 RawHandler = Callable[[bytes, dict[str, Any]], None]
-#: a handler of a message: (message, message info)
-MessageHandler = Callable[[Any, dict[str, Any]], None]
-#: what a message that cannot be deserialized does: (topic, error) -> None
-Rejecter = Callable[[str, Exception], None]
 
 
 class _Source:
-    """One subscription and how its takes are read."""
+    """One subscription, its handler and how its takes are read."""
 
-    __slots__ = ("sub", "taker", "raw_handler", "msg_handler", "msg_type")
+    __slots__ = ("sub", "taker", "handler")
 
-    def __init__(self, sub: Subscription, raw_handler: RawHandler | None, msg_handler: MessageHandler | None,
-                 gid: bool) -> None:
+    def __init__(self, sub: Subscription, handler: RawHandler, gid: bool) -> None:
         self.sub = sub
         self.taker = GidTake(sub) if gid and GID_AVAILABLE else None
-        self.raw_handler = raw_handler
-        self.msg_handler = msg_handler
-        self.msg_type = sub.msg_type
+        self.handler = handler
 
     def takes(self) -> Iterable[tuple[bytes, dict[str, Any]]]:
         return self.taker if self.taker is not None else take_serialized(self.sub)
@@ -53,37 +45,24 @@ class PolledInputs:
     """Subscriptions taken by :meth:`poll` (call it from the one thread that uses them).
 
     ``raw``: (subscription, handler of the CDR bytes) pairs, taken without the publisher GID;
-    ``owned_raw``: the same, taken with it (a handler that reads the bytes in place and checks
-    the publisher); ``messages``: (subscription, handler of the deserialized message) pairs,
-    taken with it. A message that cannot be deserialized goes to ``reject`` (topic, exception)
-    and is dropped. Topics are polled in that order.
+    ``owned_raw``: the same, taken with it (a handler that reads the bytes in place, checks the
+    publisher and deserializes with rclpy what it cannot read). Topics are polled in that order.
     """
 
     def __init__(self, raw: Sequence[tuple[Subscription, RawHandler]],
-                 messages: Sequence[tuple[Subscription, MessageHandler]], reject: Rejecter,
                  owned_raw: Sequence[tuple[Subscription, RawHandler]] = ()) -> None:
-        self._sources = ([_Source(s, h, None, gid=False) for s, h in raw]
-                         + [_Source(s, h, None, gid=True) for s, h in owned_raw]
-                         + [_Source(s, None, h, gid=True) for s, h in messages])
-        self._reject = reject
+        self._sources = ([_Source(s, h, gid=False) for s, h in raw]
+                         + [_Source(s, h, gid=True) for s, h in owned_raw])
 
     def poll(self) -> int:
         """Take and handle every message that has arrived, topic by topic (oldest first);
         returns how many were taken."""
         n = 0
         for src in self._sources:
+            handler = src.handler
             for data, info in src.takes():
                 n += 1
-                if src.raw_handler is not None:
-                    src.raw_handler(data, info)
-                    continue
-                try:
-                    msg = deserialize_message(data, src.msg_type)
-                except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions for bad bytes
-                    self._reject(src.sub.topic_name, exc)
-                    continue
-                assert src.msg_handler is not None
-                src.msg_handler(msg, info)
+                handler(data, info)
         return n
 
     def close(self) -> None:

@@ -440,9 +440,8 @@ class StiffnessEstimatorNode(LockstepNode):
         # published from serialized templates written in place: the same message as the
         # JointState objects (self._k_msg / self._p_msg), without rclpy's conversion of each field
         kt = self._template(tuple(self.mapping.joint_names))
-        kt.set_stamp(sec, nsec)
-        kt.blocks[0][:] = k     # (the mapping, a safety bound, is fixed at start: as many as names)
-        self.k_pub.publish(kt.payload())
+        # (the mapping, a safety bound, is fixed at start: as many values as names)
+        self.k_pub.publish(kt.filled(sec, nsec, k))
         names = self._p_msg.name
         if len(names) == 1 + len(groups):
             pt = self._template(tuple(names))

@@ -38,6 +38,7 @@ the same way.
 from __future__ import annotations
 
 import struct
+from typing import Any
 
 import numpy as np
 
@@ -268,4 +269,12 @@ class MessageTemplate:
 
     def payload(self) -> bytes:
         """The current message as bytes (a copy: safe to publish while the template changes)."""
+        return bytes(self._buf)
+
+    def filled(self, sec: int, nanosec: int, *values: Any) -> bytes:
+        """The message with this stamp and ``values[i]`` written into ``blocks[i]`` (each as
+        long as its block), as bytes to publish."""
+        self.set_stamp(sec, nanosec)
+        for block, v in zip(self.blocks, values):
+            block[:] = v
         return bytes(self._buf)
