@@ -78,7 +78,10 @@ def demo():
 # test_faults beside the modules without nodes, then test_fuzz beside the lockstep demo (both at
 # once took the demo from ~110 s to 177 s), then the REALTIME modules, longest first.
 # Outside pytest-xdist none of this applies. The order changes no result.
-HEAVY = ("test_faults", "test_fuzz")
+HEAVY = ("test_faults", "test_fuzz", "test_demo_e2e", "test_lockstep_loop")
+# (the last two: the lockstep demo's composed loop takes a full core without pause; beside it and
+# one busy loop, test_fuzz's timed recovery checks and a test_faults resume failed, 2026-12-17;
+# test_fuzz alone beside a busy loop passed)
 #: modules whose nodes run in real time (their assertions need the machine to keep up), longest first
 REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_nodes", "test_launch_files",
             "test_lsl", "test_fake_baxter", "test_markers", "test_packaging", "test_command_ownership",
@@ -86,7 +89,7 @@ REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_n
 #: the collection order: groups of modules (in the listed order inside a group); the modules
 #: named nowhere (no nodes, seconds each) go where None is
 ORDER = ((HEAVY[0],), ("test_cut_prediction", "test_demo_inputs", "test_several_demos", "test_security", None),
-         (HEAVY[1], "test_demo_e2e", "test_lockstep_loop"), REALTIME)
+         (HEAVY[1], HEAVY[2], HEAVY[3]), REALTIME)
 
 
 def _xdist_worker() -> bool:
