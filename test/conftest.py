@@ -70,26 +70,36 @@ def demo():
 # `tools/run.sh test` runs the suite on two pytest-xdist workers, whole modules each (--dist
 # loadfile: a module's fixtures are set up once, on one worker; pytest-xdist 3.8's loadgroup does
 # not group under pytest 9, which names items by `_id`), the workers taking modules in the
-# collection order set here. The two stacks that take more than a core each (HEAVY) must never run
-# beside a module whose nodes run in real time (REALTIME): on two cores such a stack is starved
-# (a 100 Hz stream was seen at 24 Hz beside test_faults), beside a busy loop (the lockstep demo,
-# another real-time stack) it is not. A lock held for the whole module (cpu_share: fcntl.flock,
-# HEAVY exclusive, REALTIME shared) makes sure of it; the order keeps the waits for it short:
-# test_faults beside the modules without nodes, then test_fuzz beside the lockstep demo (both at
-# once took the demo from ~110 s to 177 s), then the REALTIME modules, longest first.
-# Outside pytest-xdist none of this applies. The order changes no result.
-HEAVY = ("test_faults", "test_fuzz", "test_demo_e2e", "test_lockstep_loop")
-# (the last two: the lockstep demo's composed loop takes a full core without pause; beside it and
-# one busy loop, test_fuzz's timed recovery checks and a test_faults resume failed, 2026-12-17;
-# test_fuzz alone beside a busy loop passed)
+# collection order set here. Which modules may run side by side (two cores):
+# * test_faults (EXCLUSIVE: kills and restarts a whole real-time stack, more than a core) beside no
+#   other module with nodes: its resume failed beside the composed lockstep loop and a busy loop;
+# * test_fuzz (FUZZ: six real-time nodes and a fuzzer, ~1.5 cores) beside no REALTIME module (on
+#   two cores a real-time stack beside it is starved: a 100 Hz stream was seen at 24 Hz beside
+#   such a stack) but beside the LOCKSTEP modules: its checks that wait for the nodes end on
+#   the nodes' answers (dmp_impedance.testing.fuzz.harness), and a lockstep run keeps its result
+#   whatever its share of the machine (simulated time);
+# * LOCKSTEP (the composed lockstep loop takes a full core) and REALTIME beside each other.
+# Two locks held for the whole module (cpu_share, fcntl.flock in the run's base directory) make
+# sure of it: ``cpu.lock`` exclusively by EXCLUSIVE, shared by all others with nodes;
+# ``rt.lock`` exclusively by FUZZ, shared by REALTIME (always in this order: no deadlock). The
+# order keeps the waits short: test_faults and test_fuzz while the other worker runs the modules
+# without nodes (no lock, about as long together), then the LOCKSTEP and REALTIME modules,
+# longest first. Outside pytest-xdist none of this applies. The order changes no result.
+EXCLUSIVE = ("test_faults",)
+FUZZ = ("test_fuzz",)
+LOCKSTEP = ("test_demo_e2e", "test_lockstep_loop")
 #: modules whose nodes run in real time (their assertions need the machine to keep up), longest first
 REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_nodes", "test_launch_files",
             "test_lsl", "test_fake_baxter", "test_markers", "test_packaging", "test_command_ownership",
             "test_ros2_control_output", "test_safety_bounds", "test_bag_filter", "test_lockstep")
 #: the collection order: groups of modules (in the listed order inside a group); the modules
 #: named nowhere (no nodes, seconds each) go where None is
-ORDER = ((HEAVY[0],), ("test_cut_prediction", "test_demo_inputs", "test_several_demos", "test_security", None),
-         (HEAVY[1], HEAVY[2], HEAVY[3]), REALTIME)
+#: (pytest-xdist hands each worker one module, then the next one whenever its module has at most
+#: two tests left: the first worker starts test_faults, the second test_cut_prediction (the
+#: longest without nodes, ~65 s) and then test_fuzz, while the first goes on with the others)
+ORDER = (EXCLUSIVE + ("test_cut_prediction",) + FUZZ,
+         ("test_demo_inputs", "test_several_demos", "test_security", None),
+         LOCKSTEP[:1] + REALTIME[:2] + LOCKSTEP[1:] + REALTIME[2:])
 
 
 def _xdist_worker() -> bool:
@@ -104,17 +114,35 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     items.sort(key=lambda item: rank.get(item.path.stem, rank[None]))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def cpu_share(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
-    """Under pytest-xdist, the module holds the lock ``cpu.lock`` (in the run's base directory,
-    shared by the workers) exclusively if it is HEAVY, shared if it is REALTIME, for all its
-    tests (set up before, torn down after its other module fixtures)."""
-    stem = request.path.stem
-    if not _xdist_worker() or (stem not in HEAVY and stem not in REALTIME):
-        yield
-        return
+def _locks(stem: str) -> list[tuple[str, int]]:
+    """The locks (file name, fcntl mode) module ``stem`` holds, in the order it takes them."""
     import fcntl
 
-    with open(tmp_path_factory.getbasetemp().parent / "cpu.lock", "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX if stem in HEAVY else fcntl.LOCK_SH)
+    if stem in EXCLUSIVE:
+        return [("cpu.lock", fcntl.LOCK_EX)]
+    if stem in FUZZ:
+        return [("cpu.lock", fcntl.LOCK_SH), ("rt.lock", fcntl.LOCK_EX)]
+    if stem in LOCKSTEP:
+        return [("cpu.lock", fcntl.LOCK_SH)]
+    if stem in REALTIME:
+        return [("cpu.lock", fcntl.LOCK_SH), ("rt.lock", fcntl.LOCK_SH)]
+    return []
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cpu_share(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """Under pytest-xdist, the module holds its locks (_locks) for all its tests (set up before,
+    torn down after its other module fixtures)."""
+    locks = _locks(request.path.stem) if _xdist_worker() else []
+    if not locks:
+        yield
+        return
+    import contextlib
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp().parent
+    with contextlib.ExitStack() as stack:
+        for name, mode in locks:
+            fh = stack.enter_context(open(base / name, "a"))
+            fcntl.flock(fh, mode)
         yield

@@ -20,8 +20,18 @@ from dmp_impedance.testing.fuzz.params import _empty_value, param_cases
 from dmp_impedance.testing.fuzz.stats import Stats
 from dmp_impedance.testing.fuzz.setup import build_model, default_node_args, prepare_files
 
+#: bridge commands (1 s at 1 kHz) that end the recovery wait
+RECOVERY_COMMANDS = 1000
+
+
 class Harness:
-    """Nodes as processes + the in-process fuzzer/monitor node."""
+    """Nodes as processes + the in-process fuzzer/monitor node.
+
+    The checks that wait for an answer of the nodes (a state change, K again, the bridge
+    commanding after recovery) end when it came, or after ``event_timeout`` [s] (then they fail).
+    """
+
+    event_timeout = 20.0
 
     def __init__(self, env: dict[str, str], work: Path, start: Callable[[list[str], dict[str, str], Path], Any],
                  executable: Callable[[str], str], seed: int = 0) -> None:
@@ -294,15 +304,16 @@ class Harness:
             r is not None and not r.successful and r.reason for r in rs) and "fake_baxter" not in self.dead_nodes()
         # 3. stiffness_estimator: /emg/raw/info with an infinite or huge rate crashed it (OverflowError)
         names = ["biceps", "triceps", "forearm_flexor", "forearm_extensor"]
+        #    The waits end on the estimator's own status (published on every state change), not
+        #    after fixed windows: on a loaded machine its answer may take longer than a window.
         for rate in (INF, 1e308, 1e9):
             info = StreamInfo(rate, names, "0-1,2-3", "mV", 20, 0.0, FUZZ)
             self.pubs["/emg/raw/info"].publish(info.to_msg("fuzz"))
             self.spin(0.3)
-        self.spin(0.3)
-        faulted = self.est_status.get("state") == "FAULT"
+        faulted = self.spin(self.event_timeout, lambda: self.est_status.get("state") == "FAULT")
         self.pubs["/emg/raw/info"].publish(StreamInfo(2000.0, names, "0-1,2-3", "mV", 20, 0.0,
                                                       "synthetic").to_msg("emg_publisher"))
-        self.spin(1.5, lambda: self.est_status.get("state") in ("OK", "WARMUP", "DEGRADED"))
+        self.spin(self.event_timeout, lambda: self.est_status.get("state") in ("OK", "WARMUP", "DEGRADED"))
         out["stiffness_estimator survives an infinite/huge stream rate (FAULT, then recovers)"] = (
             faulted and self.est_status.get("state") in ("OK", "WARMUP", "DEGRADED")
             and "stiffness_estimator" not in self.dead_nodes())
@@ -323,7 +334,8 @@ class Harness:
                                                      (2 ** 31 - 1) * 1_000_000_000, FUZZ))
         self.spin(2.0)
         k0 = self.stats.monitored["/stiffness/joint"]
-        self.spin(2.0)
+        #    (more than 20 K after the 2 s the chunk had to be handled in: ends when they came)
+        self.spin(self.event_timeout, lambda: self.stats.monitored["/stiffness/joint"] - k0 > 20)
         out["stiffness_estimator keeps publishing K after a chunk stamped in the far future"] = (
             self.stats.monitored["/stiffness/joint"] - k0 > 20 and "stiffness_estimator" not in self.dead_nodes())
         self.stats.recovery["regressions"] = out
@@ -513,7 +525,11 @@ class Harness:
         self.spin(0.5)
         self.stats.recovery["planner_restarted"] = self.start_plan()
         self.bridge_cmds_after = time.monotonic() + 0.5
-        self.spin(4.0)
+        # until the bridge has commanded for a while again (RECOVERY_COMMANDS, ten times what the
+        # test asks) or event_timeout [s] (then the checks fail); not a fixed window, which a
+        # loaded machine could leave too short
+        self.spin(self.event_timeout,
+                  lambda: self.stats.monitored["bridge_commands_after_recovery"] >= RECOVERY_COMMANDS)
         self.stats.recovery["bridge_commands_after_recovery"] = self.stats.monitored["bridge_commands_after_recovery"]
         self.stats.recovery["estimator_state"] = self.est_status.get("state", "?")
         self.stats.recovery["estimator_reasons"] = self.est_status.get("reasons", "")
