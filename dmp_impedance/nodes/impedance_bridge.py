@@ -33,12 +33,12 @@ TRACKING, HOLDING (setpoint or stiffness stale) or NO_STATE (joint states stale)
 reason (the stale inputs), hold/no-state episode counters, commands sent, output, releases
 (zero-effort commands of ``output: ros2_control``), control periods skipped, the control
 loop's wake-up lateness and work time (p50 and p99 over its newest 4096 periods [ms]: time
-from a period's deadline to its start, and from its start to the end of what it did: command,
-status, graph read), rejected inputs and, per input, its age [s], message count, gap
-count and longest gap [s]. Every receive gap longer than ``gap_log_threshold`` is logged
-when the message that ends it arrives, with the stamps of that message and of the one before
-it (see
-:mod:`dmp_impedance.inputs`: tells a publisher that sent nothing from a late delivery).
+from a period's deadline to its start, and from its start to the end of what it did: inputs,
+law, command; the status and the graph read run in a housekeeping thread), rejected inputs
+and, per input, its age [s], message count, gap count and longest gap [s]. Every receive gap
+longer than ``gap_log_threshold`` is logged when the message that ends it arrives, with the
+stamps of that message and of the one before it (see :mod:`dmp_impedance.inputs`: tells a
+publisher that sent nothing from a late delivery).
 
 Command ownership (docs/RELIABILITY.md#command-ownership, :mod:`dmp_impedance.ownership`): the
 setpoint and the stiffness input each obey one owner (``setpoint_owner`` / ``stiffness_owner``,
@@ -80,7 +80,7 @@ from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatc
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.periodic import PeriodicLoop
+from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.polled_inputs import PolledInputs
 from dmp_impedance.nodes.runtime import run_node
@@ -267,9 +267,10 @@ class ImpedanceBridge(LockstepNode):
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
         # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
         # and a torque held that long destabilises the damping term. The same thread takes the
-        # inputs (PolledInputs) and, after the period's command, publishes the status at
-        # status_rate and reads the ownership graph at ownership_check_rate, so the executor
-        # thread (services, parameters) rarely needs the GIL. Lockstep: timers on sim time.
+        # inputs (PolledInputs). The status (status_rate, and on every change) and the
+        # ownership graph read (ownership_check_rate) run in a housekeeping thread that the
+        # control thread wakes right after a period's command: they use the rest of that
+        # period, and the next deadline no longer waits for them. Lockstep: timers on sim time.
         self._status_every = max(1, round(self.params["control_rate"] / self.params["status_rate"]))
         self._ownership_every = max(1, round(self.params["control_rate"] / self.params["ownership_check_rate"]))
         self._ownership_phase = self._ownership_every // 2   # half-way between two status periods
@@ -280,11 +281,17 @@ class ImpedanceBridge(LockstepNode):
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._control_loop, name="impedance_control", daemon=True)
+        # what the control thread asks of the housekeeping thread (flags set, then _chores woken)
+        self._chores = threading.Event()
+        self._want_status = False
+        self._want_graph = False
+        self._housekeeper = threading.Thread(target=self._housekeeping_loop, name="bridge_housekeep", daemon=True)
         if self.lockstep:
             self.link = LockstepLink(self, [n for n in self.params["lockstep_upstream"] if n],
                                      on_grant=self._lockstep_try)
         else:
             sys.setswitchinterval(1e-4)  # the control thread waits at most ~0.1 ms for the GIL (default 5 ms)
+            self._housekeeper.start()
             self._thread.start()
         self.get_logger().info(
             f"mode {self.params['mode']}, commands on {self.output.topic}, "
@@ -362,9 +369,10 @@ class ImpedanceBridge(LockstepNode):
     def _check_ownership(self) -> None:
         """The ownership timer: the inputs' publishers from the graph; a status on a change."""
         changed = False
-        with self._lock:
-            for o in self._owned_inputs():
-                changed = o.refresh() or changed
+        # no bridge lock: Ownership is thread-safe itself, and the graph read (real time: in the
+        # housekeeping thread) must not keep the control thread from its inputs
+        for o in self._owned_inputs():
+            changed = o.refresh() or changed
         if changed:
             for o in self._owned_inputs():
                 if o.own.held:
@@ -597,8 +605,9 @@ class ImpedanceBridge(LockstepNode):
 
     def _control_loop(self) -> None:
         """Real time: one period per wake-up: take the inputs that arrived, compute and publish
-        the command; after it, the status (every ``_status_every`` periods) and the ownership
-        graph (every ``_ownership_every``)."""
+        the command; after it, wake the housekeeping thread for the status (every
+        ``_status_every`` periods and on a change of state) and the ownership graph (every
+        ``_ownership_every``, half-way between two status periods)."""
         loop = self._periodic
         # the inputs' delivery too: Fast DDS's receive threads just below the loop
         loop.enter(self.get_logger(), int(self.params["realtime_priority"]), "control thread", middleware=True)
@@ -619,12 +628,18 @@ class ImpedanceBridge(LockstepNode):
                 k += 1
                 if changed:
                     self._log_transition()
-                # the status and the graph read (each a few 100 us) in different periods, so
-                # that neither pushes the next period's start past its deadline
-                if changed or k % self._status_every == 0:
-                    self._publish_status()
-                if k % self._ownership_every == self._ownership_phase:
-                    self._check_ownership()
+                # the status and the graph read (each a few 100 us on this machine) in the
+                # housekeeping thread, woken now: the rest of this period is theirs, and the
+                # next deadline does not wait for them (the GIL is handed back within the
+                # switch interval, 0.1 ms)
+                status = changed or k % self._status_every == 0
+                graph = k % self._ownership_every == self._ownership_phase
+                if status or graph:
+                    if status:
+                        self._want_status = True
+                    if graph:
+                        self._want_graph = True
+                    self._chores.set()
             except Exception as exc:  # noqa: BLE001 - never let the loop die silently: log, keep the watchdogs
                 if not self.context.ok():
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
@@ -637,10 +652,35 @@ class ImpedanceBridge(LockstepNode):
             if self.commands_sent:   # skipped once commanding began (not while WAITING at start-up)
                 self.periods_skipped_commanding += loop.skipped - skipped
 
+    def _housekeeping_loop(self) -> None:
+        """Real time, the housekeeping thread (normal scheduling): whenever the control thread
+        wakes it, the ownership graph read and/or the status it asked for. A request that
+        arrives while one is served is served next (each flag is cleared before its work, so
+        the status built reflects every change flagged before it)."""
+        name_native_thread()
+        while not self._stop.is_set():
+            if not self._chores.wait(timeout=0.5):
+                continue
+            self._chores.clear()
+            try:
+                if self._want_graph:
+                    self._want_graph = False
+                    self._check_ownership()
+                if self._want_status:
+                    self._want_status = False
+                    self._publish_status()
+            except Exception as exc:  # noqa: BLE001 - the status thread must not die silently either
+                if not self.context.ok():
+                    break
+                self.reject("housekeeping", f"{type(exc).__name__}: {exc}")
+
     def close(self) -> None:
         self._stop.set()
+        self._chores.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
+        if self._housekeeper.is_alive():
+            self._housekeeper.join(timeout=1.0)
         if self.inputs is not None and self.input_node is not None and not self._thread.is_alive():
             self.inputs.close()
             self.input_node.destroy_node()
@@ -718,43 +758,47 @@ class ImpedanceBridge(LockstepNode):
 
     def status_values(self) -> tuple[int, str, list[tuple[str, str]]]:
         """The current status as (level, message, key-value pairs): state, reason, counters,
-        the loop's wake-up lateness and work time, input ages."""
+        the loop's wake-up lateness and work time, input ages. The lock is held only to copy
+        the numbers (the control thread takes it every period); they are formatted after."""
         now = self._now()
         (late50, late99), (work50, work99) = self._periodic.percentiles((50.0, 99.0))
         with self._lock:
             state, reason = self.state, self.reason
-            vals: dict[str, Any] = {
-                "state": state, "reason": reason, "mode": self.params["mode"], "holds": self.holds,
-                "no_state_episodes": self.no_state_episodes, "commands_sent": self.commands_sent,
-                "output": self.params["output"], "releases": self.releases,
-                "periods_skipped": self.periods_skipped,
-                "periods_skipped_commanding": self.periods_skipped_commanding,
-                "rejected": sum(self.rejections.values()),
-                "period_lateness_p50_ms": _ms(late50), "period_lateness_p99_ms": _ms(late99),
-                "period_work_p50_ms": _ms(work50), "period_work_p99_ms": _ms(work99),
-                "hold_reason": reason if state == HOLDING else "",
-                "k": ",".join(f"{v:.4g}" for v in self.law.K), "q_hold": ",".join(f"{v:.6f}" for v in self.q_hold),
-            }
+            counters = (self.holds, self.no_state_episodes, self.commands_sent, self.releases,
+                        self.periods_skipped, self.periods_skipped_commanding, sum(self.rejections.values()))
+            k, q_hold = self.law.K.copy(), self.q_hold.copy()
             sp, k_in = self._owned_inputs()
-            vals.update({"owner": sp.own.owner_node, "stiffness_owner": k_in.own.owner_node,
-                         "intruders": sp.own.intruders + k_in.own.intruders,
-                         "foreign_dropped": sum(o.own.dropped for o in self.owned.values()),
-                         "owner_releases": sp.own.releases})
-            for key, w in self.watch.items():
-                age = w.age(now)
-                vals[f"{key}.age_s"] = round(age, 4) if math.isfinite(age) else "inf"
-                vals[f"{key}.count"] = w.count
-                vals[f"{key}.gaps"] = w.gaps
-                vals[f"{key}.longest_gap_s"] = round(w.longest_gap_s, 4)
-                vals[f"{key}.gap_causes"] = ",".join(f"{c}:{n}" for c, n in sorted(w.gaps_by_cause.items()))
+            owners = (sp.own.owner_node, k_in.own.owner_node, sp.own.intruders + k_in.own.intruders,
+                      sum(o.own.dropped for o in self.owned.values()), sp.own.releases)
+            watches = [(key, w.age(now), w.count, w.gaps, w.longest_gap_s, dict(w.gaps_by_cause))
+                       for key, w in self.watch.items()]
+        holds, no_state, sent, releases, skipped, skipped_cmd, rejected = counters
+        vals: dict[str, Any] = {
+            "state": state, "reason": reason, "mode": self.params["mode"], "holds": holds,
+            "no_state_episodes": no_state, "commands_sent": sent,
+            "output": self.params["output"], "releases": releases,
+            "periods_skipped": skipped, "periods_skipped_commanding": skipped_cmd, "rejected": rejected,
+            "period_lateness_p50_ms": _ms(late50), "period_lateness_p99_ms": _ms(late99),
+            "period_work_p50_ms": _ms(work50), "period_work_p99_ms": _ms(work99),
+            "hold_reason": reason if state == HOLDING else "",
+            "k": ",".join(f"{v:.4g}" for v in k), "q_hold": ",".join(f"{v:.6f}" for v in q_hold),
+            "owner": owners[0], "stiffness_owner": owners[1], "intruders": owners[2],
+            "foreign_dropped": owners[3], "owner_releases": owners[4],
+        }
+        for key, age, count, gaps, longest, causes in watches:
+            vals[f"{key}.age_s"] = round(age, 4) if math.isfinite(age) else "inf"
+            vals[f"{key}.count"] = count
+            vals[f"{key}.gaps"] = gaps
+            vals[f"{key}.longest_gap_s"] = round(longest, 4)
+            vals[f"{key}.gap_causes"] = ",".join(f"{c}:{n}" for c, n in sorted(causes.items()))
         level = DiagnosticStatus.OK if state == TRACKING else DiagnosticStatus.WARN   # a 1-byte bytes
         return level[0], state, [(k, str(v)) for k, v in vals.items()]
 
     def _publish_status(self) -> None:
         """Publish the status, encoded by hand (:func:`~dmp_impedance.wire.cdr_writer.diagnostic_status_cdr`,
-        byte-identical to rclpy's serialization of the message: test_cdr_writer): it goes out of
-        the control thread at ``status_rate``, and building ~35 KeyValue objects for rclpy to
-        convert cost about 0.5 ms there (measured), half a control period."""
+        byte-identical to rclpy's serialization of the message: test_cdr_writer): building ~35
+        KeyValue objects for rclpy to convert cost about 0.5 ms (measured). Real time: the
+        housekeeping thread; lockstep: the status timer (sim time) and every change of state."""
         level, message, values = self.status_values()
         payload = diagnostic_status_cdr(level, "impedance_bridge", message, self._fqn, values)
         with self._status_lock:
