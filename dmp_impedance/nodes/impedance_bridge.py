@@ -34,7 +34,7 @@ reason (the stale inputs), hold/no-state episode counters, commands sent, output
 (zero-effort commands of ``output: ros2_control``), control periods skipped, the control
 loop's wake-up lateness and work time (p50 and p99 over its newest 4096 periods [ms]: time
 from a period's deadline to its start, and from its start to the end of what it did: inputs,
-law, command; the status and the graph read run in a housekeeping thread), rejected inputs
+law, command and a slice of the status or the graph read), rejected inputs
 and, per input, its age [s], message count, gap count and longest gap [s]. Every receive gap
 longer than ``gap_log_threshold`` is logged when the message that ends it arrives, with the
 stamps of that message and of the one before it (see :mod:`dmp_impedance.inputs`: tells a
@@ -65,7 +65,7 @@ import struct
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import rclpy
@@ -80,7 +80,7 @@ from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatc
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
+from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.polled_inputs import PolledInputs
 from dmp_impedance.nodes.runtime import run_node
@@ -267,10 +267,11 @@ class ImpedanceBridge(LockstepNode):
         # The control loop runs in its own thread on absolute wall-clock deadlines: an rclpy
         # timer at 1 kHz fires irregularly (median 3 ms, gaps of tens of ms measured here),
         # and a torque held that long destabilises the damping term. The same thread takes the
-        # inputs (PolledInputs). The status (status_rate, and on every change) and the
-        # ownership graph read (ownership_check_rate) run in a housekeeping thread that the
-        # control thread wakes right after a period's command: they use the rest of that
-        # period, and the next deadline no longer waits for them. Lockstep: timers on sim time.
+        # inputs (PolledInputs) and, after each period's command, one slice of its chores: the
+        # status (status_rate, and on every change) and the ownership graph read
+        # (ownership_check_rate), each cut into steps of ~0.1 ms (see _control_loop). No
+        # second Python thread: one would take the GIL from the control thread every switch
+        # interval while it runs (measured: wake-up lateness p99 up). Lockstep: timers on sim time.
         self._status_every = max(1, round(self.params["control_rate"] / self.params["status_rate"]))
         self._ownership_every = max(1, round(self.params["control_rate"] / self.params["ownership_check_rate"]))
         self._ownership_phase = self._ownership_every // 2   # half-way between two status periods
@@ -281,17 +282,15 @@ class ImpedanceBridge(LockstepNode):
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._control_loop, name="impedance_control", daemon=True)
-        # what the control thread asks of the housekeeping thread (flags set, then _chores woken)
-        self._chores = threading.Event()
+        # real time: the chore in progress (a generator, one step per period) and those waiting
+        self._chore: Iterator[None] | None = None
         self._want_status = False
         self._want_graph = False
-        self._housekeeper = threading.Thread(target=self._housekeeping_loop, name="bridge_housekeep", daemon=True)
         if self.lockstep:
             self.link = LockstepLink(self, [n for n in self.params["lockstep_upstream"] if n],
                                      on_grant=self._lockstep_try)
         else:
             sys.setswitchinterval(1e-4)  # the control thread waits at most ~0.1 ms for the GIL (default 5 ms)
-            self._housekeeper.start()
             self._thread.start()
         self.get_logger().info(
             f"mode {self.params['mode']}, commands on {self.output.topic}, "
@@ -369,8 +368,7 @@ class ImpedanceBridge(LockstepNode):
     def _check_ownership(self) -> None:
         """The ownership timer: the inputs' publishers from the graph; a status on a change."""
         changed = False
-        # no bridge lock: Ownership is thread-safe itself, and the graph read (real time: in the
-        # housekeeping thread) must not keep the control thread from its inputs
+        # no bridge lock: Ownership is thread-safe itself (the service thread refreshes it too)
         for o in self._owned_inputs():
             changed = o.refresh() or changed
         if changed:
@@ -605,9 +603,9 @@ class ImpedanceBridge(LockstepNode):
 
     def _control_loop(self) -> None:
         """Real time: one period per wake-up: take the inputs that arrived, compute and publish
-        the command; after it, wake the housekeeping thread for the status (every
-        ``_status_every`` periods and on a change of state) and the ownership graph (every
-        ``_ownership_every``, half-way between two status periods)."""
+        the command; after it, one step of a chore (:meth:`_next_chore_step`): the status
+        (every ``_status_every`` periods and on a change of state) or the ownership graph read
+        (every ``_ownership_every``, half-way between two status periods)."""
         loop = self._periodic
         # the inputs' delivery too: Fast DDS's receive threads just below the loop
         loop.enter(self.get_logger(), int(self.params["realtime_priority"]), "control thread", middleware=True)
@@ -628,21 +626,15 @@ class ImpedanceBridge(LockstepNode):
                 k += 1
                 if changed:
                     self._log_transition()
-                # the status and the graph read (each a few 100 us on this machine) in the
-                # housekeeping thread, woken now: the rest of this period is theirs, and the
-                # next deadline does not wait for them (the GIL is handed back within the
-                # switch interval, 0.1 ms)
-                status = changed or k % self._status_every == 0
-                graph = k % self._ownership_every == self._ownership_phase
-                if status or graph:
-                    if status:
-                        self._want_status = True
-                    if graph:
-                        self._want_graph = True
-                    self._chores.set()
+                if changed or k % self._status_every == 0:
+                    self._want_status = True
+                if k % self._ownership_every == self._ownership_phase:
+                    self._want_graph = True
+                self._next_chore_step()
             except Exception as exc:  # noqa: BLE001 - never let the loop die silently: log, keep the watchdogs
                 if not self.context.ok():
                     break  # shutting down (SIGINT/SIGTERM): the context is gone
+                self._chore = None
                 self.reject("control_loop", f"{type(exc).__name__}: {exc}")
             # behind: skip the control periods already past instead of running them back to
             # back (a burst of commands computed from the same state helps nobody); then
@@ -652,35 +644,46 @@ class ImpedanceBridge(LockstepNode):
             if self.commands_sent:   # skipped once commanding began (not while WAITING at start-up)
                 self.periods_skipped_commanding += loop.skipped - skipped
 
-    def _housekeeping_loop(self) -> None:
-        """Real time, the housekeeping thread (normal scheduling): whenever the control thread
-        wakes it, the ownership graph read and/or the status it asked for. A request that
-        arrives while one is served is served next (each flag is cleared before its work, so
-        the status built reflects every change flagged before it)."""
-        name_native_thread()
-        while not self._stop.is_set():
-            if not self._chores.wait(timeout=0.5):
-                continue
-            self._chores.clear()
-            try:
-                if self._want_graph:
-                    self._want_graph = False
-                    self._check_ownership()
-                if self._want_status:
-                    self._want_status = False
-                    self._publish_status()
-            except Exception as exc:  # noqa: BLE001 - the status thread must not die silently either
-                if not self.context.ok():
-                    break
-                self.reject("housekeeping", f"{type(exc).__name__}: {exc}")
+    def _next_chore_step(self) -> None:
+        """One step of the control thread's chores, after a period's command. The status and
+        the graph read took a few 100 us each on this machine (more under load), so the period
+        that ran one whole started the next one late; cut into steps, each period's work stays
+        near its normal cost. The graph read goes first (it decides a hold); a status asked for
+        while one is being built is built again after it (it must show the newest state)."""
+        if self._chore is None:
+            if self._want_graph:
+                self._want_graph = False
+                self._chore = self._graph_chore()
+            elif self._want_status:
+                self._want_status = False
+                self._chore = self._status_chore()
+            else:
+                return
+        try:
+            next(self._chore)
+        except StopIteration:
+            self._chore = None
+
+    def _graph_chore(self) -> Iterator[None]:
+        """The ownership graph read as a chore (one step)."""
+        self._check_ownership()
+        yield
+
+    def _status_chore(self) -> Iterator[None]:
+        """The status as a chore: the two percentile sorts, the values, the encoding and
+        publication, one step each."""
+        late = self._periodic.lateness_percentiles((50.0, 99.0))
+        yield
+        work = self._periodic.work_percentiles((50.0, 99.0))
+        yield
+        level, message, values = self.status_values((late, work))
+        yield
+        self._send_status(level, message, values)
 
     def close(self) -> None:
         self._stop.set()
-        self._chores.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
-        if self._housekeeper.is_alive():
-            self._housekeeper.join(timeout=1.0)
         if self.inputs is not None and self.input_node is not None and not self._thread.is_alive():
             self.inputs.close()
             self.input_node.destroy_node()
@@ -756,12 +759,15 @@ class ImpedanceBridge(LockstepNode):
         elif self.state == TRACKING:
             log.info("inputs fresh: tracking the plan" + (" again" if self.holds or self.no_state_episodes else ""))
 
-    def status_values(self) -> tuple[int, str, list[tuple[str, str]]]:
+    def status_values(self, loop_percentiles: tuple[np.ndarray, np.ndarray] | None = None,
+                      ) -> tuple[int, str, list[tuple[str, str]]]:
         """The current status as (level, message, key-value pairs): state, reason, counters,
-        the loop's wake-up lateness and work time, input ages. The lock is held only to copy
-        the numbers (the control thread takes it every period); they are formatted after."""
+        the loop's wake-up lateness and work time (``loop_percentiles``: p50 and p99 of each,
+        as :meth:`PeriodicLoop.percentiles` gives them; None: computed now), input ages. The
+        lock is held only to copy the numbers; they are formatted after."""
         now = self._now()
-        (late50, late99), (work50, work99) = self._periodic.percentiles((50.0, 99.0))
+        (late50, late99), (work50, work99) = (self._periodic.percentiles((50.0, 99.0))
+                                              if loop_percentiles is None else loop_percentiles)
         with self._lock:
             state, reason = self.state, self.reason
             counters = (self.holds, self.no_state_episodes, self.commands_sent, self.releases,
@@ -797,9 +803,13 @@ class ImpedanceBridge(LockstepNode):
     def _publish_status(self) -> None:
         """Publish the status, encoded by hand (:func:`~dmp_impedance.wire.cdr_writer.diagnostic_status_cdr`,
         byte-identical to rclpy's serialization of the message: test_cdr_writer): building ~35
-        KeyValue objects for rclpy to convert cost about 0.5 ms (measured). Real time: the
-        housekeeping thread; lockstep: the status timer (sim time) and every change of state."""
-        level, message, values = self.status_values()
+        KeyValue objects for rclpy to convert cost about 0.5 ms (measured). Real time: the control
+        thread's status chore builds it in steps (:meth:`_status_chore`); this whole one is the
+        service's and lockstep's (status timer on sim time, every change of state)."""
+        self._send_status(*self.status_values())
+
+    def _send_status(self, level: int, message: str, values: list[tuple[str, str]]) -> None:
+        """Encode and publish a status of :meth:`status_values`."""
         payload = diagnostic_status_cdr(level, "impedance_bridge", message, self._fqn, values)
         with self._status_lock:
             self.pub_status.publish(payload)

@@ -164,9 +164,19 @@ class PeriodicLoop:
         """(wake-up lateness, work time) at the percentiles ``qs`` over the newest periods
         [s], each an array like ``qs`` (NaN before the first period; the work time of a
         period is known once it ended). One sort per ring."""
-        n = min(self.wakeups, LATENESS_WINDOW)
-        done = min(max(self.wakeups - 1, 0), LATENESS_WINDOW)
-        nan = np.full(len(qs), np.nan)
-        late = np.percentile(self.lateness[:n], qs) if n else nan
-        work = np.percentile(self.work[:done], qs) if done else nan
-        return np.asarray(late), np.asarray(work)
+        return self.lateness_percentiles(qs), self.work_percentiles(qs)
+
+    def lateness_percentiles(self, qs: tuple[float, ...] = (50.0, 99.0)) -> np.ndarray:
+        """The wake-up lateness at the percentiles ``qs`` over the newest periods [s] (NaN
+        before the first period)."""
+        return _percentiles(self.lateness[:min(self.wakeups, LATENESS_WINDOW)], qs)
+
+    def work_percentiles(self, qs: tuple[float, ...] = (50.0, 99.0)) -> np.ndarray:
+        """The work time at the percentiles ``qs`` over the newest ended periods [s] (NaN
+        before the first ended)."""
+        return _percentiles(self.work[:min(max(self.wakeups - 1, 0), LATENESS_WINDOW)], qs)
+
+
+def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile`` of ``values`` at ``qs`` (NaN for each when empty)."""
+    return np.asarray(np.percentile(values, qs)) if len(values) else np.full(len(qs), np.nan)
