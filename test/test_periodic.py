@@ -64,3 +64,23 @@ def test_the_work_of_each_period_is_recorded_from_its_wake_up_to_the_next_wait()
     assert work[0] >= 0.002 and work[2] >= 0.002 and work[1] >= 0.0
     _, (w0, w100) = loop.percentiles((0.0, 100.0))
     assert w0 == work.min() and w100 == work.max()
+
+
+def test_percentiles_equal_numpys_to_the_bit() -> None:
+    """The status's percentiles (one partition on the ranks needed) are np.percentile's values
+    exactly, for any ring fill and quantiles, and NaN before the first value."""
+    rng = np.random.default_rng(18)
+    loop = PeriodicLoop(0.001)
+    assert np.isnan(loop.lateness_percentiles((50.0, 99.0))).all()
+    assert np.isnan(loop.work_percentiles((50.0, 99.0))).all()
+    for n in (1, 2, 3, 7, 100, LATENESS_WINDOW - 1, LATENESS_WINDOW):
+        loop.wakeups = n
+        loop.lateness[:n] = rng.exponential(1e-4, n)
+        loop.work[:n] = rng.lognormal(-8.0, 1.0, n)
+        for qs in ((50.0, 99.0), (0.0, 100.0), (99.9,), (12.5, 50.0, 99.0), (33.3,)):
+            assert np.array_equal(loop.lateness_percentiles(qs), np.percentile(loop.lateness[:n], qs))
+            assert np.array_equal(loop.work_percentiles(qs), np.percentile(loop.work[:max(n - 1, 0)], qs)
+                                  if n > 1 else np.full(len(qs), np.nan), equal_nan=True)
+            late, work = loop.percentiles(qs)
+            assert np.array_equal(late, loop.lateness_percentiles(qs))
+            assert np.array_equal(work, loop.work_percentiles(qs), equal_nan=True)
