@@ -29,6 +29,7 @@ import argparse
 import json
 import os
 import platform
+import struct
 import time
 from pathlib import Path
 
@@ -41,6 +42,7 @@ from dmp_impedance.testing.probe import ProbeNode
 from dmp_impedance.testing.processes import executable
 from dmp_impedance.testing.ros_env import isolated_env
 
+_STAMP = struct.Struct("<iI")   # header.stamp right after the 4-byte CDR encapsulation
 LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
 
 
@@ -76,9 +78,13 @@ class Probe(ProbeNode):
         from trajectory_msgs.msg import JointTrajectory
 
         from dmp_impedance.nodes.qos import COMMAND_QOS, STREAM_QOS
+        from dmp_impedance.wire.cdr import JointStateReader
 
         super().__init__("loop_probe", domain, events=False)   # its callbacks take the message info
         self.deser = deserialize_message
+        # the stamps and the command's effort are read off the CDR bytes in place (rclpy's
+        # deserializer only for anything else): the probe's own CPU is load on the machine measured
+        self.cmd_reader = JointStateReader()
         self.Image, self.JointState, self.JointTrajectory = Image, JointState, JointTrajectory
         self.lag_ns = int(round((chunk - 1) / fs * 1e9))    # stiffness stamp = chunk stamp + this
         self.chunk_pub: dict[int, int] = {}                  # chunk stamp [ns] -> source ts
@@ -106,27 +112,33 @@ class Probe(ProbeNode):
     def _ns(stamp) -> int:
         return stamp.sec * 1_000_000_000 + stamp.nanosec
 
+    def _stamp(self, data: bytes, cls) -> int:
+        """header.stamp [ns] of a message's CDR bytes (plain little-endian: read in place)."""
+        if data[:2] == b"\x00\x01" and len(data) >= 12:
+            sec, nsec = _STAMP.unpack_from(data, 4)
+            return sec * 1_000_000_000 + nsec
+        return self._ns(self.deser(data, cls).header.stamp)
+
     def _minute(self, key: int) -> None:
         m = int((time.monotonic() - self.t0) // 60)
         self.per_minute.setdefault(m, [0, 0])[key] += 1
 
     def _on_chunk(self, data: bytes, info: dict) -> None:
-        msg = self.deser(data, self.Image)
-        self.chunk_pub[self._ns(msg.header.stamp)] = info["source_timestamp"]
+        self.chunk_pub[self._stamp(data, self.Image)] = info["source_timestamp"]
         self.n_chunks += 1
         self._minute(0)
 
     def _on_k(self, data: bytes, info: dict) -> None:
-        msg = self.deser(data, self.JointState)
-        self.k_pub[self._ns(msg.header.stamp)] = info["source_timestamp"]
+        self.k_pub[self._stamp(data, self.JointState)] = info["source_timestamp"]
 
     def _on_cmd(self, data: bytes, info: dict) -> None:
-        msg = self.deser(data, self.JointState)
-        if not len(msg.effort):
+        got = self.cmd_reader.read(data)
+        effort = got[3] if got is not None else self.deser(data, self.JointState).effort
+        if not len(effort):
             return
         self.n_cmds += 1
         self._minute(1)
-        st = self._ns(msg.header.stamp)
+        st = self._stamp(data, self.JointState)
         if st in self.seen_cmd:
             return
         self.seen_cmd.add(st)
@@ -186,6 +198,17 @@ def stage_stats(ms: np.ndarray) -> dict[str, float]:
             "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
 
 
+def tail_stages(s: np.ndarray, q: float = 99.0) -> dict[str, float]:
+    """Where the tail goes: over the chunks whose end-to-end latency is at or above its ``q``-th
+    percentile, the mean of each stage [ms] (they add up to the tail's mean end to end) and how
+    many chunks that is."""
+    total = s[:, 3] - s[:, 0]
+    tail = s[total >= np.percentile(total, q)]
+    out = {name: float(np.mean(tail[:, b] - tail[:, a]) / 1e6) for name, a, b in STAGES}
+    out["n"] = int(len(tail))
+    return out
+
+
 def run(args: argparse.Namespace) -> dict:
     domain = 150 + os.getpid() % 40
     env = isolated_env(domain)
@@ -216,6 +239,7 @@ def run(args: argparse.Namespace) -> dict:
         pids = {c.name: c.proc.pid for c in sup.children}
         rss: dict[str, list[tuple[float, float]]] = {n: [] for n in pids}
         cpu0 = {n: cpu_s(pid) for n, pid in pids.items()}
+        cpu0["probe (this process)"] = cpu_s(os.getpid())
         t_start = time.monotonic()
         next_rss = t_start
         while time.monotonic() - t_start < duration:
@@ -225,7 +249,9 @@ def run(args: argparse.Namespace) -> dict:
                 next_rss += 10.0
                 for n, pid in pids.items():
                     rss[n].append((time.monotonic() - t_start, rss_mb(pid)))
-        cpu = {n: (cpu_s(pid) - cpu0[n]) / (time.monotonic() - t_start) * 100.0 for n, pid in pids.items()}
+        span = time.monotonic() - t_start
+        cpu = {n: (cpu_s(pid) - cpu0[n]) / span * 100.0 for n, pid in pids.items()}
+        cpu["probe (this process)"] = (cpu_s(os.getpid()) - cpu0["probe (this process)"]) / span * 100.0
         est_status = dict(probe.est_status)
         counts_probe = {"/emg/raw": probe.n_chunks}
         sup.stop(emg)
@@ -244,6 +270,7 @@ def run(args: argparse.Namespace) -> dict:
             "stiffness_to_command": float(np.median((s[:, 2] - s[:, 1]) / 1e6)),
             "command_transport": float(np.median((s[:, 3] - s[:, 2]) / 1e6)),
             "stages": {name: stage_stats((s[:, b] - s[:, a]) / 1e6) for name, a, b in STAGES},
+            "tail": tail_stages(s),
         }
     minutes = sorted(probe.per_minute)
     result["rates_per_minute"] = {"chunks": [probe.per_minute[m][0] for m in minutes],

@@ -2,6 +2,7 @@
 :mod:`dmp_impedance.emg`)."""
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -126,3 +127,16 @@ class CoContraction:
             return None, idx
         p = (idx @ w) / wsum
         return np.clip(np.where(np.isfinite(p), p, 0.0), 0.0, 1.0), idx
+
+    def indicator_row(self, act: np.ndarray, channel_valid: np.ndarray) -> tuple[float | None, np.ndarray]:
+        """:meth:`indicator` of one sample, ``act`` (1, n_channels) float64 and a boolean
+        ``channel_valid``: ``(p, group_indices (1, n_groups))`` with ``p`` a float (the same
+        value as ``indicator``'s ``p[0]``) or None; the validity mask is looked up once."""
+        avg_t, use, w, wsum = self._for_mask(channel_valid)
+        idx = act @ avg_t if self.method == "mean" else np.where(use, act[..., None, :], np.inf).min(axis=-1)
+        if wsum <= 0:
+            return None, idx
+        p = float(((idx @ w) / wsum)[0])
+        if not math.isfinite(p):
+            return 0.0, idx
+        return (0.0 if p < 0.0 else (1.0 if p > 1.0 else p)), idx   # np.clip's value (also -0.0)

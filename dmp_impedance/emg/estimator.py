@@ -236,8 +236,8 @@ class StiffnessEstimator:
         samples and flags clipping (``full_scale``)."""
         h = self.health
         n = data.shape[0]
-        xt, bad = self.filter.sanitize(data)
-        if bad.any():
+        xt, bad = self.filter.sanitize_checked(data)   # bad: None when every sample is finite
+        if bad is not None:
             self.counts["nonfinite_samples"] += int(bad.sum())
             frac_bad = bad / n
             over = frac_bad > h.nonfinite_fraction
@@ -293,12 +293,12 @@ class StiffnessEstimator:
         act = (env_t[:, -1] - self.rest) * self._inv_span
         act[~(act >= 0.0)] = 0.0  # also NaN
         np.minimum(act, 1.0, out=act)
-        p_all, gidx = self.cocon.indicator(act[None, :], valid)
+        p, gidx = self.cocon.indicator_row(act[None, :], valid)
         self.group_indices = gidx[-1]
-        if p_all is None:
+        if p is None:
             self.k = self.mapping.toward_safe(self.k, dt)
             return "FAULT", ["no usable channel group"]
-        self.p = float(p_all[-1])
+        self.p = p
         if end_ns < self._warm_until:
             return "WARMUP", ["filters settling after (re)start; K held"]
         self.k = self.mapping.rate_limit(self.k, self.mapping.stiffness_scalar(self.p), dt)
@@ -347,7 +347,8 @@ class StiffnessEstimator:
         m, pos = self._ptp_len, self._ring_pos
         if pos >= m:
             recent = self._ring[:, pos - m:pos]
-            return recent.max(axis=1) == recent.min(axis=1)
+            # all equal to the newest (the ring holds sanitised samples: no NaN), as max == min
+            return (recent == recent[:, -1:]).all(axis=1)
         a, b = self._ring[:, : pos], self._ring[:, self._ring_len - (m - pos):]
         hi = b.max(axis=1) if a.shape[1] == 0 else np.maximum(a.max(axis=1), b.max(axis=1))
         lo = b.min(axis=1) if a.shape[1] == 0 else np.minimum(a.min(axis=1), b.min(axis=1))

@@ -130,20 +130,29 @@ class EnvelopeFilter:
         Non-finite samples take the channel's last finite value (carried across chunks); all
         values are clipped to ``+-input_limit``.
         """
+        xt, counts = self.sanitize_checked(chunk)
+        return xt, (np.zeros(self.n_channels, dtype=np.intp) if counts is None else counts)
+
+    def sanitize_checked(self, chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`sanitize` with ``None`` for the counts when every sample was finite (the steady
+        case: one test decides it, the per-channel counts are only computed otherwise)."""
         x = np.asarray(chunk, dtype=float)
         if x.ndim != 2 or x.shape[1] != self.n_channels:
             raise ValueError(f"chunk must have shape (n_samples, {self.n_channels}), got {x.shape}")
         xt = np.array(x.T, dtype=float, order="C")
-        bad = ~np.isfinite(xt)
-        counts = bad.sum(axis=1)
         n = xt.shape[1]
-        if counts.any():
+        counts: np.ndarray | None = None
+        if not np.isfinite(xt).all():   # the per-channel counts only when there are any
+            bad = ~np.isfinite(xt)
+            counts = bad.sum(axis=1)
             pos = np.where(bad, -1, np.arange(n)[None, :])
             np.maximum.accumulate(pos, axis=1, out=pos)
             prev = np.take_along_axis(xt, np.maximum(pos, 0), axis=1)
             fill = np.where(pos >= 0, prev, self._last_good[:, None])
             xt = np.where(bad, fill, xt)
-        np.clip(xt, -self.input_limit, self.input_limit, out=xt)
+        # clip to +-input_limit (no NaN is left, so maximum/minimum are np.clip's values)
+        np.maximum(xt, -self.input_limit, out=xt)
+        np.minimum(xt, self.input_limit, out=xt)
         if n:
             self._last_good = xt[:, -1].copy()
         return xt, counts

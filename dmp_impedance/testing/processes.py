@@ -74,7 +74,8 @@ def publish_load(argv: list[str] | None = None) -> None:
 
     sensor_msgs/JointState (7 joints, position[0] = index) at ``--js-rate`` and EMG chunks
     (sensor_msgs/Image 64FC1, 20 samples x 4 channels, data = noise + index) at ``--emg-rate``
-    (0: not published), RELIABLE KEEP_LAST(``--depth``), once every topic has a subscriber.
+    (0: not published), RELIABLE KEEP_LAST(``--depth``), once every topic has a subscriber;
+    messages due within ``--batch`` s (1 ms) of a wake-up go out together.
     Prints ``publishing`` when it starts, then one JSON line: ``counts`` per stream, ``acked``
     (every sample acknowledged within ``--ack-timeout`` s), ``elapsed`` (the loop's seconds) and
     ``max_late`` (its worst delay against the schedule, s); ``{"error": "no subscriber"}`` and
@@ -101,6 +102,7 @@ def publish_load(argv: list[str] | None = None) -> None:
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--depth", type=int, default=1000)
     ap.add_argument("--ack-timeout", type=float, default=20.0)
+    ap.add_argument("--batch", type=float, default=0.001, help="publish what is due this far ahead [s]")
     a = ap.parse_args(argv)
     rclpy.init()
     node = rclpy.create_node("load_publisher")
@@ -120,45 +122,70 @@ def publish_load(argv: list[str] | None = None) -> None:
     time.sleep(0.3)  # matched: let the reliable handshake complete
     print("publishing", flush=True)
     names = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
-    # JointState goes out as CDR bytes (one template, stamp and position[0] written in place):
-    # a third of the CPU of converting a message per sample, so that one process reaches tens of kHz
+    # Both streams go out as CDR bytes (one template each, stamp and value written in place) from
+    # a loop that wakes once per ``--batch`` s and publishes everything due by then through the
+    # publishers' handles (held once per wake-up): a fraction of the CPU of a conversion, a
+    # sleep and rclpy's publish wrapper per message, so that the benchmark measures the
+    # recorder and not its load (on 2 cores the load shares the recorder's CPU).
     sentinel = 1234567.890625
     js = JointState(name=names, position=[sentinel] + [0.1 * j for j in range(6)], velocity=[0.0] * 7,
                     effort=[0.0] * 7)
     js_cdr = bytearray(encode(js))
     pos0 = js_cdr.index(struct.pack("<d", sentinel))
+    img = Image(height=20, width=4, encoding="64FC1", is_bigendian=0, step=32,
+                data=np.full((20, 4), sentinel).tobytes())
+    img.header.frame_id = "emg"
+    emg_cdr = bytearray(encode(img))
+    data0 = emg_cdr.index(struct.pack("<d", sentinel) * 80)
     stamp_pack = struct.Struct("<iI").pack_into   # header.stamp, right after the 4-byte encapsulation
     pos_pack = struct.Struct("<d").pack_into
-    img = Image(height=20, width=4, encoding="64FC1", is_bigendian=0, step=32)
-    img.header.frame_id = "emg"
+    noise = np.random.default_rng(0).standard_normal((64, 20, 4))   # data = noise + index
     counts = {k: 0 for k in pubs}
     period = {"js": 1.0 / a.js_rate if a.js_rate > 0 else 0, "emg": 1.0 / a.emg_rate if a.emg_rate > 0 else 0}
+    handles = {k: p.handle for k, p in pubs.items()}
     t0 = time.monotonic()
-    nxt = {k: t0 for k in pubs}
     end = t0 + a.duration
     late = 0.0
-    rng = np.random.default_rng(0)
+    total = {}   # messages of each stream: index i goes out while i * period < duration
+    for k in pubs:
+        n = max(int(a.duration / period[k]) - 1, 0)
+        while n * period[k] < a.duration:
+            n += 1
+        total[k] = n
     while True:
-        k = min(nxt, key=lambda s: nxt[s])
-        t = nxt[k]
-        if t >= end:
+        # the next message due, over the streams; sleep until then, then publish all due by
+        # now + batch (in time order within each stream; streams are independent topics)
+        nxt = {k: t0 + counts[k] * period[k] for k in pubs if counts[k] < total[k]}
+        if not nxt:
             break
+        t = min(nxt.values())
         now = time.monotonic()
         if t > now:
             time.sleep(t - now)
+            now = time.monotonic()
         else:
             late = max(late, now - t)
-        i = counts[k]
-        if k == "js":
-            stamp_pack(js_cdr, 4, *divmod(time.time_ns(), 1_000_000_000))
-            pos_pack(js_cdr, pos0, float(i))
-            pubs["js"].publish(bytes(js_cdr))
-        else:
-            img.header.stamp = node.get_clock().now().to_msg()
-            img.data = (rng.standard_normal((20, 4)) + i).tobytes()
-            pubs["emg"].publish(img)
-        counts[k] += 1
-        nxt[k] = t0 + counts[k] * period[k]
+        horizon = now + a.batch
+        for k, t_k in nxt.items():
+            due = min(total[k], int((min(horizon, end) - t0) / period[k]) + 1)
+            first = counts[k]
+            if due <= first:
+                continue
+            late = max(late, now - t_k)
+            handle = handles[k]
+            with handle:
+                publish = handle.publish_raw
+                if k == "js":
+                    for i in range(first, due):
+                        stamp_pack(js_cdr, 4, *divmod(time.time_ns(), 1_000_000_000))
+                        pos_pack(js_cdr, pos0, float(i))
+                        publish(bytes(js_cdr))
+                else:
+                    for i in range(first, due):
+                        stamp_pack(emg_cdr, 4, *divmod(time.time_ns(), 1_000_000_000))
+                        emg_cdr[data0:data0 + 640] = (noise[i % 64] + i).tobytes()
+                        publish(bytes(emg_cdr))
+            counts[k] = due
     elapsed = time.monotonic() - t0
     acked = all(p.wait_for_all_acked(Duration(seconds=a.ack_timeout)) for p in pubs.values())
     print(json.dumps({"counts": counts, "acked": acked, "elapsed": elapsed, "max_late": late}), flush=True)
