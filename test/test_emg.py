@@ -204,6 +204,47 @@ def test_normalize_and_cocontraction():
     assert allch.indicator(np.array([[0.3, 0.6, 0.9]]), np.array([True, True, False]))[0][0] == pytest.approx(0.45)
 
 
+def test_indicator_row_is_indicator_of_one_sample():
+    """The estimator's one-sample path gives indicator()'s p and group indices, bit for bit,
+    for every validity mask (mean and min, pairs and a larger group, weights, p clipped)."""
+    rng = np.random.default_rng(11)
+    for cc in (CoContraction(parse_pairs("0-1,2-3", 4), 4), CoContraction(parse_pairs("0-1,2-3", 4), 4, method="min"),
+               CoContraction(parse_pairs("0-1-2,3", 4), 4, weights=[1.0, 3.0]),
+               CoContraction(parse_pairs("", 4), 4)):
+        for mask in range(16):
+            valid = np.array([(mask >> i) & 1 == 1 for i in range(4)])
+            for act in (rng.uniform(0, 1, (1, 4)), np.zeros((1, 4)), np.full((1, 4), -0.0), np.ones((1, 4))):
+                p, idx = cc.indicator(act, valid)
+                q, idx_row = cc.indicator_row(act, valid)
+                assert np.array_equal(idx, idx_row)
+                if p is None:
+                    assert q is None
+                else:
+                    assert isinstance(q, float) and np.array_equal(np.array([q]), p)
+                    assert math.copysign(1.0, q) == math.copysign(1.0, float(p[0]))
+
+
+def test_sanitize_checked_matches_sanitize():
+    """None for a clean chunk, else sanitize()'s counts; the same sanitised samples and carried state."""
+    rng = np.random.default_rng(12)
+    a, b = EnvelopeFilter(FS, 3), EnvelopeFilter(FS, 3)
+    for k in range(40):
+        x = rng.standard_normal((20, 3)) * 10.0 ** rng.integers(-3, 8)
+        if k % 3 == 1:
+            x[rng.integers(0, 20, 4), rng.integers(0, 3, 4)] = rng.choice([np.nan, np.inf, -np.inf], 4)
+        if k == 7:
+            x[:, 1] = np.nan
+        if k == 9:
+            x[:] = 1.7e308   # finite, but its sum overflows
+        xa, ca = a.sanitize(x)
+        xb, cb = b.sanitize_checked(x)
+        assert np.array_equal(xa, xb) and np.array_equal(a._last_good, b._last_good)
+        if np.isfinite(x).all():
+            assert cb is None and not ca.any()
+        else:
+            assert cb is not None and np.array_equal(ca, cb)
+
+
 @pytest.mark.parametrize("bad", ["0-1,1-2", "0-4", "a-b", "0-1,,x"])
 def test_parse_pairs_rejects(bad):
     with pytest.raises(ValueError):
