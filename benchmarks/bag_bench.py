@@ -8,7 +8,8 @@
    JointState at a given rate plus EMG chunks at 100 Hz to a ``bag_recorder`` process for
    ``--step-duration`` seconds per rate; a rate passes when every message published (and
    acknowledged) is in the bag. The highest passing rate is then run once for ``--sustain``
-   seconds. Recorder CPU time is read from /proc. ``--publishers N`` splits the JointState
+   seconds. Recorder CPU time is read from /proc, the load publishers' (all together, whole
+   processes) from their resource usage once they have exited. ``--publishers N`` splits the JointState
    rate over N publisher processes (one topic each; one rclpy process reaches about 30 kHz at
    90 % of a core); ``--code DIR`` measures another checkout's recorder and DDS profile (e.g.
    previous main) with this checkout's publishers. Both sides use the checkout's DDS profile.
@@ -23,6 +24,7 @@ import json
 import os
 import platform
 import random
+import resource
 import shutil
 import signal
 import statistics
@@ -175,6 +177,7 @@ def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
     rec = start_process([executable("bag_recorder"), "--ros-args", "-p", f"output:={out}", "-p",
                          "topics:=[/robot/joint_states*, /emg/raw]"], rec_env, out.with_name(out.name + ".log"))
     pubs = []
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)   # the publishers' CPU, once reaped
     try:
         for k in range(publishers):
             topic = "/robot/joint_states" + (f"_{k}" if k else "")
@@ -185,6 +188,7 @@ def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
         outs = [p.communicate(timeout=duration + 120) for p in pubs]
         cpu = _cpu_seconds(rec.pid)
+        children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     finally:
         for p in pubs:
             if p.poll() is None:
@@ -213,6 +217,9 @@ def run_recorder(js_rate: float, duration: float, workdir: Path, domain: int,
             "max_late": max((r.get("max_late") or 0 for r in results), default=0),
             "recorder_cpu_s": cpu,
             "recorder_cpu_pct": 100.0 * cpu / elapsed if elapsed else float("nan"),
+            # all load publishers together, whole process lifetimes (start-up and the ack wait too)
+            "publishers_cpu_s": (children1.ru_utime + children1.ru_stime
+                                 - children0.ru_utime - children0.ru_stime),
             "error": next((r["error"] for r in results if "error" in r), None)}
 
 
@@ -254,16 +261,17 @@ def report(m: dict, writes: list[dict], steps: list[dict], sustained: list[dict]
               "'max lateness' is the publisher's worst delay against its schedule (it then "
               "catches up in a burst). Load = 1-min load average after the run.", "",
               "| JointState rate (Hz) | duration (s) | aggregate sent (msg/s) | sent js/emg | "
-              "recorded js/emg | zero loss | recorder CPU (%) | pubs | pub depth | publisher max "
-              "lateness (ms) | load |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "recorded js/emg | zero loss | recorder CPU (%) | pubs | publishers' CPU (s) | pub depth | "
+              "publisher max lateness (ms) | load |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in steps + sustained:
         sent = s["sent"]
         lines.append(
             f"| {s['js_rate']:.0f} | {s['duration']:.0f} | {s['aggregate_rate']:,.0f} | "
             f"{sent.get('js', 0)}/{sent.get('emg', 0)} | {s['recorded']['js']}/{s['recorded']['emg']} | "
             f"{'yes' if s['zero_loss'] else 'NO'} | {s['recorder_cpu_pct']:.0f} | "
-            f"{s['publishers']} | {s['pub_depth']} | {1000 * (s['max_late'] or 0):.1f} | {s['load']:.1f} |")
+            f"{s['publishers']} | {s['publishers_cpu_s']:.1f} | {s['pub_depth']} | "
+            f"{1000 * (s['max_late'] or 0):.1f} | {s['load']:.1f} |")
     for s in sustained:
         lines += ["", f"**Sustained {s['duration']:.0f} s run at {s['js_rate']:.0f} Hz "
                   f"JointState + 100 Hz EMG:** {s['aggregate_rate']:,.0f} msg/s aggregate, "
