@@ -12,8 +12,11 @@ fake_baxter receives it). The bridge runs with ``command_stamp:=input`` so each 
 the stamp of the stiffness sample it used, and the estimator stamps that sample with the
 chunk's last-sample time, which ties the command to its chunk. Stages reported:
 chunk -> stiffness published, stiffness -> command published, command -> received (medians,
-and under ``latency_ms.stages`` each stage's p50 / p90 / p99 / max); each node's CPU (% of one
-core over the measured span) and the estimator's own processing time per chunk (its status).
+and under ``latency_ms.stages`` each stage's p50 / p90 / p99 / max; ``latency_ms.tail``: each
+stage's mean over the chunks at or above the end-to-end p99, i.e. where the tail goes); each
+node's CPU (% of one core over the measured span; the probe's own too: it shares the cores) and
+the estimator's own processing time per chunk (its status). The probe reads stamps and the
+command's effort off the CDR bytes in place.
 
 Soak: the same loop plus bag_recorder for --soak seconds at real time: RSS of every node
 sampled every 10 s (slope by least squares over the second half, MB per 10 min), command and
