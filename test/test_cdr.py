@@ -97,6 +97,38 @@ def test_values_reads_a_steady_stream_and_only_the_remembered_layout():
     assert reader.values(serialize_message(first)) is None
 
 
+def test_layout_memo_of_several_arrays_follows_every_count():
+    """A stream with three non-empty arrays (fake_baxter's joint states) is read through the
+    layout memo (the counts between the arrays compared too): values as rclpy's for any stamp and
+    values, and a message of the same length with the counts moved between the arrays is read
+    afresh, never through the memo; values() is None for such a layout."""
+    names = ["a", "b", "c", "d"]
+    reader = JointStateReader()
+    first = _msg("base", names, [1.0] * 4, [2.0] * 4, [3.0] * 4)
+    reader.read(serialize_message(first))
+    token = reader.layout
+    for k in range(4):
+        msg = _msg("base", names, [k, -1e300, 0.5, float("nan")], [-k, 1.0, 2.0, 3.0], [7.0, k, 1e-300, -0.0],
+                   sec=20 + k, nanosec=k)
+        raw = serialize_message(msg)
+        got = reader.read(raw)
+        assert reader.layout is token and reader.values(raw) is None
+        ref = deserialize_message(raw, JointState)
+        assert got[0] == JointStateReader().read(raw)[0]
+        for a, b in zip(got[1:], (ref.position, ref.velocity, ref.effort)):
+            assert _same(a, b)
+    for pos, vel, eff in (([1.0] * 3, [2.0] * 5, [3.0] * 4), ([1.0] * 4, [2.0] * 3, [3.0] * 5),
+                          ([1.0] * 5, [2.0] * 4, [3.0] * 3)):
+        raw = serialize_message(_msg("base", names, pos, vel, eff))
+        assert len(raw) == len(serialize_message(first))
+        got = JointStateReader().read(raw)
+        memo = JointStateReader()
+        memo.read(serialize_message(first))
+        again = memo.read(raw)
+        assert memo.layout is not None and [a.tolist() for a in again[1:]] == [a.tolist() for a in got[1:]] \
+            == [pos, vel, eff]
+
+
 def test_reader_refuses_what_it_cannot_be_sure_of():
     raw = serialize_message(_msg("base", ["left_s0", "left_s1"], [], [], [1.0, 2.0]))
     raw = raw[:raw.index(np.array([1.0, 2.0]).tobytes()) + 16]    # without rmw_serialize's spare bytes

@@ -60,29 +60,40 @@ class JointStateReader:
     order, so it serves as a cache key for an already validated name list. The arrays are read-only
     float64 views into the buffer (valid while it lives).
 
-    A steady stream costs three comparisons: after a full read of a message with at most one
-    non-empty array, its *layout* is remembered (total length and every byte but the stamp and
-    the values: frame_id, names, the counts, padding); a message of the same length with the same
-    bytes there has the same fields at the same offsets (padding bytes are not guaranteed to be
-    zero: a change there only costs a full read).
+    A steady stream costs three comparisons (one more per further non-empty array): after a full
+    read, its *layout* is remembered (total length and every byte but the stamp and the values:
+    frame_id, names, the counts, padding); a message of the same length with the same bytes there
+    has the same fields at the same offsets (padding bytes are not guaranteed to be zero: a change
+    there only costs a full read).
     """
 
     __slots__ = ("_layout",)
 
     def __init__(self) -> None:
-        # (length, bytes from offset 12 to the values, name section, arrays with a placeholder at
-        #  the values' slot, slot, offset, count, bytes after the values)
-        self._layout: tuple[int, bytes, bytes, list[np.ndarray], int, int, int, bytes] | None = None
+        # (length, bytes from offset 12 to the first values, name section, arrays with a
+        #  placeholder at each non-empty slot, slot, offset, count of the first non-empty array,
+        #  bytes after the last values, further non-empty arrays as (slot, offset, count, offset
+        #  of the bytes between the previous values and these, those bytes))
+        self._layout: tuple[int, bytes, bytes, list[np.ndarray], int, int, int, bytes,
+                            tuple[tuple[int, int, int, int, bytes], ...]] | None = None
 
     def read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None:
         """The name section and the three arrays of ``buf``, or None when the bytes are not plain
         little-endian XCDR1 of a JointState (the caller then uses the full deserializer)."""
         lay = self._layout
         if lay is not None and len(buf) == lay[0] and buf.startswith(lay[1], 12) and buf.endswith(lay[7]):
-            arrays = lay[3].copy()
-            if lay[6]:
+            more = lay[8]
+            if not more:
+                arrays = lay[3].copy()
+                if lay[6]:
+                    arrays[lay[4]] = np.frombuffer(buf, "<f8", lay[6], lay[5])
+                return lay[2], arrays[0], arrays[1], arrays[2]
+            if all(buf.startswith(gap, at) for _, _, _, at, gap in more):
+                arrays = lay[3].copy()
                 arrays[lay[4]] = np.frombuffer(buf, "<f8", lay[6], lay[5])
-            return lay[2], arrays[0], arrays[1], arrays[2]
+                for slot, offset, count, _, _ in more:
+                    arrays[slot] = np.frombuffer(buf, "<f8", count, offset)
+                return lay[2], arrays[0], arrays[1], arrays[2]
         try:
             return self._read(buf)
         except (struct.error, ValueError, IndexError):
@@ -96,10 +107,12 @@ class JointStateReader:
 
     def values(self, buf: bytes) -> np.ndarray | None:
         """The one non-empty array of ``buf`` (a read-only view; empty if none) when ``buf`` has
-        the remembered :attr:`layout`, else None (then :meth:`read` it). The steady-stream path
-        without the name section and the tuple of :meth:`read`."""
+        the remembered :attr:`layout` with at most one non-empty array, else None (then
+        :meth:`read` it). The steady-stream path without the name section and the tuple of
+        :meth:`read`."""
         lay = self._layout
-        if lay is not None and len(buf) == lay[0] and buf.startswith(lay[1], 12) and buf.endswith(lay[7]):
+        if (lay is not None and not lay[8] and len(buf) == lay[0] and buf.startswith(lay[1], 12)
+                and buf.endswith(lay[7])):
             return np.frombuffer(buf, "<f8", lay[6], lay[5]) if lay[6] else _EMPTY
         return None
 
@@ -132,12 +145,16 @@ class JointStateReader:
             r += 8 * count
         # bytes after the values are ignored, as by rclpy: rmw_serialize sizes its buffer for the
         # worst-case alignment of empty arrays, so its output can end in unused bytes
-        if len(data) <= 1:
-            slot, offset, count = data[0] if data else (0, len(buf), 0)
-            # the placeholder (_EMPTY) at a non-empty slot is replaced by read() every time
-            template = [_EMPTY if i == slot and count else a for i, a in enumerate(arrays)]
-            self._layout = (len(buf), buf[12:offset], names, template, slot, offset, count,
-                            buf[offset + 8 * count:])
+        slot, offset, count = data[0] if data else (0, len(buf), 0)
+        more = []
+        after = offset + 8 * count                    # end of the previous values
+        for s, o, c in data[1:]:
+            more.append((s, o, c, after, buf[after:o]))
+            after = o + 8 * c
+        # the placeholder (_EMPTY) at a non-empty slot is replaced by read() every time
+        template = [_EMPTY if i in (d[0] for d in data) else a for i, a in enumerate(arrays)]
+        self._layout = (len(buf), buf[12:offset], names, template, slot, offset, count, buf[after:],
+                        tuple(more))
         return names, arrays[0], arrays[1], arrays[2]
 
 
