@@ -146,6 +146,7 @@ class DmpPlanner(LockstepNode):
         self._K_prev: np.ndarray | None = None
         # preallocated messages
         self._sp = JointTrajectory(joint_names=self._names, points=[JointTrajectoryPoint()])
+        self._sp_q = np.zeros(0)     # the positions of the newest setpoint [rad] (none yet: empty)
         self._k = JointState(name=self._names)
         self._p = JointState(name=["stiffness_indicator"])
         self._prog = JointState(name=["phase", "progress", "tracking_error", "time"])
@@ -339,9 +340,9 @@ class DmpPlanner(LockstepNode):
         self._last_tick = now
         excess = 0.0
         if self._state_fresh() and self.q_meas is not None:
-            sp_q = self._sp.points[0].positions
+            sp_q = self._sp_q
             if len(sp_q):
-                self.tracking_error = float(np.linalg.norm(np.asarray(sp_q) - self.q_meas))
+                self.tracking_error = float(np.linalg.norm(sp_q - self.q_meas))
                 excess = max(0.0, self.tracking_error - self.params["phase_stop_threshold"])
         out = self.skill.step(dt, excess)
         if not (np.isfinite(out.q).all() and np.isfinite(out.qd).all() and np.isfinite(out.k).all()):
@@ -354,19 +355,20 @@ class DmpPlanner(LockstepNode):
         kd = np.zeros_like(K) if self._K_prev is None else (K - self._K_prev) / dt
         self._K_prev = K
         stamp = now_msg.to_msg()
-        sp = self._sp
-        sp.header.stamp = stamp
-        pt = sp.points[0]
-        pt.positions = out.q.tolist()
-        pt.velocities = out.qd.tolist()
-        pt.accelerations = out.qdd.tolist()
+        self._sp_q = out.q.copy()
         elapsed = now - self.t_start
         from_start = (int(elapsed), int((elapsed % 1.0) * 1e9))
         alpha = self.skill.dmp.alpha_s
         progress = min(1.0, -math.log(max(out.s, 1e-300)) / alpha)
         if self.lockstep:   # the same bytes from templates (a message object costs ~0.1-0.2 ms here)
             self._publish_lockstep(stamp.sec, stamp.nanosec, out, K, kd, from_start, progress, elapsed)
-        else:
+        else:   # (lockstep: no message objects, their conversion in rclpy costs ~10 us per array)
+            sp = self._sp
+            sp.header.stamp = stamp
+            pt = sp.points[0]
+            pt.positions = out.q.tolist()
+            pt.velocities = out.qd.tolist()
+            pt.accelerations = out.qdd.tolist()
             pt.time_from_start = Duration(sec=from_start[0], nanosec=from_start[1])
             self.pub_setpoint.publish(sp)
             self._k.header.stamp = stamp

@@ -95,6 +95,12 @@ from rclpy.duration import Duration
 from std_srvs.srv import Trigger
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
+# the input checks run for every message (lockstep: several per step): ufunc reductions without
+# ndarray.all()/np.any()'s Python-level wrappers (~1-3 us each here), bounds computed once
+_all = np.logical_and.reduce
+_any = np.logical_or.reduce
+_STATE_LOWER = POSITION_LOWER - 1.0     # rad: a joint state beyond the limits by more is implausible
+_STATE_UPPER = POSITION_UPPER + 1.0
 
 
 class ImpedanceBridge(LockstepNode):
@@ -234,16 +240,24 @@ class ImpedanceBridge(LockstepNode):
         # ownership_check_rate) and the publisher GID of each message (GidTake's takes)
         self.owned: dict[str, OwnedInput] = {}
         subs: dict[str, Any] = {}
-        for key, msg_type, topic, cb, owner in (
-                ("setpoint", JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, "setpoint_owner"),
+        for key, msg_type, topic, cb, raw_cb, owner in (
+                ("setpoint", JointTrajectory, topics.PLAN_SETPOINT, self._on_setpoint, self._on_setpoint_raw,
+                 "setpoint_owner"),
                 ("plan_stiffness", JointState, topics.PLAN_STIFFNESS,
-                 functools.partial(self._on_stiffness, "plan_stiffness"), "stiffness_owner"),
+                 functools.partial(self._on_stiffness, "plan_stiffness"),
+                 functools.partial(self._on_stiffness_raw, "plan_stiffness"), "stiffness_owner"),
                 ("tele_stiffness", JointState, topics.STIFFNESS_JOINT,
-                 functools.partial(self._on_stiffness, "tele_stiffness"), "stiffness_owner")):
-            # rclpy 7.1.6's EventsExecutor (lockstep) fails on callbacks that take the message
-            # info ("SystemError: null argument to internal routine"): none there
-            callback: Any = (lambda m, cb=cb: cb(m, None)) if self.lockstep else cb
-            subs[key] = sub_node.create_subscription(msg_type, topic, callback, in_qos)
+                 functools.partial(self._on_stiffness, "tele_stiffness"),
+                 functools.partial(self._on_stiffness_raw, "tele_stiffness"), "stiffness_owner")):
+            if self.lockstep:
+                # as CDR bytes, read in place as in real time (rclpy's conversion of the setpoint
+                # and the stiffness cost ~15 us each per message here); rclpy 7.1.6's
+                # EventsExecutor fails on callbacks that take the message info ("SystemError:
+                # null argument to internal routine"): none there
+                subs[key] = sub_node.create_subscription(msg_type, topic, lambda raw, cb=raw_cb: cb(raw, None),
+                                                         in_qos, raw=True)
+            else:   # (taken as bytes by PolledInputs; the callback is never called by an executor)
+                subs[key] = sub_node.create_subscription(msg_type, topic, cb, in_qos)
             self.owned[key] = OwnedInput(self, topic, self.params[owner], subs[key],
                                          enabled=bool(self.params["ownership"]))
         stiffness_key = "tele_stiffness" if self.params["mode"] == "tele" else "plan_stiffness"
@@ -434,11 +448,11 @@ class ImpedanceBridge(LockstepNode):
 
     def _accept_state(self, q: np.ndarray, qd: np.ndarray, sec: int, nanosec: int, info: Any) -> None:
         """Validate and record one joint state (joint order of the bridge)."""
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        if not (_all(np.isfinite(q)) and _all(np.isfinite(qd))):
             self.reject("joint_states", "non-finite joint state")
             return
         # huge finite states would overflow K e + D ed to inf - inf = NaN: implausible -> rejected
-        if np.any(q < POSITION_LOWER - 1.0) or np.any(q > POSITION_UPPER + 1.0) or np.any(np.abs(qd) > 100.0):
+        if _any(q < _STATE_LOWER) or _any(q > _STATE_UPPER) or _any(np.abs(qd) > 100.0):
             self.reject("joint_states_range", "joint state > 1 rad beyond the joint limits or |qd| > 100 rad/s")
             return
         stamp = sec + 1e-9 * nanosec
@@ -509,10 +523,10 @@ class ImpedanceBridge(LockstepNode):
             return
         q = positions[idx]
         qd = velocities[idx] if len(velocities) else np.zeros(len(idx))
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        if not (_all(np.isfinite(q)) and _all(np.isfinite(qd))):
             self.reject("setpoint", "non-finite setpoint")
             return
-        if np.any(q < POSITION_LOWER) or np.any(q > POSITION_UPPER):
+        if _any(q < POSITION_LOWER) or _any(q > POSITION_UPPER):
             self.reject("setpoint_limits", "setpoint outside the joint limits: clamped")
             np.clip(q, POSITION_LOWER, POSITION_UPPER, out=q)
         stamp = sec + 1e-9 * nanosec
@@ -557,7 +571,7 @@ class ImpedanceBridge(LockstepNode):
             self.reject(key, "stiffness values must match the names")
             return
         k = values[idx]
-        if not np.isfinite(k).all():
+        if not _all(np.isfinite(k)):
             self.reject(key, "non-finite stiffness")
             return
         stamp = sec + 1e-9 * nanosec

@@ -25,6 +25,11 @@ import numpy as np
 
 from dmp_impedance.robot.stiffness_map import StiffnessMapping
 
+# the hot path (every control period) uses ufuncs with output buffers and reductions without
+# ndarray.all()'s / np.clip's Python-level wrappers (~1-3 us each here); np.clip(x, lo, hi) is
+# maximum then minimum, so the results are the same bit for bit
+_all = np.logical_and.reduce
+
 
 class JointImpedanceLaw:
     """Stateful joint impedance law with rate-limited, clamped stiffness (preallocated)."""
@@ -71,6 +76,9 @@ class JointImpedanceLaw:
         self._e = np.empty(n)
         self._ed = np.empty(n)
         self._tmp = np.empty(n)
+        self._step = np.empty(n)
+        self._nstep = np.empty(n)
+        self._neg_tau_max = -self.tau_max
         self.tau = np.zeros(n)
 
     def reset(self, k: np.ndarray | None = None) -> None:
@@ -80,14 +88,18 @@ class JointImpedanceLaw:
 
     def update_stiffness(self, k_cmd: np.ndarray, dt: float) -> np.ndarray:
         """Move ``K`` toward ``k_cmd`` by at most ``max_rate * dt``; clamp to the bounds."""
-        tmp = self._tmp
-        np.clip(k_cmd, self.k_min, self.k_max, out=tmp)
-        tmp -= self.K
-        step = self.max_rate * dt
-        np.clip(tmp, -step, step, out=tmp)
-        self.K += tmp
-        np.clip(self.K, self.k_min, self.k_max, out=self.K)
-        return self.K
+        tmp, step, nstep, K = self._tmp, self._step, self._nstep, self.K
+        np.maximum(k_cmd, self.k_min, out=tmp)
+        np.minimum(tmp, self.k_max, out=tmp)
+        tmp -= K
+        np.multiply(self.max_rate, dt, out=step)
+        np.negative(step, out=nstep)
+        np.maximum(tmp, nstep, out=tmp)
+        np.minimum(tmp, step, out=tmp)
+        K += tmp
+        np.maximum(K, self.k_min, out=K)
+        np.minimum(K, self.k_max, out=K)
+        return K
 
     def torque(self, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray,
                k_cmd: np.ndarray, dt: float, lead: float = 0.0) -> np.ndarray | None:
@@ -95,9 +107,8 @@ class JointImpedanceLaw:
         commanded stiffness ``k_cmd`` [N m/rad], control period ``dt`` [s] and ``lead`` = time
         since the setpoint's stamp [s]. Returns a view of the internal buffer, or ``None`` when
         any input is not finite."""
-        if not (np.isfinite(q).all() and np.isfinite(qd).all() and np.isfinite(q_d).all()
-                and np.isfinite(qd_d).all() and np.isfinite(k_cmd).all()
-                and math.isfinite(dt) and math.isfinite(lead)):
+        if not (math.isfinite(dt) and math.isfinite(lead) and _all(np.isfinite(q)) and _all(np.isfinite(qd))
+                and _all(np.isfinite(q_d)) and _all(np.isfinite(qd_d)) and _all(np.isfinite(k_cmd))):
             return None
         K = self.update_stiffness(k_cmd, dt)
         if self.fixed_damping is not None:
@@ -107,7 +118,7 @@ class JointImpedanceLaw:
                 inertia_diag = self.inertia_diag
                 assert inertia_diag is not None  # __init__: required without fixed damping
                 m = inertia_diag(q)
-                if np.isfinite(m).all():
+                if _all(np.isfinite(m)):
                     np.maximum(m, 1e-6, out=self.M)
             np.multiply(K, self.M, out=self.D)
             np.sqrt(self.D, out=self.D)
@@ -121,7 +132,8 @@ class JointImpedanceLaw:
         np.multiply(K, e, out=self.tau)
         ed *= self.D
         self.tau += ed
-        np.clip(self.tau, -self.tau_max, self.tau_max, out=self.tau)
+        np.maximum(self.tau, self._neg_tau_max, out=self.tau)
+        np.minimum(self.tau, self.tau_max, out=self.tau)
         return self.tau
 
 
