@@ -645,12 +645,12 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             pub = n % self._pub_every == 0
             if pub:
                 snap = self._snapshot()
-            elif self.lockstep:
-                snap = (sim.q.copy(), sim.qd.copy(), sim.tau_motor.copy())
+            elif self.lockstep:   # written under the lock: no copy of the state needed
+                self._fill_js(n, sim.q, sim.qd, sim.tau_motor)
         if pub:
             self._publish(n, snap)
         elif self.lockstep:
-            self._publish_js(n, *snap)
+            self._send_js()
         if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
             self._clock_listeners = (self.params["publish_clock"]
                                      and self.pub_clock.get_subscription_count() > 0)
@@ -781,13 +781,22 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         return (s.q.copy(), s.qd.copy(), s.tau_motor.copy(), s.tau_gravity.copy(), force, tstate)
 
     def _publish_js(self, n: int, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> None:
+        self._fill_js(n, q, qd, tau)
+        self._send_js()
+
+    def _fill_js(self, n: int, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> None:
+        """Write step ``n``'s stamp and the left arm's ``q`` [rad], ``qd`` [rad/s], ``tau`` [N m]
+        into the joint-state template (:meth:`_send_js` publishes it)."""
         li = self._left_idx
         js = self._js_out
         js.set_stamp(*self._stamp(n))
         js.blocks[0][li] = q
         js.blocks[1][li] = qd
         js.blocks[2][li] = tau
-        self.pub_js.publish(js.payload())
+
+    def _send_js(self) -> None:
+        """Publish the joint-state template as written by :meth:`_fill_js`."""
+        self.pub_js.publish(self._js_out.payload())
         self._note_js_wall(time.monotonic())
 
     def _note_js_wall(self, now: float) -> None:
