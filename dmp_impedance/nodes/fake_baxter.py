@@ -414,17 +414,20 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         return resp
 
     def _command(self, names: Sequence[str], resolved: Resolved | None,
-                 position: Sequence[float], velocity: Sequence[float], effort: Sequence[float]) -> None:
+                 position: Sequence[float], velocity: Sequence[float], effort: Sequence[float],
+                 ) -> tuple[int, Resolved] | None:
         """Validate (:class:`JointCommandCheck`) and apply one joint command (``resolved``: the
-        cached (index, mask) of names already validated, or None to resolve ``names``)."""
+        cached (index, mask) of names already validated, or None to resolve ``names``); the
+        applied command's (mode, (index, mask)), None when it was rejected."""
         if self._rejected_disabled():
-            return
+            return None
         checked = self._cmd_check.check(names, resolved, position, velocity, effort)
         if isinstance(checked, Rejection):
             self.reject(checked.key, checked.reason)
-            return
+            return None
         mode, resolved, values = checked
         self._apply_command(mode, resolved, values)
+        return mode, resolved
 
     def _rejected_disabled(self) -> bool:
         """Reject (counted) a joint command that comes while the robot is disabled or stopped."""
@@ -755,16 +758,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         view = reader.read(raw)
         resolved = None if view is None else self._cmd_check.by_cdr.get(view[0])
         if view is not None and resolved is not None:
-            if self._rejected_disabled():
-                return
-            checked = self._cmd_check.check((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]
-            if isinstance(checked, Rejection):
-                self.reject(checked.key, checked.reason)
-                return
-            # a stream of commands with this CDR layout (JointStateReader.values) has these names,
-            # this mode and these lengths: only the values remain to check
-            self._cmd_plan = (reader.layout, checked[0], checked[1])
-            self._apply_command(*checked)
+            applied = self._command((), resolved, view[1], view[2], view[3])  # type: ignore[arg-type]  # arrays
+            if applied is not None:
+                # a stream of commands with this CDR layout (JointStateReader.values) has these
+                # names, this mode and these lengths: only the values remain to check
+                self._cmd_plan = (reader.layout, *applied)
             return
         msg = self.deserialize_or_reject(raw, JointState, "malformed", "joint command")
         if msg is None:

@@ -842,11 +842,6 @@ def _ms(seconds: float) -> str:
     return f"{seconds * 1e3:.3f}"
 
 
-def _stamp_s(msg: Any) -> float:
-    """header.stamp of ``msg`` [s]."""
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-
-
 def main(argv: list[str] | None = None) -> None:
     sys.exit(run_node(ImpedanceBridge, argv))
 
