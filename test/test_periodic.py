@@ -11,7 +11,7 @@ from dmp_impedance.nodes.periodic import LATENESS_WINDOW, PeriodicLoop
 
 def test_lateness_is_recorded_per_wakeup_and_never_negative() -> None:
     loop = PeriodicLoop(0.001)
-    assert math.isnan(loop.lateness_percentile(99))
+    assert math.isnan(loop.lateness_percentiles((99.0,))[0])
     loop.anchor()
     for _ in range(50):
         loop.wait()
@@ -20,7 +20,7 @@ def test_lateness_is_recorded_per_wakeup_and_never_negative() -> None:
     # time.sleep never returns before its deadline, and a skipped period's lateness is measured
     # from the deadline of the period actually run: every value is >= 0
     assert np.all(late >= 0.0)
-    assert loop.lateness_percentile(0) == late.min() and loop.lateness_percentile(100) == late.max()
+    assert tuple(loop.lateness_percentiles((0.0, 100.0))) == (late.min(), late.max())
 
 
 def test_a_stall_skips_the_periods_already_past_and_counts_them() -> None:
@@ -42,7 +42,7 @@ def test_the_lateness_window_is_a_ring() -> None:
     for _ in range(LATENESS_WINDOW + 10):
         loop.wait()
     assert loop.wakeups == LATENESS_WINDOW + 10
-    assert np.isfinite(loop.lateness_percentile(50))
+    assert np.isfinite(loop.lateness_percentiles((50.0,))[0])
 
 
 def test_the_work_of_each_period_is_recorded_from_its_wake_up_to_the_next_wait() -> None:

@@ -155,11 +155,6 @@ class PeriodicLoop:
         self.lateness[self.wakeups % LATENESS_WINDOW] = self._woke - (self.t0 + self.n * self.period)
         self.wakeups += 1
 
-    def lateness_percentile(self, q: float) -> float:
-        """The ``q``-th percentile of the wake-up lateness over the newest periods [s] (NaN
-        before the first)."""
-        return float(self.percentiles((q,))[0][0])
-
     def percentiles(self, qs: tuple[float, ...] = (50.0, 99.0)) -> tuple[np.ndarray, np.ndarray]:
         """(wake-up lateness, work time) at the percentiles ``qs`` over the newest periods
         [s], each an array like ``qs`` (NaN before the first period; the work time of a
