@@ -380,7 +380,8 @@ class ImpedanceBridge(LockstepNode):
         return ""
 
     def _check_ownership(self) -> None:
-        """The ownership timer: the inputs' publishers from the graph; a status on a change."""
+        """The ownership check (lockstep: its timer; real time: the graph chore): the inputs'
+        publishers from the graph; a status on a change (real time: a status chore, in steps)."""
         changed = False
         # no bridge lock: Ownership is thread-safe itself (the service thread refreshes it too)
         for o in self._owned_inputs():
@@ -390,7 +391,10 @@ class ImpedanceBridge(LockstepNode):
                 if o.own.held:
                     self.get_logger().warning(f"{o.own.hold_reason} (owner {o.own.owner_node or 'none'}, "
                                               f"{o.own.intruders} intruders so far): its messages are ignored")
-            self._publish_status()
+            if self.lockstep:
+                self._publish_status()
+            else:
+                self._want_status = True
 
     def _from_owner(self, key: str, info: Any) -> bool:
         """Per message: whether it comes from the owner of input ``key`` (else dropped)."""
