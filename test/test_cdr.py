@@ -35,6 +35,14 @@ def _same(a: np.ndarray, b) -> bool:
     return np.array_equal(np.asarray(a, dtype="<f8").view("<u8"), np.asarray(b, dtype="<f8").view("<u8"))
 
 
+def _name_section(frame_id: str, names) -> bytes:
+    """The name section a fresh JointStateReader reads from another JointState with ``names``
+    (other frame_id, stamp and values)."""
+    view = JointStateReader().read(serialize_message(_msg(frame_id, list(names), [1.0], [], [], 1, 2)))
+    assert view is not None
+    return view[0]
+
+
 @settings(max_examples=300, deadline=None)
 @given(frame_id=_text, names=st.lists(_text, max_size=8), pos=_floats, vel=_floats, eff=_floats,
        sec=st.integers(-2**31, 2**31 - 1), nanosec=st.integers(0, 2**32 - 1))
@@ -49,8 +57,7 @@ def test_reader_agrees_with_rclpy_on_any_joint_state(frame_id, names, pos, vel, 
         section, p, v, e = view
         assert _same(p, ref.position) and _same(v, ref.velocity) and _same(e, ref.effort)
         # the name section depends on the names only (not on padding, frame_id or values)
-        other = serialize_message(_msg(frame_id + "x", list(ref.name), [1.0], [], [], 1, 2))
-        assert JointStateReader().read(other)[0] == section
+        assert _name_section(frame_id + "x", ref.name) == section
 
 
 def test_name_sections_differ_for_different_names_and_the_memo_never_mixes_streams():
@@ -188,8 +195,7 @@ def test_trajectory_reader_agrees_with_rclpy_on_any_trajectory(frame_id, names, 
         first = ref.points[0] if ref.points else JointTrajectoryPoint()
         assert _same(p, first.positions) and _same(v, first.velocities)
         # the name section depends on the names only, and is the JointState reader's for them
-        other = serialize_message(_msg(frame_id + "x", list(ref.joint_names), [1.0], [], [], 1, 2))
-        assert JointStateReader().read(other)[0] == section
+        assert _name_section(frame_id + "x", ref.joint_names) == section
 
 
 def test_trajectory_reader_memo_follows_the_counts_and_refuses_what_it_cannot_be_sure_of():
