@@ -23,6 +23,7 @@ fake_baxter:
     stall_time: 0.5                # s
     steps_per_wake: 20             # at most this many physics steps per thread wake-up
     realtime_priority: 0           # 1..99: SCHED_FIFO physics thread (needs CAP_SYS_NICE)
+    cpu_wakeup_latency_us: 0   # PM QoS request held while running: idle CPUs poll (needs root, else warned); -1 = none
     max_lag: 0.1                   # s
     marker_rate: 30.0              # Hz, /robot/markers (0 = off; docs/FAKE_BAXTER.md#markers)
     marker_stiffness_topic: /dmp/stiffness   # joint stiffness behind the ellipsoid in torque mode

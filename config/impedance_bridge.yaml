@@ -16,6 +16,7 @@ impedance_bridge:
     controller_joints: [left_s0, left_s1, left_e0, left_e1, left_w0, left_w1, left_w2]  # the controller's order
     joint_states_topic: /robot/joint_states
     realtime_priority: 50   # 1..99: SCHED_FIFO control thread (needs CAP_SYS_NICE, else warned); 0 = normal
+    cpu_wakeup_latency_us: 0   # PM QoS request held while running: idle CPUs poll (needs root, else warned); -1 = none
     status_rate: 10.0       # Hz: /impedance_bridge/status (also on every state change)
     gap_log_threshold: 0.05 # s: input receive gaps longer than this are logged (with their cause)
     lockstep: false         # deterministic lockstep with fake_baxter (docs/LOCKSTEP.md)

@@ -61,6 +61,7 @@ stiffness_estimator:
     stale_s: 0.1
     # SCHED_FIFO priority of the chunk thread and the Fast DDS receive threads (0 = normal; needs CAP_SYS_NICE, else warned)
     realtime_priority: 50
+    cpu_wakeup_latency_us: 0   # PM QoS request held while running: idle CPUs poll (needs root, else warned); -1 = none
     # publish /emg/envelope chunks
     publish_envelope: true
     # status publication period (also on every state change) [s] range [0.01, 10.0]

@@ -2,6 +2,7 @@
 torque mode, goal validation at run time, bad input on the setpoint stream, and watchdogs."""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
@@ -10,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dmp_impedance.nodes.cpu_wakeup import PM_QOS_DEVICE
 from dmp_impedance.testing.probe import ProbeNode
-from dmp_impedance.testing.processes import executable, start_process
+from dmp_impedance.testing.processes import executable, open_files, start_process
 
 LEFT = ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
 
@@ -94,6 +96,10 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
     probe = Probe(int(ros_env["ROS_DOMAIN_ID"]))
     try:
         probe.spin(20.0, until=lambda: len(probe.states) > 20)
+        # fake_baxter and the bridge hold the CPU wake-up latency request (default 0) where the
+        # device may be written (root, as in CI), the planner none
+        writable = os.access(PM_QOS_DEVICE, os.W_OK)
+        assert [PM_QOS_DEVICE in open_files(p.pid) for p in procs] == [writable, writable, False]
         # the goal file was applied; bad run-time goals are rejected with a reason, goal kept
         assert probe.get_params("dmp_planner", "stiffness_goal", "goal_label") == [[0.9], "p=0.9"]
         for bad, word in [({"stiffness_goal": [1.5]}, "bounds"), ({"stiffness_goal": [0.5, 0.5]}, "value"),
@@ -170,6 +176,7 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
 
     mapping = load_mapping()
     bridge = start_process([executable("impedance_bridge"), "--ros-args", "-p", "mode:=tele",
+                            "-p", "cpu_wakeup_latency_us:=-1",
                             "-p", "damping:=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]"], ros_env, tmp_path / "bridge.log")
     probe = Probe(int(ros_env["ROS_DOMAIN_ID"]))
     js = probe.node.create_publisher(JointState, "/robot/joint_states", STREAM_QOS)
@@ -191,6 +198,7 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
             probe.spin(0.01)
         assert len(probe.commands) > 50, (tmp_path / "bridge.log").read_text()
         np.testing.assert_allclose(probe.commands[-1], k_live * dq, rtol=1e-9, atol=1e-12)
+        assert PM_QOS_DEVICE not in open_files(bridge.pid)   # cpu_wakeup_latency_us:=-1: no request
     finally:
         probe.close()
         codes = stop([bridge])

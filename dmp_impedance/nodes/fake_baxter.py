@@ -55,6 +55,7 @@ from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cdr
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
+from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, CpuWakeupLatency
 from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.owned_input import OwnedInput
@@ -158,6 +159,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         Param("realtime_priority", 0, "SCHED_FIFO priority of the physics thread (1..99; 0 = normal "
               "scheduling). Needs CAP_SYS_NICE (root or rtprio limits); on failure a warning, normal "
               "scheduling", min=0, max=99, read_only=True),
+        CPU_WAKEUP_PARAM,
         Param("max_lag", 0.1, "if the physics falls this far behind the wall clock it skips ahead "
               "(counted as overruns)", min=0.005, max=10.0, unit="s"),
         Param("lockstep", False, "deterministic lockstep (dmp_impedance.lockstep): a step is computed only "
@@ -197,6 +199,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         after another, with no wake-up of another thread or process in between."""
         super().__init__()
         p = self.params
+        self.cpu_wakeup = CpuWakeupLatency(int(p["cpu_wakeup_latency_us"]), self.get_logger(), self.NODE_NAME)
         self._physics_nodes = (self, *physics_nodes) if physics_nodes else ()
         if physics_nodes and not p["lockstep"]:
             raise ParameterError("fake_baxter composed with other nodes (physics_nodes) runs only in lockstep")
@@ -970,6 +973,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if self._gid_take is not None:
             self._gid_take.close()
         self.command_node.destroy_node()
+        self.cpu_wakeup.close()
 
 
 def physics_alive(node: FakeBaxter) -> bool:

@@ -80,6 +80,7 @@ from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatc
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
+from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, CpuWakeupLatency
 from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.polled_inputs import PolledInputs
@@ -141,6 +142,7 @@ class ImpedanceBridge(LockstepNode):
         Param("realtime_priority", 50, "1..99: the control thread runs SCHED_FIFO at this priority (as "
               "ros2_control_node's loop; needs CAP_SYS_NICE or an rtprio limit, else a warning and normal "
               "scheduling); 0 = normal scheduling", min=0, max=99, read_only=True),
+        CPU_WAKEUP_PARAM,
         Param("status_rate", 10.0, "rate of /impedance_bridge/status (also sent on every state change)",
               min=0.1, max=100.0, unit="Hz", read_only=True),
         Param("gap_log_threshold", 0.05, "an input receive gap longer than this is logged and counted",
@@ -179,6 +181,8 @@ class ImpedanceBridge(LockstepNode):
 
     def __init__(self) -> None:
         super().__init__()
+        self.cpu_wakeup = CpuWakeupLatency(int(self.params["cpu_wakeup_latency_us"]), self.get_logger(),
+                                           self.NODE_NAME)
         self.names = list(JOINT_NAMES)
         try:
             self.mapping = mapping_for_joints(load_mapping(self.params["mapping_file"] or None), self.names)
@@ -719,6 +723,7 @@ class ImpedanceBridge(LockstepNode):
         print(f"[impedance_bridge] sent {self.commands_sent} torque commands; control periods skipped "
               f"{self.periods_skipped} ({self.periods_skipped_commanding} after the first command){late}; "
               f"rejected inputs: {rejected}", file=sys.stderr, flush=True)
+        self.cpu_wakeup.close()
 
     def _on_timer(self) -> tuple[bytes | None, bool]:
         """One control period (called with the lock held): (torque command bytes to publish or
@@ -808,6 +813,7 @@ class ImpedanceBridge(LockstepNode):
             "k": ",".join(f"{v:.4g}" for v in k), "q_hold": ",".join(f"{v:.6f}" for v in q_hold),
             "owner": owners[0], "stiffness_owner": owners[1], "intruders": owners[2],
             "foreign_dropped": owners[3], "owner_releases": owners[4],
+            "cpu_wakeup_latency_us": self.cpu_wakeup.microseconds if self.cpu_wakeup.held else "none",
         }
         for key, age, count, gaps, longest, causes in watches:
             vals[f"{key}.age_s"] = round(age, 4) if math.isfinite(age) else "inf"

@@ -37,6 +37,7 @@ from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
 from dmp_impedance.nodes.params import Param, ParameterError
+from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, CpuWakeupLatency
 from dmp_impedance.nodes.periodic import realtime_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
@@ -170,6 +171,7 @@ class StiffnessEstimatorNode(LockstepNode):
         Param("realtime_priority", 50, "1..99: the thread that runs the chunk callbacks and this process's "
               "Fast DDS receive threads run SCHED_FIFO at this priority (needs CAP_SYS_NICE, else a warning "
               "and normal scheduling; docs/REALTIME.md); 0 = normal scheduling", min=0, max=99, read_only=True),
+        CPU_WAKEUP_PARAM,
         Param("publish_envelope", True, "publish /emg/envelope chunks"),
         Param("status_period_s", 0.1, "status publication period (also on every state change)",
               min=0.01, max=10.0, unit="s"),
@@ -177,6 +179,8 @@ class StiffnessEstimatorNode(LockstepNode):
 
     def __init__(self) -> None:
         super().__init__()
+        self.cpu_wakeup = CpuWakeupLatency(int(self.params["cpu_wakeup_latency_us"]), self.get_logger(),
+                                           self.NODE_NAME)
         if not self.lockstep:
             # run_node spins this node in the thread that constructs it; the chunks reach it
             # through the Fast DDS receive threads, which exist once the node does
@@ -516,6 +520,9 @@ class StiffnessEstimatorNode(LockstepNode):
                                message=level if not reasons else f"{level}: {'; '.join(reasons)}",
                                hardware_id="emg", values=key_values(values))
         self.status_pub.publish(msg)
+
+    def close(self) -> None:
+        self.cpu_wakeup.close()
 
 
 def main() -> None:

@@ -28,6 +28,23 @@ def start_process(args: list[str], env: dict[str, str], log: Path) -> subprocess
                             start_new_session=True)
 
 
+def open_files(pid: int) -> set[str]:
+    """The paths of the files process ``pid`` holds open (its ``/proc/<pid>/fd`` links; empty
+    when it has ended)."""
+    fd_dir = Path(f"/proc/{pid}/fd")
+    paths: set[str] = set()
+    try:
+        entries = list(fd_dir.iterdir())
+    except OSError:
+        return paths
+    for fd in entries:
+        try:
+            paths.add(os.readlink(fd))
+        except OSError:   # closed meanwhile
+            continue
+    return paths
+
+
 def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
     """Send ``sig`` to the process; SIGKILL its process group if it is still running after
     ``timeout`` s; return the exit code."""
