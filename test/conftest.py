@@ -95,11 +95,13 @@ REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_n
 #: the collection order: groups of modules (in the listed order inside a group); the modules
 #: named nowhere (no nodes, seconds each) go where None is
 #: (pytest-xdist hands each worker one module, then the next one whenever its module has at most
-#: two tests left: the first worker starts test_faults, the second test_cut_prediction (the
-#: longest without nodes, ~65 s) and then test_fuzz, while the first goes on with the others)
-ORDER = (EXCLUSIVE + ("test_cut_prediction",) + FUZZ,
+#: two tests left: the first worker starts test_faults, the second runs the modules without a
+#: lock meanwhile (test_cut_prediction and the others, ~45 s together against test_faults' ~46 s,
+#: measured 2026-12-17) and then test_fuzz, while the first goes on with the LOCKSTEP modules,
+#: which may run beside test_fuzz)
+ORDER = (EXCLUSIVE + ("test_cut_prediction",),
          ("test_demo_inputs", "test_several_demos", "test_security", None),
-         LOCKSTEP[:1] + REALTIME[:2] + LOCKSTEP[1:] + REALTIME[2:])
+         FUZZ + LOCKSTEP[:1] + REALTIME[:2] + LOCKSTEP[1:] + REALTIME[2:])
 
 
 def _xdist_worker() -> bool:
