@@ -43,7 +43,8 @@ POSITION_MODE = 1
 VELOCITY_MODE = 2
 TORQUE_MODE = 3
 MODE_NAMES = {POSITION_MODE: "position", VELOCITY_MODE: "velocity", TORQUE_MODE: "torque"}
-_any = np.logical_or.reduce     # ndarray.any() without its Python-level wrapper (hot loop)
+_NONE_PAST = bytes(2 * N_JOINTS)   # the bytes of the walls' (upper, lower) masks with no joint past a limit
+_NONE_SATURATED = bytes(N_JOINTS)  # the bytes of the saturation mask with no joint saturated
 
 
 class ContactModel(Protocol):
@@ -130,11 +131,18 @@ class ArmSimulator:
         self._kt = np.zeros(n)
         self._ct = np.zeros(n)
         self._sat = np.zeros(n, dtype=bool)
-        self._pen_hi = np.zeros(n, dtype=bool)
-        self._pen_lo = np.zeros(n, dtype=bool)
+        # the upper- and lower-wall masks in one buffer: one bytes comparison tells whether any
+        # joint is past a limit (hot loop: ~0.1 us against ~1 us for logical_or + any)
+        self._pen = np.zeros(2 * n, dtype=bool)
+        self._pen_hi = self._pen[:n]
+        self._pen_lo = self._pen[n:]
         self._lo = POSITION_LOWER.copy()
         self._hi = POSITION_UPPER.copy()
         self._zeros = np.zeros(n)
+        #: dt in every element: a ufunc on two arrays skips the conversion of a Python float (the
+        #: same products to the bit)
+        self._dtv = np.full(n, self.dt)
+        self._inv_dtv = np.full(n, 1.0 / self.dt)
         self._damp = np.asarray(self.p.damping, dtype=float).copy()
         self._kp = np.asarray(self.p.kp, dtype=float).copy()
         self._kd = np.asarray(self.p.kd, dtype=float).copy()
@@ -272,10 +280,9 @@ class ArmSimulator:
         pen_hi: np.ndarray | None = None
         pen_lo = self._pen_lo
         if self.p.walls:
-            np.greater(q, self._hi, out=self._pen_hi)
-            np.less(q, self._lo, out=self._pen_lo)
-            np.logical_or(self._pen_hi, self._pen_lo, out=self._sat)
-            if _any(self._sat):
+            np.greater(q, self._hi, self._pen_hi)
+            np.less(q, self._lo, self._pen_lo)
+            if self._pen.tobytes() != _NONE_PAST:
                 pen_hi = self._pen_hi
                 self.wall_hits += 1
         key_walls = None if pen_hi is None else (pen_hi.tobytes(), pen_lo.tobytes(), (qd > 0.0).tobytes())
@@ -287,15 +294,15 @@ class ArmSimulator:
                 np.multiply(self._vmax, self.speed_ratio * dt, out=self._vstep)
                 np.negative(self._vstep, out=self._nvstep)
                 self._vstep_ratio = self.speed_ratio
-            np.subtract(self.q_cmd, q_ref, out=tmp)
+            np.subtract(self.q_cmd, q_ref, tmp)
             np.minimum(tmp, self._vstep, out=tmp)
             np.maximum(tmp, self._nvstep, out=tmp)
-            q_ref += tmp
-            np.multiply(tmp, 1.0 / dt, out=qd_ref)
+            np.add(q_ref, tmp, q_ref)
+            np.multiply(tmp, self._inv_dtv, qd_ref)
             tau.fill(0.0)
         elif mode == VELOCITY_MODE:
-            np.multiply(self.v_cmd, dt, out=tmp)
-            q_ref += tmp
+            np.multiply(self.v_cmd, self._dtv, tmp)
+            np.add(q_ref, tmp, q_ref)
             np.minimum(q_ref, self._hi, out=q_ref)
             np.maximum(q_ref, self._lo, out=q_ref)
             qd_ref[:] = self.v_cmd
@@ -304,12 +311,13 @@ class ArmSimulator:
             np.minimum(self.tau_cmd, self._effort, out=tau)
             np.maximum(tau, self._neffort, out=tau)
         # --- gravity compensation (its own channel, not clipped)
-        if self.t - self.t_suppress > self.p.suppress_timeout:
+        grav = self.t - self.t_suppress > self.p.suppress_timeout
+        if grav:
             self.tau_gravity[:] = pin.computeGeneralizedGravity(self.model, self.data, q)
-            tau += self.tau_gravity
+            np.add(tau, self.tau_gravity, tau)
         elif self._grav_applied:
             self.tau_gravity.fill(0.0)
-        self._grav_applied = self.t - self.t_suppress > self.p.suppress_timeout
+        self._grav_applied = grav
         # --- task contact (explicit)
         if self.contact is not None:
             ext = self.contact.joint_torque(q, qd, self.t, dt)
@@ -324,8 +332,8 @@ class ArmSimulator:
         # --- implicit diagonal elements: damping + controller PD + limit walls
         kt, ct = self._kt, self._ct
         if mode != TORQUE_MODE:
-            np.multiply(kt, q_ref, out=self._Kr)
-            np.multiply(ct, qd_ref, out=self._Cw)
+            np.multiply(kt, q_ref, self._Kr)
+            np.multiply(ct, qd_ref, self._Cw)
             if pen_hi is not None:
                 self._Kr += self._Kw
                 self._q_save[:] = q
@@ -363,14 +371,14 @@ class ArmSimulator:
         if mode != TORQUE_MODE:
             # controller torque actually applied (implicit: evaluated at the new state)
             ctrl = self.tau_ctrl
-            np.subtract(q_ref, q, out=ctrl)
-            ctrl *= kt
-            np.subtract(qd_ref, qd, out=tmp2)
-            tmp2 *= ct
-            ctrl += tmp2
-            np.abs(ctrl, out=tmp2)
-            np.greater(tmp2, self._effort, out=self._sat)
-            if _any(self._sat):
+            np.subtract(q_ref, q, ctrl)
+            np.multiply(ctrl, kt, ctrl)
+            np.subtract(qd_ref, qd, tmp2)
+            np.multiply(tmp2, ct, tmp2)
+            np.add(ctrl, tmp2, ctrl)
+            np.abs(ctrl, tmp2)
+            np.greater(tmp2, self._effort, self._sat)
+            if self._sat.tobytes() != _NONE_SATURATED:
                 # effort saturation: redo with the saturated joints' controller explicit
                 sat = self._sat.copy()
                 lim = np.clip(ctrl, -self._effort, self._effort)
@@ -389,12 +397,16 @@ class ArmSimulator:
                 ctrl[sat] = lim[sat]
                 self.saturations += 1
                 self._gain_key = None          # restore the unsaturated gains next step
-            np.add(ctrl, self.tau_gravity, out=self.tau_motor)
+            np.add(ctrl, self.tau_gravity, self.tau_motor)
         else:
             if self._ctrl_nonzero:
                 self.tau_ctrl.fill(0.0)
             # tau holds clipped user + gravity comp + contact; the motors apply the first two
-            np.subtract(tau, self.tau_ext if self._ext_applied else self._zeros, out=self.tau_motor)
+            # (without contact a copy: tau - 0.0 is tau to the bit, -0.0 included)
+            if self._ext_applied:
+                np.subtract(tau, self.tau_ext, self.tau_motor)
+            else:
+                self.tau_motor[:] = tau
         self._ctrl_nonzero = mode != TORQUE_MODE
         if pen_hi is not None:
             kw, cw = self.p.wall_stiffness, self.p.wall_damping
@@ -409,35 +421,34 @@ class ArmSimulator:
 
     def _implicit_step(self, tau_explicit: np.ndarray) -> None:
         """qd += dt a, q += dt qd with a from ABA on armature + dt (C + dt K) (see module doc)."""
-        dt = self.dt
         q, qd, tmp, tmp3 = self.q, self.qd, self._tmp2, self._tmp3
         # spring-damper torque evaluated explicitly at (q + dt qd, qd); the implicit part is the armature
-        np.multiply(qd, dt, out=tmp)
-        tmp += q
-        tmp *= self._K
-        np.subtract(self._Kr, tmp, out=tmp)
-        tmp += self._Cw
-        np.multiply(self._C, qd, out=tmp3)
-        tmp -= tmp3
-        tmp += tau_explicit
+        np.multiply(qd, self._dtv, tmp)
+        np.add(tmp, q, tmp)
+        np.multiply(tmp, self._K, tmp)
+        np.subtract(self._Kr, tmp, tmp)
+        np.add(tmp, self._Cw, tmp)
+        np.multiply(self._C, qd, tmp3)
+        np.subtract(tmp, tmp3, tmp)
+        np.add(tmp, tau_explicit, tmp)
         self._integrate(tmp)
 
     def _damped_step(self, tau_explicit: np.ndarray) -> None:
         """:meth:`_implicit_step` with K = 0, K r = 0, C w = 0 (torque mode, no wall): the explicit
         torque is ``tau - C qd`` (bit-identical to the general form with those zeros)."""
         tmp, tmp3 = self._tmp2, self._tmp3
-        np.multiply(self._C, self.qd, out=tmp3)
-        np.subtract(tau_explicit, tmp3, out=tmp)
+        np.multiply(self._C, self.qd, tmp3)
+        np.subtract(tau_explicit, tmp3, tmp)
         self._integrate(tmp)
 
     def _integrate(self, tau: np.ndarray) -> None:
         """a = ABA(q, qd, tau) on the current armature; qd += dt a; q += dt qd (in place)."""
-        dt, q, qd, tmp3 = self.dt, self.q, self.qd, self._tmp3
+        dtv, q, qd, tmp3 = self._dtv, self.q, self.qd, self._tmp3
         a = pin.aba(self.model, self.data, q, qd, tau)
-        np.multiply(a, dt, out=tmp3)
-        qd += tmp3
-        np.multiply(qd, dt, out=tmp3)
-        q += tmp3
+        np.multiply(a, dtv, tmp3)
+        np.add(qd, tmp3, qd)
+        np.multiply(qd, dtv, tmp3)
+        np.add(q, tmp3, q)
 
     # ------------------------------------------------------------------ energy (tests)
     def energy(self) -> float:
