@@ -55,7 +55,7 @@ from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cdr
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
-from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread
+from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread, percentiles_of
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.raw_take import GID_AVAILABLE, GidTake, take_serialized
@@ -939,7 +939,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             return math.nan
         periods = self._js_period[:min(self._js_count - 1, len(self._js_period))]   # (order: irrelevant)
         nominal = self._pub_every * self.sim.dt / float(self.params["real_time_factor"])
-        return float(np.percentile(np.abs(periods - nominal), 99))
+        # np.percentile's value by one partition (percentiles_of): the physics thread computes it
+        # for every /robot/state
+        return float(percentiles_of(np.abs(periods - nominal), (99.0,))[0])
 
     def _publish_enabled(self) -> None:
         self.pub_enabled.publish(Bool(data=bool(self.sim.enabled)))

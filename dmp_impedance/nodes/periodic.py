@@ -164,21 +164,22 @@ class PeriodicLoop:
     def lateness_percentiles(self, qs: tuple[float, ...] = (50.0, 99.0)) -> np.ndarray:
         """The wake-up lateness at the percentiles ``qs`` over the newest periods [s] (NaN
         before the first period)."""
-        return _percentiles(self.lateness[:min(self.wakeups, LATENESS_WINDOW)], qs)
+        return percentiles_of(self.lateness[:min(self.wakeups, LATENESS_WINDOW)], qs)
 
     def work_percentiles(self, qs: tuple[float, ...] = (50.0, 99.0)) -> np.ndarray:
         """The work time at the percentiles ``qs`` over the newest ended periods [s] (NaN
         before the first ended)."""
-        return _percentiles(self.work[:min(max(self.wakeups - 1, 0), LATENESS_WINDOW)], qs)
+        return percentiles_of(self.work[:min(max(self.wakeups - 1, 0), LATENESS_WINDOW)], qs)
 
 
-def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
+def percentiles_of(values: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
     """``np.percentile(values, qs)`` (its default, linear method: the value at rank
     ``(n - 1) q / 100``, interpolated between its two neighbours), NaN for each when empty.
 
     By one ``np.partition`` on the needed ranks: the same values, in about 60 % of
     ``np.percentile``'s time on 4096 values (measured here: 120 against 196 us), which the
-    bridge's control thread spends once per status."""
+    bridge's control thread spends once per status (fake_baxter's physics thread: the
+    joint_states jitter p99 of each /robot/state)."""
     n = len(values)
     if not n:
         return np.full(len(qs), np.nan)
