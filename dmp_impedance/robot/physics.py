@@ -148,6 +148,8 @@ class ArmSimulator:
         self._kd = np.asarray(self.p.kd, dtype=float).copy()
         self._effort = np.asarray(self.p.effort_limit, dtype=float).copy()
         self._vmax = np.asarray(self.p.velocity_limit, dtype=float).copy()
+        self._nvmax = -self._vmax
+        self._cmd_clip = np.zeros(n)                  # command(): the clipped targets
         self._q_save = np.zeros(n)
         self._qd_save = np.zeros(n)
         self._Kw = np.zeros(n)
@@ -194,10 +196,17 @@ class ArmSimulator:
                 self.v_cmd[:] = 0.0
             self.tau_cmd[:] = 0.0
             self.mode = mode
+        # np.clip(values, lo, hi) is maximum then minimum (the same values to the bit), here
+        # without np.clip's ~4 us of Python-level dispatch and its temporaries (up to 1 kHz)
+        clipped = self._cmd_clip
         if mode == POSITION_MODE:
-            np.copyto(self.q_cmd, np.clip(values, self._lo, self._hi), where=mask)
+            np.maximum(values, self._lo, out=clipped)
+            np.minimum(clipped, self._hi, out=clipped)
+            np.copyto(self.q_cmd, clipped, where=mask)
         elif mode == VELOCITY_MODE:
-            np.copyto(self.v_cmd, np.clip(values, -self._vmax, self._vmax), where=mask)
+            np.maximum(values, self._nvmax, out=clipped)
+            np.minimum(clipped, self._vmax, out=clipped)
+            np.copyto(self.v_cmd, clipped, where=mask)
         elif mode == TORQUE_MODE:
             np.copyto(self.tau_cmd, values, where=mask)
         else:
