@@ -58,6 +58,10 @@ class _Uint8Array(ctypes.Structure):            # rcutils_uint8_array_t = rcl_se
                 ("buffer_capacity", ctypes.c_size_t), ("allocator", _Allocator)]
 
 
+class _Uint8ArrayHead(ctypes.Structure):        # the same struct's first fields, the buffer as an address
+    _fields_ = [("buffer", ctypes.c_void_p), ("buffer_length", ctypes.c_size_t)]
+
+
 class _Gid(ctypes.Structure):                   # rmw_gid_t (Jazzy: 16 bytes of data)
     _fields_ = [("implementation_identifier", ctypes.c_char_p), ("data", ctypes.c_uint8 * _GID_SIZE)]
 
@@ -113,9 +117,13 @@ class GidTake:
         self._info = _MessageInfo()
         self._buf_ref = ctypes.byref(self._buf)
         self._info_ref = ctypes.byref(self._info)
-        #: address of the 16 GID bytes inside the reused message info (read by :meth:`drain`)
-        self._gid_at = (ctypes.addressof(self._info) + _MessageInfo.publisher_gid.offset
-                        + _Gid.data.offset)
+        # for :meth:`drain`: the 16 GID bytes inside the reused message info as a char array
+        # (``.raw`` copies them out without a foreign-function call), and the buffer's address
+        # and length as plain integers (no pointer object per message; rmw may reallocate the
+        # buffer, so both are read after every take)
+        self._gid = (ctypes.c_char * _GID_SIZE).from_address(
+            ctypes.addressof(self._info) + _MessageInfo.publisher_gid.offset + _Gid.data.offset)
+        self._head = _Uint8ArrayHead.from_address(ctypes.addressof(self._buf))
 
     def take(self) -> tuple[bytes, dict[str, Any]] | None:
         """The oldest queued message, or None if there is none."""
@@ -141,8 +149,8 @@ class GidTake:
         1 kHz command stream of fake_baxter: ~10 messages per wake-up)."""
         handle = self.sub.handle
         take = _rcl.rcl_take_serialized_message
-        buf, buf_ref, info, info_ref = self._buf, self._buf_ref, self._info, self._info_ref
-        string_at, gid_at, append = ctypes.string_at, self._gid_at, out.append
+        head, buf_ref, info, info_ref, gid = self._head, self._buf_ref, self._info, self._info_ref, self._gid
+        string_at, append = ctypes.string_at, out.append
         n = 0
         with handle:
             ptr = handle.pointer
@@ -153,8 +161,7 @@ class GidTake:
                         _rcutils.rcutils_reset_error()
                         raise RuntimeError(f"rcl_take_serialized_message failed: {rc}")
                     return n
-                append((info.received_timestamp, string_at(buf.buffer, buf.buffer_length),
-                        string_at(gid_at, _GID_SIZE)))
+                append((info.received_timestamp, string_at(head.buffer, head.buffer_length), gid.raw))
                 n += 1
 
     def __iter__(self) -> Iterator[tuple[bytes, dict[str, Any]]]:
