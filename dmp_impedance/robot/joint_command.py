@@ -5,12 +5,12 @@
 :class:`JointCommandCheck` turns one command into ``(mode, joint indices, mask, values)`` or a
 :class:`Rejection` (a counter key and a one-line reason). It runs at the command rate (up to
 1 kHz), so name lists are validated once and remembered (by the tuple of names, and by the CDR
-bytes of the name section for commands read from bytes), and the finiteness check is one sum.
+bytes of the name section for commands read from bytes), and the finiteness check is one
+``isfinite`` into a kept mask and a bytes comparison.
 No rclpy: the node only counts and logs the rejections.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -18,7 +18,6 @@ import numpy as np
 
 from dmp_impedance.robot.physics import MODE_NAMES, POSITION_MODE, TORQUE_MODE, VELOCITY_MODE
 
-_sum = np.add.reduce            # the ufunc itself: no Python-level wrapper on the 1 kHz path
 
 
 @dataclass(frozen=True)
@@ -47,6 +46,9 @@ class JointCommandCheck:
         self._by_names: dict[tuple[str, ...], Resolved] = {}
         #: validated name lists by the CDR bytes of their name section (filled by :meth:`remember_cdr`)
         self.by_cdr: dict[bytes, Resolved] = {}
+        # check_values' scratch mask and the bytes of an all-True one, by command length (at most
+        # one per joint count: the values of a command are as many as its distinct joint names)
+        self._finite_scratch: dict[int, tuple[np.ndarray, bytes]] = {}
 
     def resolve(self, names: Sequence[str]) -> Resolved | Rejection:
         """(joint indices, mask) of a command's names, or why they are refused."""
@@ -103,12 +105,19 @@ class JointCommandCheck:
         bad = self.check_values(mode, values)
         return (mode, resolved, values) if bad is None else bad
 
-    @staticmethod
-    def check_values(mode: int, values: np.ndarray) -> Rejection | None:
+    def check_values(self, mode: int, values: np.ndarray) -> Rejection | None:
         """The value check of :meth:`check` alone (float64 ``values``): a Rejection if one is NaN
         or infinite. For a stream whose names, mode and lengths were checked once (the same
         CDR layout, :meth:`dmp_impedance.wire.cdr.JointStateReader.values`)."""
-        # the sum is finite when every value is (a finite sum may still overflow: then check each)
-        if not math.isfinite(_sum(values)) and not np.isfinite(values).all():
+        # np.isfinite into a mask kept per length, compared as bytes with an all-True one: about
+        # half the time of a sum reduction on the 1 kHz path (no overflow of large finite
+        # values, no floating-point warning for NaN/inf). One thread at a time (the node's
+        # physics thread takes every joint command).
+        n = len(values)
+        scratch = self._finite_scratch.get(n)
+        if scratch is None:
+            scratch = self._finite_scratch.setdefault(n, (np.zeros(n, dtype=bool), b"\x01" * n))
+        np.isfinite(values, scratch[0])
+        if scratch[0].tobytes() != scratch[1]:
             return Rejection("non_finite", f"{MODE_NAMES[mode]} command contains NaN/inf")
         return None

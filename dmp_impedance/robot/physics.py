@@ -25,8 +25,13 @@ that leaves its wall within a step has that step recomputed without the wall (so
 wall never pulls). If the controller torque of a joint would exceed its effort limit, the step
 is recomputed with that joint's controller replaced by the saturated torque.
 
-The hot loop allocates no arrays (preallocated buffers, in-place numpy, one ABA call). Times are
-simulation seconds: command timeout and gravity-compensation suppression lapse in sim time.
+The hot loop allocates no arrays (preallocated buffers, in-place numpy, one ABA call). Its numpy
+calls take the cheapest form with the same result to the bit (it runs at 1 kHz, most of it call
+overhead on 7-element arrays): ufuncs with a positional ``out`` (``minimum``/``maximum`` keep
+``out=``: numpy 2.4 warns on a positional one), ``dt`` as an array rather than a Python float
+(converted at every call), and a mask tested by comparing its bytes rather than by a reduction.
+Times are simulation seconds: command timeout and gravity-compensation suppression lapse in sim
+time.
 """
 from __future__ import annotations
 
