@@ -72,23 +72,45 @@ def machine() -> str:
     return f"{cpu_model()}, {os.cpu_count()} cores, {platform.python_version()}, {platform.platform()}"
 
 
+#: how often the probe takes what has arrived [s] (its subscriptions are polled, see :class:`Probe`)
+POLL_PERIOD_S = 0.005
+#: keep-last depth of the probe's 1 kHz subscriptions: 100 ms of samples, 20 poll periods
+POLL_DEPTH = 100
+
+
 class Probe(ProbeNode):
-    """The shared probe node, raw subscriptions: source/receive timestamps of the loop's stages."""
+    """The shared probe node: source/receive timestamps of the loop's stages, taken in batches.
+
+    The timestamps are the middleware's (``source_timestamp`` of the writer,
+    ``received_timestamp`` when the sample reached this process's reader), so when Python takes a
+    sample does not change them. The subscriptions therefore live on a hidden node that no executor
+    spins, and :meth:`poll` takes everything queued every :data:`POLL_PERIOD_S` (as CDR bytes with
+    the message info, :func:`~dmp_impedance.nodes.raw_take.take_serialized`): no executor wake-up
+    and no callback per message on this 2-core machine, whose load is what is measured. The
+    1 kHz streams are kept reliable, keep-last :data:`POLL_DEPTH` (compatible with their reliable
+    publishers; the command stream's depth was 1 with the executor), and every take's
+    ``publication_sequence_number`` is checked for gaps (:attr:`lost`: samples the probe missed).
+    """
 
     def __init__(self, domain: int, fs: float, chunk: int) -> None:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import Image, JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from dmp_impedance.nodes.qos import COMMAND_QOS, STREAM_QOS
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS
         from dmp_impedance.wire.cdr import JointStateReader
 
-        super().__init__("loop_probe", domain, events=False)   # its callbacks take the message info
+        super().__init__("loop_probe", domain)   # its own executor is never spun during a run
         self.deser = deserialize_message
         # the stamps and the command's effort are read off the CDR bytes in place (rclpy's
         # deserializer only for anything else): the probe's own CPU is load on the machine measured
         self.cmd_reader = JointStateReader()
+        self.js_reader = JointStateReader()
         self.Image, self.JointState, self.JointTrajectory = Image, JointState, JointTrajectory
+        self.DiagnosticStatus = DiagnosticStatus
         self.lag_ns = int(round((chunk - 1) / fs * 1e9))    # stiffness stamp = chunk stamp + this
         self.chunk_pub: dict[int, int] = {}                  # chunk stamp [ns] -> source ts
         self.k_pub: dict[int, int] = {}                      # stiffness stamp -> source ts
@@ -99,16 +121,32 @@ class Probe(ProbeNode):
         self.per_minute: dict[int, list[int]] = {}
         self.t0 = time.monotonic()
         self.q = None
-        self.node.create_subscription(Image, "/emg/raw", self._on_chunk, STREAM_QOS, raw=True)
-        self.node.create_subscription(JointState, "/stiffness/joint", self._on_k, STREAM_QOS, raw=True)
-        self.node.create_subscription(JointState, "/robot/limb/left/joint_command", self._on_cmd, COMMAND_QOS,
-                                      raw=True)
-        self.node.create_subscription(JointState, "/robot/joint_states", self._on_state, STREAM_QOS)
-        from diagnostic_msgs.msg import DiagnosticStatus
+        fast_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=POLL_DEPTH,
+                              reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        import rclpy
+        self.input_node = rclpy.create_node("_loop_probe_input", context=self.context,
+                                            start_parameter_services=False, enable_rosout=False)
+        sub = self.input_node.create_subscription
 
-        from dmp_impedance.nodes.qos import LATCHED_QOS
+        def never(*_a: object) -> None:     # no executor spins the hidden node
+            return None
+
+        #: (subscription, handler, topic) in the order each poll takes them: the chunk and the
+        #: stiffness before the commands that may match them
+        self.sources = [(sub(Image, "/emg/raw", never, STREAM_QOS, raw=True), self._on_chunk, "/emg/raw"),
+                        (sub(JointState, "/stiffness/joint", never, STREAM_QOS, raw=True), self._on_k,
+                         "/stiffness/joint"),
+                        (sub(JointState, "/robot/limb/left/joint_command", never, fast_qos, raw=True), self._on_cmd,
+                         "/robot/limb/left/joint_command"),
+                        (sub(JointState, "/robot/joint_states", never, fast_qos, raw=True), self._on_state,
+                         "/robot/joint_states"),
+                        (sub(DiagnosticStatus, "/stiffness/status", never, LATCHED_QOS, raw=True),
+                         self._on_est_status, "/stiffness/status")]
+        #: per topic: samples taken, and samples missed (gaps in the publisher's sequence numbers)
+        self.taken = {t: 0 for _s, _h, t in self.sources}
+        self.lost = {t: 0 for _s, _h, t in self.sources}
+        self._last_seq: dict[str, int] = {}
         self.est_status: dict[str, str] = {}
-        self.node.create_subscription(DiagnosticStatus, "/stiffness/status", self._on_est_status, LATCHED_QOS)
         self.sp = self.node.create_publisher(JointTrajectory, "/dmp/setpoint", STREAM_QOS)
 
     @staticmethod
@@ -125,6 +163,29 @@ class Probe(ProbeNode):
     def _minute(self, key: int) -> None:
         m = int((time.monotonic() - self.t0) // 60)
         self.per_minute.setdefault(m, [0, 0])[key] += 1
+
+    def poll(self) -> int:
+        """Take and handle every sample queued on each subscription (oldest first, topic by topic
+        in :attr:`sources` order); count them and the gaps in their sequence numbers. Returns how
+        many were taken."""
+        n = 0
+        last_seq = self._last_seq
+        for sub, handler, topic in self.sources:
+            handle, msg_type = sub.handle, sub.msg_type
+            k = 0
+            with handle:
+                while (got := handle.take_message(msg_type, True)) is not None:
+                    data, info = got
+                    seq = info["publication_sequence_number"]
+                    prev = last_seq.get(topic)
+                    if prev is not None and seq > prev + 1:
+                        self.lost[topic] += seq - prev - 1
+                    last_seq[topic] = seq
+                    handler(data, info)
+                    k += 1
+            self.taken[topic] += k
+            n += k
+        return n
 
     def _on_chunk(self, data: bytes, info: dict) -> None:
         self.chunk_pub[self._stamp(data, self.Image)] = info["source_timestamp"]
@@ -160,10 +221,14 @@ class Probe(ProbeNode):
                 return k
         return key
 
-    def _on_est_status(self, msg) -> None:
+    def _on_est_status(self, data: bytes, _info: dict) -> None:
+        msg = self.deser(data, self.DiagnosticStatus)
         self.est_status = {v.key: v.value for v in msg.values}
 
-    def _on_state(self, msg) -> None:
+    def _on_state(self, data: bytes, _info: dict) -> None:
+        if self.q is not None:          # only the first joint state is used (the held setpoint)
+            return
+        msg = self.deser(data, self.JointState)
         names = list(msg.name)
         self.q = [msg.position[names.index(j)] for j in LEFT]
 
@@ -181,13 +246,29 @@ class Probe(ProbeNode):
                                                                           velocities=[0.0] * 7)]))
 
     def spin_for(self, seconds: float, every=None, period: float = 0.02) -> None:
-        end = time.monotonic() + seconds
-        nxt = time.monotonic()
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.002)
-            if every is not None and time.monotonic() >= nxt:
+        """For ``seconds``: :meth:`poll` every :data:`POLL_PERIOD_S` (absolute deadlines) and call
+        ``every`` every ``period`` s."""
+        now = time.monotonic()
+        end = now + seconds
+        nxt = now
+        nxt_poll = now
+        while True:
+            self.poll()
+            now = time.monotonic()
+            if every is not None and now >= nxt:
                 nxt += period
                 every()
+            if now >= end:
+                return
+            nxt_poll += POLL_PERIOD_S
+            if nxt_poll > now:
+                time.sleep(min(nxt_poll, end) - now)
+            else:
+                nxt_poll = now
+
+    def close(self) -> None:
+        self.input_node.destroy_node()
+        super().close()
 
 
 #: (name, column from, column to) of the latency samples (chunk pub, k pub, cmd pub, cmd recv)
@@ -237,6 +318,8 @@ def run(args: argparse.Namespace) -> dict:
         probe.spin_for(3.0, probe.publish_setpoint)     # warm-up (envelope filters, discovery)
         probe.samples.clear()
         probe.unmatched = 0
+        probe.taken = dict.fromkeys(probe.taken, 0)
+        probe.lost = dict.fromkeys(probe.lost, 0)
         probe.t0 = time.monotonic()
         probe.per_minute.clear()
         pids = {c.name: c.proc.pid for c in sup.children}
@@ -256,6 +339,8 @@ def run(args: argparse.Namespace) -> dict:
         cpu = {n: (cpu_s(pid) - cpu0[n]) / span * 100.0 for n, pid in pids.items()}
         cpu["probe (this process)"] = (cpu_s(os.getpid()) - cpu0["probe (this process)"]) / span * 100.0
         est_status = dict(probe.est_status)
+        # what the probe took over the measured span and missed (sequence-number gaps)
+        result["probe_samples"] = {"taken": dict(probe.taken), "lost": dict(probe.lost)}
         counts_probe = {"/emg/raw": probe.n_chunks}
         sup.stop(emg)
         probe.spin_for(1.0, probe.publish_setpoint)
