@@ -15,8 +15,18 @@ chunk -> stiffness published, stiffness -> command published, command -> receive
 and under ``latency_ms.stages`` each stage's p50 / p90 / p99 / max; ``latency_ms.tail``: each
 stage's mean over the chunks at or above the end-to-end p99, i.e. where the tail goes); each
 node's CPU (% of one core over the measured span; the probe's own too: it shares the cores) and
-the estimator's own processing time per chunk (its status). The probe reads stamps and the
-command's effort off the CDR bytes in place.
+the estimator's own processing time per chunk (its status). Beside the stages, as a diagnostic,
+``chunk_to_probe``: the chunk's delivery to the probe (source -> reception here).
+
+The probe (:class:`Probe`): its subscriptions are on a hidden node that no executor spins; every
+5 ms it takes what has arrived as CDR bytes with the message info and reads the stamps and the
+command's effort in place. Every timestamp of the measurement is the middleware's (the writer's
+``source_timestamp``, the ``received_timestamp`` when a sample reached this process's reader),
+so taking the samples in batches leaves the figures' definition as it was with the executor's
+callbacks, at a fifth of the probe's CPU (session 10: 10 % of a core against 47-54 %; on two
+cores that load was part of what it measured). The 1 kHz streams are kept reliable keep-last 100
+(the commands' was depth 1): ``probe_samples`` counts what was taken and what was lost (gaps in
+the publishers' sequence numbers), zero in every run.
 
 Soak: the same loop plus bag_recorder for --soak seconds at real time: RSS of every node
 sampled every 10 s (slope by least squares over the second half, MB per 10 min), command and
@@ -112,10 +122,11 @@ class Probe(ProbeNode):
         self.Image, self.JointState, self.JointTrajectory = Image, JointState, JointTrajectory
         self.DiagnosticStatus = DiagnosticStatus
         self.lag_ns = int(round((chunk - 1) / fs * 1e9))    # stiffness stamp = chunk stamp + this
-        self.chunk_pub: dict[int, int] = {}                  # chunk stamp [ns] -> source ts
+        self.chunk_pub: dict[int, tuple[int, int]] = {}      # chunk stamp [ns] -> source ts, received here
         self.k_pub: dict[int, int] = {}                      # stiffness stamp -> source ts
         self.seen_cmd: set[int] = set()
-        self.samples: list[tuple[int, int, int, int]] = []   # chunk pub, k pub, cmd pub, cmd recv
+        #: chunk pub, k pub, cmd pub, cmd recv [ns] (the measurement), chunk recv here (a diagnostic)
+        self.samples: list[tuple[int, int, int, int, int]] = []
         self.unmatched = 0
         self.n_chunks = self.n_cmds = 0
         self.per_minute: dict[int, list[int]] = {}
@@ -142,9 +153,10 @@ class Probe(ProbeNode):
                          "/robot/joint_states"),
                         (sub(DiagnosticStatus, "/stiffness/status", never, LATCHED_QOS, raw=True),
                          self._on_est_status, "/stiffness/status")]
-        #: per topic: samples taken, and samples missed (gaps in the publisher's sequence numbers)
+        #: per topic: samples taken, and per stream samples missed (gaps in the publisher's
+        #: sequence numbers; not the latched status: depth 1, only its newest matters)
         self.taken = {t: 0 for _s, _h, t in self.sources}
-        self.lost = {t: 0 for _s, _h, t in self.sources}
+        self.lost = {t: 0 for _s, _h, t in self.sources if t != "/stiffness/status"}
         self._last_seq: dict[str, int] = {}
         self.est_status: dict[str, str] = {}
         self.sp = self.node.create_publisher(JointTrajectory, "/dmp/setpoint", STREAM_QOS)
@@ -169,18 +181,20 @@ class Probe(ProbeNode):
         in :attr:`sources` order); count them and the gaps in their sequence numbers. Returns how
         many were taken."""
         n = 0
-        last_seq = self._last_seq
+        last_seq, lost = self._last_seq, self.lost
         for sub, handler, topic in self.sources:
+            counted = topic in lost
             handle, msg_type = sub.handle, sub.msg_type
             k = 0
             with handle:
                 while (got := handle.take_message(msg_type, True)) is not None:
                     data, info = got
-                    seq = info["publication_sequence_number"]
-                    prev = last_seq.get(topic)
-                    if prev is not None and seq > prev + 1:
-                        self.lost[topic] += seq - prev - 1
-                    last_seq[topic] = seq
+                    if counted:
+                        seq = info["publication_sequence_number"]
+                        prev = last_seq.get(topic)
+                        if prev is not None and seq > prev + 1:
+                            lost[topic] += seq - prev - 1
+                        last_seq[topic] = seq
                     handler(data, info)
                     k += 1
             self.taken[topic] += k
@@ -188,7 +202,7 @@ class Probe(ProbeNode):
         return n
 
     def _on_chunk(self, data: bytes, info: dict) -> None:
-        self.chunk_pub[self._stamp(data, self.Image)] = info["source_timestamp"]
+        self.chunk_pub[self._stamp(data, self.Image)] = (info["source_timestamp"], info["received_timestamp"])
         self.n_chunks += 1
         self._minute(0)
 
@@ -211,7 +225,7 @@ class Probe(ProbeNode):
         if chunk is None or kp is None:
             self.unmatched += 1
             return
-        self.samples.append((chunk, kp, info["source_timestamp"], info["received_timestamp"]))
+        self.samples.append((chunk[0], kp, info["source_timestamp"], info["received_timestamp"], chunk[1]))
 
     def _match(self, key: int) -> int:
         if key in self.chunk_pub:
@@ -274,6 +288,9 @@ class Probe(ProbeNode):
 #: (name, column from, column to) of the latency samples (chunk pub, k pub, cmd pub, cmd recv)
 STAGES = (("chunk_to_stiffness", 0, 1), ("stiffness_to_command", 1, 2), ("command_transport", 2, 3),
           ("end_to_end", 0, 3))
+#: a diagnostic beside them (not part of the latency): the chunk's delivery to the probe, a
+#: normal-priority reader of /emg/raw like the estimator's (its FIFO receive thread aside)
+CHUNK_TO_PROBE = ("chunk_to_probe", 0, 4)
 
 
 def stage_stats(ms: np.ndarray) -> dict[str, float]:
@@ -288,7 +305,7 @@ def tail_stages(s: np.ndarray, q: float = 99.0) -> dict[str, float]:
     many chunks that is."""
     total = s[:, 3] - s[:, 0]
     tail = s[total >= np.percentile(total, q)]
-    out = {name: float(np.mean(tail[:, b] - tail[:, a]) / 1e6) for name, a, b in STAGES}
+    out = {name: float(np.mean(tail[:, b] - tail[:, a]) / 1e6) for name, a, b in STAGES + (CHUNK_TO_PROBE,)}
     out["n"] = int(len(tail))
     return out
 
@@ -357,7 +374,7 @@ def run(args: argparse.Namespace) -> dict:
             "chunk_to_stiffness": float(np.median((s[:, 1] - s[:, 0]) / 1e6)),
             "stiffness_to_command": float(np.median((s[:, 2] - s[:, 1]) / 1e6)),
             "command_transport": float(np.median((s[:, 3] - s[:, 2]) / 1e6)),
-            "stages": {name: stage_stats((s[:, b] - s[:, a]) / 1e6) for name, a, b in STAGES},
+            "stages": {name: stage_stats((s[:, b] - s[:, a]) / 1e6) for name, a, b in STAGES + (CHUNK_TO_PROBE,)},
             "tail": tail_stages(s),
         }
     minutes = sorted(probe.per_minute)
