@@ -23,10 +23,13 @@ The probe (:class:`Probe`): its subscriptions are on a hidden node that no execu
 command's effort in place. Every timestamp of the measurement is the middleware's (the writer's
 ``source_timestamp``, the ``received_timestamp`` when a sample reached this process's reader),
 so taking the samples in batches leaves the figures' definition as it was with the executor's
-callbacks, at a fifth of the probe's CPU (session 10: 10 % of a core against 47-54 %; on two
-cores that load was part of what it measured). The 1 kHz streams are kept reliable keep-last 100
-(the commands' was depth 1): ``probe_samples`` counts what was taken and what was lost (gaps in
-the publishers' sequence numbers), zero in every run.
+callbacks, at a fifth of the probe's CPU (session 10: 10-11 % of a core against 47-50 % with
+a SingleThreadedExecutor's callbacks; on two cores that load was part of what it measured:
+benchmarks/REALTIME_RESULTS.md). The command (1 kHz) and joint-state streams are kept reliable
+keep-last 100 (the commands' was depth 1): ``probe_samples`` counts per stream what was taken
+and what was lost (gaps in the publisher's sequence numbers; zero in every undisturbed run).
+Every matched chunk's timestamps are saved as ``<out>/latency_samples.npy`` (ns; columns chunk
+pub, K pub, command pub, command recv, chunk recv here).
 
 Soak: the same loop plus bag_recorder for --soak seconds at real time: RSS of every node
 sampled every 10 s (slope by least squares over the second half, MB per 10 min), command and
@@ -365,6 +368,8 @@ def run(args: argparse.Namespace) -> dict:
     probe.spin_for(0.2)
     probe.close()
     s = np.array(probe.samples, dtype=np.int64)
+    # every matched chunk's timestamps [ns]: chunk pub, K pub, command pub, command recv, chunk recv here
+    np.save(out / "latency_samples.npy", s)
     if len(s):
         total = (s[:, 3] - s[:, 0]) / 1e6
         result["latency_ms"] = {
