@@ -42,7 +42,7 @@ from dmp_impedance.emg.sources import (
     load_recording,
 )
 from dmp_impedance.lockstep import FOREVER_NS
-from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
+from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
@@ -289,6 +289,12 @@ class EmgPublisher(LockstepNode):
             self.get_logger().warning(f"publisher stalled: skipped {pacer.skipped - self._skipped_logged} "
                                       f"chunk(s) (receivers see a stamp gap)")
             self._skipped_logged = pacer.skipped
+
+    def make_executor(self) -> Any:
+        """rclpy's EventsExecutor (C++ event queue and timers), in real time as in lockstep: the
+        pacing timer wakes the node at twice the chunk rate, and the SingleThreadedExecutor
+        rebuilt a wait set over every entity of the node in Python at each of those wake-ups."""
+        return lockstep_executor()
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         self.get_logger().warning(f"parameters {sorted(changed)} take effect after a restart")
