@@ -56,7 +56,6 @@ from typing import Any, Iterator, Sequence, cast, overload
 
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg
 
 from dmp_impedance.dmp.basis import Basis
 from dmp_impedance.dmp.discretization import expm_spring_damper, foh_coefficients
@@ -252,6 +251,7 @@ class DMP:
             self.basis.normal_equations(s, target, A, XtT)
             TtT += np.einsum("ij,ij->j", target, target)
             n_rows += target.shape[0]
+        import scipy.linalg  # noqa: PLC0415 - only fitting solves; the planner loading a model skips its import
         lam = self.regularization * np.trace(A) / self.n_basis
         G = A.copy()
         A[np.diag_indices_from(A)] += lam

@@ -44,7 +44,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dmp_impedance import topics
-from dmp_impedance.robot.baxter import POSITION_LOWER, POSITION_UPPER
+from dmp_impedance.robot.baxter_limits import POSITION_LOWER, POSITION_UPPER
 from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
 from dmp_impedance.experiment.goals import goal_problem
 from dmp_impedance.lockstep import FOREVER_NS
@@ -53,7 +53,6 @@ from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
-from dmp_impedance.experiment.training import demonstration_from_bag, train
 from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.templates import TrajectoryPointTemplate, joint_state_template
 
@@ -168,6 +167,7 @@ class DmpPlanner(LockstepNode):
         try:
             if model:
                 return ImpedanceDMP.load(model)
+            from dmp_impedance.experiment.training import demonstration_from_bag, train  # noqa: PLC0415 - only with demo_bag
             demo = demonstration_from_bag(bag, stiffness_topic=self.params["stiffness_topic"])
             skill = train(demo, n_basis=self.params["n_basis"])
             self.get_logger().info(f"learned from {bag}: {len(demo.t)} samples, {demo.t[-1]:.2f} s "

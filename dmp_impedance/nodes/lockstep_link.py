@@ -4,7 +4,6 @@ from __future__ import annotations
 import struct
 from typing import Any, Callable, Sequence
 
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import TimeReference
@@ -26,6 +25,7 @@ def lockstep_executor(context: Any = None) -> Any:
     Measured here (rclpy 7.1.6, two processes, JointState ping-pong, reliable transient local):
     round trip p50 214 us with the EventsExecutor against 749 us with the SingleThreadedExecutor.
     """
+    from rclpy.experimental import EventsExecutor  # noqa: PLC0415 - the bag recorder/player never spin it
     return EventsExecutor(context=context)
 
 

@@ -44,25 +44,21 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-JOINT_NAMES: tuple[str, ...] = (
-    "left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2",
+# the names and published limits live in baxter_limits (no Pinocchio there); re-exported here
+from dmp_impedance.robot.baxter_limits import (
+    JOINT_NAMES as JOINT_NAMES,
+    N_JOINTS as N_JOINTS,
+    ENDPOINT as ENDPOINT,
+    ARM_MOUNT as ARM_MOUNT,
+    LINK_FRAMES as LINK_FRAMES,
+    HALF_PI as HALF_PI,
+    POSITION_LOWER as POSITION_LOWER,
+    POSITION_UPPER as POSITION_UPPER,
+    VELOCITY_LIMIT as VELOCITY_LIMIT,
+    EFFORT_LIMIT as EFFORT_LIMIT,
+    URDF_DAMPING as URDF_DAMPING,
+    NEUTRAL as NEUTRAL,
 )
-N_JOINTS = 7
-ENDPOINT = "left_gripper"
-ARM_MOUNT = "left_arm_mount"
-#: the frames a drawing of the arm joins, proximal to distal (LeftArm.fk takes each name)
-LINK_FRAMES: tuple[str, ...] = (ARM_MOUNT, *JOINT_NAMES, "left_hand", ENDPOINT)
-HALF_PI = 1.57079632679  # as written in the URDF
-
-# --------------------------------------------------------------------------- published figures
-#: URDF joint limits (baxter.md 3.1); effort: xacro values (s1 50 N m, not the deprecated 100)
-POSITION_LOWER = np.array([-1.70167993878, -2.147, -3.05417993878, -0.05, -3.059, -1.57079632679, -3.059])
-POSITION_UPPER = np.array([1.70167993878, 1.047, 3.05417993878, 2.618, 3.059, 2.094, 3.059])
-VELOCITY_LIMIT = np.array([1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0])
-EFFORT_LIMIT = np.array([50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0])
-URDF_DAMPING = np.full(N_JOINTS, 0.7)
-#: ``baxter_interface`` neutral pose
-NEUTRAL = np.array([0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0])
 
 #: fixed base -> left_arm_mount (torso_t0 is identity), URDF xyz / rpy
 _ARM_MOUNT = ((0.024645, 0.219645, 0.118588), (0.0, 0.0, 0.7854))
