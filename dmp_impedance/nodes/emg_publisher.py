@@ -31,7 +31,6 @@ from sensor_msgs.msg import Image, JointState
 
 from dmp_impedance import topics
 from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
-from dmp_impedance.emg.lsl_source import LslStream
 from dmp_impedance.emg.sources import (
     ActivationProfile,
     FileSource,
@@ -334,6 +333,7 @@ class LslReader:
         if node.get_parameter("use_sim_time").value:
             node.get_logger().warning("use_sim_time with source:=lsl: an LSL device runs in real time; stamps are "
                                       "mapped onto the simulated clock as if it were the wall clock")
+        from dmp_impedance.emg.lsl_source import LslStream  # noqa: PLC0415 - pylsl only with source:=lsl
         try:
             self.stream = LslStream(name=p["lsl_name"], type_=p["lsl_type"], source_id=p["lsl_source_id"],
                                     timeout_s=p["lsl_timeout_s"], chunk_size=p["chunk_size"],
