@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -26,6 +27,32 @@ from dmp_impedance.testing.processes import start_process, stop_process
 
 GOAL = ROOT / "config" / "goals" / "cut_demo.yaml"
 LOOP = [sys.executable, "-m", "dmp_impedance.nodes.lockstep_loop"]
+#: the lockstep streams of a trial bag (a header stamp each; the status topics and the markers aside)
+STREAMS = ["/robot/joint_states", "/task/state", "/robot/limb/left/joint_command", "/dmp/setpoint",
+           "/dmp/stiffness", "/dmp/stiffness_indicator", "/dmp/progress",
+           "/robot/limb/left/endpoint_state/pose", "/robot/limb/left/endpoint_state/wrench"]
+
+
+def last_stamps_ns(bag: Path) -> dict[str, int]:
+    """topic -> the newest header stamp [ns] of that stream in ``bag``."""
+    from dmp_impedance.bags.reader import read_messages
+
+    last: dict[str, int] = {}
+    for topic, _, _, data in read_messages(bag, STREAMS):
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        last[topic] = max(last.get(topic, -1), sec * 1_000_000_000 + nanosec)
+    return last
+
+
+def window_end_ns(bag: Path, settle_s: float) -> int:
+    """The end of a trial's analysis window (:func:`~dmp_impedance.experiment.analysis.analyse_trial`):
+    the first /dmp/progress of 1, plus ``settle_s`` [ns]."""
+    from dmp_impedance.experiment.analysis import bag_series
+
+    tg, _, prog = bag_series(bag, "/dmp/progress", ["progress"])
+    done = tg[prog[:, 0] >= 1.0]
+    assert len(done), f"{bag}: the plan never ended"
+    return round((float(done[0]) + settle_s) * 1e9)
 
 
 # --------------------------------------------------------------------------- arguments (no ROS)
@@ -95,7 +122,8 @@ def test_sigint_stops_the_loop_with_the_nodes_exit_summaries(ros_env: dict, offl
 def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dict, offline_model: Path,
                                                                     tmp_path: Path) -> None:
     """One trial of the demo (robot, bridge, planner, recorder in lockstep) with the loop composed
-    (the demo's default) and as three processes: the same result, the same recorded messages."""
+    (the demo's default) and as three processes: the same result, the same recorded messages; in
+    each bag every stream reaches the end of the analysis window."""
     from dmp_impedance.experiment.config import ExperimentConfig
     from dmp_impedance.experiment.observer import Observer
     from dmp_impedance.experiment.run import Experiment
@@ -119,6 +147,14 @@ def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dic
             ["cut_demo_dmp_planner.log", "cut_demo_fake_baxter.log", "cut_demo_impedance_bridge.log"]
         assert logs == sorted(["cut_demo_bag_recorder.log", *loop])
         (out / "summary.json").write_text(json.dumps(asdict(result)))   # the series included
+        # every stream complete up to the window's end, not only the ticks the recorder's grants
+        # count: the loop's publishers had every sample acknowledged before they went
+        bag = exp.bags / "trial_cut_demo"
+        end = window_end_ns(bag, cfg.settle)
+        last = last_stamps_ns(bag)
+        assert sorted(last) == sorted(STREAMS), (layout, sorted(last))
+        short = {t: (ns - end) * 1e-9 for t, ns in last.items() if ns < end}
+        assert not short, f"{layout}: streams ending before the window (s before its end): {short}"
         outs[layout] = out
     assert json.loads((outs["composed"] / "summary.json").read_text())["duration_s"] > 3.0
     res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "lockstep_compare.py"),

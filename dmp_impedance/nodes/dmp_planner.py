@@ -413,6 +413,9 @@ class DmpPlanner(LockstepNode):
         g.blocks[0][:] = (out.s, progress, self.tracking_error, elapsed)
         self.pub_progress.publish(g.payload())
 
+    def close(self) -> None:
+        self.wait_for_acks()   # every setpoint, stiffness and progress delivered (e.g. recorded)
+
     def _publish_status(self, message: str = "") -> None:
         levels = {"IDLE": DiagnosticStatus.OK, "RUNNING": DiagnosticStatus.OK, "DONE": DiagnosticStatus.OK,
                   "STOPPED": DiagnosticStatus.OK, "FAULT": DiagnosticStatus.ERROR}

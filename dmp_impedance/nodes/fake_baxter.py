@@ -972,6 +972,9 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._marker_wake.set()
         if self._marker_thread.is_alive():
             self._marker_thread.join(timeout=2.0)
+        # nothing is published any more: every recorded stream complete in the recorder's history
+        # before the publishers go (docs/LOCKSTEP.md, "Starting and ending")
+        self.wait_for_acks()
         if self._gid_take is not None:
             self._gid_take.close()
         self.command_node.destroy_node()
@@ -1001,7 +1004,7 @@ def _spin(node: FakeBaxter) -> None:
 
 
 def main() -> None:
-    sys.exit(run_node(FakeBaxter, spin=_spin))
+    sys.exit(run_node(FakeBaxter, spin=_spin, graceful=True))
 
 
 if __name__ == "__main__":

@@ -92,7 +92,6 @@ from dmp_impedance.wire.cdr import JointStateReader, JointTrajectoryReader
 from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr
 from dmp_impedance.robot.stiffness_map import load_mapping, mapping_for_joints
 from rcl_interfaces.msg import ParameterType
-from rclpy.duration import Duration
 from std_srvs.srv import Trigger
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
@@ -713,7 +712,7 @@ class ImpedanceBridge(LockstepNode):
         if release is not None:
             # a forward controller would apply the last torque for good: zero, delivered (reliable)
             self.pub.publish(release)
-            self.pub.wait_for_all_acked(Duration(seconds=1.0))
+        self.wait_for_acks()   # the release and every command delivered (e.g. recorded) before the node goes
         rejected = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejections.items())) or "none"
         # print, not the rclpy logger: the context is already shut down when close() runs
         (late50, late99), (work50, work99) = self._periodic.percentiles((50.0, 99.0))

@@ -28,6 +28,7 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -193,6 +194,13 @@ def _value(p: Parameter) -> Any:
     return v
 
 
+#: longest a node's close waits for its reliable subscribers' acknowledgements
+#: (:meth:`ParamNode.wait_for_acks`), s
+ACK_TIMEOUT_S = 2.0
+#: publishers every rclpy node has: not waited for at close
+_NOT_WAITED_FOR = frozenset({"/rosout", "/parameter_events"})
+
+
 class ParamNode(Node):
     """rclpy Node whose parameters come from the class attribute ``PARAMS``.
 
@@ -261,6 +269,32 @@ class ParamNode(Node):
 
     def close(self) -> None:
         """Release resources (flush files, stop commanding). Called once at shutdown."""
+
+    def wait_for_acks(self, timeout_s: float = ACK_TIMEOUT_S) -> list[str]:
+        """Wait until every reliable subscriber has acknowledged every sample of this node's
+        publishers (rclpy ``Publisher.wait_for_all_acked``; /rosout and /parameter_events aside),
+        at most ``timeout_s`` s in all; returns the topics not acknowledged in time (printed on
+        stderr). For a node's :meth:`close`, after its last publication and before the node is
+        destroyed: a sample a subscriber has acknowledged is in that subscriber's history (the
+        bag recorder's close takes what its history holds), while one still waiting for a repair
+        (a lost first delivery, answered after the next heartbeat) is lost with the publisher.
+        Best-effort subscribers acknowledge nothing and are not waited for. Nothing is waited
+        for once the context is down (a publisher of a shut-down context cannot wait)."""
+        if not self.context.ok():
+            return []
+        deadline = time.monotonic() + timeout_s
+        late = []
+        for pub in list(self.publishers):
+            topic = pub.topic_name
+            if topic in _NOT_WAITED_FOR:
+                continue
+            left = max(deadline - time.monotonic(), 0.0)
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(topic)
+        if late:
+            print(f"[{self.get_name()}] not every reliable subscriber acknowledged {', '.join(late)} "
+                  f"within {timeout_s:g} s: samples may be missing at its end", file=sys.stderr, flush=True)
+        return late
 
     # -- helpers ---------------------------------------------------------------------
     def _warn_throttled(self, key: str, text: str, period_s: float) -> None:

@@ -66,7 +66,8 @@ def install_shutdown_signals(graceful: bool = False) -> None:
 
 
 def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
-             threads: int = 1, spin: Callable[[Any], None] | None = None) -> int:
+             threads: int = 1, spin: Callable[[Any], None] | None = None,
+             graceful: bool | None = None) -> int:
     """Run ``node_cls`` until SIGINT/SIGTERM; return the process exit code.
 
     ``--help`` prints :func:`help_text` without starting ROS. A :class:`ParameterError` at
@@ -76,7 +77,9 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
     loop (:func:`spin_until_stopped` on :meth:`ParamNode.make_executor`) for a node that needs its
     own executor or pacing; it spins through :func:`spin_until_stopped` or
     :func:`spin_once_guarded`, so the error guard is the same. With ``spin``, SIGINT/SIGTERM shut
-    the context down at once (see :func:`install_shutdown_signals`).
+    the context down at once (see :func:`install_shutdown_signals`) unless ``graceful`` (default:
+    graceful without ``spin``): a ``spin`` that ends on :func:`keep_spinning` may ask for it, so
+    that :meth:`ParamNode.close` runs with the context up (e.g. to wait for acknowledgements).
     """
     def default_spin(node: ParamNode) -> None:
         executor = node.make_executor() if threads <= 1 else MultiThreadedExecutor(threads)
@@ -85,7 +88,8 @@ def run_node(node_cls: type[ParamNode], argv: Sequence[str] | None = None, *,
 
     return run_nodes(lambda nodes: nodes.append(node_cls()), argv, name=node_cls.NODE_NAME,
                      help_for=lambda exe: help_text(node_cls, exe),
-                     spin=lambda nodes: (spin or default_spin)(nodes[0]), graceful=spin is None)
+                     spin=lambda nodes: (spin or default_spin)(nodes[0]),
+                     graceful=spin is None if graceful is None else graceful)
 
 
 def run_nodes(build: Callable[[list[ParamNode]], None], argv: Sequence[str] | None, *, name: str,
