@@ -302,6 +302,7 @@ class EmgPublisher(LockstepNode):
     def close(self) -> None:
         if self.lsl is not None:
             self.lsl.stop()
+        self.wait_for_acks()   # every chunk delivered (e.g. recorded) before the publisher goes
 
 
 def lsl_parameter_problem(params: dict[str, Any]) -> str | None:

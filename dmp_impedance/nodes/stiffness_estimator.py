@@ -522,6 +522,7 @@ class StiffnessEstimatorNode(LockstepNode):
         self.status_pub.publish(msg)
 
     def close(self) -> None:
+        self.wait_for_acks()   # every envelope and indicator delivered (e.g. recorded)
         self.cpu_wakeup.close()
 
 

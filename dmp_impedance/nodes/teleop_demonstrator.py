@@ -156,6 +156,10 @@ class TeleopDemonstrator(LockstepNode):
         self.pub.publish(cmd)
 
 
+    def close(self) -> None:
+        self.wait_for_acks()   # every command delivered (e.g. recorded) before the node exits
+
+
 def main(argv: list[str] | None = None) -> None:
     sys.exit(run_node(TeleopDemonstrator, argv))
 
