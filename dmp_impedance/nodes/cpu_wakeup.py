@@ -45,17 +45,13 @@ class CpuWakeupLatency:
         self._fd: int | None = None
         if self.microseconds < 0:
             return
+        fd: int | None = None
         try:
             fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
-        except OSError as exc:
-            if logger is not None:
-                logger.warning(f"cpu_wakeup_latency_us {self.microseconds} not applied "
-                               f"({path}: {exc.strerror}); CPUs may enter deep idle states")
-            return
-        try:
             os.write(fd, struct.pack("=i", min(self.microseconds, 2**31 - 1)))
         except OSError as exc:
-            os.close(fd)
+            if fd is not None:
+                os.close(fd)
             if logger is not None:
                 logger.warning(f"cpu_wakeup_latency_us {self.microseconds} not applied "
                                f"({path}: {exc.strerror}); CPUs may enter deep idle states")
@@ -81,6 +77,12 @@ class CpuWakeupLatency:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def node_cpu_wakeup(node: Any) -> CpuWakeupLatency:
+    """The request of a node that declares :data:`CPU_WAKEUP_PARAM` (its value, its logger, its
+    ``NODE_NAME``); the node closes it in its ``close()``."""
+    return CpuWakeupLatency(int(node.params[CPU_WAKEUP_PARAM.name]), node.get_logger(), node.NODE_NAME)
 
 
 #: the parameter of every node with a 1 kHz loop (impedance_bridge, fake_baxter, stiffness_estimator)

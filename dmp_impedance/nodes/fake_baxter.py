@@ -55,7 +55,7 @@ from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cdr
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
-from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, CpuWakeupLatency
+from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, node_cpu_wakeup
 from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread, percentiles_of
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.owned_input import OwnedInput
@@ -199,7 +199,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         after another, with no wake-up of another thread or process in between."""
         super().__init__()
         p = self.params
-        self.cpu_wakeup = CpuWakeupLatency(int(p["cpu_wakeup_latency_us"]), self.get_logger(), self.NODE_NAME)
+        self.cpu_wakeup = node_cpu_wakeup(self)
         self._physics_nodes = (self, *physics_nodes) if physics_nodes else ()
         if physics_nodes and not p["lockstep"]:
             raise ParameterError("fake_baxter composed with other nodes (physics_nodes) runs only in lockstep")

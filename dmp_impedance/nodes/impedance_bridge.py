@@ -80,7 +80,7 @@ from dmp_impedance.inputs import HOLDING, NO_STATE, TRACKING, WAITING, InputWatc
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, CpuWakeupLatency
+from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, node_cpu_wakeup
 from dmp_impedance.nodes.periodic import PeriodicLoop
 from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS
 from dmp_impedance.nodes.polled_inputs import PolledInputs
@@ -180,8 +180,7 @@ class ImpedanceBridge(LockstepNode):
 
     def __init__(self) -> None:
         super().__init__()
-        self.cpu_wakeup = CpuWakeupLatency(int(self.params["cpu_wakeup_latency_us"]), self.get_logger(),
-                                           self.NODE_NAME)
+        self.cpu_wakeup = node_cpu_wakeup(self)
         self.names = list(JOINT_NAMES)
         try:
             self.mapping = mapping_for_joints(load_mapping(self.params["mapping_file"] or None), self.names)

@@ -37,7 +37,7 @@ from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
 from dmp_impedance.nodes.params import Param, ParameterError
-from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, CpuWakeupLatency
+from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, node_cpu_wakeup
 from dmp_impedance.nodes.periodic import realtime_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, STREAM_QOS
 from dmp_impedance.nodes.runtime import run_node
@@ -179,8 +179,7 @@ class StiffnessEstimatorNode(LockstepNode):
 
     def __init__(self) -> None:
         super().__init__()
-        self.cpu_wakeup = CpuWakeupLatency(int(self.params["cpu_wakeup_latency_us"]), self.get_logger(),
-                                           self.NODE_NAME)
+        self.cpu_wakeup = node_cpu_wakeup(self)
         if not self.lockstep:
             # run_node spins this node in the thread that constructs it; the chunks reach it
             # through the Fast DDS receive threads, which exist once the node does

@@ -155,7 +155,6 @@ class TeleopDemonstrator(LockstepNode):
             self._out_ns = self._tick_ns
         self.pub.publish(cmd)
 
-
     def close(self) -> None:
         self.wait_for_acks()   # every command delivered (e.g. recorded) before the node exits
 
