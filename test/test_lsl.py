@@ -177,6 +177,14 @@ def test_calibrate_live_from_lsl(ros_env, tmp_path):
     assert np.all(calib.mvc > 10 * calib.rest), (calib.rest, calib.mvc)
     seg = calib.segments
     assert seg["rest"] == [0.0, 1.5] and len(seg["mvc"]) == 2 and not seg["detected"]
+    # phases are counted in samples, not in wall time: each segment is exactly its length in
+    # samples, and they follow in protocol order. A phase ends with the pull that completes it,
+    # and one pull returns every sample queued since the last (several chunks under load), so
+    # the recording is at least, not exactly, the protocol's 3.4 s (the excess lies between
+    # segments and belongs to none)
+    (a0, a1), (b0, b1) = (np.rint(np.asarray(s) * 2000.0).astype(int) for s in seg["mvc"])
+    assert a1 - a0 == 1600 and b1 - b0 == 1600, seg
+    assert a0 >= 3000 and a1 + 600 <= b0, seg
     with np.load(tmp_path / "rec.npz") as z:
         n = z["data"].shape[0]
-        assert z["data"].shape[1] == 4 and 6800 <= n < 6800 + 4 * 20   # phases counted in samples
+        assert z["data"].shape[1] == 4 and n >= 6800 and n >= b1, (n, seg)

@@ -5,16 +5,46 @@ reaches only the supervisor, which then stops the children in order). Logs go to
 child. A child that exits while it should be running raises :class:`ChildDied` with the tail of
 its log; :meth:`Supervisor.stop_all` sends SIGINT (nodes finalise, e.g. the bag recorder closes
 its bag), then SIGTERM, then SIGKILL, and always reaps every child.
+
+A Ctrl-C of the supervisor raises KeyboardInterrupt wherever the main thread is. Inside
+:meth:`Supervisor.start` that could be after the fork and before the child is in the list, and
+the child would outlive the supervisor; :func:`interrupts_deferred` holds the interrupt until
+the child is registered.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from types import FrameType
+from typing import Iterator, Sequence
+
+
+@contextlib.contextmanager
+def interrupts_deferred(signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
+    """Hold ``signals`` received inside the block and deliver them (to the handlers in place
+    before it) when it ends. Only the main thread has signal handlers; elsewhere a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum: int, _frame: FrameType | None) -> None:
+        pending.append(signum)
+
+    old = {s: signal.signal(s, hold) for s in signals}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(pending):
+            signal.raise_signal(s)
 
 
 class ChildDied(RuntimeError):
@@ -48,11 +78,16 @@ class Supervisor:
 
     def start(self, name: str, argv: Sequence[str], *, expect_exit: bool = False) -> Child:
         log = self.log_dir / f"{name}.log"
-        fh = open(log, "ab")  # noqa: SIM115 - closed in _reap
-        proc = subprocess.Popen(list(argv), stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=self.env, start_new_session=True)
-        child = Child(name, proc, log, expect_exit, fh)
-        self.children.append(child)
+        with interrupts_deferred():   # a started child is always in self.children
+            fh = open(log, "ab")  # noqa: SIM115 - closed in _reap
+            try:
+                proc = subprocess.Popen(list(argv), stdout=fh, stderr=subprocess.STDOUT,
+                                        stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
+            except BaseException:
+                fh.close()
+                raise
+            child = Child(name, proc, log, expect_exit, fh)
+            self.children.append(child)
         return child
 
     def check(self) -> None:
