@@ -95,7 +95,11 @@ def test_ctrl_c_stops_every_child_and_leaves_a_complete_bag(ros_env: dict, tmp_p
         while time.monotonic() < deadline and not log.exists():   # the demonstration is running
             time.sleep(0.2)
         assert log.exists(), "the demonstration never started"
+        # Ctrl-C once the demonstration's nodes run (the demo and >= 4 children; their start
+        # takes seconds on a busy machine: waited for, bounded)
         time.sleep(3.0)
+        while time.monotonic() < deadline and len(children_on_domain(domain)) < 5 and proc.poll() is None:
+            time.sleep(0.2)
         assert len(children_on_domain(domain)) >= 5
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=60)

@@ -24,6 +24,12 @@ from dmp_impedance.testing.probe import ProbeNode  # noqa: E402
 pytestmark = pytest.mark.timeout(120)
 
 
+def accounted(st: dict[str, str]) -> int:
+    """The chunks the estimator has taken so far by its status: accepted (``chunks``), dropped
+    as duplicates / out of order, rejected for their layout."""
+    return sum(int(st.get(key, 0)) for key in ("chunks", "duplicates", "out_of_order", "rejected_layout"))
+
+
 class Collector(ProbeNode):
     """The shared probe node recording everything the EMG pipeline publishes."""
 
@@ -130,7 +136,9 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
     try:
         assert c.spin_until(lambda: raw_pub.get_subscription_count() > 0 and c.status, 30.0)
         send(120)
-        c.spin(0.2)
+        # (a busy machine may keep the estimator behind the test's publishing: wait for its status
+        # to count every chunk sent, bounded, before judging it)
+        c.spin_until(lambda: accounted(c.last_status()) >= k_idx[0], 20.0)
         states = [{v.key: v.value for v in s.values}.get("state") for s in c.status]
         assert "OK" in states, states
         assert c.last_status()["calibrated"] == "true"
@@ -157,8 +165,10 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         send(1)  # duplicate stamp of the previous chunk
         send(30, all_nan)
         send(30)
-        c.spin(0.3)
+        n_sent = 120 + 3 + 2 + 2 + 30 + 1 + 30 + 30
+        assert c.spin_until(lambda: accounted(c.last_status()) >= n_sent, 20.0), c.last_status()
         st = c.last_status()
+        assert accounted(st) == n_sent and int(st["chunks"]) == n_sent - 7 - 1, st
         assert int(st["rejected_layout"]) == 7, st
         assert int(st["duplicates"]) == 1 and int(st["nonfinite_samples"]) == 30 * 80, st
         _check_k(mapping, c.k)
@@ -174,7 +184,9 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         n_status = len(c.status)
         k_idx[0] += 200
         send(100)
-        c.spin(0.3)
+        # every chunk taken and the stream silent again (STALE), bounded
+        assert c.spin_until(lambda: accounted(c.last_status()) >= n_sent + 100
+                            and c.last_status().get("state") == "STALE", 20.0), c.last_status()
         states = [{v.key: v.value for v in s.values}["state"] for s in c.status[n_status:]]
         assert "WARMUP" in states
         after = states[states.index("WARMUP"):]
@@ -234,6 +246,8 @@ def test_estimator_outputs_are_the_algorithms_bit_for_bit_over_dds(ros_env, coll
         last = max(expected)
         assert c.spin_until(lambda: any(stamp_ns(m.header.stamp) == last for m in c.k), 20.0), \
             (tmp_path / "est.log").read_text()[-2000:]
+        # the status that counts every chunk sent (160, a duplicate, a bad layout), bounded
+        assert c.spin_until(lambda: accounted(c.last_status()) >= 162, 20.0), c.last_status()
         c.spin(0.3)
         got_k = {stamp_ns(m.header.stamp): m for m in c.k if stamp_ns(m.header.stamp) in expected}
         got_p = {stamp_ns(m.header.stamp): m for m in c.p if stamp_ns(m.header.stamp) in expected}
@@ -309,6 +323,8 @@ def test_file_source_replay(ros_env, collector, tmp_path):
         c = collector
         assert c.spin_until(lambda: sum(m.height for m in c.raw) >= 1000, 30.0)
         c.spin(0.3)
+        # the latched stream info may be delivered after the data under load: wait for it too
+        assert c.spin_until(lambda: len(c.info) > 0, 20.0), "no latched /emg/raw/info received"
         info = StreamInfo.from_msg(c.info[-1])
         assert info.sample_rate_hz == 1000.0 and info.channel_names == ["flexor", "extensor"]
         got = np.vstack([np.frombuffer(bytes(m.data), "<f8").reshape(m.height, m.width) for m in c.raw])

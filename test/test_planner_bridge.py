@@ -96,12 +96,16 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
     probe = Probe(int(ros_env["ROS_DOMAIN_ID"]))
     try:
         probe.spin(20.0, until=lambda: len(probe.states) > 20)
+        # the goal file was applied (the planner is up); bad run-time goals are rejected with a
+        # reason, goal kept
+        assert probe.get_params("dmp_planner", "stiffness_goal", "goal_label", timeout=60.0) == [[0.9], "p=0.9"]
         # fake_baxter and the bridge hold the CPU wake-up latency request (default 0) where the
-        # device may be written (root, as in CI), the planner none
+        # device may be written (root, as in CI), the planner none. The joint states only show that
+        # fake_baxter is up: the bridge (3-5 s to start on a busy machine) opens the device in its
+        # constructor, so wait (bounded) until it is up, seen by its parameter service
         writable = os.access(PM_QOS_DEVICE, os.W_OK)
+        assert probe.get_params("impedance_bridge", "cpu_wakeup_latency_us", timeout=60.0) == [0]
         assert [PM_QOS_DEVICE in open_files(p.pid) for p in procs] == [writable, writable, False]
-        # the goal file was applied; bad run-time goals are rejected with a reason, goal kept
-        assert probe.get_params("dmp_planner", "stiffness_goal", "goal_label") == [[0.9], "p=0.9"]
         for bad, word in [({"stiffness_goal": [1.5]}, "bounds"), ({"stiffness_goal": [0.5, 0.5]}, "value"),
                           ({"joint_goal": [0.0] * 6}, "7 values"), ({"joint_goal": [9.0] * 7}, "limits"),
                           ({"tau": -1.0}, "tau"), ({"stiffness_goal": [float("nan")]}, "finite"),
@@ -123,9 +127,12 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         n_switch = len(probe.stiffness)
         assert probe.set_params("dmp_planner", stiffness_goal=[0.8])[0].successful   # mid-run
         probe.spin(5.5)
+        # the arm followed the plan to the demonstrated joint goal: the plan (tau = 5 s) has
+        # ended by now in wall time; the simulated arm, which a busy machine slows down (its
+        # physics skips steps beyond max_lag), may still be on the way: wait for it (bounded)
+        probe.spin(30.0, until=lambda: np.max(np.abs(probe.states[-1][1] - q_goal)) < 0.08)
         for p in procs:
             assert p.poll() is None, f"a node died: see {tmp_path}"
-        # the arm followed the plan to the demonstrated joint goal
         q_end = probe.states[-1][1]
         assert np.max(np.abs(q_end - q_goal)) < 0.08, q_end - q_goal
         errs = [np.max(np.abs(sp - probe.states[-1][1])) for sp in probe.setpoints[-5:]]
@@ -154,7 +161,8 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         assert probe.call(Trigger, "/dmp_planner/stop", Trigger.Request()).success
         n_before = len(probe.commands)
         probe.spin(1.5)
-        assert len(probe.commands) > n_before + 100
+        # (1 kHz commands: > 100 of them need not have arrived within 1.5 s on a busy machine)
+        assert probe.spin_until(lambda: len(probe.commands) > n_before + 100, 30.0), len(probe.commands) - n_before
         drift = np.max(np.abs(probe.states[-1][1] - q_end))
         assert drift < 0.05, drift
     finally:
@@ -187,8 +195,10 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
     dq = np.array([0.1, -0.1, 0.05, -0.05, 0.02, -0.02, 0.01])
     k_live = mapping.k_min + 0.7 * (mapping.k_max - mapping.k_min)
     try:
-        t_end = time.monotonic() + 6.0
-        while time.monotonic() < t_end:
+        # feed until the bridge (3-5 s to start on a busy machine) has sent 50 commands, 6 s at
+        # least, 60 s at most
+        t_min, t_end = time.monotonic() + 6.0, time.monotonic() + 60.0
+        while time.monotonic() < t_end and (time.monotonic() < t_min or len(probe.commands) <= 50):
             hdr = Header(stamp=probe.node.get_clock().now().to_msg())
             js.publish(JointState(header=hdr, name=LEFT, position=q.tolist(), velocity=[0.0] * 7, effort=[0.0] * 7))
             sp.publish(JointTrajectory(header=hdr, joint_names=LEFT, points=[

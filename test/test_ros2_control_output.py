@@ -236,7 +236,10 @@ def test_ros2_control_output_order_values_clamp_hold_and_release(ros_env, tmp_pa
         assert np.all(np.abs(C) <= EFFORT_LIMIT[TO_CONTROLLER] + 1e-9)
         n_hold = len(cmds)
         inputs.feed(0.5)
-        assert len(cmds) > n_hold + 10 and last_is(hold)            # holding is commanding
+        # holding is commanding (10 more commands: waited for, a starved test process may
+        # publish and take fewer than 20 per second)
+        assert inputs.feed(20.0, until=lambda: len(cmds) > n_hold + 10), (len(cmds) - n_hold, log())
+        assert last_is(hold), (cmds[-1:], status)
 
         # 4. the joint states stop too: one zero-effort command, then nothing (a forward
         # controller has no timeout: the last torque would stay applied)
