@@ -98,6 +98,11 @@ def robot(tmp_path_factory: pytest.TempPathFactory):
             probe.close()
 
 
+def state_float(probe: Probe, key: str) -> float:
+    with probe.lock:
+        return float(probe.state.get(key, "nan"))
+
+
 def reset_arm(probe: Probe) -> None:
     """Arm back at initial_positions (neutral), at rest, and joint_states already showing it."""
     assert probe.reset.wait_for_service(5.0)
@@ -175,10 +180,17 @@ def test_torque_mode_timeout_falls_back_to_position_hold(robot) -> None:
     t_last = float(probe.state["last_command_sim_time_s"])
     t_to = float(probe.state["last_timeout_sim_time_s"])
     assert 0.2 - 1.5e-3 <= t_to - t_last <= 0.2 + 0.01  # 0.2 s (+ one 1 ms step, + <= one 10 ms period)
-    # holding: after the fallback the joint comes to rest where it was
-    time.sleep(0.5)
+    # holding: after the fallback the joint comes to rest where it was: 0.5 s and 0.8 s of sim
+    # time after the last timeout (a wall-clock sleep holds less sim time on a busy machine, whose
+    # physics skips steps; and a test process stalled > 0.2 s among the commands above may have
+    # seen an earlier timeout, so the wait is from the newest one, in the newest state)
+
+    def held_since(dt: float) -> bool:
+        return (probe.state.get("mode") == "position"
+                and state_float(probe, "sim_time_s") - state_float(probe, "last_timeout_sim_time_s") >= dt)
+    assert probe.spin_until(lambda: held_since(0.5), 30), probe.state
     _, q1, v1, _ = probe.latest_left()
-    time.sleep(0.3)
+    assert probe.spin_until(lambda: held_since(0.8), 30), probe.state
     _, q2, v2, _ = probe.latest_left()
     assert np.abs(v2).max() < 0.01 and np.abs(q2 - q1).max() < 0.005
 
@@ -187,11 +199,17 @@ def test_gravity_suppression_lapses_after_0_2_s(robot) -> None:
     probe, _ = robot
     reset_arm(probe)
     _, q0, _, _ = probe.latest_left()
-    t_end = time.monotonic() + 0.6
-    while time.monotonic() < t_end:                   # torque mode, zero torque, gravity suppressed
+    # torque mode, zero torque, gravity suppressed: for 0.6 s and until the arm has fallen and the
+    # state says suppressed (bounded: on a busy machine the simulation runs slower than the wall
+    # clock, and a stall of this process beyond the 0.2 s lapses makes it start over)
+    t_min, t_end = time.monotonic() + 0.6, time.monotonic() + 20.0
+    while time.monotonic() < t_end:
         probe.suppress.publish(Empty())
         probe.send(LEFT, effort=[0.0] * 7)
         time.sleep(0.02)
+        if time.monotonic() >= t_min and probe.state.get("gravity_compensation") == "suppressed" \
+                and probe.latest_left()[1][1] - q0[1] > 0.02:
+            break
     with probe.lock:
         g_supp = np.array(probe.grav[-1].effort)
         state = dict(probe.state)
@@ -219,13 +237,22 @@ def test_position_and_velocity_modes(robot) -> None:
     vel = [0.0] * 7
     vel[4] = 0.4
     probe.timeout.publish(Float64(data=5.0))          # a loaded machine may pause the stream
-    time.sleep(0.3)
-    speeds = []
-    for _ in range(40):
+    assert probe.spin_until(lambda: state_float(probe, "command_timeout_s") == 5.0, 10), probe.state
+    # velocity commands for 0.4 s of sim time (the joint states' stamps; 40 commands at least):
+    # the speed of w0 in the last 0.15 s of them
+    t_first = probe.latest_left()[0]
+    n = 0
+    t_end = time.monotonic() + 30.0
+    while time.monotonic() < t_end and (n < 40 or probe.latest_left()[0] < t_first + 0.4):
         probe.send(LEFT, velocity=vel)
+        n += 1
         time.sleep(0.01)
-        speeds.append(probe.latest_left()[2][4])
-    assert np.median(speeds[-15:]) == pytest.approx(0.4, abs=0.03)
+    with probe.lock:
+        t_last = stamp_s(probe.js[-1])
+        speeds = [np.array(m.velocity)[list(m.name).index("left_w0")] for m in probe.js
+                  if t_last - 0.15 <= stamp_s(m) <= t_last]
+    assert len(speeds) >= 5 and t_last >= t_first + 0.4, (len(speeds), t_last - t_first)
+    assert np.median(speeds) == pytest.approx(0.4, abs=0.03)
     probe.timeout.publish(Float64(data=0.2))
     reset_arm(probe)
 
@@ -332,9 +359,11 @@ def test_position_mode_cut_contact_wrench_and_task_state(ros_env, tmp_path: Path
             wrenches = probe.record(WrenchStamped, topics.LEFT_ENDPOINT_WRENCH, STREAM_QOS,
                                     lambda m: (stamp_s(m), m.wrench.force.z))
             pub = probe.node.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
-            probe.spin_until(lambda: len(task) >= 10, 20)
+            # fake_baxter's command reader matched (a command sent before is lost), bounded
+            assert probe.spin_until(lambda: len(task) >= 10 and pub.get_subscription_count() > 0, 60), \
+                (tmp_path / "fb.log").read_text()
             pub.publish(JointState(name=LEFT, position=q[-1].tolist()))
-            probe.spin_until(lambda: bool(task) and task[-1].position[2] > 0.5, 40)
+            assert probe.spin_until(lambda: bool(task) and task[-1].position[2] > 0.5, 120), task[-1:]
             probe.spin(0.2)
         wrench = dict(wrenches)
         names = list(task[-1].name)

@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
+from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
 from dmp_impedance import topics
-from dmp_impedance.nodes.qos import COMMAND_QOS, STREAM_QOS
+from dmp_impedance.nodes.qos import COMMAND_QOS, LATCHED_QOS, STREAM_QOS
 from dmp_impedance.robot import markers as mk
 from dmp_impedance.robot.baxter import LINK_FRAMES, NEUTRAL, LeftArm
 from dmp_impedance.robot.task import STATE_FIELDS, CuttingObject, CuttingTask, reference_cut
@@ -171,14 +172,27 @@ def recorded(tmp_path_factory: pytest.TempPathFactory):
                 task = probe.record(JointState, topics.TASK_STATE, STREAM_QOS)
                 cmd = probe.node.create_publisher(JointState, topics.LEFT_JOINT_COMMAND, COMMAND_QOS)
                 stiff = probe.node.create_publisher(JointState, topics.PLAN_STIFFNESS, STREAM_QOS)
-                assert probe.spin_until(lambda: len(task) >= 10, 30), (tmp / "fb.log").read_text()
-                time.sleep(1.0)                      # the recorder has found the topics
+                modes = probe.record(DiagnosticStatus, topics.ROBOT_STATE, LATCHED_QOS,
+                                     lambda m: {kv.key: kv.value for kv in m.values}.get("mode"))
+                # the recorder has found the topics (its log names each as it subscribes; on a busy
+                # machine its start takes seconds) and fake_baxter's command reader has matched
+                # ours (a command sent before would be lost), bounded
+                want = [f"recording {t} " for t in (topics.ROBOT_MARKERS, topics.JOINT_STATES, topics.TASK_STATE)]
+                assert probe.spin_until(lambda: len(task) >= 10 and cmd.get_subscription_count() > 0
+                                        and all(w in (tmp / "rec.log").read_text() for w in want), 60), \
+                    ((tmp / "fb.log").read_text(), (tmp / "rec.log").read_text())
+                time.sleep(1.0)                      # the recorder's readers matched
                 cmd.publish(JointState(name=LEFT, position=q[len(q) // 2].tolist()))
-                assert probe.spin_until(lambda: bool(task) and task[-1].position[0] > 0.005, 40)
-                # torque mode (zero torque on top of gravity compensation) with a plan stiffness
+                assert probe.spin_until(lambda: bool(task) and task[-1].position[0] > 0.005, 120)
+                # torque mode (zero torque on top of gravity compensation) with a plan stiffness:
+                # 1 s, and until fake_baxter has reported torque mode 5 times (its /robot/state comes
+                # every 0.1 s of sim time; a stall of this process beyond the 0.2 s command timeout
+                # on a busy machine drops it back to position hold until the next command), bounded
                 k_msg = JointState(name=LEFT, position=K_TORQUE.tolist())
-                t_end = time.monotonic() + 1.0
-                while time.monotonic() < t_end:
+                n_torque = modes.count("torque")
+                t_min, t_end = time.monotonic() + 1.0, time.monotonic() + 30.0
+                while time.monotonic() < t_end and (time.monotonic() < t_min
+                                                    or modes.count("torque") < n_torque + 5):
                     k_msg.header.stamp = probe.node.get_clock().now().to_msg()
                     stiff.publish(k_msg)
                     cmd.publish(JointState(name=LEFT, effort=[0.0] * 7))
