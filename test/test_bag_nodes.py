@@ -287,7 +287,9 @@ def test_player_remap_offset_selection_and_clock(procs, tmp_path, listener):
         executable("bag_player"), "--ros-args", "-p", f"bag:={bag}", "-p", "topics:=[/a]",
         "-p", "remap:=/a:=/b", "-p", "start_offset:=0.5", "-p", "clock:=100.0",
         "-p", "rate:=2.0", "-p", "wait_for_subscribers:=1"])
-    spin_until(lambda: player.poll() is not None, 30.0)
+    # (the player exits once the probe's reader acknowledged every message; the probe may still
+    # have to take them from its queue: a busy machine's 0.2 s drain may not be enough)
+    spin_until(lambda: player.poll() is not None and len(got["/b"]) >= 50, 30.0)
     assert player.wait(10) == 0, player.log.read_text()
     assert got["/b"] == [float(i) for i in range(50, 100)]  # offset 0.5 s of the 1 s bag
     assert got["/a"] == [] and got["/c"] == []  # remapped away / not selected
@@ -350,7 +352,7 @@ def test_config_files_load(procs, tmp_path, listener):
     player = procs.start("player_cfg", [
         executable("bag_player"), "--ros-args", "--params-file", str(config_path("bag_player.yaml")),
         "-p", f"bag:={bag}", "-p", "rate:=5.0", "-p", "wait_for_subscribers:=1"])
-    spin_until(lambda: player.poll() is not None, 30.0)
+    spin_until(lambda: player.poll() is not None and len(got["/a"]) >= 100 and len(got["/c"]) >= 100, 30.0)
     assert player.wait(10) == 0, player.log.read_text()
     assert got["/a"] == got["/c"] == [float(i) for i in range(100)]
 
