@@ -195,10 +195,16 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
     dq = np.array([0.1, -0.1, 0.05, -0.05, 0.02, -0.02, 0.01])
     k_live = mapping.k_min + 0.7 * (mapping.k_max - mapping.k_min)
     try:
-        # feed until the bridge (3-5 s to start on a busy machine) has sent 50 commands, 6 s at
-        # least, 60 s at most
+        expected = k_live * dq
+
+        def tracking() -> bool:   # 50 commands, the newest the law's with the live stiffness
+            return len(probe.commands) > 50 and np.allclose(probe.commands[-1], expected, rtol=1e-9, atol=1e-12)
+        # feed for 6 s, and on (60 s at most) until the bridge (3-5 s to start on a busy machine)
+        # tracks: a stall of this process beyond the bridge's 0.1 s input timeouts makes it hold
+        # (zero torque here) and then ramp the stiffness back, so the newest command may be a
+        # hold's when the feed ends at a fixed time
         t_min, t_end = time.monotonic() + 6.0, time.monotonic() + 60.0
-        while time.monotonic() < t_end and (time.monotonic() < t_min or len(probe.commands) <= 50):
+        while time.monotonic() < t_end and (time.monotonic() < t_min or not tracking()):
             hdr = Header(stamp=probe.node.get_clock().now().to_msg())
             js.publish(JointState(header=hdr, name=LEFT, position=q.tolist(), velocity=[0.0] * 7, effort=[0.0] * 7))
             sp.publish(JointTrajectory(header=hdr, joint_names=LEFT, points=[
@@ -207,7 +213,7 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
             plan_k.publish(JointState(header=hdr, name=LEFT, position=mapping.k_max.tolist()))  # ignored
             probe.spin(0.01)
         assert len(probe.commands) > 50, (tmp_path / "bridge.log").read_text()
-        np.testing.assert_allclose(probe.commands[-1], k_live * dq, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(probe.commands[-1], expected, rtol=1e-9, atol=1e-12)
         assert PM_QOS_DEVICE not in open_files(bridge.pid)   # cpu_wakeup_latency_us:=-1: no request
     finally:
         probe.close()
