@@ -264,6 +264,9 @@ def test_ros2_control_output_order_values_clamp_hold_and_release(ros_env, tmp_pa
             (cmds[-1:], status, log())
         bridge.send_signal(2)
         inputs.feed(20.0, until=lambda: bridge.poll() is not None)
+        # the zero it sends on shutdown is acknowledged before it exits; this process may still have
+        # to take it from its queue (bounded), then whatever else came (none may follow it)
+        probe.spin_until(lambda: bool(cmds) and not cmds[-1][1].any(), 10.0)
         probe.spin(0.5)
         assert bridge.poll() == 0, log()
         assert len(cmds[-1][1]) == 7 and not cmds[-1][1].any(), cmds[-1]   # the last command: zero
