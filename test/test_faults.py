@@ -201,7 +201,9 @@ def test_kill_planner_bridge_holds_then_restart_resumes(faults) -> None:
     sent = mon.bridge_count("commands_sent")
     assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), \
         "the bridge stopped commanding while holding"
-    assert mon.robot.get("mode") == "torque"
+    # (the newest /robot/state, sent on every change: a stall of the bridge beyond fake_baxter's
+    # 0.2 s command timeout on a busy machine shows position mode until its next command)
+    assert mon.spin(10.0, lambda: mon.robot.get("mode") == "torque"), mon.robot
     # the setpoint cannot come back while the planner is dead: no tracking, no second hold
     st = mon.fresh_bridge_status()
     assert st.get("state") != "TRACKING" and int(st["holds"]) == h1, f"hold re-entered while stale: {st}"
