@@ -201,9 +201,13 @@ def test_kill_planner_bridge_holds_then_restart_resumes(faults) -> None:
     sent = mon.bridge_count("commands_sent")
     assert wait_bridge(mon, 10.0, commands_sent=lambda v: int(v) > sent + 200), \
         "the bridge stopped commanding while holding"
-    # (the newest /robot/state, sent on every change: a stall of the bridge beyond fake_baxter's
-    # 0.2 s command timeout on a busy machine shows position mode until its next command)
-    assert mon.spin(10.0, lambda: mon.robot.get("mode") == "torque"), mon.robot
+    # the robot applies the bridge's hold torques: it accepts more of its effort commands (each
+    # puts it in torque mode), the bridge owning the command input. Not its mode in the newest
+    # /robot/state: a stall of the bridge beyond fake_baxter's 0.2 s command timeout shows position
+    # mode until the next command, and at a load of 8 on two cores it read position for 10 s
+    accepted = int(mon.robot.get("commands_accepted", 0))
+    assert mon.spin(10.0, lambda: int(mon.robot.get("commands_accepted", 0)) > accepted + 100
+                    and mon.robot.get("command_owner") == "/impedance_bridge"), mon.robot
     # the setpoint cannot come back while the planner is dead: no tracking, no second hold
     st = mon.fresh_bridge_status()
     assert st.get("state") != "TRACKING" and int(st["holds"]) == h1, f"hold re-entered while stale: {st}"
