@@ -43,22 +43,30 @@ def config_path(*parts: str) -> Path:
 DDS_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
-def dds_profile_path() -> Path:
-    """The package's Fast DDS profile, ``config/dds/dmp_impedance.xml`` (see the file for why)."""
-    return config_path("dds", "dmp_impedance.xml")
+def dds_profile_path(lockstep: bool = False) -> Path:
+    """The package's Fast DDS profile, ``config/dds/dmp_impedance.xml`` (see the file for why), or
+    with ``lockstep`` the one of a lockstep run's processes, ``config/dds/dmp_impedance_lockstep.xml``
+    (the same with a 50 ms writer heartbeat; see that file)."""
+    return config_path("dds", "dmp_impedance_lockstep.xml" if lockstep else "dmp_impedance.xml")
 
 
-def apply_dds_profile(env: MutableMapping[str, str] | None = None) -> MutableMapping[str, str]:
-    """Point ``env`` (default: this process's ``os.environ``) at :func:`dds_profile_path` unless a
-    profiles file is already chosen there (see :data:`DDS_PROFILE_VARS`); returns ``env``.
+def apply_dds_profile(env: MutableMapping[str, str] | None = None, lockstep: bool = False) -> MutableMapping[str, str]:
+    """Point ``env`` (default: this process's ``os.environ``) at :func:`dds_profile_path` (``lockstep``:
+    the lockstep profile) unless a profiles file of the user's is chosen there (see
+    :data:`DDS_PROFILE_VARS`: a variable set to anything but one of the package's two profiles,
+    even to ""); returns ``env``. A variable naming one of the package's profiles (set by this
+    function in a parent process, e.g. the demo's or a test's) is the package's choice, not the
+    user's: ``lockstep`` replaces it.
 
     Must run before the process creates its first DDS participant (``rclpy.init``): Fast DDS reads
     the file once. Child processes started with ``env`` inherit the choice.
     """
     env = os.environ if env is None else env
-    if not any(v in env for v in DDS_PROFILE_VARS):
-        path = dds_profile_path()
-        if path.is_file():
-            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(path)
-            env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(path)
+    ours = (None, str(dds_profile_path(False)), str(dds_profile_path(True)))
+    users = any(env.get(v) not in ours for v in DDS_PROFILE_VARS)
+    chosen = any(v in env for v in DDS_PROFILE_VARS)   # by the user or the package
+    path = dds_profile_path(lockstep)
+    if not users and (lockstep or not chosen) and path.is_file():
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(path)
+        env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(path)
     return env

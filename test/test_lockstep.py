@@ -50,6 +50,57 @@ def test_next_tick_is_the_first_grid_instant_after_t() -> None:
     assert next_tick_ns(1000, 5, 1005) == 1010
 
 
+# --------------------------------------------------------------------------- the lockstep DDS profile
+def _profile_values(path: Path) -> dict[str, str]:
+    """Every leaf of a Fast DDS profiles file, by its path of tags (with the profile names)."""
+    import xml.etree.ElementTree as ET
+
+    out: dict[str, str] = {}
+
+    def walk(el: ET.Element, where: str) -> None:
+        name = el.tag.split("}")[-1] + (f"[{el.get('profile_name')}]" if el.get("profile_name") else "")
+        kids = list(el)
+        for kid in kids:
+            walk(kid, f"{where}/{name}")
+        if not kids:
+            out[f"{where}/{name}"] = (el.text or "").strip()
+
+    walk(ET.parse(path).getroot(), "")
+    return out
+
+
+def test_the_lockstep_profile_is_the_package_profile_with_a_50_ms_heartbeat() -> None:
+    from dmp_impedance.resources import dds_profile_path
+
+    base, lock = _profile_values(dds_profile_path()), _profile_values(dds_profile_path(lockstep=True))
+    assert dds_profile_path(lockstep=True).name == "dmp_impedance_lockstep.xml"
+    differ = {k: (base.get(k), lock.get(k)) for k in base.keys() | lock.keys() if base.get(k) != lock.get(k)}
+    hb = "/profiles/data_writer[dmp_impedance_writer]/times/heartbeatPeriod/nanosec"
+    assert differ == {hb: ("5000000", "50000000")}
+
+
+def test_lockstep_runs_get_the_lockstep_profile_unless_the_user_chose_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dmp_impedance.experiment.config import ros_environment
+    from dmp_impedance.resources import DDS_PROFILE_VARS, apply_dds_profile, dds_profile_path
+
+    base, lock = str(dds_profile_path()), str(dds_profile_path(lockstep=True))
+    for start in ({}, {v: base for v in DDS_PROFILE_VARS}, {DDS_PROFILE_VARS[0]: lock}):
+        assert {v: apply_dds_profile(dict(start), lockstep=True)[v] for v in DDS_PROFILE_VARS} == \
+            {v: lock for v in DDS_PROFILE_VARS}, start
+    assert {v: apply_dds_profile({})[v] for v in DDS_PROFILE_VARS} == {v: base for v in DDS_PROFILE_VARS}
+    # a lockstep child's own call (run_node: no lockstep argument) keeps what its parent chose
+    assert apply_dds_profile({v: lock for v in DDS_PROFILE_VARS}) == {v: lock for v in DDS_PROFILE_VARS}
+    for users in ({DDS_PROFILE_VARS[0]: "/my/profile.xml"}, {DDS_PROFILE_VARS[1]: ""},
+                  {DDS_PROFILE_VARS[0]: base, DDS_PROFILE_VARS[1]: "/my/profile.xml"}):
+        assert apply_dds_profile(dict(users), lockstep=True) == users      # the user's choice stays
+    for v in DDS_PROFILE_VARS:   # the demo's children (a process where the variables are unset)
+        monkeypatch.delenv(v, raising=False)
+    assert ros_environment(7, lockstep=True)["FASTDDS_DEFAULT_PROFILES_FILE"] == lock
+    assert ros_environment(7)["FASTDDS_DEFAULT_PROFILES_FILE"] == base
+    monkeypatch.setenv(DDS_PROFILE_VARS[0], "/my/profile.xml")
+    assert ros_environment(7, lockstep=True)[DDS_PROFILE_VARS[0]] == "/my/profile.xml"
+
+
 # --------------------------------------------------------------------------- fake_baxter in lockstep
 N_STEPS = 400
 

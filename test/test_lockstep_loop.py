@@ -146,6 +146,12 @@ def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dic
         loop = ["cut_demo_lockstep_loop.log"] if not separate else \
             ["cut_demo_dmp_planner.log", "cut_demo_fake_baxter.log", "cut_demo_impedance_bridge.log"]
         assert logs == sorted(["cut_demo_bag_recorder.log", *loop])
+        # the trial's physics thread is asked to run SCHED_FIFO (or says why it does not), and
+        # every child has the lockstep DDS profile
+        fb_log = (exp.logs / ("cut_demo_fake_baxter.log" if separate else "cut_demo_lockstep_loop.log")).read_text()
+        assert ("physics thread: SCHED_FIFO priority 50" in fb_log
+                or "realtime_priority 50 not applied" in fb_log), fb_log[-2000:]
+        assert exp.env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("dmp_impedance_lockstep.xml")
         (out / "summary.json").write_text(json.dumps(asdict(result)))   # the series included
         # every stream complete up to the window's end, not only the ticks the recorder's grants
         # count: the loop's publishers had every sample acknowledged before they went

@@ -127,8 +127,10 @@ def executable_path(cfg: ExperimentConfig, name: str) -> str:
     return str(path)
 
 
-def ros_environment(domain_id: int | None) -> dict[str, str]:
-    """The environment of every child: one isolated domain, discovery limited to this host."""
+def ros_environment(domain_id: int | None, lockstep: bool = False) -> dict[str, str]:
+    """The environment of every child: one isolated domain, discovery limited to this host, the
+    package's Fast DDS profile (``lockstep``: the lockstep run's, whose writer heartbeat is 50 ms;
+    :func:`dmp_impedance.resources.apply_dds_profile`) unless the user chose a profiles file."""
     env = dict(os.environ)
     if domain_id is None:
         domain_id = int(env.get("DMP_IMPEDANCE_DOMAIN_ID", 0)) or 100 + os.getpid() % 100
@@ -136,5 +138,5 @@ def ros_environment(domain_id: int | None) -> dict[str, str]:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["PYTHONUNBUFFERED"] = "1"
-    apply_dds_profile(env)   # the package's Fast DDS profile unless the user chose one
+    apply_dds_profile(env, lockstep)   # the package's Fast DDS profile unless the user chose one
     return env

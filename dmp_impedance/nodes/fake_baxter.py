@@ -56,7 +56,7 @@ from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cd
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
 from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, node_cpu_wakeup
-from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread, percentiles_of
+from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread, percentiles_of, realtime_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.raw_take import GID_AVAILABLE, GidTake, take_serialized
@@ -157,8 +157,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
               "since: each acts on the 1 ms step after its reception stamp, as with a wake-up every 1 ms",
               min=1, max=20, read_only=True),
         Param("realtime_priority", 0, "SCHED_FIFO priority of the physics thread (1..99; 0 = normal "
-              "scheduling). Needs CAP_SYS_NICE (root or rtprio limits); on failure a warning, normal "
-              "scheduling", min=0, max=99, read_only=True),
+              "scheduling; the demo's lockstep trials run it at 50). Needs CAP_SYS_NICE (root or rtprio "
+              "limits); on failure a warning, normal scheduling", min=0, max=99, read_only=True),
         CPU_WAKEUP_PARAM,
         Param("max_lag", 0.1, "if the physics falls this far behind the wall clock it skips ahead "
               "(counted as overruns)", min=0.005, max=10.0, unit="s"),
@@ -679,8 +679,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     def _loop_lockstep(self) -> None:
         """Lockstep (:mod:`dmp_impedance.lockstep`): the step ``t_n -> t_(n+1)`` is computed once every
         peer has granted ``t_n`` and the commands it announced have been taken; meanwhile this
-        thread spins the hidden node, which holds the command and grant subscriptions."""
+        thread spins the hidden node, which holds the command and grant subscriptions (composed:
+        every node of the process). With ``realtime_priority`` it runs SCHED_FIFO: it is the
+        serial chain of every step, and no other thread of the machine then takes its core."""
         name_native_thread()
+        realtime_thread(int(self.params["realtime_priority"]), self.get_logger(), "physics thread")
         executor = lockstep_executor(self.context)
         for node in (self.command_node, *self._physics_nodes):
             executor.add_node(node)
