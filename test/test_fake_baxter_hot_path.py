@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from dmp_impedance.nodes.fake_baxter import FakeBaxter
+from dmp_impedance.nodes.periodic import PeriodWindow
 
 
 def _node() -> SimpleNamespace:
-    return SimpleNamespace(_js_period=np.zeros(999), _js_last=0.0, _js_count=0, _pub_every=10,
+    return SimpleNamespace(_js_periods=PeriodWindow(999), _pub_every=10,
                            sim=SimpleNamespace(dt=0.001), params={"real_time_factor": 1.0})
 
 

@@ -1,12 +1,13 @@
-"""PeriodicLoop (nodes/periodic.py): absolute deadlines, skipped periods, the lateness record."""
+"""PeriodicLoop (nodes/periodic.py): absolute deadlines, skipped periods, the lateness record; PeriodWindow."""
 from __future__ import annotations
 
 import math
 import time
 
 import numpy as np
+import pytest
 
-from dmp_impedance.nodes.periodic import LATENESS_WINDOW, PeriodicLoop
+from dmp_impedance.nodes.periodic import LATENESS_WINDOW, PeriodicLoop, PeriodWindow
 
 
 def test_lateness_is_recorded_per_wakeup_and_never_negative() -> None:
@@ -84,3 +85,28 @@ def test_percentiles_equal_numpys_to_the_bit() -> None:
             late, work = loop.percentiles(qs)
             assert np.array_equal(late, loop.lateness_percentiles(qs))
             assert np.array_equal(work, loop.work_percentiles(qs), equal_nan=True)
+
+
+@pytest.mark.parametrize("size", [1, 2, 5, 999])
+def test_period_window_deviation_percentile_equals_numpys_to_the_bit(size: int) -> None:
+    """PeriodWindow's percentile of |period - nominal| (read from the ends of the sorted periods)
+    is np.percentile's value exactly over the last ``size`` periods, at every fill, for
+    nominals inside, below and above the periods, with repeated periods, and NaN before one."""
+    rng = np.random.default_rng(size)
+    window = PeriodWindow(size)
+    assert math.isnan(window.deviation_percentile(99.0, 0.01))
+    times = [100.0]
+    window.note(times[0])
+    assert len(window) == 0 and math.isnan(window.deviation_percentile(99.0, 0.01))
+    steps = np.round(rng.uniform(0.007, 0.014, 3 * size + 20), 4)   # rounded: ties among the periods
+    for k, step in enumerate(steps):
+        times.append(times[-1] + float(step))
+        window.note(times[-1])
+        if k % max(1, size // 7) and k != len(steps) - 1:
+            continue
+        periods = np.diff(np.array(times))[-size:]
+        assert len(window) == len(periods) and window.count == len(times)
+        for nominal in (0.01, 0.0, 0.02, float(periods[0])):
+            for q in (99.0, 50.0, 0.0, 100.0, 99.9, 12.5):
+                want = float(np.percentile(np.abs(periods - nominal), q))
+                assert window.deviation_percentile(q, nominal) == want, (k, nominal, q)

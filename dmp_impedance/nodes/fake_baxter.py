@@ -22,6 +22,7 @@ Interface (Baxter's names; common_interfaces types, see the README table):
 """
 from __future__ import annotations
 
+import gc
 import math
 import struct
 import sys
@@ -56,7 +57,7 @@ from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cd
 from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
 from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, node_cpu_wakeup
-from dmp_impedance.nodes.periodic import PeriodicLoop, name_native_thread, percentiles_of
+from dmp_impedance.nodes.periodic import PeriodicLoop, PeriodWindow, name_native_thread
 from dmp_impedance.nodes.qos import LATCHED_QOS, LOCKSTEP_QOS, SENSOR_QOS, STREAM_QOS
 from dmp_impedance.nodes.owned_input import OwnedInput
 from dmp_impedance.nodes.raw_take import GID_AVAILABLE, GidTake, take_serialized
@@ -228,9 +229,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.rtf_measured = 0.0
         self._state_dirty = True
         self._n_timeouts = 0
-        self._js_period = np.zeros(999)     # wall periods between the last 1000 joint_states publications
-        self._js_last = 0.0                 # wall time of the newest one
-        self._js_count = 0
+        self._js_periods = PeriodWindow(999)   # wall periods between the last 1000 joint_states publications
         self._t_timeout = math.nan
         # publishers
         # lockstep: joint states and /clock are the ticks peers answer (reliable, transient local:
@@ -802,10 +801,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _note_js_wall(self, now: float) -> None:
         """Record a joint_states publication at wall time ``now`` [s] (for the jitter p99)."""
-        if self._js_count:
-            self._js_period[(self._js_count - 1) % len(self._js_period)] = now - self._js_last
-        self._js_last = now
-        self._js_count += 1
+        self._js_periods.note(now)
 
     def _publish(self, n: int, snap: tuple[Any, ...]) -> None:
         q, qd, tau, grav, force, tstate = snap
@@ -938,13 +934,12 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def joint_states_jitter_p99(self) -> float:
         """p99 of |wall period - nominal period| of the last <= 1000 joint_states publications [s]."""
-        if self._js_count < 3:
+        if self._js_periods.count < 3:
             return math.nan
-        periods = self._js_period[:min(self._js_count - 1, len(self._js_period))]   # (order: irrelevant)
         nominal = self._pub_every * self.sim.dt / float(self.params["real_time_factor"])
-        # np.percentile's value by one partition (percentiles_of): the physics thread computes it
-        # for every /robot/state
-        return float(percentiles_of(np.abs(periods - nominal), (99.0,))[0])
+        # np.percentile's value, read from the ends of the sorted periods (PeriodWindow): the
+        # physics thread computes it for every /robot/state
+        return self._js_periods.deviation_percentile(99.0, nominal)
 
     def _publish_enabled(self) -> None:
         self.pub_enabled.publish(Bool(data=bool(self.sim.enabled)))
@@ -997,6 +992,10 @@ def _spin(node: FakeBaxter) -> None:
     executor: Any = (SingleThreadedExecutor(context=node.context) if node.lockstep
                      else EventsExecutor(context=node.context))
     executor.add_node(node)
+    # the start-up's objects (rclpy, numpy, Pinocchio, the node: ~10^5) out of the cyclic garbage
+    # collector: a full collection walked them all (~16 ms holding the GIL, in the physics thread
+    # every ~10 s at 1 kHz commands); the objects made from here on are collected as before
+    gc.freeze()
     try:
         spin_until_stopped(node, executor)
     finally:

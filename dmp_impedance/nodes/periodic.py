@@ -9,9 +9,12 @@ messages, not by this clock.
 """
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
+from bisect import bisect_left, insort
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -172,6 +175,26 @@ class PeriodicLoop:
         return percentiles_of(self.work[:min(max(self.wakeups - 1, 0), LATENESS_WINDOW)], qs)
 
 
+#: percentiles_of's ranks by (count, percentiles): (lo, hi, kth, t, 1 - t, t >= 0.5)
+_RANKS: dict[tuple[int, tuple[float, ...]], tuple[np.ndarray, ...]] = {}
+_RANKS_MAX = 64   # (count, percentiles) pairs remembered; beyond: computed every time
+
+
+def _ranks(n: int, qs: tuple[float, ...]) -> tuple[np.ndarray, ...]:
+    """The ranks of :func:`percentiles_of` for ``n`` values (computed once per ``(n, qs)``)."""
+    key = (n, qs)
+    got = _RANKS.get(key)
+    if got is None:
+        rank = (n - 1) * (np.asarray(qs, dtype=float) / 100.0)   # numpy's order of operations
+        lo = np.floor(rank).astype(np.intp)
+        hi = np.minimum(lo + 1, n - 1)
+        t = rank - lo
+        got = (lo, hi, np.union1d(lo, hi), t, 1.0 - t, t >= 0.5)
+        if len(_RANKS) < _RANKS_MAX:
+            _RANKS[key] = got
+    return got
+
+
 def percentiles_of(values: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
     """``np.percentile(values, qs)`` (its default, linear method: the value at rank
     ``(n - 1) q / 100``, interpolated between its two neighbours), NaN for each when empty.
@@ -179,14 +202,77 @@ def percentiles_of(values: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
     By one ``np.partition`` on the needed ranks: the same values, in about 60 % of
     ``np.percentile``'s time on 4096 values (measured here: 120 against 196 us), which the
     bridge's control thread spends once per status (fake_baxter's physics thread: the
-    joint_states jitter p99 of each /robot/state)."""
+    joint_states jitter p99 of each /robot/state). The ranks, their neighbours and the
+    interpolation weights depend only on ``(len(values), qs)``: they are computed once
+    (:func:`_ranks`; ``np.union1d`` alone took most of the time left on 999 values)."""
     n = len(values)
     if not n:
         return np.full(len(qs), np.nan)
-    rank = (n - 1) * (np.asarray(qs, dtype=float) / 100.0)   # numpy's order of operations
-    lo = np.floor(rank).astype(np.intp)
-    hi = np.minimum(lo + 1, n - 1)
-    part = np.partition(values, np.union1d(lo, hi))
-    a, b, t = part[lo], part[hi], rank - lo
+    lo, hi, kth, t, one_minus_t, upper = _ranks(n, qs)
+    part = np.partition(values, kth)
+    a, b = part[lo], part[hi]
     # numpy's own interpolation (from the nearer neighbour), so the values are equal to the bit
-    return np.where(t >= 0.5, b - (b - a) * (1.0 - t), a + (b - a) * t)
+    d = b - a
+    return np.where(upper, b - d * one_minus_t, a + d * t)
+
+
+class PeriodWindow:
+    """The wall periods between the newest ``size + 1`` events (:meth:`note` with each event's
+    time [s]) and a percentile of their deviation from a nominal period, exactly as
+    ``np.percentile(np.abs(periods - nominal), q)`` (:meth:`deviation_percentile`).
+
+    fake_baxter's joint_states jitter p99, computed in the physics thread for every /robot/state
+    (10 Hz): a partition of 999 values there cost ~270 us (ten times its tight-loop time: numpy's
+    selection code is cold at that rate). The periods are kept sorted as well (an insertion and,
+    once full, a removal per event: a binary search and a move of at most ``size`` pointers),
+    so a high percentile of the deviations is read from the two ends of the sorted periods
+    (``|p - nominal|`` falls, then rises, along them): about ``(1 - q/100) * size`` steps."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._ring: deque[float] = deque(maxlen=size)   # in the order of the events
+        self._sorted: list[float] = []
+        self._last = 0.0
+        self.count = 0       #: events noted
+
+    def note(self, now: float) -> None:
+        """An event at ``now`` [s]: the period since the previous one enters the window."""
+        if self.count:
+            period = now - self._last
+            ring, ordered = self._ring, self._sorted
+            if len(ring) == self.size:
+                del ordered[bisect_left(ordered, ring[0])]   # the oldest leaves (the deque drops it)
+            ring.append(period)
+            insort(ordered, period)
+        self._last = now
+        self.count += 1
+
+    def __len__(self) -> int:
+        return len(self._sorted)
+
+    def deviation_percentile(self, q: float, nominal: float) -> float:
+        """``np.percentile(np.abs(periods - nominal), q)`` over the periods in the window (its
+        linear method, the same value to the bit); NaN without a period."""
+        ordered = self._sorted
+        m = len(ordered)
+        if not m:
+            return math.nan
+        lo_a, hi_a, _, t_a, omt_a, upper_a = _ranks(m, (q,))
+        # ascending ranks lo <= hi are the (m-1-lo)-th and (m-1-hi)-th largest deviations
+        want_b, want_a = m - 1 - int(hi_a[0]), m - 1 - int(lo_a[0])
+        i, j = 0, m - 1
+        a = b = 0.0
+        for k in range(want_a + 1):          # the deviations in descending order, from both ends
+            left, right = abs(ordered[i] - nominal), abs(ordered[j] - nominal)
+            if left >= right:
+                dev = left
+                i += 1
+            else:
+                dev = right
+                j -= 1
+            if k == want_b:
+                b = dev
+        a = dev
+        d = b - a
+        # numpy's interpolation (percentiles_of), in float64 as numpy does it
+        return float(b - d * float(omt_a[0])) if upper_a[0] else float(a + d * float(t_a[0]))
