@@ -223,6 +223,19 @@ def test_estimator_outputs_are_the_algorithms_bit_for_bit_over_dds(ros_env, coll
     expected = {}   # stiffness stamp -> (k, [p, group indices], envelope bytes)
     try:
         assert c.spin_until(lambda: raw_pub.get_subscription_count() > 0 and c.status, 30.0)
+        # our writer matched the node's reader; the node's reader may not have matched our writer
+        # yet (discovery runs both ways, each in its own process), and a sample it receives before
+        # is lost. A chunk of a wrong layout (rejected before the estimator: no state) until the
+        # node counts one: from then on its reader takes what we publish
+        probe_chunk = chunk_to_image(np.zeros((20, 4)), t0 - 1_000_000_000)
+        probe_chunk.encoding = "32FC1"
+
+        def probed() -> bool:
+            raw_pub.publish(probe_chunk)
+            return c.spin_until(lambda: int(c.last_status().get("rejected_layout", 0)) > 0, 0.2)
+        assert c.spin_until(probed, 30.0), c.last_status()
+        assert c.spin_until(lambda: accounted(c.last_status()) == int(c.last_status()["rejected_layout"]), 5.0)
+        probes = int(c.last_status()["rejected_layout"])
         for i in range(160):
             x = gen.generate(20)
             if 100 <= i < 104:
@@ -247,7 +260,7 @@ def test_estimator_outputs_are_the_algorithms_bit_for_bit_over_dds(ros_env, coll
         assert c.spin_until(lambda: any(stamp_ns(m.header.stamp) == last for m in c.k), 20.0), \
             (tmp_path / "est.log").read_text()[-2000:]
         # the status that counts every chunk sent (160, a duplicate, a bad layout), bounded
-        assert c.spin_until(lambda: accounted(c.last_status()) >= 162, 20.0), c.last_status()
+        assert c.spin_until(lambda: accounted(c.last_status()) >= 162 + probes, 20.0), c.last_status()
         c.spin(0.3)
         got_k = {stamp_ns(m.header.stamp): m for m in c.k if stamp_ns(m.header.stamp) in expected}
         got_p = {stamp_ns(m.header.stamp): m for m in c.p if stamp_ns(m.header.stamp) in expected}
@@ -268,7 +281,7 @@ def test_estimator_outputs_are_the_algorithms_bit_for_bit_over_dds(ros_env, coll
         # the stiffness moved (past warm-up) and a channel was excluded on the way
         assert len({tuple(v[0]) for v in expected.values()}) > 50
         st = c.last_status()
-        assert int(st["duplicates"]) == 1 and int(st["rejected_layout"]) == 1, st
+        assert int(st["duplicates"]) == 1 and int(st["rejected_layout"]) == 1 + probes, st
         assert int(st["nonfinite_samples"]) == 4 * 6 and int(st["chunks"]) == 160, st
     finally:
         assert stop_process(est) == 0
