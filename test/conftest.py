@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -136,8 +137,11 @@ def cpu_share(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathF
     """Under pytest-xdist, the module holds its locks (_locks) for all its tests (set up before,
     torn down after its other module fixtures)."""
     locks = _locks(request.path.stem) if _xdist_worker() else []
+    log = os.environ.get("DMP_IMPEDANCE_SUITE_LOG")
+    t0, cpu0 = time.time(), _cpu()
     if not locks:
         yield
+        _log_module(log, request.path.stem, t0, t0, cpu0)
         return
     import contextlib
     import fcntl
@@ -147,4 +151,27 @@ def cpu_share(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathF
         for name, mode in locks:
             fh = stack.enter_context(open(base / name, "a"))
             fcntl.flock(fh, mode)
+        t1 = time.time()
         yield
+    _log_module(log, request.path.stem, t0, t1, cpu0)
+
+
+def _cpu() -> tuple[float, float]:
+    """CPU seconds (user + system) of this process and of its children waited for."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
+
+
+def _log_module(log: str | None, stem: str, t0: float, t1: float, cpu0: tuple[float, float]) -> None:
+    """With DMP_IMPEDANCE_SUITE_LOG set: one line per module to that file (worker, module, the
+    wall times of the fixture's start, of its locks taken and of its end, seconds since the epoch;
+    the CPU seconds of the worker and of its children waited for meanwhile)."""
+    if not log:
+        return
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "-")
+    cpu = _cpu()
+    with open(log, "a") as fh:
+        fh.write(f"{worker} {stem} {t0:.3f} {t1:.3f} {time.time():.3f}"
+                 f" {cpu[0] - cpu0[0]:.2f} {cpu[1] - cpu0[1]:.2f}\n")
