@@ -9,23 +9,43 @@ and the tests check both agree exactly.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.signal as sig
 
-try:  # compiled kernel of scipy.signal.sosfilt (in place, x: (n_signals, n), zi: (n_signals, n_sec, 2))
-    from scipy.signal._sosfilt import _sosfilt as _sosfilt_kernel
-except ImportError:  # pragma: no cover - other scipy layouts
-    _sosfilt_kernel = None
+if TYPE_CHECKING:
+    from types import ModuleType
+
+#: compiled kernel of scipy.signal.sosfilt (in place, x: (n_signals, n), zi: (n_signals, n_sec, 2));
+#: looked up with scipy.signal by the first filter designed (:func:`signal`), None where it is missing
+_sosfilt_kernel: Any = None
+
+
+def signal() -> ModuleType:
+    """``scipy.signal``, imported on first use, and its compiled ``_sosfilt`` kernel.
+
+    Importing scipy.signal costs ~0.75 s of CPU (it imports scipy.stats, scipy.interpolate, ...):
+    a node process that exits on ``--help`` or a bad parameter before it designs a filter does
+    without it. Only the filter design (at construction, not per chunk) calls this.
+    """
+    global _sosfilt_kernel
+    import scipy.signal  # noqa: PLC0415 - see the docstring
+
+    if _sosfilt_kernel is None:
+        try:
+            from scipy.signal._sosfilt import _sosfilt  # noqa: PLC0415
+        except ImportError:  # pragma: no cover - other scipy layouts
+            _sosfilt = False
+        _sosfilt_kernel = _sosfilt
+    return scipy.signal
 
 
 def _sosfilt_inplace(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
     """Filter ``x`` (n_channels, n) in place with state ``zi`` (n_channels, n_sections, 2), updated in place."""
-    if _sosfilt_kernel is not None:
+    if _sosfilt_kernel:
         _sosfilt_kernel(sos, x, zi)
         return
-    y, zf = sig.sosfilt(sos, x, axis=1, zi=np.moveaxis(zi, 0, 1))  # pragma: no cover
+    y, zf = signal().sosfilt(sos, x, axis=1, zi=np.moveaxis(zi, 0, 1))  # pragma: no cover
     x[...] = y  # pragma: no cover
     zi[...] = np.moveaxis(zf, 1, 0)  # pragma: no cover
 
@@ -68,6 +88,7 @@ class EnvelopeFilter:
         self.n_channels = int(n_channels)
         self.input_limit = float(input_limit)
         # band-pass, or high-pass when the upper edge does not fit (fs < 1 kHz, e.g. Myo 200 Hz)
+        sig = signal()
         self.highpass_only = fs < 1000.0 or high >= 0.9 * nyq or high <= low
         self.band: tuple[float, float | None]  # (low, None): high-pass only
         if self.highpass_only:
@@ -120,6 +141,7 @@ class EnvelopeFilter:
     @property
     def delay_s(self) -> float:
         """Approximate group delay at DC of the smoothing stage (MA + low-pass), s."""
+        sig = signal()
         w, gd = sig.group_delay(sig.sos2tf(self.sos_lp), w=[1e-3], fs=self.fs)
         return float(gd[0]) / self.fs + (self.ma_len - 1) / 2.0 / self.fs if self.ma_len else float(gd[0]) / self.fs
 

@@ -26,7 +26,8 @@ from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
-import scipy.signal as sig
+
+from dmp_impedance.emg.filters import signal
 
 DEFAULT_CHANNELS_4 = ("biceps", "triceps", "forearm_flexor", "forearm_extensor")
 
@@ -38,6 +39,7 @@ def default_channel_names(n: int) -> list[str]:
 
 def shwedyk_sos(fs: float, f_l: float = 40.0, f_h: float = 100.0) -> np.ndarray:
     """SOS filter with the Shwedyk sEMG spectrum and unit output variance for unit white input."""
+    sig = signal()  # scipy.signal, on first use (dmp_impedance.emg.filters.signal)
     wl, wh = 2 * math.pi * f_l, 2 * math.pi * f_h
     z, p, k = sig.bilinear_zpk([0.0], [-wl, -wh, -wh], wh ** 2, fs)
     sos = sig.zpk2sos(z, p, k)
@@ -135,6 +137,7 @@ class SyntheticEmg:
         self.gains = g
         self.rng = np.random.default_rng(seed)
         self.sos = shwedyk_sos(self.fs)
+        self._sosfilt = signal().sosfilt
         self.zi = np.zeros((self.sos.shape[0], 2, n_channels))
         self.phase_base = self.rng.uniform(0, 2 * np.pi, n_channels)
         self.phase_line = self.rng.uniform(0, 2 * np.pi, max(int(self.cfg.line_harmonics), 1))
@@ -142,7 +145,7 @@ class SyntheticEmg:
         self._artefacts: list[tuple[int, int, float]] = []  # (start sample, channel, amplitude)
         # settle the shaping filter so the first samples already have the target spectrum
         warm = self.rng.standard_normal((int(0.2 * self.fs), n_channels))
-        _, self.zi = sig.sosfilt(self.sos, warm, axis=0, zi=self.zi)
+        _, self.zi = self._sosfilt(self.sos, warm, axis=0, zi=self.zi)
         self.last_activation = np.zeros((0, n_channels))
 
     def generate(self, n: int) -> np.ndarray:
@@ -152,7 +155,7 @@ class SyntheticEmg:
         t = idx / self.fs
         act = np.clip(self.profile(t, self.n_channels) * self.gains, 0.0, 1.0)
         self.last_activation = act
-        carrier, self.zi = sig.sosfilt(self.sos, self.rng.standard_normal((n, self.n_channels)), axis=0, zi=self.zi)
+        carrier, self.zi = self._sosfilt(self.sos, self.rng.standard_normal((n, self.n_channels)), axis=0, zi=self.zi)
         x = (c.rest_amp + (c.max_amp - c.rest_amp) * act) * carrier
         if c.floor_std > 0:
             x += c.floor_std * self.rng.standard_normal((n, self.n_channels))
