@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from dmp_impedance.robot.baxter import NEUTRAL, LeftArm
 
@@ -83,6 +82,8 @@ class CutDemonstration:
             qw[i] = q
             q_prev = q
         # clamped spline: zero velocity at both ends, as the timing law
+        from scipy.interpolate import CubicSpline  # noqa: PLC0415 - ~0.35 s of CPU to import, only here
+
         return CubicSpline(tw, qw, axis=0, bc_type="clamped")(t)
 
     def sample(self, rate_hz: float = 1000.0, arm: LeftArm | None = None
