@@ -83,10 +83,8 @@ def demo():
 # Two locks held for the whole module (cpu_share, fcntl.flock in the run's base directory) make
 # sure of it: ``cpu.lock`` exclusively by EXCLUSIVE, shared by all others with nodes;
 # ``rt.lock`` exclusively by FUZZ, shared by REALTIME (always in this order: no deadlock). The
-# order keeps the waits short and both cores busy: test_faults while the other worker runs the
-# heavier modules without nodes (no lock), test_fuzz beside test_lockstep_loop and the other
-# modules without nodes, then test_demo_e2e (CPU-bound: its lockstep trials go as fast as the
-# processes run) beside the REALTIME modules, which wait for the machine more than they use it,
+# order keeps the waits short: test_faults and test_fuzz while the other worker runs the modules
+# without nodes (no lock, about as long together), then the LOCKSTEP and REALTIME modules,
 # longest first. Outside pytest-xdist none of this applies. The order changes no result.
 EXCLUSIVE = ("test_faults",)
 FUZZ = ("test_fuzz",)
@@ -95,20 +93,16 @@ LOCKSTEP = ("test_demo_e2e", "test_lockstep_loop")
 REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_nodes", "test_launch_files",
             "test_lsl", "test_fake_baxter", "test_markers", "test_packaging", "test_command_ownership",
             "test_ros2_control_output", "test_safety_bounds", "test_bag_filter", "test_lockstep")
-#: modules without nodes of their own that take longest (seconds each: measured 2026-12-18 beside
-#: test_faults: 19, 13, 6, 5, 4 s; all others together ~20 s)
-WITHOUT_NODES_LONGEST = ("test_cut_prediction", "test_several_demos", "test_demo_inputs", "test_bag_depth",
-                         "test_security")
 #: the collection order: groups of modules (in the listed order inside a group); the modules
 #: named nowhere (no nodes, seconds each) go where None is
 #: (pytest-xdist hands each worker one module, then the next one whenever its module has at most
-#: two tests left: the first worker starts test_faults (~46 s), the second the longest modules
-#: without nodes (~47 s together); the worker that is free first takes test_fuzz (~50 s; if
-#: test_faults still runs, it waits for cpu.lock a few seconds), the other test_lockstep_loop and
-#: the other modules without nodes (~30 + ~20 s); then test_demo_e2e and the REALTIME modules)
-ORDER = (EXCLUSIVE + WITHOUT_NODES_LONGEST,
-         FUZZ + LOCKSTEP[1:] + (None,),
-         LOCKSTEP[:1] + REALTIME)
+#: two tests left: the first worker starts test_faults, the second runs the modules without a
+#: lock meanwhile (test_cut_prediction and the others, ~45 s together against test_faults' ~46 s,
+#: measured 2026-12-17) and then test_fuzz, while the first goes on with the LOCKSTEP modules,
+#: which may run beside test_fuzz)
+ORDER = (EXCLUSIVE + ("test_cut_prediction",),
+         ("test_demo_inputs", "test_several_demos", "test_security", None),
+         FUZZ + LOCKSTEP[:1] + REALTIME[:2] + LOCKSTEP[1:] + REALTIME[2:])
 
 
 def _xdist_worker() -> bool:
