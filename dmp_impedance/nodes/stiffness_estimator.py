@@ -35,6 +35,7 @@ from dmp_impedance import topics
 from dmp_impedance.emg.calibration import Calibration
 from dmp_impedance.emg.cocontraction import format_pairs, parse_pairs
 from dmp_impedance.emg.estimator import HealthConfig, StiffnessEstimator
+from dmp_impedance.emg.filters import signal
 from dmp_impedance.nodes.lockstep_link import LockstepLink, LockstepNode
 from dmp_impedance.nodes.params import Param, ParameterError
 from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, node_cpu_wakeup
@@ -191,6 +192,9 @@ class StiffnessEstimatorNode(LockstepNode):
             raise ParameterError(str(exc)) from None
         self.calibration: Calibration | None = None
         self._load_calibration()
+        # scipy.signal (~0.75 s of CPU) now, with the parameters checked: the filters are designed
+        # when the stream's info arrives, in a callback, where chunks would queue behind the import
+        signal()
         self.env_pub = self.create_publisher(Image, topics.EMG_ENVELOPE, STREAM_QOS)
         self.env_info_pub = self.create_publisher(DiagnosticStatus, topics.EMG_ENVELOPE_INFO, LATCHED_QOS)
         self.p_pub = self.create_publisher(JointState, topics.STIFFNESS_INDICATOR, STREAM_QOS)
