@@ -22,7 +22,6 @@ Interface (Baxter's names; common_interfaces types, see the README table):
 """
 from __future__ import annotations
 
-import gc
 import math
 import struct
 import sys
@@ -995,10 +994,6 @@ def _spin(node: FakeBaxter) -> None:
     executor: Any = (SingleThreadedExecutor(context=node.context) if node.lockstep
                      else EventsExecutor(context=node.context))
     executor.add_node(node)
-    # the start-up's objects (rclpy, numpy, Pinocchio, the node: ~10^5) out of the cyclic garbage
-    # collector: a full collection walked them all (~16 ms holding the GIL, in the physics thread
-    # every ~10 s at 1 kHz commands); the objects made from here on are collected as before
-    gc.freeze()
     try:
         spin_until_stopped(node, executor)
     finally:
