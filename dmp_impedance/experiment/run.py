@@ -198,8 +198,16 @@ class Experiment:
         self.report(f"demonstration{which} recorded: cut depth {1e3 * depth:.1f} mm on {cfg.demo_object} "
                     f"({'cut through' if ok > 0.5 else 'not cut through'}), final indicator "
                     f"{self._last_indicator(obs):.3f}")
-        sup.stop_all()
+        self._stop_all(sup)
         return bag
+
+    def _stop_all(self, sup: Supervisor) -> None:
+        """Stop the phase's children; an exit code other than 0 (a node killed after its
+        SIGINT/SIGTERM grace, or one that crashed) is reported with its log, not passed over."""
+        bad = {name: code for name, code in sup.stop_all().items() if code != 0}
+        if bad:
+            self.report("warning: " + ", ".join(f"{name} ended with exit code {code}" for name, code in bad.items())
+                        + f" when stopped (logs in {self.logs})")
 
     @staticmethod
     def _last_indicator(obs: Observer) -> float:
@@ -319,7 +327,7 @@ class Experiment:
         if cfg.lockstep:   # the analysis window (settle s after the plan's end) is in the bag, with the
             # task state of its last instant (another topic than the ticks the recorder's grants count)
             obs.wait_recorded(t_done + cfg.settle + 0.02, sup)
-        sup.stop_all()
+        self._stop_all(sup)
         result = analyse_trial(bag, goal, goal_file, t_start=0.0, settle=cfg.settle)
         z = np.asarray(result.series["tip_z"])
         if len(z) == 0 or np.ptp(z) < 0.01:
