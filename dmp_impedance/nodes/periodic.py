@@ -261,7 +261,7 @@ class PeriodWindow:
         # ascending ranks lo <= hi are the (m-1-lo)-th and (m-1-hi)-th largest deviations
         want_b, want_a = m - 1 - int(hi_a[0]), m - 1 - int(lo_a[0])
         i, j = 0, m - 1
-        a = b = 0.0
+        b = 0.0
         for k in range(want_a + 1):          # the deviations in descending order, from both ends
             left, right = abs(ordered[i] - nominal), abs(ordered[j] - nominal)
             if left >= right:
