@@ -39,8 +39,10 @@ def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> 
 
     out = tmp_path / "demo"
     domain = int(ros_env["ROS_DOMAIN_ID"])
+    # --lockstep-priority 0: beside this module run other modules' real-time nodes (docs/LOCKSTEP.md)
     res = subprocess.run([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain),
-                          "--json"], env=ros_env, capture_output=True, text=True, timeout=500)
+                          "--json", "--lockstep-priority", "0"], env=ros_env, capture_output=True, text=True,
+                         timeout=500)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert json.loads(res.stdout) == summary          # --json: the summary alone on stdout
@@ -87,7 +89,8 @@ def test_ctrl_c_stops_every_child_and_leaves_a_complete_bag(ros_env: dict, tmp_p
 
     out = tmp_path / "demo"
     domain = int(ros_env["ROS_DOMAIN_ID"])
-    proc = subprocess.Popen([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain)],
+    proc = subprocess.Popen([executable("dmp-impedance"), "demo", "--out", str(out), "--domain-id", str(domain),
+                             "--lockstep-priority", "0"],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 120

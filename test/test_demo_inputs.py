@@ -58,3 +58,12 @@ def test_out_is_fresh_or_refused(ros_env: dict, tmp_path: Path) -> None:
     (other / "thesis.tex").write_text("not a demo output\n")
     res = _demo(["--out", str(other), "--offline", "--overwrite"], ros_env)
     assert res.returncode == 1 and "does not look like" in res.stderr and (other / "thesis.tex").exists()
+
+
+@pytest.mark.parametrize("prio", ["-1", "100"])
+def test_a_lockstep_priority_outside_0_99_stops_the_demo_before_any_work(ros_env: dict, tmp_path: Path,
+                                                                          prio: str) -> None:
+    res = _demo(["--out", str(tmp_path / "out"), "--lockstep-priority", prio], ros_env)
+    assert res.returncode == 1 and f"--lockstep-priority must be in [0, 99] (0: normal scheduling), got {prio}" \
+        in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()

@@ -122,15 +122,21 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
     gen = SyntheticEmg(2000.0, 4, ActivationProfile([0.0], [0.8]), seed=5)
     t0 = time.time_ns()
     k_idx = [0]
+    sent = [0]
 
     def send(n_chunks: int, mutate=None, stamp_shift: int = 0) -> None:
         for _ in range(n_chunks):
+            # flow control: /emg/raw is reliable keep-last 50, so a test more than 50 chunks ahead of
+            # an estimator that a busy machine starves would overwrite chunks not yet delivered
+            if sent[0] - accounted(c.last_status()) >= 40:
+                assert c.spin_until(lambda: sent[0] - accounted(c.last_status()) < 20, 30.0), c.last_status()
             x = gen.generate(20)
             msg = chunk_to_image(x, t0 + k_idx[0] * 10_000_000 + stamp_shift)
             if mutate:
                 msg = mutate(msg, x)
             raw_pub.publish(msg)
             k_idx[0] += 1
+            sent[0] += 1
             c.spin(0.01)
 
     try:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -402,3 +403,23 @@ def test_clock_use_sim_time_and_task_state(ros_env, tmp_path: Path) -> None:
             assert task[-1].position[2] == 0.0        # the arm at neutral does not touch the block
     finally:
         stop_process(proc, timeout=5.0)
+
+
+def test_sigabrt_writes_every_threads_stack_to_the_nodes_log(ros_env, tmp_path: Path) -> None:
+    """The package's nodes enable faulthandler: the demo's Supervisor and the tests' stop_process
+    send SIGABRT to a node that did not end within its SIGINT/SIGTERM grace, before SIGKILL, and
+    the node's log then shows where each of its threads was."""
+    log = tmp_path / "fb.log"
+    proc = start_process([executable("fake_baxter"), "--ros-args", "-p", "publish_clock:=false"], ros_env, log)
+    try:
+        with ProbeNode("abort_probe") as probe:
+            js = probe.record(JointState, topics.JOINT_STATES, STREAM_QOS)
+            assert probe.spin_until(lambda: len(js) > 0, 60), log.read_text()
+        proc.send_signal(signal.SIGABRT)
+        assert proc.wait(30) == -signal.SIGABRT
+    finally:
+        stop_process(proc, timeout=5.0)
+    text = log.read_text(errors="replace")
+    assert "Fatal Python error: Aborted" in text, text[-3000:]
+    assert text.count("Thread 0x") + text.count("Current thread 0x") >= 2, text[-3000:]   # every thread
+    assert "dmp_impedance/nodes/" in text, text[-3000:]

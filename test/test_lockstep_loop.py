@@ -17,6 +17,7 @@ import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -131,26 +132,36 @@ def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dic
 
     outs = {}
     for layout, separate in (("composed", False), ("separate", True)):
+        argvs: list[list[str]] = []
         out = tmp_path / layout
+        # normal scheduling (the demo's --lockstep-priority 0): beside this module run other
+        # modules' real-time nodes, which a SCHED_FIFO thread that computes as fast as it can starves
         cfg = ExperimentConfig(out=out, goal_files=[GOAL], lockstep=True, separate_processes=separate,
-                               domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+                               domain_id=int(ros_env["ROS_DOMAIN_ID"]), lockstep_priority=0)
         exp = Experiment(cfg, report=lambda _m: None)
         exp.obs = Observer(exp.domain)
         exp.bags.mkdir(parents=True)
         try:
             with Supervisor(exp.logs, exp.env) as sup:
+                def start(name: str, argv: list[str], started: Any = sup.start,
+                          argvs: list[list[str]] = argvs, **kw: Any) -> Any:
+                    argvs.append(list(argv))
+                    return started(name, argv, **kw)
+
+                sup.start = start   # type: ignore[method-assign]
                 result = exp.trial(sup, exp.obs, offline_model, GOAL)
+            argv = [a for args in argvs for a in args]
         finally:
             exp.obs.close()
         logs = sorted(p.name for p in exp.logs.iterdir())
         loop = ["cut_demo_lockstep_loop.log"] if not separate else \
             ["cut_demo_dmp_planner.log", "cut_demo_fake_baxter.log", "cut_demo_impedance_bridge.log"]
         assert logs == sorted(["cut_demo_bag_recorder.log", *loop])
-        # the trial's physics thread is asked to run SCHED_FIFO (or says why it does not), and
-        # every child has the lockstep DDS profile
+        # the trial's physics thread gets the configured priority (0: normal scheduling, no
+        # SCHED_FIFO line), and every child has the lockstep DDS profile
         fb_log = (exp.logs / ("cut_demo_fake_baxter.log" if separate else "cut_demo_lockstep_loop.log")).read_text()
-        assert ("physics thread: SCHED_FIFO priority 50" in fb_log
-                or "realtime_priority 50 not applied" in fb_log), fb_log[-2000:]
+        assert sum(a.endswith("realtime_priority:=0") for a in argv) == 1, argv
+        assert "SCHED_FIFO" not in fb_log and "not applied" not in fb_log, fb_log[-2000:]
         assert exp.env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("dmp_impedance_lockstep.xml")
         (out / "summary.json").write_text(json.dumps(asdict(result)))   # the series included
         # every stream complete up to the window's end, not only the ticks the recorder's grants

@@ -4,6 +4,7 @@ real; plus the rclpy-free core (:mod:`dmp_impedance.ros_tools`) without DDS."""
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 from pathlib import Path
 
@@ -14,24 +15,46 @@ from dmp_impedance import ros_tools
 from dmp_impedance.testing.processes import executable, start_process, stop_processes
 from dmp_impedance.testing.ros_env import isolated_env
 
-CLI_TIMEOUT_S = 60.0
+#: a guard against a hung CLI only (it then fails with every thread's Python stack): a command that
+#: works ends on its own, however slowly a loaded machine starts its Python and its participant
+CLI_HANG_S = 240.0
+#: the ``--timeout`` of the commands that should succeed: node discovery and every answer within
+#: it. The CLI's default (5 s) is for a person at a terminal; a CLI started on a 2-core machine
+#: busy with other tests' nodes has taken more than 25 s before its first DDS packet (its imports)
+CLI_WAIT = ["--timeout", "60"]
+
+
+def _cli(args: list[str]) -> list[str]:
+    """The command line of ``dmp-impedance ros ARGS``, with :data:`CLI_WAIT` unless ARGS set ``--timeout``."""
+    return [executable("dmp-impedance"), "ros", *args, *([] if "--timeout" in args else CLI_WAIT)]
+
+
+def _finish(args: list[str], p: subprocess.Popen) -> subprocess.CompletedProcess:
+    """Wait for ``p``; after :data:`CLI_HANG_S` abort it (SIGABRT: its environment enables
+    faulthandler, so stderr gets the stack of every thread) and fail with that stack."""
+    try:
+        stdout, stderr = p.communicate(timeout=CLI_HANG_S)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGABRT)
+        stdout, stderr = p.communicate(timeout=30)
+        pytest.fail(f"dmp-impedance ros {' '.join(args)} hung for {CLI_HANG_S:g} s; its stacks:\n{stderr[-8000:]}")
+    return subprocess.CompletedProcess(args, p.returncode, stdout, stderr)
+
+
+def _start(env: dict[str, str], args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(_cli(args), env={**env, "PYTHONFAULTHANDLER": "1"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
 
 
 def ros(env: dict[str, str], *args: str) -> subprocess.CompletedProcess:
     """``dmp-impedance ros ARGS`` from this venv on the stack's domain."""
-    return subprocess.run([executable("dmp-impedance"), "ros", *args], env=env, capture_output=True, text=True,
-                          timeout=CLI_TIMEOUT_S)
+    return _finish(list(args), _start(env, list(args)))
 
 
 def ros_many(env: dict[str, str], *commands: list[str]) -> list[subprocess.CompletedProcess]:
     """Several ``dmp-impedance ros`` commands at once (their start-up is most of their time)."""
-    procs = [subprocess.Popen([executable("dmp-impedance"), "ros", *c], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for c in commands]
-    out = []
-    for c, p in zip(commands, procs):
-        stdout, stderr = p.communicate(timeout=CLI_TIMEOUT_S)
-        out.append(subprocess.CompletedProcess(c, p.returncode, stdout, stderr))
-    return out
+    procs = [_start(env, c) for c in commands]
+    return [_finish(c, p) for c, p in zip(commands, procs)]
 
 
 def one_error_line(res: subprocess.CompletedProcess) -> str:

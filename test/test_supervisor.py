@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -50,3 +51,25 @@ def test_a_ctrl_c_right_after_the_fork_still_registers_and_reaps_the_child(tmp_p
     codes = sup.stop_all(timeout=5.0)
     assert started[0].poll() is not None and codes["sleeper"] == started[0].returncode
     assert sup.children == []
+
+
+def test_a_child_that_ignores_sigint_and_sigterm_is_aborted_with_its_stack_then_reaped(tmp_path: Path) -> None:
+    """A child whose shutdown hangs gets SIGABRT after the SIGINT and SIGTERM graces: a process
+    with faulthandler (the package's nodes) then leaves where it hung in its log."""
+    script = ("import faulthandler, signal, sys, time\n"
+              "faulthandler.enable()\n"
+              "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+              "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+              "def stuck_in_shutdown():\n"
+              "    print('ready', flush=True)\n"
+              "    time.sleep(120)\n"
+              "stuck_in_shutdown()\n")
+    sup = sv.Supervisor(tmp_path)
+    child = sup.start("stuck", [sys.executable, "-c", script])
+    deadline = time.monotonic() + 60.0   # its handlers are in place once it printed
+    while "ready" not in child.log.read_text() and child.proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "ready" in child.log.read_text(), child.log.read_text()
+    assert sup.stop(child, timeout=0.5) == -signal.SIGABRT
+    text = child.log.read_text()
+    assert "Fatal Python error: Aborted" in text and "in stuck_in_shutdown" in text, text

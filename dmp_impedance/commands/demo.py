@@ -61,6 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: run each trial's fake_baxter, impedance_bridge and dmp_planner as separate "
                         "processes instead of composed in one (the same results, slower; real time always "
                         "runs separate processes)")
+    p.add_argument("--lockstep-priority", type=int, default=50, metavar="P",
+                   help="lockstep: SCHED_FIFO priority 1..99 of each trial's physics thread, which runs as "
+                        "fast as it can and then holds a core against every other process (0: normal "
+                        "scheduling, for a machine that does other work meanwhile; default 50)")
     p.add_argument("--offline", action="store_true", help="no ROS: learn the built-in arrays and plan only")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing --out directory of an earlier run (default: refuse)")
@@ -119,6 +123,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         raise CliError("--duration must be in [3, 120] s")
     if not (1 <= args.demos <= 20):
         raise CliError("--demos must be in [1, 20]")
+    if not (0 <= args.lockstep_priority <= 99):
+        raise CliError(f"--lockstep-priority must be in [0, 99] (0: normal scheduling), got {args.lockstep_priority}")
     # --json: the summary alone on stdout, everything for people on stderr. Not a terminal (a log
     # file, CI): plain lines, no wrapping at 80 columns, no progress bars (one line a phase).
     console = Console(stderr=args.json, soft_wrap=True)
@@ -127,7 +133,7 @@ def run_experiment(args: argparse.Namespace) -> int:
     cfg = ExperimentConfig(out=args.out, goal_files=files, demo_object=args.demo_object,
                            trial_object=args.object, demo_duration=args.duration, domain_id=args.domain_id,
                            lockstep=not args.realtime, n_demos=args.demos,
-                           separate_processes=args.separate_processes)
+                           separate_processes=args.separate_processes, lockstep_priority=args.lockstep_priority)
     try:   # every input file before any work (not after ~25 s of demonstration and training)
         Experiment(cfg).check_inputs()
     except ValueError as exc:

@@ -395,9 +395,9 @@ def run_topic_echo(args: argparse.Namespace) -> int:
 
 
 def run_topic_hz(args: argparse.Namespace) -> int:
-    """``topic hz TOPIC``: the receive rate, reported every second over the last ``--window``
-    messages; ``--duration S`` stops after S s with a final report (exit 1 if fewer than two
-    messages came), else Ctrl-C ends it."""
+    """``topic hz TOPIC``: the receive rate (from the middleware's reception time of each sample),
+    reported every second over the last ``--window`` messages; ``--duration S`` stops after S s
+    with a final report (exit 1 if fewer than two messages came), else Ctrl-C ends it."""
     from dmp_impedance.ros_tools import RateStats
 
     if args.duration is not None and args.duration <= 0:
@@ -407,8 +407,15 @@ def run_topic_hz(args: argparse.Namespace) -> int:
     with Session() as s:
         pubs = s.publishers(topic, args.timeout)
         msg_type = _topic_type(pubs, topic, args.type)
-        s.node.create_subscription(msg_type, topic, lambda _raw: stats.add(time.monotonic()),
-                                   _matching_qos(pubs, 100), raw=True)
+        # the middleware's reception time of each sample (rmw_message_info_t.received_timestamp,
+        # system clock [ns]), not when this process's executor got to it: a CLI that a loaded
+        # machine starves takes a burst late but still reports the rate at which the samples came
+        def on_sample(_raw: bytes, info: Any) -> None:
+            stats.add(info["received_timestamp"] * 1e-9)
+
+        # rclpy passes the MessageInfo to a callback of two parameters (its stubs know only one)
+        s.node.create_subscription(msg_type, topic, on_sample, _matching_qos(pubs, 100),  # type: ignore[arg-type]
+                                   raw=True)
         start = time.monotonic()
         next_report = start + 1.0
         try:
@@ -547,8 +554,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     echo.add_argument("--full-length", action="store_true", help="never cut arrays and strings")
     echo.set_defaults(ros_func=run_topic_echo)
     hz = tsub.add_parser("hz", parents=[common], help="measure a topic's rate",
-                         description="Report the average receive rate of TOPIC and the min/max/std of the "
-                         "periods every second over the last --window messages.")
+                         description="Report the average receive rate of TOPIC (by the middleware's reception "
+                         "time of each sample) and the min/max/std of the periods every second over the last "
+                         "--window messages.")
     hz.add_argument("topic", metavar="TOPIC")
     hz.add_argument("type", nargs="?", metavar="TYPE")
     hz.add_argument("--window", "-w", type=int, default=10000, metavar="N",

@@ -34,6 +34,13 @@ class ExperimentConfig:
     #: processes instead of composed in one (dmp_impedance.nodes.lockstep_loop; the same results,
     #: faster); real time always runs separate processes
     separate_processes: bool = False
+    #: lockstep: SCHED_FIFO priority (1..99) of a trial's physics thread, the serial chain of every
+    #: step (the whole loop when composed); 0 = normal scheduling. The thread computes as fast as
+    #: it can: at a real-time priority it holds a core against every normal process of the
+    #: machine (RT throttling leaves them 5 %), so give it on a machine that runs the demo alone
+    #: (measured: wall/sim 0.38-0.52 with 50 against 0.43-0.54 with 0, REALTIME_RESULTS.md
+    #: "Session 12"). The test suite runs its demos with 0 beside other tests' real-time nodes.
+    lockstep_priority: int = 50
     exe_dir: Path | None = None          # where the console scripts are (default: next to python)
     #: executable name -> command prefix, e.g. {"fake_baxter": ["ip", "netns", "exec", "robot"]}
     #: (distributed runs, see benchmarks/distributed_demo.sh); default from $DMP_IMPEDANCE_NODE_PREFIX

@@ -54,11 +54,6 @@ DEMO_TOPICS = [topics.JOINT_STATES, topics.EMG_RAW, f"{topics.EMG_RAW}/info", to
 #: lockstep: the ticks are the joint states (every step), so /clock (the ROS time of every other
 #: node) need not be: every 10 ms spares each node 900 callbacks a second
 FB_CLOCK = "clock_period:=0.01"
-#: lockstep trial: fake_baxter's physics thread, which computes every step (composed: the whole
-#: loop, the bridge's law and the planner included), runs SCHED_FIFO so that no other thread of the
-#: machine preempts the serial chain (where the right is missing: a warning, normal scheduling;
-#: docs/LOCKSTEP.md "Process layout")
-FB_PRIORITY = "realtime_priority:=50"
 
 
 
@@ -279,7 +274,8 @@ class Experiment:
         lock = self._lockstep_args
         loop = {"fake_baxter": ["-p", f"task_object:={self._object_path(cfg.trial_object)}",
                                 "-p", f"initial_positions:={q0}",
-                                *lock(FB_CLOCK, FB_PRIORITY, "lockstep_peers:=[impedance_bridge]",
+                                *lock(FB_CLOCK, f"realtime_priority:={cfg.lockstep_priority}",
+                                      "lockstep_peers:=[impedance_bridge]",
                                       "lockstep_observers:=[bag_recorder]")],
                 "impedance_bridge": lock("lockstep_upstream:=[dmp_planner]"),
                 "dmp_planner": ["-p", f"model_path:={model}", *lock(), "--params-file", str(goal_file)]}

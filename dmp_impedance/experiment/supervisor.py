@@ -4,7 +4,9 @@ No ROS imports. Each node runs as its own process (its own session, so a termina
 reaches only the supervisor, which then stops the children in order). Logs go to one file per
 child. A child that exits while it should be running raises :class:`ChildDied` with the tail of
 its log; :meth:`Supervisor.stop_all` sends SIGINT (nodes finalise, e.g. the bag recorder closes
-its bag), then SIGTERM, then SIGKILL, and always reaps every child.
+its bag), then SIGTERM, then SIGABRT (a node of the package, which enables :mod:`faulthandler`,
+then writes every thread's Python stack to its log: where a shutdown hung), then SIGKILL, and
+always reaps every child.
 
 A Ctrl-C of the supervisor raises KeyboardInterrupt wherever the main thread is. Inside
 :meth:`Supervisor.start` that could be after the fork and before the child is in the list, and
@@ -111,8 +113,11 @@ class Supervisor:
         raise ChildDied(f"{child.name} did not finish within {timeout:.0f} s:\n{child.tail()}")
 
     def stop(self, child: Child, timeout: float = 10.0) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+        """SIGINT, then SIGTERM, then SIGABRT, then SIGKILL; returns the exit code (-6: it did not
+        end within ``timeout`` + 3 s and its log ends with every thread's Python stack: the
+        package's nodes enable :mod:`faulthandler`)."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGABRT, 3.0),
+                          (signal.SIGKILL, 3.0)):
             if child.proc.poll() is not None:
                 break
             try:

@@ -16,6 +16,7 @@
 """
 from __future__ import annotations
 
+import faulthandler
 import signal
 import sys
 import threading
@@ -126,6 +127,10 @@ def run_nodes(build: Callable[[list[ParamNode]], None], argv: Sequence[str] | No
               file=sys.stderr)
         return 2
     apply_dds_profile()   # the package's Fast DDS profile unless the user chose one
+    # a crash (SIGSEGV, SIGBUS, ...) or a SIGABRT writes every thread's Python stack to stderr
+    # (the node's log): the demo and the tests send SIGABRT to a node that did not end within its
+    # SIGINT/SIGTERM grace, before they kill it, so a hung shutdown shows where it hangs
+    faulthandler.enable()
     try:
         with checked():
             rclpy.init(args=with_enclave(argv, name), signal_handler_options=SignalHandlerOptions.NO)

@@ -2,6 +2,7 @@
 publisher of the bag tests and benchmark."""
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -45,14 +46,23 @@ def open_files(pid: int) -> set[str]:
     return paths
 
 
+#: how long a process that did not stop in time has to write its stacks after SIGABRT [s]
+ABORT_GRACE_S = 3.0
+
+
 def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-    """Send ``sig`` to the process; SIGKILL its process group if it is still running after
-    ``timeout`` s; return the exit code."""
+    """Send ``sig`` to the process; if it is still running after ``timeout`` s, SIGABRT it (a node
+    of the package enables :mod:`faulthandler`: its log then ends with every thread's Python stack,
+    and its exit code is -6), then SIGKILL its process group; return the exit code."""
     if proc.poll() is None:
         proc.send_signal(sig)
         try:
             proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            if sig not in (signal.SIGKILL, signal.SIGABRT):
+                proc.send_signal(signal.SIGABRT)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(ABORT_GRACE_S)
             try:
                 os.killpg(proc.pid, signal.SIGKILL)
             except ProcessLookupError:
@@ -63,7 +73,8 @@ def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: floa
 
 def stop_processes(procs: Mapping[str, subprocess.Popen], timeout: float = 15.0) -> tuple[dict[str, int], list[str]]:
     """SIGINT every running process of ``procs`` at once (they shut down in parallel), then wait
-    up to ``timeout`` s for each in turn and SIGKILL those still running. Returns the exit codes
+    up to ``timeout`` s for each in turn and SIGABRT (their stacks to their logs), then SIGKILL,
+    those still running. Returns the exit codes
     by name and the names that had to be killed."""
     for p in procs.values():
         if p.poll() is None:
@@ -75,7 +86,7 @@ def stop_processes(procs: Mapping[str, subprocess.Popen], timeout: float = 15.0)
             codes[name] = p.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             killed.append(name)
-            codes[name] = stop_process(p, signal.SIGKILL, timeout)
+            codes[name] = stop_process(p, signal.SIGABRT, ABORT_GRACE_S)   # its stacks, then SIGKILL
     return codes, killed
 
 

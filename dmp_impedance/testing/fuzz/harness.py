@@ -224,13 +224,15 @@ class Harness:
             self.stats.violation(f"{topic}: stiffness outside [{self.k_lo}, {self.k_hi}]: {k.tolist()}")
 
     # ------------------------------------------------------------------ services
-    def call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0,
+    def call(self, srv_type: Any, name: str, request: Any, timeout: float = 30.0,
              pump: Callable[[], None] | None = None) -> Any:
-        """Service call; while waiting, ``pump`` (default: spin) keeps the executor going."""
+        """Service call; while waiting, ``pump`` (default: spin) keeps the executor going. None when
+        the service did not appear or answer within ``timeout`` s (the nodes are alive and serve:
+        only a bound, generous for a 2-core machine that other tests keep busy)."""
         cli = self._clients.get(name)
         if cli is None:
             cli = self._clients[name] = self.node.create_client(srv_type, name)
-        if not cli.wait_for_service(timeout_sec=min(timeout, 3.0)):
+        if not cli.wait_for_service(timeout_sec=timeout):
             return None
         fut = cli.call_async(request)
         end = time.monotonic() + timeout
