@@ -61,9 +61,12 @@ def test_out_is_fresh_or_refused(ros_env: dict, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("prio", ["-1", "100"])
-def test_a_lockstep_priority_outside_0_99_stops_the_demo_before_any_work(ros_env: dict, tmp_path: Path,
-                                                                          prio: str) -> None:
-    res = _demo(["--out", str(tmp_path / "out"), "--lockstep-priority", prio], ros_env)
-    assert res.returncode == 1 and f"--lockstep-priority must be in [0, 99] (0: normal scheduling), got {prio}" \
-        in res.stderr, res.stderr
-    assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+def test_a_lockstep_priority_outside_0_99_stops_the_demo_before_any_work(tmp_path: Path, prio: str,
+                                                                          capsys: pytest.CaptureFixture) -> None:
+    from dmp_impedance.cli import main   # in this process: the check comes before any child or DDS
+
+    assert main(["demo", "--out", str(tmp_path / "out"), "--lockstep-priority", prio]) == 1
+    err = capsys.readouterr().err
+    assert err == ("dmp-impedance demo: error: --lockstep-priority must be in [0, 99] (0: normal scheduling), "
+                   f"got {prio}\n")
+    assert not (tmp_path / "out").exists()
