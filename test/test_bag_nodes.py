@@ -182,7 +182,12 @@ def test_play_then_record_again_gives_identical_payloads(recorded, procs, tmp_pa
     rec = procs.recorder(again, f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]", name="recorder2")
     player = procs.start("player", [executable("bag_player"), "--ros-args",
                                     "-p", f"bag:={recorded['bag']}", "-p", "rate:=4.0",
-                                    "-p", "wait_for_subscribers:=1"])
+                                    "-p", "wait_for_subscribers:=1",
+                                    # keep-last: with the default 1000 a recorder that a busy machine
+                                    # stalls for > 0.25 s (4000 messages/s) loses the oldest unacknowledged
+                                    # sample (seen once: 9999 of 10000); deeper than the bag's 10000
+                                    # joint states, the replay is lossless whatever the stall
+                                    "-p", "qos_depth:=20000"])
     assert wait_exit(player, 60.0) == 0, player.log.read_text()
     assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
     first = list(read_messages(recorded["bag"]))

@@ -88,7 +88,9 @@ class BagPlayer(ParamNode):
               "this many subscribers (0 = do not wait)", min=0, max=1000, read_only=True),
         Param("wait_timeout", 10.0, "longest wait for subscribers", min=0.0, unit="s",
               read_only=True),
-        Param("qos_depth", 1000, "KEEP_LAST depth of the playback publishers", min=1,
+        Param("qos_depth", 1000, "KEEP_LAST depth of the playback publishers: a reliable subscriber "
+              "that falls further behind loses the oldest samples it has not acknowledged (at least a "
+              "topic's message count: a lossless replay to however slow a reader)", min=1,
               max=100000, read_only=True),
         Param("ack_timeout", 5.0, "at the end, wait this long for reliable subscribers to "
               "acknowledge everything", min=0.0, unit="s", read_only=True),
