@@ -41,10 +41,26 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _TICK
 
 
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """User + system CPU time of each thread of process ``pid`` [s], by thread name (threads of
+    one name summed; {} when the process is gone)."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            text = (task / "stat").read_text()
+        except OSError:
+            continue
+        name = text[text.index("(") + 1:text.rindex(")")]
+        fields = text.rsplit(")", 1)[1].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / _TICK
+    return out
+
+
 def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None,
               separate_processes: bool = False) -> dict[str, object]:
     cfg = ExperimentConfig(out=out, goal_files=[goal], lockstep=True, separate_processes=separate_processes)
     marks: list[tuple[float, float, dict[str, float]]] = []   # (wall, sim, CPU by node): first, newest
+    threads: list[dict[str, float]] = []   # CPU by process/thread: first, newest
     box: list[Any] = []   # the supervisor and the experiment, once there
     spies: list[subprocess.Popen] = []
 
@@ -57,12 +73,14 @@ def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None,
                                         for c in sup.children if c.proc.poll() is None})
         first = not marks
         marks[1:] = [mark]
+        threads[1:] = [{f"{c.name.split('_', 2)[-1]}/{t}": v for c in sup.children if c.proc.poll() is None
+                        for t, v in thread_cpu_s(c.proc.pid).items()}]
         if first and profile is not None:   # sample every node's Python stacks over the phase
             profile.mkdir(parents=True, exist_ok=True)
             for c in sup.children:
                 spies.append(subprocess.Popen(
-                    [str(Path(sys.executable).parent / "py-spy"), "record", "--native", "-r", "200",
-                     "-d", "5", "-f", "raw", "-o", str(profile / f"{c.name.split('_', 2)[-1]}.txt"),
+                    [str(Path(sys.executable).parent / "py-spy"), "record", "--nonblocking", "--threads", "-r", "500",
+                     "-d", "3", "-f", "raw", "-o", str(profile / f"{c.name.split('_', 2)[-1]}.txt"),
                      "-p", str(c.proc.pid)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 
     exp = Experiment(cfg, report=lambda m: print(f"[bench] {m}", flush=True), progress=progress)
@@ -81,8 +99,14 @@ def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None,
     (t0, s0, c0), (t1, s1, c1) = marks
     wall, sim = t1 - t0, s1 - s0
     cpu = {k: round(100.0 * (c1[k] - c0[k]) / wall, 1) for k in c0 if k in c1}
+    # CPU per simulated 1 ms step of each thread that used any [us] (clock-tick resolution: 10 ms
+    # over the phase)
+    th0, th1 = threads
+    per_step = {k: round(1e6 * (th1[k] - th0[k]) / (sim * 1000.0), 1) for k in th0
+                if k in th1 and th1[k] > th0[k]}
     return {"wall_s": round(wall, 3), "sim_s": round(sim, 3), "wall_per_sim": round(wall / sim, 3),
             "ms_per_step": round(1e3 * wall / (sim * 1000.0), 4), "cpu_percent": cpu,
+            "thread_cpu_us_per_step": dict(sorted(per_step.items(), key=lambda kv: -kv[1])),
             "final_depth_mm": round(1e3 * result.final_depth_m, 4), "uptime": os.getloadavg()}
 
 

@@ -154,9 +154,13 @@ def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dic
         finally:
             exp.obs.close()
         logs = sorted(p.name for p in exp.logs.iterdir())
+        # composed: the recorder too is in the loop's process (one log)
         loop = ["cut_demo_lockstep_loop.log"] if not separate else \
-            ["cut_demo_dmp_planner.log", "cut_demo_fake_baxter.log", "cut_demo_impedance_bridge.log"]
-        assert logs == sorted(["cut_demo_bag_recorder.log", *loop])
+            ["cut_demo_bag_recorder.log", "cut_demo_dmp_planner.log", "cut_demo_fake_baxter.log",
+             "cut_demo_impedance_bridge.log"]
+        assert logs == sorted(loop)
+        rec_log = (exp.logs / ("cut_demo_bag_recorder.log" if separate else "cut_demo_lockstep_loop.log")).read_text()
+        assert "bag_recorder" in rec_log and "trial_cut_demo closed:" in rec_log, rec_log[-2000:]
         # the trial's physics thread gets the configured priority (0: normal scheduling, no
         # SCHED_FIFO line), and every child has the lockstep DDS profile
         fb_log = (exp.logs / ("cut_demo_fake_baxter.log" if separate else "cut_demo_lockstep_loop.log")).read_text()

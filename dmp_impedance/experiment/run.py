@@ -45,6 +45,11 @@ from dmp_impedance.resources import config_path
 if TYPE_CHECKING:   # (the demonstration module imports scipy and the arm model: only when recording)
     from dmp_impedance.experiment.demonstration import TutorVariation
 
+#: the composed trial recorder's batch period [s] (it takes every queued sample this often,
+#: :func:`dmp_impedance.nodes.bag_recorder.spin_polled`): each batch holds the GIL once; 10 ms is
+#: 20-30 steps, well inside the 0.2 s sim lookahead of its grants
+COMPOSED_RECORDER_BATCH_S = 0.01
+
 DEMO_TOPICS = [topics.JOINT_STATES, topics.EMG_RAW, f"{topics.EMG_RAW}/info", topics.EMG_ENVELOPE,
                topics.STIFFNESS_INDICATOR, topics.STIFFNESS_JOINT, topics.STIFFNESS_DIAGNOSTICS,
                topics.TASK_STATE, topics.LEFT_JOINT_COMMAND, topics.LEFT_ENDPOINT_POSE,
@@ -115,10 +120,12 @@ class Experiment:
             shutil.rmtree(path)
         return path
 
-    def _recorder(self, sup: Supervisor, bag: Path, topic_list: Sequence[str], name: str) -> None:
+    def _recorder_args(self, bag: Path, topic_list: Sequence[str]) -> list[str]:
         lock = ["-p", f"lockstep_tick_topic:={topics.JOINT_STATES}"] if self.cfg.lockstep else []
-        sup.start(name, [*node_command(self.cfg, "bag_recorder"), "--ros-args", "-p", f"output:={bag}",
-                         "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2", *lock])
+        return ["-p", f"output:={bag}", "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2", *lock]
+
+    def _recorder(self, sup: Supervisor, bag: Path, topic_list: Sequence[str], name: str) -> None:
+        sup.start(name, [*node_command(self.cfg, "bag_recorder"), "--ros-args", *self._recorder_args(bag, topic_list)])
 
     # ------------------------------------------------------------------ phases
     def demonstrate(self, sup: Supervisor, obs: Observer, variation: TutorVariation | None = None) -> Path:
@@ -270,7 +277,9 @@ class Experiment:
         q0 = skill.q_start.tolist()   # the demonstration's first joint positions
         bag = self._fresh_bag(f"trial_{goal_file.stem}")
         tag = goal_file.stem
-        self._recorder(sup, bag, TRIAL_TOPICS, f"{tag}_bag_recorder")
+        composed = composable(cfg)
+        if not composed:
+            self._recorder(sup, bag, TRIAL_TOPICS, f"{tag}_bag_recorder")
         lock = self._lockstep_args
         loop = {"fake_baxter": ["-p", f"task_object:={self._object_path(cfg.trial_object)}",
                                 "-p", f"initial_positions:={q0}",
@@ -279,7 +288,10 @@ class Experiment:
                                       "lockstep_observers:=[bag_recorder]")],
                 "impedance_bridge": lock("lockstep_upstream:=[dmp_planner]"),
                 "dmp_planner": ["-p", f"model_path:={model}", *lock(), "--params-file", str(goal_file)]}
-        if composable(cfg):   # one process, one DDS participant (dmp_impedance.nodes.lockstep_loop)
+        if composed:   # one process, one DDS participant (dmp_impedance.nodes.lockstep_loop)
+            # with its recorder (intraprocess: the loop's thread spends no shared-memory writes on it)
+            loop["bag_recorder"] = [*self._recorder_args(bag, TRIAL_TOPICS),
+                                    "-p", f"batch_period:={COMPOSED_RECORDER_BATCH_S}"]
             sup.start(f"{tag}_{LOOP_NAME}", [*loop_command(cfg), *composed_ros_args(loop)])
         else:
             for name, args in loop.items():

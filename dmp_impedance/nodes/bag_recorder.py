@@ -1,7 +1,8 @@
 """``bag_recorder``: record topics into a rosbag2-compatible MCAP bag (stands in for ``ros2 bag record``).
 
 The node subscribes with *raw* subscriptions and writes the CDR bytes exactly as they came off
-the wire (never re-serialized), with ``log_time`` = receive time and ``publish_time`` = source
+the wire (never re-serialized; a sample from a publisher of the same process padded as the wire
+pads it, :func:`as_on_the_wire`), with ``log_time`` = receive time and ``publish_time`` = source
 time (both from the middleware's message info, ns since the epoch; with ``use_sim_time`` the
 log time is the node clock, as rosbag2 does). Topics are matched against ``topics`` (exact
 names or shell-style patterns, ``*`` = everything) and re-discovered every
@@ -44,10 +45,20 @@ from dmp_impedance.wire.message_types import message_class
 from dmp_impedance.nodes.lockstep_link import LockstepLink
 from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
 from dmp_impedance.nodes.raw_take import take_serialized
-from dmp_impedance.nodes.runtime import run_node, spin_until_stopped
+from dmp_impedance.nodes.runtime import keep_spinning, run_node, spin_once_guarded, spin_until_stopped
 
 _STAMP = struct.Struct("<iI")   # header.stamp (sec, nanosec) right after the 4-byte CDR encapsulation
 LOCKSTEP_GRANT_PERIOD_S = 0.02  # s (wall): the recorder's grants, when it has recorded new ticks
+
+
+def as_on_the_wire(data: bytes) -> bytes:
+    """A serialized message as a subscriber in another process receives it: RTPS carries a
+    payload padded with zero bytes to a multiple of 4, while Fast DDS hands a sample published in
+    the same process over as it was serialized (e.g. a MarkerArray of 2165 bytes arrives with
+    2168). With this, a bag is bit for bit the same whether its recorder runs in the publishers'
+    process (the composed lockstep trial) or in its own; samples from the wire pass unchanged."""
+    pad = -len(data) & 3
+    return data + b"\0" * pad if pad else data
 
 
 def _check_regex(value: str) -> str | None:
@@ -248,12 +259,13 @@ class BagRecorder(ParamNode):
         drain = int(self.params["max_drain"])
         sim = self._sim_time
         clock = self.get_clock()
+        wire = as_on_the_wire
 
         def callback(data: bytes, info: dict[str, Any]) -> None:
             if sim:
-                write(cid, clock.now().nanoseconds, data, info["source_timestamp"])
+                write(cid, clock.now().nanoseconds, wire(data), info["source_timestamp"])
             else:
-                write(cid, info["received_timestamp"], data, info["source_timestamp"])
+                write(cid, info["received_timestamp"], wire(data), info["source_timestamp"])
             # batch: take what else is queued now, without a trip through the executor; the
             # handle is held once for the whole drain, the loop stays in this frame
             sub = callback.sub  # type: ignore[attr-defined]
@@ -266,7 +278,7 @@ class BagRecorder(ParamNode):
                     if got is None:
                         break
                     data, i = got
-                    write(cid, clock.now().nanoseconds if sim else i["received_timestamp"], data,
+                    write(cid, clock.now().nanoseconds if sim else i["received_timestamp"], wire(data),
                           i["source_timestamp"])
                     n += 1
             if tick and len(data) >= 12:   # recorded up to this stamp (granted by a timer)
@@ -275,6 +287,18 @@ class BagRecorder(ParamNode):
 
         callback.sub = None  # type: ignore[attr-defined]
         return callback
+
+    def take_all(self) -> None:
+        """Record what every subscription has queued (each through its callback, which drains the
+        rest of its queue), then grant (lockstep): the composed recorder's work without an executor
+        wake-up per callback (:func:`spin_polled`)."""
+        for sub in list(self._subs.values()):
+            handle = sub.handle
+            with handle:
+                got = handle.take_message(sub.msg_type, True)
+            if got is not None:
+                sub.callback(*got)
+        self._grant()
 
     # -- shutdown ----------------------------------------------------------------------
     def _stop(self) -> None:
@@ -291,7 +315,7 @@ class BagRecorder(ParamNode):
             try:
                 for data, info in take_serialized(sub):
                     log_ns = clock.now().nanoseconds if self._sim_time else info["received_timestamp"]
-                    self.writer.write_id(cid, log_ns, data, info["source_timestamp"])
+                    self.writer.write_id(cid, log_ns, as_on_the_wire(data), info["source_timestamp"])
             except Exception as exc:  # noqa: BLE001 - best effort at shutdown
                 self.get_logger().debug(f"{topic}: final drain stopped ({exc})")
             self.destroy_subscription(sub)
@@ -323,6 +347,31 @@ def _spin(node: BagRecorder) -> None:
         print(f"[bag_recorder] error: recording to {node.output} stopped: {exc}; every finished chunk "
               f"is kept (`dmp-impedance bag reindex {node.output}`)", file=sys.stderr, flush=True)
         raise SystemExit(1) from None
+    finally:
+        executor.remove_node(node)
+
+
+def spin_polled(node: BagRecorder, housekeeping_s: float = 0.05) -> None:
+    """The recorder in a thread of a process whose other nodes publish what it records (composed
+    in :mod:`dmp_impedance.nodes.lockstep_loop`): every ``batch_period`` it takes every queued
+    message (:meth:`BagRecorder.take_all`, one short hold of the GIL); its executor (timers:
+    discovery, flush; parameter services) is polled only every ``housekeeping_s`` s [s]. An
+    executor's wake-up rebuilds its wait set in Python (~0.1-0.3 ms here) and runs one callback:
+    woken per callback, the recorder held the GIL 60-80 us per simulated step, time the loop's
+    thread then waited for."""
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    pause = max(float(node.params["batch_period"]), 0.001)
+    next_housekeeping = time.monotonic()
+    try:
+        while keep_spinning(node):
+            time.sleep(pause)
+            node.take_all()
+            now = time.monotonic()
+            if now >= next_housekeeping:
+                next_housekeeping = now + housekeeping_s
+                if not spin_once_guarded(node, executor, 0.0, passthrough=(BagError,)):
+                    break
     finally:
         executor.remove_node(node)
 
