@@ -4,13 +4,14 @@
         [--out /tmp/lockstep_bench] [--separate-processes]
 
 Runs the demo's trial (:meth:`dmp_impedance.experiment.run.Experiment.trial`: fake_baxter,
-impedance_bridge, dmp_planner and bag_recorder in lockstep; the first three composed in one
-process, ``lockstep_loop``, as the demo runs them, or with ``--separate-processes`` one process
-each; the recorder always its own) with a
+impedance_bridge, dmp_planner and bag_recorder in lockstep; all four composed in one process,
+``lockstep_loop``, as the demo runs them, or with ``--separate-processes`` one process each) with a
 trained model (e.g. the ``model.yaml`` of a ``dmp-impedance demo`` output) and reports, for the
 execution phase (from the plan's start to the end of its analysis window, as sim time reported
-by fake_baxter): its wall time, its sim time, their ratio, and each node's CPU over that phase
-[% of one core]. The trial bag stays in ``--out`` (compare two with
+by fake_baxter): its wall time, its sim time, their ratio, each process's CPU over that phase
+[% of one core] and each thread's CPU per simulated step [us] (``thread_cpu_us_per_step``,
+``process/thread name``; the physics thread is the critical path). ``--profile`` samples every
+process's Python stacks with py-spy (non-blocking, every thread). The trial bag stays in ``--out`` (compare two with
 ``benchmarks/lockstep_compare.py``-style per-stamp checks).
 """
 from __future__ import annotations

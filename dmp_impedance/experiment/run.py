@@ -14,8 +14,9 @@
 4. Outcome from the trial bags: success, final depth, peak z force, duration.
 
 Every node is its own process (:class:`dmp_impedance.experiment.supervisor.Supervisor`) on one isolated
-ROS domain, except a lockstep trial's loop (fake_baxter, impedance_bridge, dmp_planner): composed in
-one process (:mod:`dmp_impedance.nodes.lockstep_loop`; ``separate_processes`` for one each).
+ROS domain, except a lockstep trial's loop (fake_baxter, impedance_bridge, dmp_planner) and its
+bag_recorder: composed in one process (:mod:`dmp_impedance.nodes.lockstep_loop`;
+``separate_processes`` for one each).
 This process joins the domain with a small rclpy node to call services and to follow the trial
 (:class:`~dmp_impedance.experiment.observer.Observer`); the outcome comes from the trial bags
 (:mod:`dmp_impedance.experiment.analysis`).
