@@ -88,7 +88,7 @@ def test_no_node_died_and_every_torque_command_was_finite_and_in_limits(campaign
 
 def test_fixed_crashes_stay_fixed(campaign) -> None:
     reg = campaign.stats.recovery["regressions"]
-    assert len(reg) == 5 and all(reg.values()), reg
+    assert len(reg) == 5 and all(reg.values()), (reg, campaign.stats.recovery["estimator_states_after_bad_info"])
 
 
 def test_bad_input_is_rejected_with_a_reason_and_logged(campaign) -> None:

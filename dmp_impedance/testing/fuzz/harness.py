@@ -143,9 +143,20 @@ class Harness:
         self._mon_thread.start()
         from diagnostic_msgs.msg import DiagnosticStatus
         self.est_status: dict[str, str] = {}
+        #: every state in the estimator's statuses, in order: it publishes one on every change, and
+        #: a reader of depth 1 that a busy machine delays sees only the newest (a FAULT that the
+        #: next stream info clears within 0.3 s was missed so)
+        self.est_states: list[str] = []
+        every_status = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                  reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+        def on_est_status(m: Any) -> None:
+            values = {v.key: v.value for v in m.values}
+            self.est_status.update(values)
+            self.est_states.append(values.get("state", "?"))
+
         self.plan_status: dict[str, str] = {}
-        self.node.create_subscription(DiagnosticStatus, "/stiffness/status",
-                                      lambda m: self.est_status.update({v.key: v.value for v in m.values}), latched)
+        self.node.create_subscription(DiagnosticStatus, "/stiffness/status", on_est_status, every_status)
         self.node.create_subscription(DiagnosticStatus, "/dmp/status",
                                       lambda m: self.plan_status.update({v.key: v.value for v in m.values}), latched)
 
@@ -308,17 +319,20 @@ class Harness:
         names = ["biceps", "triceps", "forearm_flexor", "forearm_extensor"]
         #    The waits end on the estimator's own status (published on every state change), not
         #    after fixed windows: on a loaded machine its answer may take longer than a window.
+        healthy = ("OK", "WARMUP", "DEGRADED")
+        first = len(self.est_states)
         for rate in (INF, 1e308, 1e9):
             info = StreamInfo(rate, names, "0-1,2-3", "mV", 20, 0.0, FUZZ)
             self.pubs["/emg/raw/info"].publish(info.to_msg("fuzz"))
             self.spin(0.3)
-        faulted = self.spin(self.event_timeout, lambda: self.est_status.get("state") == "FAULT")
+        faulted = self.spin(self.event_timeout, lambda: "FAULT" in self.est_states[first:])
+        after = len(self.est_states)
         self.pubs["/emg/raw/info"].publish(StreamInfo(2000.0, names, "0-1,2-3", "mV", 20, 0.0,
                                                       "synthetic").to_msg("emg_publisher"))
-        self.spin(self.event_timeout, lambda: self.est_status.get("state") in ("OK", "WARMUP", "DEGRADED"))
+        recovered = self.spin(self.event_timeout, lambda: any(st in healthy for st in self.est_states[after:]))
         out["stiffness_estimator survives an infinite/huge stream rate (FAULT, then recovers)"] = (
-            faulted and self.est_status.get("state") in ("OK", "WARMUP", "DEGRADED")
-            and "stiffness_estimator" not in self.dead_nodes())
+            faulted and recovered and "stiffness_estimator" not in self.dead_nodes())
+        self.stats.recovery["estimator_states_after_bad_info"] = self.est_states[first:]
         # 4. impedance_bridge: huge finite joint states (q = -1e308, qd = +1e308) gave NaN torques
         bad_before = self.stats.monitored["bridge_bad_commands"]
         for _ in range(50):
