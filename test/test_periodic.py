@@ -110,3 +110,20 @@ def test_period_window_deviation_percentile_equals_numpys_to_the_bit(size: int) 
             for q in (99.0, 50.0, 0.0, 100.0, 99.9, 12.5):
                 want = float(np.percentile(np.abs(periods - nominal), q))
                 assert window.deviation_percentile(q, nominal) == want, (k, nominal, q)
+
+
+def test_ranks_cache_keeps_the_steady_count_after_a_window_filled() -> None:
+    """A window that fills (one new count per status, more counts than the cache holds) and then
+    stays full: the full window's ranks are remembered (they were recomputed at every status
+    when the cache kept only its first keys), and the percentiles stay np.percentile's."""
+    from dmp_impedance.nodes import periodic
+
+    rng = np.random.default_rng(7)
+    values = rng.exponential(1e-4, 500)
+    qs = (50.0, 99.0)
+    for n in range(1, 2 * periodic._RANKS_MAX + 2):
+        assert np.array_equal(periodic.percentiles_of(values[:n], qs), np.percentile(values[:n], qs))
+    for _ in range(3):
+        assert np.array_equal(periodic.percentiles_of(values, qs), np.percentile(values, qs))
+    assert (len(values), qs) in periodic._RANKS
+    assert len(periodic._RANKS) <= periodic._RANKS_MAX

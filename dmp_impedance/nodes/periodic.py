@@ -177,11 +177,15 @@ class PeriodicLoop:
 
 #: percentiles_of's ranks by (count, percentiles): (lo, hi, kth, t, 1 - t, t >= 0.5)
 _RANKS: dict[tuple[int, tuple[float, ...]], tuple[np.ndarray, ...]] = {}
-_RANKS_MAX = 64   # (count, percentiles) pairs remembered; beyond: computed every time
+#: (count, percentiles) pairs remembered; beyond, the oldest entry makes room. (The counts grow
+#: while a window fills, one key per status: a cache that only kept its first 64 keys never held
+#: the steady count of the full window, whose ranks were then computed at every status.)
+_RANKS_MAX = 64
 
 
 def _ranks(n: int, qs: tuple[float, ...]) -> tuple[np.ndarray, ...]:
-    """The ranks of :func:`percentiles_of` for ``n`` values (computed once per ``(n, qs)``)."""
+    """The ranks of :func:`percentiles_of` for ``n`` values (computed once per ``(n, qs)`` while
+    it stays among the newest :data:`_RANKS_MAX` keys)."""
     key = (n, qs)
     got = _RANKS.get(key)
     if got is None:
@@ -190,9 +194,19 @@ def _ranks(n: int, qs: tuple[float, ...]) -> tuple[np.ndarray, ...]:
         hi = np.minimum(lo + 1, n - 1)
         t = rank - lo
         got = (lo, hi, np.union1d(lo, hi), t, 1.0 - t, t >= 0.5)
-        if len(_RANKS) < _RANKS_MAX:
-            _RANKS[key] = got
+        if len(_RANKS) >= _RANKS_MAX:
+            del _RANKS[next(iter(_RANKS))]   # the oldest key (dicts keep insertion order)
+        _RANKS[key] = got
     return got
+
+
+def _rank(n: int, q: float) -> tuple[int, int, float]:
+    """``(lo, hi, t)`` of :func:`_ranks` for one percentile ``q`` of ``n`` values, in Python
+    floats: the same IEEE double operations as numpy's (``(n - 1) * (q / 100)``, its floor, the
+    fraction), so the same values to the bit, without arrays."""
+    rank = (n - 1) * (q / 100.0)
+    lo = math.floor(rank)
+    return lo, min(lo + 1, n - 1), rank - lo
 
 
 def percentiles_of(values: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
@@ -257,9 +271,9 @@ class PeriodWindow:
         m = len(ordered)
         if not m:
             return math.nan
-        lo_a, hi_a, _, t_a, omt_a, upper_a = _ranks(m, (q,))
+        lo, hi, t = _rank(m, q)
         # ascending ranks lo <= hi are the (m-1-lo)-th and (m-1-hi)-th largest deviations
-        want_b, want_a = m - 1 - int(hi_a[0]), m - 1 - int(lo_a[0])
+        want_b, want_a = m - 1 - hi, m - 1 - lo
         i, j = 0, m - 1
         b = 0.0
         for k in range(want_a + 1):          # the deviations in descending order, from both ends
@@ -275,4 +289,4 @@ class PeriodWindow:
         a = dev
         d = b - a
         # numpy's interpolation (percentiles_of), in float64 as numpy does it
-        return float(b - d * float(omt_a[0])) if upper_a[0] else float(a + d * float(t_a[0]))
+        return b - d * (1.0 - t) if t >= 0.5 else a + d * t
