@@ -9,6 +9,7 @@ messages, not by this clock.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import threading
@@ -195,7 +196,9 @@ def _ranks(n: int, qs: tuple[float, ...]) -> tuple[np.ndarray, ...]:
         t = rank - lo
         got = (lo, hi, np.union1d(lo, hi), t, 1.0 - t, t >= 0.5)
         if len(_RANKS) >= _RANKS_MAX:
-            del _RANKS[next(iter(_RANKS))]   # the oldest key (dicts keep insertion order)
+            # the oldest key (dicts keep insertion order); another thread may make room meanwhile
+            with contextlib.suppress(KeyError, RuntimeError, StopIteration):
+                del _RANKS[next(iter(_RANKS))]
         _RANKS[key] = got
     return got
 
