@@ -17,7 +17,7 @@ import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import pytest
 
@@ -130,9 +130,19 @@ def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dic
     from dmp_impedance.experiment.run import Experiment
     from dmp_impedance.experiment.supervisor import Supervisor
 
+    class ArgvSupervisor(Supervisor):
+        """A Supervisor that keeps each child's command line (stop_all forgets its children)."""
+
+        def __init__(self, *args: Any) -> None:
+            super().__init__(*args)
+            self.argvs: list[list[str]] = []
+
+        def start(self, name: str, argv: Sequence[str], **kw: Any) -> Any:
+            self.argvs.append(list(argv))
+            return super().start(name, argv, **kw)
+
     outs = {}
     for layout, separate in (("composed", False), ("separate", True)):
-        argvs: list[list[str]] = []
         out = tmp_path / layout
         # normal scheduling (the demo's --lockstep-priority 0): beside this module run other
         # modules' real-time nodes, which a SCHED_FIFO thread that computes as fast as it can starves
@@ -142,15 +152,9 @@ def test_composed_trial_is_the_separate_processes_trial_bit_for_bit(ros_env: dic
         exp.obs = Observer(exp.domain)
         exp.bags.mkdir(parents=True)
         try:
-            with Supervisor(exp.logs, exp.env) as sup:
-                def start(name: str, argv: list[str], started: Any = sup.start,
-                          argvs: list[list[str]] = argvs, **kw: Any) -> Any:
-                    argvs.append(list(argv))
-                    return started(name, argv, **kw)
-
-                sup.start = start   # type: ignore[method-assign]
+            with ArgvSupervisor(exp.logs, exp.env) as sup:
                 result = exp.trial(sup, exp.obs, offline_model, GOAL)
-            argv = [a for args in argvs for a in args]
+            argv = [a for args in sup.argvs for a in args]
         finally:
             exp.obs.close()
         logs = sorted(p.name for p in exp.logs.iterdir())

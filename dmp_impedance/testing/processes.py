@@ -74,8 +74,7 @@ def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: floa
 def stop_processes(procs: Mapping[str, subprocess.Popen], timeout: float = 15.0) -> tuple[dict[str, int], list[str]]:
     """SIGINT every running process of ``procs`` at once (they shut down in parallel), then wait
     up to ``timeout`` s for each in turn and SIGABRT (their stacks to their logs), then SIGKILL,
-    those still running. Returns the exit codes
-    by name and the names that had to be killed."""
+    those still running. Returns the exit codes by name and the names that had to be killed."""
     for p in procs.values():
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
