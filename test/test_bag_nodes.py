@@ -94,8 +94,23 @@ def wait_for_line(p: subprocess.Popen, text: str, timeout: float = 30.0) -> None
     pytest.fail(f"no '{text}' from {p.args}; log:\n{p.log.read_text()[-3000:]}")
 
 
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """The recording of :func:`recorded`, started (on its own domain) when the module's first test
+    with processes starts: its 10 s run beside the other tests, whose results do not depend on it
+    (their own domains), and the tests that judge it last in the module."""
+    tmp = tmp_path_factory.mktemp("recorded")
+    ps = Procs(tmp, isolated_env())
+    try:
+        rec = ps.recorder(tmp / "demo", f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]")
+        pub = ps.publisher("--duration", "10")
+        yield {"bag": tmp / "demo", "rec": rec, "pub": pub, "procs": ps}
+    finally:
+        ps.cleanup()
+
+
 @pytest.fixture
-def procs(tmp_path, ros_env):
+def procs(tmp_path, ros_env, recording):
     ps = Procs(tmp_path, ros_env)
     try:
         yield ps
@@ -104,103 +119,16 @@ def procs(tmp_path, ros_env):
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
+def recorded(recording):
     """10 s of 1 kHz JointState + 100 Hz EMG chunks recorded by bag_recorder, stopped by SIGINT."""
-    tmp = tmp_path_factory.mktemp("recorded")
-    ps = Procs(tmp, isolated_env())
-    try:
-        rec = ps.recorder(tmp / "demo", f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]")
-        pub = ps.publisher("--duration", "10")
-        result = publisher_result(pub, 90.0)
-        rc = stop(rec, signal.SIGINT)
-        yield {"bag": tmp / "demo", "result": result, "rc": rc, "log": rec.log.read_text(),
-               "procs": ps}
-    finally:
-        ps.cleanup()
+    rec = recording["rec"]
+    result = publisher_result(recording["pub"], 90.0)
+    rc = stop(rec, signal.SIGINT)
+    return {"bag": recording["bag"], "result": result, "rc": rc, "log": rec.log.read_text(),
+            "procs": recording["procs"]}
 
 
 # --------------------------------------------------------------------------- recording
-def test_zero_loss_1khz_joint_states_and_emg_chunks(recorded):
-    res = recorded["result"]
-    assert res["acked"] and res["counts"] == {"js": 10000, "emg": 1000}
-    assert recorded["rc"] == 0, recorded["log"]  # SIGINT finalizes cleanly
-    bag = recorded["bag"]
-    counts = {}
-    positions, emg_means = [], []
-    for topic, type_name, _log_ns, data in read_messages(bag):
-        counts[topic] = counts.get(topic, 0) + 1
-        msg = decode(type_name, data)
-        if topic == JS_TOPIC:
-            positions.append(msg.position[0])
-        else:
-            arr = np.frombuffer(bytes(msg.data), np.float64).reshape(msg.height, msg.width)
-            assert arr.shape == (20, 4) and msg.encoding == "64FC1"
-            emg_means.append(arr.mean())
-    assert counts == {JS_TOPIC: 10000, EMG_TOPIC: 1000}
-    assert positions == [float(i) for i in range(10000)]  # no loss, no duplicate, in order
-    assert np.all(np.abs(np.array(emg_means) - np.arange(1000)) < 1.0)
-
-
-def test_recorded_bag_is_read_by_rosbags_and_mcap(recorded):
-    bag = recorded["bag"]
-    assert sorted(p.name for p in bag.iterdir()) == ["demo_0.mcap", "metadata.yaml"]
-    n = 0
-    with RosbagsReader(bag) as r:
-        assert r.message_count == 11000
-        for conn in r.connections:
-            assert conn.ext.serialization_format == "cdr"
-            q = conn.ext.offered_qos_profiles[0]
-            assert q.reliability.name == "RELIABLE" and q.durability.name == "VOLATILE"
-        for conn, _t, data in r.messages():
-            TS.deserialize_cdr(data, conn.msgtype)  # strict: rejects junk padding
-            n += 1
-    assert n == 11000
-    with open(bag / "demo_0.mcap", "rb") as f:
-        reader = make_reader(f)
-        assert reader.get_header().profile == "ros2"
-        summary = reader.get_summary()
-        for ch in summary.channels.values():
-            schema = summary.schemas[ch.schema_id]
-            assert schema.encoding == "ros2msg" and ch.message_encoding == "cdr"
-            assert ch.metadata["topic_type_hash"] == TS.hash_rihs01(schema.name)
-            assert yaml.safe_load(ch.metadata["offered_qos_profiles"])[0]["reliability"] == "reliable"
-        m = 0
-        for _schema, _ch, msg in reader.iter_messages():
-            assert msg.publish_time <= msg.log_time  # source time, then receive time
-            m += 1
-    assert m == 11000
-    doc = yaml.safe_load((bag / "metadata.yaml").read_text())
-    assert validate_metadata(doc) == []
-    info = doc["rosbag2_bagfile_information"]
-    assert info["version"] == 9 and info["message_count"] == 11000
-    assert info["relative_file_paths"] == ["demo_0.mcap"]
-    assert info["custom_data"]["dmp_impedance.contains_raw_semg"] == "true"  # /emg/raw recorded
-
-
-def test_play_then_record_again_gives_identical_payloads(recorded, procs, tmp_path):
-    again = tmp_path / "again"
-    rec = procs.recorder(again, f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]", name="recorder2")
-    player = procs.start("player", [executable("bag_player"), "--ros-args",
-                                    "-p", f"bag:={recorded['bag']}", "-p", "rate:=4.0",
-                                    "-p", "wait_for_subscribers:=1",
-                                    # keep-last: with the default 1000 a recorder that a busy machine
-                                    # stalls for > 0.25 s (4000 messages/s) loses the oldest unacknowledged
-                                    # sample (seen once: 9999 of 10000); deeper than the bag's 10000
-                                    # joint states, the replay is lossless whatever the stall
-                                    "-p", "qos_depth:=20000"])
-    assert wait_exit(player, 60.0) == 0, player.log.read_text()
-    assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
-    first = list(read_messages(recorded["bag"]))
-    second = list(read_messages(again))
-    for topic in (JS_TOPIC, EMG_TOPIC):
-        a = [m.data for m in first if m.topic == topic]
-        b = [m.data for m in second if m.topic == topic]
-        assert len(a) == len(b) and a == b, topic
-    info = bag_info(again)
-    assert {t.name: t.type for t in info.topics} == {
-        JS_TOPIC: "sensor_msgs/msg/JointState", EMG_TOPIC: "sensor_msgs/msg/Image"}
-
-
 def test_sigterm_finalizes(procs, tmp_path):
     rec = procs.recorder(tmp_path / "term", f"topics:=[{JS_TOPIC}]")
     res = publisher_result(procs.publisher("--duration", "1", "--js-rate", "500",
@@ -370,3 +298,86 @@ def test_reading_needs_no_rclpy(tmp_path):
             "print(n, info.message_count, 'rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split() == ["200", "200", "False"], out.stderr
+
+
+# --------------------------------------------------------------------------- the 10 s recording
+# (last: it has run beside the tests above, see `recording`)
+def test_zero_loss_1khz_joint_states_and_emg_chunks(recorded):
+    res = recorded["result"]
+    assert res["acked"] and res["counts"] == {"js": 10000, "emg": 1000}
+    assert recorded["rc"] == 0, recorded["log"]  # SIGINT finalizes cleanly
+    bag = recorded["bag"]
+    counts = {}
+    positions, emg_means = [], []
+    for topic, type_name, _log_ns, data in read_messages(bag):
+        counts[topic] = counts.get(topic, 0) + 1
+        msg = decode(type_name, data)
+        if topic == JS_TOPIC:
+            positions.append(msg.position[0])
+        else:
+            arr = np.frombuffer(bytes(msg.data), np.float64).reshape(msg.height, msg.width)
+            assert arr.shape == (20, 4) and msg.encoding == "64FC1"
+            emg_means.append(arr.mean())
+    assert counts == {JS_TOPIC: 10000, EMG_TOPIC: 1000}
+    assert positions == [float(i) for i in range(10000)]  # no loss, no duplicate, in order
+    assert np.all(np.abs(np.array(emg_means) - np.arange(1000)) < 1.0)
+
+
+def test_recorded_bag_is_read_by_rosbags_and_mcap(recorded):
+    bag = recorded["bag"]
+    assert sorted(p.name for p in bag.iterdir()) == ["demo_0.mcap", "metadata.yaml"]
+    n = 0
+    with RosbagsReader(bag) as r:
+        assert r.message_count == 11000
+        for conn in r.connections:
+            assert conn.ext.serialization_format == "cdr"
+            q = conn.ext.offered_qos_profiles[0]
+            assert q.reliability.name == "RELIABLE" and q.durability.name == "VOLATILE"
+        for conn, _t, data in r.messages():
+            TS.deserialize_cdr(data, conn.msgtype)  # strict: rejects junk padding
+            n += 1
+    assert n == 11000
+    with open(bag / "demo_0.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        for ch in summary.channels.values():
+            schema = summary.schemas[ch.schema_id]
+            assert schema.encoding == "ros2msg" and ch.message_encoding == "cdr"
+            assert ch.metadata["topic_type_hash"] == TS.hash_rihs01(schema.name)
+            assert yaml.safe_load(ch.metadata["offered_qos_profiles"])[0]["reliability"] == "reliable"
+        m = 0
+        for _schema, _ch, msg in reader.iter_messages():
+            assert msg.publish_time <= msg.log_time  # source time, then receive time
+            m += 1
+    assert m == 11000
+    doc = yaml.safe_load((bag / "metadata.yaml").read_text())
+    assert validate_metadata(doc) == []
+    info = doc["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["message_count"] == 11000
+    assert info["relative_file_paths"] == ["demo_0.mcap"]
+    assert info["custom_data"]["dmp_impedance.contains_raw_semg"] == "true"  # /emg/raw recorded
+
+
+def test_play_then_record_again_gives_identical_payloads(recorded, procs, tmp_path):
+    again = tmp_path / "again"
+    rec = procs.recorder(again, f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]", name="recorder2")
+    player = procs.start("player", [executable("bag_player"), "--ros-args",
+                                    "-p", f"bag:={recorded['bag']}", "-p", "rate:=4.0",
+                                    "-p", "wait_for_subscribers:=1",
+                                    # keep-last: with the default 1000 a recorder that a busy machine
+                                    # stalls for > 0.25 s (4000 messages/s) loses the oldest unacknowledged
+                                    # sample (seen once: 9999 of 10000); deeper than the bag's 10000
+                                    # joint states, the replay is lossless whatever the stall
+                                    "-p", "qos_depth:=20000"])
+    assert wait_exit(player, 60.0) == 0, player.log.read_text()
+    assert stop(rec, signal.SIGINT) == 0, rec.log.read_text()
+    first = list(read_messages(recorded["bag"]))
+    second = list(read_messages(again))
+    for topic in (JS_TOPIC, EMG_TOPIC):
+        a = [m.data for m in first if m.topic == topic]
+        b = [m.data for m in second if m.topic == topic]
+        assert len(a) == len(b) and a == b, topic
+    info = bag_info(again)
+    assert {t.name: t.type for t in info.topics} == {
+        JS_TOPIC: "sensor_msgs/msg/JointState", EMG_TOPIC: "sensor_msgs/msg/Image"}

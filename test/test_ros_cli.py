@@ -107,25 +107,50 @@ def stack(tmp_path_factory) -> Stack:
         stop_processes(procs)
 
 
+#: the commands whose time is mostly a fixed wait (a --spin-time, a --timeout that must run out, a
+#: --duration): started together as soon as the stack is up, while the other tests run, and
+#: judged by their tests; none depends on, or changes, what another test sets
+EARLY = {
+    "node list": ["node", "list", "--spin-time", "6"],
+    "topic list": ["topic", "list", "-t", "--spin-time", "6"],
+    "unknown service": ["call", "/no_such/service", "--timeout", "1"],
+    "unknown node": ["param", "get", "/no_such_node", "x", "--timeout", "1"],
+    "unknown topic": ["topic", "echo", "/robot/joint_statez", "--timeout", "6"],
+    "topic hz": ["topic", "hz", "/robot/joint_states", "--duration", "1.5"],
+}
+
+
+class Early:
+    """The :data:`EARLY` commands, running; :meth:`result` waits for one."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        self.procs = {key: _start(env, args) for key, args in EARLY.items()}
+
+    def result(self, key: str) -> subprocess.CompletedProcess:
+        return _finish(EARLY[key], self.procs[key])
+
+    def stop(self) -> None:
+        """Kill what no test waited for (a deselected test's command)."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+
+
+@pytest.fixture(scope="module")
+def early(stack: Stack) -> Early:
+    e = Early(stack.env)
+    try:
+        yield e
+    finally:
+        e.stop()
+
+
 @pytest.fixture
-def env(stack: Stack) -> dict[str, str]:
+def env(stack: Stack, early: Early) -> dict[str, str]:
     stack.check_alive()
     yield stack.env
     stack.check_alive()
-
-
-# --------------------------------------------------------------------------- graph
-def test_node_and_topic_list_show_the_running_nodes(env) -> None:
-    # a participant whose first discovery answer is lost appears with its next announcement (3 s
-    # period): the default --spin-time (3 s) covers one, this busy test machine needs more
-    nodes, topics = ros_many(env, ["node", "list", "--spin-time", "6"], ["topic", "list", "-t", "--spin-time", "6"])
-    assert nodes.returncode == 0, nodes.stderr
-    names = nodes.stdout.split()
-    assert "/fake_baxter" in names and "/dmp_planner" in names, nodes.stdout
-    assert not any(n.startswith("/_") for n in names), "hidden nodes (the CLI's own) are listed"
-    assert topics.returncode == 0, topics.stderr
-    assert "/robot/joint_states [sensor_msgs/msg/JointState]" in topics.stdout.splitlines()
-    assert "/dmp/status [diagnostic_msgs/msg/DiagnosticStatus]" in topics.stdout.splitlines()
 
 
 # --------------------------------------------------------------------------- parameters
@@ -207,17 +232,6 @@ def test_call_trigger_services(env) -> None:
     assert answer["success"] is True and answer["message"].startswith("stopped"), stop.stdout
 
 
-def test_unknown_service_node_and_topic_exit_1_within_the_timeout(env) -> None:
-    # the topic case waits 6 s: its hint needs the graph discovered (a participant can show up 1-4 s
-    # late on a loaded machine; the list verbs' --spin-time default is 3 s for the same reason)
-    svc, node, topic = ros_many(env, ["call", "/no_such/service", "--timeout", "1"],
-                                ["param", "get", "/no_such_node", "x", "--timeout", "1"],
-                                ["topic", "echo", "/robot/joint_statez", "--timeout", "6"])
-    assert svc.returncode == 1 and "service /no_such/service not found within 1 s" in one_error_line(svc)
-    assert node.returncode == 1 and "node /no_such_node not found" in one_error_line(node)
-    assert topic.returncode == 1 and "did you mean /robot/joint_states?" in one_error_line(topic)
-
-
 # --------------------------------------------------------------------------- topics
 def test_topic_echo_prints_count_messages_as_yaml(env) -> None:
     js, latched = ros_many(env, ["topic", "echo", "/robot/joint_states", "--count", "2"],
@@ -232,15 +246,6 @@ def test_topic_echo_prints_count_messages_as_yaml(env) -> None:
     # published once at start-up (transient local): only a latched subscription gets it
     assert latched.returncode == 0, latched.stderr
     assert yaml.safe_load(latched.stdout.split("---")[0]) == {"data": True}
-
-
-def test_topic_hz_reports_the_publish_rate(env) -> None:
-    res = ros(env, "topic", "hz", "/robot/joint_states", "--duration", "1.5")
-    assert res.returncode == 0, res.stderr
-    last = [ln for ln in res.stdout.splitlines() if ln.startswith("average rate:")][-1]
-    rate = float(last.split(":")[1])
-    assert 50.0 < rate < 150.0, res.stdout      # joint_state_rate_hz 100, wide bound
-    assert "min:" in res.stdout and "std dev:" in res.stdout
 
 
 # --------------------------------------------------------------------------- usage errors
@@ -259,6 +264,39 @@ def test_usage_errors_exit_2_with_one_line(env) -> None:
         one_error_line(res)
     argparse_error = ros(env, "param", "set", "dmp_planner")
     assert argparse_error.returncode == 2 and "Traceback" not in argparse_error.stderr
+
+
+# --------------------------------------------------------------------------- the EARLY commands
+# (last of the DDS tests: their commands have run beside all the tests above)
+def test_node_and_topic_list_show_the_running_nodes(env, early) -> None:
+    # a participant whose first discovery answer is lost appears with its next announcement (3 s
+    # period): the default --spin-time (3 s) covers one, this busy test machine needs more (EARLY)
+    nodes, topics = early.result("node list"), early.result("topic list")
+    assert nodes.returncode == 0, nodes.stderr
+    names = nodes.stdout.split()
+    assert "/fake_baxter" in names and "/dmp_planner" in names, nodes.stdout
+    assert not any(n.startswith("/_") for n in names), "hidden nodes (the CLI's own) are listed"
+    assert topics.returncode == 0, topics.stderr
+    assert "/robot/joint_states [sensor_msgs/msg/JointState]" in topics.stdout.splitlines()
+    assert "/dmp/status [diagnostic_msgs/msg/DiagnosticStatus]" in topics.stdout.splitlines()
+
+
+def test_unknown_service_node_and_topic_exit_1_within_the_timeout(env, early) -> None:
+    # the topic case waits 6 s (EARLY): its hint needs the graph discovered (a participant can show
+    # up 1-4 s late on a loaded machine; the list verbs' --spin-time default is 3 s for the same reason)
+    svc, node, topic = (early.result(k) for k in ("unknown service", "unknown node", "unknown topic"))
+    assert svc.returncode == 1 and "service /no_such/service not found within 1 s" in one_error_line(svc)
+    assert node.returncode == 1 and "node /no_such_node not found" in one_error_line(node)
+    assert topic.returncode == 1 and "did you mean /robot/joint_states?" in one_error_line(topic)
+
+
+def test_topic_hz_reports_the_publish_rate(env, early) -> None:
+    res = early.result("topic hz")
+    assert res.returncode == 0, res.stderr
+    last = [ln for ln in res.stdout.splitlines() if ln.startswith("average rate:")][-1]
+    rate = float(last.split(":")[1])
+    assert 50.0 < rate < 150.0, res.stdout      # joint_state_rate_hz 100, wide bound
+    assert "min:" in res.stdout and "std dev:" in res.stdout
 
 
 # --------------------------------------------------------------------------- the core, without DDS
