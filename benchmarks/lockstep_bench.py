@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -57,6 +58,12 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     return out
 
 
+def py_spy() -> str:
+    """The py-spy executable: the venv's, else the first on PATH."""
+    beside = Path(sys.executable).parent / "py-spy"
+    return str(beside) if beside.exists() else (shutil.which("py-spy") or str(beside))
+
+
 def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None,
               separate_processes: bool = False) -> dict[str, object]:
     cfg = ExperimentConfig(out=out, goal_files=[goal], lockstep=True, separate_processes=separate_processes)
@@ -80,7 +87,7 @@ def run_trial(model: Path, goal: Path, out: Path, profile: Path | None = None,
             profile.mkdir(parents=True, exist_ok=True)
             for c in sup.children:
                 spies.append(subprocess.Popen(
-                    [str(Path(sys.executable).parent / "py-spy"), "record", "--nonblocking", "--threads", "-r", "500",
+                    [py_spy(), "record", "--nonblocking", "--threads", "-r", "500",
                      "-d", "3", "-f", "raw", "-o", str(profile / f"{c.name.split('_', 2)[-1]}.txt"),
                      "-p", str(c.proc.pid)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 

@@ -97,8 +97,11 @@ class DmpPlanner(LockstepNode):
               "ticks, grant the simulation up to the next setpoint", read_only=True),
     )
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(self, *, polled: bool = False) -> None:
+        """``polled``: lockstep only, in the composed loop (:mod:`dmp_impedance.nodes.lockstep_loop`):
+        the joint states (ticks) are taken by fake_baxter's physics thread
+        (:class:`~dmp_impedance.nodes.lockstep_link.LockstepInputs`), not dispatched by its executor."""
+        super().__init__(polled=polled)
         self.skill = self._load_skill()
         reason = self._goal_problem(self.params)
         if reason:
@@ -129,8 +132,7 @@ class DmpPlanner(LockstepNode):
             self._js_raw: bytes | None = None
             self._js_reader = JointStateReader()
             self._js_index: dict[bytes, tuple[np.ndarray, int]] = {}   # name section -> (index, n names)
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states_raw, LOCKSTEP_QOS,
-                                     raw=True)
+            self.lockstep_subscription(JointState, topics.JOINT_STATES, self._on_joint_states_raw, LOCKSTEP_QOS)
         else:
             self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
@@ -415,6 +417,7 @@ class DmpPlanner(LockstepNode):
 
     def close(self) -> None:
         self.wait_for_acks()   # every setpoint, stiffness and progress delivered (e.g. recorded)
+        self.close_lockstep_inputs()
 
     def _publish_status(self, message: str = "") -> None:
         levels = {"IDLE": DiagnosticStatus.OK, "RUNNING": DiagnosticStatus.OK, "DONE": DiagnosticStatus.OK,

@@ -53,7 +53,7 @@ from dmp_impedance.robot import markers
 from dmp_impedance.robot.baxter import NEUTRAL, URDF_DAMPING, LeftArm
 from dmp_impedance.wire.cdr import JointStateReader
 from dmp_impedance.wire.cdr_writer import diagnostic_status_cdr, marker_array_cdr
-from dmp_impedance.nodes.lockstep_link import LockstepLink, lockstep_executor
+from dmp_impedance.nodes.lockstep_link import LockstepInputs, LockstepLink, LockstepNode, lockstep_executor
 from dmp_impedance.nodes.params import Param, ParameterError, ParamNode
 from dmp_impedance.nodes.cpu_wakeup import CPU_WAKEUP_PARAM, node_cpu_wakeup
 from dmp_impedance.nodes.periodic import PeriodicLoop, PeriodWindow, name_native_thread, realtime_thread
@@ -259,6 +259,15 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         # commands of the step), commands reliable and transient local (none may be lost).
         self._cmd_newest_ns = 0
         self.lockstep_waiting = ""     # lockstep: what the current step waits for, once reported
+        #: composed lockstep: the inputs of the other nodes that the physics thread takes itself
+        #: after each step (their ``polled``: the planner's tick, the bridge's tick, setpoint,
+        #: stiffness and grants), in the order of ``physics_nodes``; None: all through the executor
+        self._polled: LockstepInputs | None = None
+        if physics_nodes:
+            self._polled = LockstepInputs()
+            for node in physics_nodes:
+                if isinstance(node, LockstepNode) and node.lockstep_inputs is not None:
+                    self._polled.extend(node.lockstep_inputs)
         if self.lockstep:
             self._cmd_sub = self.command_node.create_subscription(
                 JointState, topics.LEFT_JOINT_COMMAND, self._on_raw_command, LOCKSTEP_QOS, raw=True)
@@ -685,6 +694,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         executor = lockstep_executor(self.context)
         for node in (self.command_node, *self._physics_nodes):
             executor.add_node(node)
+        polled = self._polled if self._polled else None
+        pending = False     # composed: the inputs were polled since the last spin_once
         sim, step, book = self.sim, self.sim._step, self.link.book  # noqa: SLF001
         received = self._received_command_ns
         with self.lock:
@@ -699,11 +710,20 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                 t_ns = self.epoch_ns + sim.steps * 1_000_000
                 if book.ready(t_ns, received):
                     self._advance(step)
-                    waiting_since, warned = time.monotonic(), False
+                    waiting_since, warned, pending = time.monotonic(), False, False
                     if reported:
                         reported, self.lockstep_waiting = False, ""
                         self._state_dirty = True
                     continue
+                # composed: the planner's and the bridge's inputs of the step in one pass (the
+                # bridge's command follows within it), then the executor: the command, and in
+                # turn every other event (timers, /clock, services, the recorder's grants). One
+                # dispatch per step instead of four (an empty spin_once costs more than one)
+                if polled is not None and not pending:
+                    pending = True
+                    if polled.poll():
+                        continue
+                pending = False
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
                 waited = time.monotonic() - waiting_since
                 if not reported and waited > LOCKSTEP_REPORT_S:   # tell monitors where it waits

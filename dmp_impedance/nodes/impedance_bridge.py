@@ -65,7 +65,7 @@ import struct
 import sys
 import threading
 import time
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import rclpy
@@ -178,8 +178,12 @@ class ImpedanceBridge(LockstepNode):
             return "lockstep needs output baxter (fake_baxter in lockstep reads the Baxter joint command)"
         return None
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(self, *, polled: bool = False) -> None:
+        """``polled``: lockstep only, in the composed loop (:mod:`dmp_impedance.nodes.lockstep_loop`):
+        the joint states, setpoint, stiffness and the upstream grants are taken by fake_baxter's
+        physics thread (:class:`~dmp_impedance.nodes.lockstep_link.LockstepInputs`), not dispatched
+        by its executor; the same subscriptions and handlers."""
+        super().__init__(polled=polled)
         self.cpu_wakeup = node_cpu_wakeup(self)
         self.names = list(JOINT_NAMES)
         try:
@@ -237,7 +241,8 @@ class ImpedanceBridge(LockstepNode):
         self.input_node = None if self.lockstep else rclpy.create_node(
             "_impedance_bridge_input", context=self.context, start_parameter_services=False, enable_rosout=False)
         sub_node: Any = self if self.input_node is None else self.input_node
-        js_sub = sub_node.create_subscription(JointState, js_topic, self._on_state_raw, in_qos, raw=True)
+        js_sub = (self.lockstep_subscription(JointState, js_topic, self._on_state_raw, in_qos) if self.lockstep
+                  else sub_node.create_subscription(JointState, js_topic, self._on_state_raw, in_qos, raw=True))
         # command ownership (dmp_impedance.ownership): one owner per input, from the DDS graph (at
         # ownership_check_rate) and the publisher GID of each message (GidTake's takes)
         self.owned: dict[str, OwnedInput] = {}
@@ -256,8 +261,7 @@ class ImpedanceBridge(LockstepNode):
                 # and the stiffness cost ~15 us each per message here); rclpy 7.1.6's
                 # EventsExecutor fails on callbacks that take the message info ("SystemError:
                 # null argument to internal routine"): none there
-                subs[key] = sub_node.create_subscription(msg_type, topic, lambda raw, cb=raw_cb: cb(raw, None),
-                                                         in_qos, raw=True)
+                subs[key] = self.lockstep_subscription(msg_type, topic, _without_info(raw_cb), in_qos)
             else:   # (taken as bytes by PolledInputs; the callback is never called by an executor)
                 subs[key] = sub_node.create_subscription(msg_type, topic, cb, in_qos)
             self.owned[key] = OwnedInput(self, topic, self.params[owner], subs[key],
@@ -304,7 +308,8 @@ class ImpedanceBridge(LockstepNode):
         self._want_graph = False
         if self.lockstep:
             self.link = LockstepLink(self, [n for n in self.params["lockstep_upstream"] if n],
-                                     on_grant=self._lockstep_try)
+                                     on_grant=self._lockstep_try, sub_node=self.poll_node,
+                                     inputs=self.lockstep_inputs)
         else:
             sys.setswitchinterval(1e-4)  # the control thread waits at most ~0.1 ms for the GIL (default 5 ms)
             self._thread.start()
@@ -707,6 +712,7 @@ class ImpedanceBridge(LockstepNode):
         if self.inputs is not None and self.input_node is not None and not self._thread.is_alive():
             self.inputs.close()
             self.input_node.destroy_node()
+        self.close_lockstep_inputs()
         release = self._release() if self.context.ok() else None
         if release is not None:
             # a forward controller would apply the last torque for good: zero, delivered (reliable)
@@ -835,6 +841,13 @@ class ImpedanceBridge(LockstepNode):
         payload = diagnostic_status_cdr(level, "impedance_bridge", message, self._fqn, values)
         with self._status_lock:
             self.pub_status.publish(payload)
+
+
+def _without_info(handler: Callable[[bytes, Any], None]) -> Callable[[bytes], None]:
+    """A raw lockstep callback: ``handler`` with no message info (None)."""
+    def call(raw: bytes) -> None:
+        handler(raw, None)
+    return call
 
 
 def _info_times(info: Any) -> tuple[float, float, float]:

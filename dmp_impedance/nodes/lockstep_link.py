@@ -4,7 +4,9 @@ from __future__ import annotations
 import struct
 from typing import Any, Callable, Sequence
 
+import rclpy
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import TimeReference
 
@@ -29,18 +31,87 @@ def lockstep_executor(context: Any = None) -> Any:
     return EventsExecutor(context=context)
 
 
+class LockstepInputs:
+    """Composed lockstep (:mod:`dmp_impedance.nodes.lockstep_loop`): raw subscriptions that the
+    physics thread takes itself, in a fixed order, instead of its executor dispatching each
+    message.
+
+    In the composed loop every tick, grant and command of a step is published by the physics
+    thread itself, so each is in its subscriber's queue as soon as ``publish`` returns (Fast DDS
+    delivers within the process in the writer's thread). Dispatching them one ``spin_once`` each
+    (the EventsExecutor's event queue, its ``Context.ok`` call, the GIL released and taken back)
+    cost about a fifth of the thread's CPU per step (py-spy, benchmarks/LOCKSTEP_RESULTS.md
+    "Session 13"); a take is ~1-3 us. The subscriptions are the same (topic, QoS, raw bytes,
+    every publisher's messages, external ones included), on a hidden node that no executor spins.
+    """
+
+    def __init__(self) -> None:
+        self._sources: list[tuple[Any, Any, Callable[[bytes], None]]] = []
+
+    def add(self, sub: Subscription, handler: Callable[[bytes], None]) -> None:
+        """Take ``sub``'s messages (CDR bytes) in :meth:`poll`, after those added before."""
+        self._sources.append((sub.handle, sub.msg_type, handler))
+
+    def extend(self, other: LockstepInputs) -> None:
+        """Take ``other``'s subscriptions too, after these."""
+        self._sources.extend(other._sources)
+
+    def __len__(self) -> int:
+        return len(self._sources)
+
+    def poll(self) -> int:
+        """Take at most one queued message of each subscription, in the order they were added,
+        and call its handler with it (as the executor would: one message per callback); returns
+        how many were taken. Ordered upstream first (the planner's tick before the bridge's
+        inputs before fake_baxter's command), one pass takes a whole step's exchange."""
+        n = 0
+        for handle, msg_type, handler in self._sources:
+            with handle:
+                got = handle.take_message(msg_type, True)
+            if got is not None:
+                n += 1
+                handler(got[0])
+        return n
+
+
 class LockstepNode(ParamNode):
     """A :class:`ParamNode` that can take part in the lockstep protocol.
 
     Its ``PARAMS`` hold a read-only boolean ``lockstep``. With it set, the node spins
     :func:`lockstep_executor` and its time is the newest tick it has processed,
     ``self._tick_ns`` [ns] (set by the node's tick callback), instead of the ROS clock.
+
+    ``polled`` (lockstep only; the composed loop, :mod:`dmp_impedance.nodes.lockstep_loop`): the
+    node's lockstep inputs (:meth:`lockstep_subscription`) live on a hidden node ``_<name>_input``
+    that no executor spins, listed in :attr:`lockstep_inputs` for the physics thread to take
+    (:class:`LockstepInputs`); its timers, services and parameters stay with the executor.
     """
 
-    def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+    def __init__(self, node_name: str | None = None, *, polled: bool = False, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.lockstep = bool(self.params["lockstep"])
         self._tick_ns = -1      # lockstep: the newest tick (joint-state instant) processed [ns]
+        #: composed lockstep: the inputs the physics thread takes (None: the executor dispatches them)
+        self.lockstep_inputs = LockstepInputs() if polled and self.lockstep else None
+        self.poll_node: Node | None = None if self.lockstep_inputs is None else rclpy.create_node(
+            f"_{self.get_name()}_input", context=self.context, start_parameter_services=False,
+            enable_rosout=False)
+
+    def lockstep_subscription(self, msg_type: Any, topic: str, handler: Callable[[bytes], None],
+                              qos: Any) -> Subscription:
+        """A raw lockstep input: on this node (the executor calls ``handler`` with the CDR bytes),
+        or with ``polled`` on the hidden input node, taken by :attr:`lockstep_inputs`."""
+        if self.poll_node is None or self.lockstep_inputs is None:
+            return self.create_subscription(msg_type, topic, handler, qos, raw=True)
+        sub = self.poll_node.create_subscription(msg_type, topic, handler, qos, raw=True)
+        self.lockstep_inputs.add(sub, handler)
+        return sub
+
+    def close_lockstep_inputs(self) -> None:
+        """Destroy the hidden input node (``polled``; nothing else takes its messages then)."""
+        if self.poll_node is not None:
+            self.poll_node.destroy_node()
+            self.poll_node = None
 
     def make_executor(self) -> Any:
         return lockstep_executor() if self.lockstep else super().make_executor()
@@ -62,12 +133,13 @@ class LockstepLink:
     :class:`GrantBook`) from that peer's grant topic (so a node receives only the grants it waits
     for: not its own, nor those of the other peers); ``on_grant`` is called after a grant changed
     the book. The grant subscriptions are created on ``sub_node`` (default: ``node``), e.g. a node
-    spun by the thread that waits for the grants.
+    spun by the thread that waits for the grants; with ``inputs`` they are taken by it
+    (:class:`LockstepInputs`; ``sub_node`` then is a node no executor spins).
     """
 
     def __init__(self, node: Node, upstream: Sequence[str] = (), *, observers: Sequence[str] = (),
                  publish: bool = True, sub_node: Node | None = None,
-                 on_grant: Callable[[], None] | None = None) -> None:
+                 on_grant: Callable[[], None] | None = None, inputs: LockstepInputs | None = None) -> None:
         self.name = node.get_name()
         self.book = GrantBook(upstream, observers)
         self.on_grant = on_grant
@@ -86,8 +158,10 @@ class LockstepLink:
         self.pub = (node.create_publisher(TimeReference, topics.lockstep_grant(self.name), GRANT_QOS)
                     if publish else None)
         for peer in self.book.grants:
-            (sub_node or node).create_subscription(TimeReference, topics.lockstep_grant(peer), self._on_grant,
-                                                   LOCKSTEP_QOS, raw=True)
+            sub = (sub_node or node).create_subscription(TimeReference, topics.lockstep_grant(peer),
+                                                         self._on_grant, LOCKSTEP_QOS, raw=True)
+            if inputs is not None:
+                inputs.add(sub, self._on_grant)
 
     def _on_grant(self, raw: bytes) -> None:
         """A grant as CDR bytes: header.stamp (until), frame_id, time_ref (output), source."""

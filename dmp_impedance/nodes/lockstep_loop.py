@@ -64,9 +64,11 @@ def build(nodes: list[ParamNode]) -> None:
     if with_recorder(sys.argv):
         nodes.append(BagRecorder())
     loop = len(nodes)
-    nodes.append(ImpedanceBridge())
-    nodes.append(DmpPlanner())
-    nodes.append(FakeBaxter(physics_nodes=tuple(nodes[loop:])))
+    nodes.append(ImpedanceBridge(polled=True))
+    nodes.append(DmpPlanner(polled=True))
+    # the planner first: the physics thread takes its tick before the bridge's inputs, so one pass
+    # takes a step's whole exchange (LockstepInputs.poll)
+    nodes.append(FakeBaxter(physics_nodes=tuple(reversed(nodes[loop:]))))
 
 
 def _record(node: BagRecorder, failed: list[str]) -> None:
