@@ -37,8 +37,6 @@ import numpy as np
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType
-from rclpy.clock_type import ClockType
-from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -330,11 +328,10 @@ class DmpPlanner(LockstepNode):
     def _on_timer(self) -> None:
         if not self.running:
             return
-        if self.lockstep:
-            now_msg = Time(nanoseconds=self._tick_ns, clock_type=ClockType.ROS_TIME)
-        else:
-            now_msg = self.get_clock().now()
-        now = now_msg.nanoseconds * 1e-9
+        # lockstep: the tick's stamp as integers (no rclpy Time objects: ~10 us per tick here)
+        now_msg = None if self.lockstep else self.get_clock().now()
+        now_ns = self._tick_ns if now_msg is None else now_msg.nanoseconds
+        now = now_ns * 1e-9
         dt = self.period if self._last_tick is None else now - self._last_tick
         if dt <= 0.0:
             return  # clock did not advance (sim time paused)
@@ -356,15 +353,17 @@ class DmpPlanner(LockstepNode):
         K = self.mapping.skill_stiffness(out.k, indicator=self.indicator_model)
         kd = np.zeros_like(K) if self._K_prev is None else (K - self._K_prev) / dt
         self._K_prev = K
-        stamp = now_msg.to_msg()
+        sec, nanosec = divmod(now_ns, 1_000_000_000)   # the stamp (Time.to_msg()'s values)
         self._sp_q = out.q.copy()
         elapsed = now - self.t_start
         from_start = (int(elapsed), int((elapsed % 1.0) * 1e9))
         alpha = self.skill.dmp.alpha_s
         progress = min(1.0, -math.log(max(out.s, 1e-300)) / alpha)
         if self.lockstep:   # the same bytes from templates (a message object costs ~0.1-0.2 ms here)
-            self._publish_lockstep(stamp.sec, stamp.nanosec, out, K, kd, from_start, progress, elapsed)
+            self._publish_lockstep(sec, nanosec, out, K, kd, from_start, progress, elapsed)
         else:   # (lockstep: no message objects, their conversion in rclpy costs ~10 us per array)
+            assert now_msg is not None
+            stamp = now_msg.to_msg()
             sp = self._sp
             sp.header.stamp = stamp
             pt = sp.points[0]
@@ -387,7 +386,7 @@ class DmpPlanner(LockstepNode):
             self.pub_progress.publish(self._prog)
         if progress >= 1.0 and self.state == "RUNNING":
             self.state = "DONE"
-            self._done_at = f"{stamp.sec}.{stamp.nanosec:09d}"   # the stamp of the first progress 1
+            self._done_at = f"{sec}.{nanosec:09d}"   # the stamp of the first progress 1
             self._publish_status()
             self.get_logger().info(f"plan finished after {elapsed:.2f} s; holding the final setpoint")
 

@@ -855,11 +855,24 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._marker_wake = threading.Event()   # real time: set when a marker state is queued
         self._k_lock = threading.Lock()
         self._k_samples: deque[tuple[int, np.ndarray]] = deque(maxlen=500)   # (stamp ns, K by left joint)
-        if stiffness_topic:
+        self._poll_node: Node | None = None
+        if stiffness_topic and self.lockstep:
             # lockstep: taken by the physics thread's executor (the 200 Hz stream on the main thread's
-            # executor kept the physics thread waiting for the GIL)
-            node = self.command_node if self.lockstep else self
-            node.create_subscription(JointState, stiffness_topic, self._on_stiffness, STREAM_QOS)
+            # executor kept the physics thread waiting for the GIL), as CDR bytes read in place;
+            # composed: taken with the other polled inputs, from a hidden node no executor spins
+            self._k_reader = JointStateReader()
+            # name section -> (index of the left joints among its names, its number of names)
+            self._k_index: dict[bytes, tuple[np.ndarray, int]] = {}
+            if self._polled is not None:
+                self._poll_node = rclpy.create_node("_fake_baxter_input", context=self.context,
+                                                    start_parameter_services=False, enable_rosout=False)
+                self._polled.add(self._poll_node.create_subscription(
+                    JointState, stiffness_topic, self._on_stiffness_raw, STREAM_QOS, raw=True), self._on_stiffness_raw)
+            else:
+                self.command_node.create_subscription(JointState, stiffness_topic, self._on_stiffness_raw, STREAM_QOS,
+                                                      raw=True)
+        elif stiffness_topic:
+            self.create_subscription(JointState, stiffness_topic, self._on_stiffness, STREAM_QOS)
 
     def _on_stiffness(self, msg: JointState) -> None:
         names = list(msg.name)
@@ -869,6 +882,29 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
             return                      # not every left joint: not a joint stiffness of this arm
         with self._k_lock:
             self._k_samples.append((msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, k))
+
+    def _on_stiffness_raw(self, raw: bytes) -> None:
+        """Lockstep: a joint stiffness as CDR bytes; a name list seen before is read in place
+        (:class:`JointStateReader`: the same float64 values as the message's), any other through
+        the message (:meth:`_on_stiffness`)."""
+        view = self._k_reader.read(raw)
+        known = None if view is None else self._k_index.get(view[0])
+        if view is None or known is None or len(view[1]) != known[1]:
+            msg = self.deserialize_or_reject(raw, JointState, "stiffness", "joint stiffness")
+            if msg is None:
+                return
+            self._on_stiffness(msg)
+            names = list(msg.name)
+            if (view is not None and view[0] not in self._k_index and len(msg.position) == len(names)
+                    and all(j in names for j in topics.LEFT_JOINT_NAMES)):
+                if len(self._k_index) >= 16:
+                    self._k_index.clear()
+                self._k_index[view[0]] = (np.array([names.index(j) for j in topics.LEFT_JOINT_NAMES]), len(names))
+            return
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
+        k = view[1][known[0]]   # (a copy: fancy indexing)
+        with self._k_lock:
+            self._k_samples.append((sec * 1_000_000_000 + nanosec, k))
 
     def _marker_stiffness(self, n: int) -> np.ndarray | None:
         """Joint stiffness behind the ellipsoid at step ``n``: the controller gains in position/
@@ -994,6 +1030,8 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self.wait_for_acks()
         if self._gid_take is not None:
             self._gid_take.close()
+        if self._poll_node is not None:
+            self._poll_node.destroy_node()
         self.command_node.destroy_node()
         self.cpu_wakeup.close()
 
