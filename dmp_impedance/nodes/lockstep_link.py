@@ -38,11 +38,12 @@ class LockstepInputs:
 
     In the composed loop every tick, grant and command of a step is published by the physics
     thread itself, so each is in its subscriber's queue as soon as ``publish`` returns (Fast DDS
-    delivers within the process in the writer's thread). Dispatching them one ``spin_once`` each
-    (the EventsExecutor's event queue, its ``Context.ok`` call, the GIL released and taken back)
-    cost about a fifth of the thread's CPU per step (py-spy, benchmarks/LOCKSTEP_RESULTS.md
-    "Session 13"); a take is ~1-3 us. The subscriptions are the same (topic, QoS, raw bytes,
-    every publisher's messages, external ones included), on a hidden node that no executor spins.
+    delivers within the process in the writer's thread). Through the EventsExecutor each is a
+    ``spin_once`` of its own (its event queue, a ``Context.ok`` call, the GIL released and taken
+    back): 13-26 us of the thread's CPU besides the callback, measured in the composed loop
+    (benchmarks/LOCKSTEP_RESULTS.md "Session 13"); a take here is a few us. The subscriptions are
+    the same (topic, QoS, raw bytes, every publisher's messages, another process's included), on
+    a hidden node that no executor spins.
     """
 
     def __init__(self) -> None:

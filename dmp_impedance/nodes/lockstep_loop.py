@@ -14,11 +14,14 @@ step) -> fake_baxter. As separate processes every link is a Fast DDS delivery th
 memory plus the wake-up of another process's executor, and the three CPU-bound processes share
 two cores. In one process there is one rclpy context (one DDS participant): Fast DDS delivers a
 message between a writer and a reader of the same process intraprocess, in the writer's thread,
-and here every node is spun by one executor, fake_baxter's physics thread's
-(:class:`~dmp_impedance.nodes.fake_baxter.FakeBaxter` ``physics_nodes``): a tick published by a
-step is taken by the bridge in the same thread, its command by the step after it, without a
-thread switch or a contended GIL. The results are those of separate processes bit for bit
-(lockstep: nothing depends on timing); measured figures in benchmarks/LOCKSTEP_RESULTS.md.
+and here one thread runs every node, fake_baxter's physics thread
+(:class:`~dmp_impedance.nodes.fake_baxter.FakeBaxter` ``physics_nodes``): it takes the planner's
+and the bridge's lockstep inputs itself after each step (``polled``:
+:class:`~dmp_impedance.nodes.lockstep_link.LockstepInputs`; a tick published by a step is taken in
+the same thread right after it), and its executor spins every node for the rest (the command,
+timers, /clock, services), without a thread switch or a contended GIL. The results are those of
+separate processes bit for bit (lockstep: nothing depends on timing); measured figures in
+benchmarks/LOCKSTEP_RESULTS.md.
 
 With parameter rules for ``bag_recorder`` (``-p bag_recorder:output:=BAG ...``; the demo's trials)
 the trial's recorder is composed too: its node in this process (the loop's publications reach it
