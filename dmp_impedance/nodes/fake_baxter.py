@@ -259,9 +259,10 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         # commands of the step), commands reliable and transient local (none may be lost).
         self._cmd_newest_ns = 0
         self.lockstep_waiting = ""     # lockstep: what the current step waits for, once reported
-        #: composed lockstep: the inputs of the other nodes that the physics thread takes itself
-        #: after each step (their ``polled``: the planner's tick, the bridge's tick, setpoint,
-        #: stiffness and grants), in the order of ``physics_nodes``; None: all through the executor
+        #: composed lockstep: the inputs that the physics thread takes itself after each step:
+        #: the other nodes' (their ``polled``: the planner's tick, the bridge's tick, setpoint,
+        #: stiffness and grants; in the order of ``physics_nodes``), then the marker stiffness
+        #: (_init_markers); None: all through the executor
         self._polled: LockstepInputs | None = None
         if physics_nodes:
             self._polled = LockstepInputs()

@@ -64,7 +64,8 @@ class LockstepInputs:
         """Take at most one queued message of each subscription, in the order they were added,
         and call its handler with it (as the executor would: one message per callback); returns
         how many were taken. Ordered upstream first (the planner's tick before the bridge's
-        inputs before fake_baxter's command), one pass takes a whole step's exchange."""
+        inputs, fake_baxter's marker stiffness last), one pass takes a whole step's exchange
+        (the bridge's command, which the executor dispatches, is out when it ends)."""
         n = 0
         for handle, msg_type, handler in self._sources:
             with handle:
