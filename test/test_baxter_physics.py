@@ -228,3 +228,110 @@ def test_energy_is_a_pure_query_the_implicit_gains_stay() -> None:
         probed.energy()
     np.testing.assert_array_equal(probed.q, quiet.q)
     np.testing.assert_array_equal(probed.qd, quiet.qd)
+
+
+# ---------------------------------------------------------------- the step against the old formulation
+def _reference_module():
+    """``test/physics_reference.py``: dmp_impedance/robot/physics.py as of commit 827f0f5 (the
+    formulation before the torque step's fast path, the clip ufunc and data.g as tau_gravity)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    name = "dmp_impedance_test_physics_reference"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("physics_reference.py"))
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod          # (its dataclasses look their module up there)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+_STATE = ("q", "qd", "tau_motor", "tau_gravity", "tau_ext", "tau_wall", "tau_ctrl", "q_ref", "qd_ref", "q_cmd",
+          "v_cmd", "tau_cmd")
+_COUNTERS = ("t", "steps", "mode", "timeouts", "wall_hits", "saturations", "t_last_cmd", "enabled")
+
+
+def _same(a, b, k: int) -> None:
+    for name in _STATE:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.tobytes() == y.tobytes(), f"step {k}: {name} {x} != {y}"
+    for name in _COUNTERS:
+        assert getattr(a, name) == getattr(b, name), f"step {k}: {name}"
+
+
+def _contact_pair(arm: LeftArm):
+    """Two identical cutting tasks with the knife pressed into a block that never cuts (edge
+    contact, kerf wall and flank friction every step), and the joint angles there."""
+    from dmp_impedance.cut_prediction import with_material
+    from dmp_impedance.robot.task import CuttingObject, CuttingTask, reference_cut
+
+    hard = with_material(CuttingObject.load("hard_object"), toughness=1e9)
+    _, q = reference_cut(arm, hard.motion)
+    tasks = []
+    for _ in range(2):
+        task = CuttingTask(hard, arm)
+        tip = arm.fk(q[-1])[:3, 3]
+        task.front_z = tip[2] + 0.001
+        task.engaged, task.kerf_y, task.kerf_x0 = True, tip[1], tip[0]
+        task.anchor[:] = (tip[0], tip[2])
+        tasks.append(task)
+    return tasks, q[-1]
+
+
+@pytest.mark.parametrize("case", ["torque", "torque_walls", "contact", "modes"])
+def test_every_step_equals_the_previous_formulation_to_the_bit(case: str) -> None:
+    """Every step's state, outputs and counters equal those of the step before this session's
+    changes (test/physics_reference.py), bit for bit: torque streams (by ``command`` and by
+    ``command_torque``, in and out of joint order), gravity suppression, timeouts, joint-limit
+    walls, enable/disable, contact with a cutting task, position/velocity modes with saturation
+    and mode switches."""
+    ref = _reference_module()
+    arm = LeftArm()
+    rng = np.random.default_rng({"torque": 1, "torque_walls": 2, "contact": 3, "modes": 4}[case])
+    params = {"command_timeout": 0.05} if case != "contact" else {}
+    q0 = None
+    contacts: list = [None, None]
+    if case == "contact":
+        contacts, q0 = _contact_pair(arm)
+    new = ArmSimulator(arm, PhysicsParams(**params), q0=q0, contact=contacts[0])
+    old = ref.ArmSimulator(arm, ref.PhysicsParams(**params), q0=q0, contact=contacts[1])
+    perm = np.array([2, 0, 1, 3, 6, 4, 5])
+    scale = {"torque": 5.0, "torque_walls": 80.0, "contact": 3.0, "modes": 5.0}[case]
+    for k in range(6000):
+        r = rng.random()
+        if case == "modes" and r < 0.02:
+            mode = (POSITION_MODE, VELOCITY_MODE, TORQUE_MODE)[rng.integers(3)]
+            mask = rng.random(7) < 0.7 if rng.random() < 0.5 else None
+            big = 3.0 if mode == POSITION_MODE else (2.0 if mode == VELOCITY_MODE else scale)
+            values = rng.normal(scale=big, size=7)
+            new.command(mode, values, mask)
+            old.command(mode, values, mask)
+        elif r < 0.9 and k % 700 < 600:           # a gap of 100 steps now and then: timeouts
+            values = rng.normal(scale=scale, size=7)
+            if rng.random() < 0.5 and new.mode == TORQUE_MODE:
+                order = perm if rng.random() < 0.5 else None
+                assert new.command_torque(values, order)
+                full = np.zeros(7)
+                full[perm if order is not None else np.arange(7)] = values
+                old.command(TORQUE_MODE, full)
+            else:
+                new.command(TORQUE_MODE, values)
+                old.command(TORQUE_MODE, values)
+        if rng.random() < 0.01:
+            new.suppress_gravity()
+            old.suppress_gravity()
+        if case != "contact" and rng.random() < 0.002:
+            on = bool(rng.random() < 0.6)
+            new.set_enabled(on)
+            old.set_enabled(on)
+        new.step()
+        old.step()
+        _same(new, old, k)
+    if case == "torque_walls":
+        assert new.wall_hits > 0
+    if case == "modes":
+        assert new.saturations > 0
+    assert new.timeouts > 0 or case == "contact"

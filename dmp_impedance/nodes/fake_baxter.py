@@ -222,6 +222,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._cmd_reader = JointStateReader()
         #: (reader layout, mode, (indices, mask)) of the last command read in place and accepted
         self._cmd_plan: tuple[object, int, Resolved] | None = None
+        #: the steady torque stream's path (:meth:`_apply_taken`): a torque command naming every
+        #: joint, read in place and accepted, as (length, prefix, suffix, offset, count of its
+        #: CDR layout (JointStateReader.steady), joint order or None (in order), its resolved
+        #: (indices, mask), the finiteness scratch mask and the bytes of an all-True one)
+        self._cmd_fast: tuple[int, bytes, bytes, int, int, np.ndarray | None, Resolved, np.ndarray, bytes] | None = None
         self._cmd_full = np.zeros(7)
         self.commands_accepted = 0
         self.overruns = 0
@@ -635,9 +640,34 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         return out
 
     def _apply_taken(self, cmd: Taken) -> None:
-        """Apply one command of :meth:`_take_commands` if its publisher may command the arm."""
-        if self._owner_accepts(cmd[2]):
-            self._apply_raw_command(cmd[1])
+        """Apply one command of :meth:`_take_commands` if its publisher may command the arm.
+
+        The steady torque stream (``_cmd_fast``: from the owner, nothing held, the CDR layout
+        of the last torque command naming every joint read in place and accepted, robot
+        enabled, finite values, torque mode) goes straight to :meth:`ArmSimulator.command_torque`:
+        the checks and the result of :meth:`_owner_accepts` and :meth:`_apply_raw_command`, in
+        one call instead of about ten (1 kHz). Anything else takes that general path."""
+        fast = self._cmd_fast
+        gid, raw = cmd[2], cmd[1]
+        if fast is not None and gid is not None and not self._cmd_held:
+            owned = self._owned
+            own = owned.own
+            if (owned.enabled and own.intruder is None and own.is_owner(gid) and len(raw) == fast[0]
+                    and raw.startswith(fast[1], 12) and raw.endswith(fast[2]) and self.sim.enabled
+                    and not self.stopped):
+                values = np.frombuffer(raw, "<f8", fast[4], fast[3])
+                finite = fast[7]
+                np.isfinite(values, finite)
+                if finite.tobytes() == fast[8]:
+                    with self.lock:
+                        applied = self.sim.command_torque(values, fast[5])
+                    if applied:
+                        self.commands_accepted += 1
+                        return
+                    self._apply_command(TORQUE_MODE, fast[6], values)   # another mode: switch
+                    return
+        if self._owner_accepts(gid):
+            self._apply_raw_command(raw)
 
     def _advance(self, step: Any) -> None:
         """One physics step (``step``: the simulator's step method) and the publications due at
@@ -767,6 +797,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                 # a stream of commands with this CDR layout (JointStateReader.values) has these
                 # names, this mode and these lengths: only the values remain to check
                 self._cmd_plan = (reader.layout, *applied)
+                self._cmd_fast = self._fast_plan(*applied)
             return
         msg = self.deserialize_or_reject(raw, JointState, "malformed", "joint command")
         if msg is None:
@@ -774,6 +805,18 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._on_command(msg)
         if view is not None:
             self._cmd_check.remember_cdr(view[0], msg.name)
+
+    def _fast_plan(self, mode: int, resolved: Resolved
+                   ) -> tuple[int, bytes, bytes, int, int, np.ndarray | None, Resolved, np.ndarray, bytes] | None:
+        """``_cmd_fast`` for the command just read in place and accepted (mode ``mode``, joints
+        ``resolved``): only a torque command naming every joint, with one non-empty array."""
+        steady = self._cmd_reader.steady()
+        idx, mask = resolved
+        n = len(idx)
+        if steady is None or mode != TORQUE_MODE or n != len(mask) or not mask.all() or steady[4] != n:
+            return None
+        order = None if np.array_equal(idx, np.arange(n)) else idx.copy()
+        return (*steady, order, resolved, np.zeros(n, dtype=bool), b"\x01" * n)
 
     def _snapshot(self) -> tuple[Any, ...]:
         s = self.sim

@@ -3,7 +3,12 @@ fed from the DDS graph (``get_publishers_info_by_topic``) and the per-message pu
 
 The graph is read by :meth:`OwnedInput.refresh` (the node's ownership timer, ``ownership_check_rate``,
 10 Hz by default) and, at most every 10 ms, when a message comes from a GID the last snapshot does
-not hold; never per message otherwise. :meth:`OwnedInput.accept` is the per-message check: one
+not hold; never per message otherwise. The read is rclpy's own graph query
+(``rclpy_get_publishers_info_by_topic``, what ``Node.get_publishers_info_by_topic`` calls) on the
+topic name expanded and remapped once, read as the dicts it returns: the public method also
+expands, validates and remaps the name at every call and builds a ``TopicEndpointInfo`` (with
+a ``QoSProfile``) per endpoint, about two thirds of its time (27 against 10 us here), for the
+same node names, namespaces and GIDs. :meth:`OwnedInput.accept` is the per-message check: one
 bytes comparison with the owner's GIDs on the fast path; without a GID (lockstep's
 EventsExecutor passes no message info) the subscription's matched-publisher count (a counter of
 the DDS reader, no graph query) stands in (docs/RELIABILITY.md#command-ownership).
@@ -13,7 +18,10 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from rclpy.expand_topic_name import expand_topic_name
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.validate_full_topic_name import validate_full_topic_name
 
 from dmp_impedance.ownership import OWNER, UNKNOWN, Ownership, Publisher
 
@@ -35,14 +43,30 @@ class OwnedInput:
         self.enabled = enabled
         self.own = Ownership(topic, owner_name)
         self._t_unknown = -1.0
+        self._fq_topic: str | None = None    # the topic expanded and remapped (fixed for a node)
 
     def refresh(self) -> bool:
         """Read the publishers on the topic from the graph; whether owner or hold changed."""
         if not self.enabled:
             return False
-        infos = self.node.get_publishers_info_by_topic(self.topic)
-        return self.own.publishers(Publisher("" if i.node_name == UNKNOWN_NODE else i.node_name, i.node_namespace,
-                                             bytes(i.endpoint_gid)) for i in infos)
+        return self.own.publishers(Publisher("" if name == UNKNOWN_NODE else name, ns, bytes(gid))
+                                   for name, ns, gid in self._graph())
+
+    def _graph(self) -> list[tuple[str, str, Any]]:
+        """``(node name, namespace, endpoint GID)`` of every publisher on the topic now: what
+        ``Node.get_publishers_info_by_topic(topic)`` reports, from the query under it (see the
+        module docstring). A node object that is not an rclpy ``Node`` is asked the public way."""
+        node = self.node
+        if not isinstance(node, Node):
+            return [(i.node_name, i.node_namespace, i.endpoint_gid)
+                    for i in node.get_publishers_info_by_topic(self.topic)]
+        with node.handle:
+            if self._fq_topic is None:    # as Node._get_info_by_topic (remap rules are fixed at creation)
+                fq = expand_topic_name(self.topic, node.get_name(), node.get_namespace())
+                validate_full_topic_name(fq)
+                self._fq_topic = _rclpy.rclpy_remap_topic_name(node.handle, fq)
+            infos = _rclpy.rclpy_get_publishers_info_by_topic(node.handle, self._fq_topic, False)
+        return [(i["node_name"], i["node_namespace"], i["endpoint_gid"]) for i in infos]
 
     def accept(self, info: Any) -> bool:
         """Whether the message with message info ``info`` (a dict with ``publisher_gid``, or None)

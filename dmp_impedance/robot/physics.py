@@ -40,6 +40,8 @@ from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
+from numpy._core.umath import clip as _clip
+
 
 from dmp_impedance.robot.baxter import (EFFORT_LIMIT, N_JOINTS, POSITION_LOWER, POSITION_UPPER, URDF_DAMPING,
                                         VELOCITY_LIMIT, LeftArm)
@@ -120,7 +122,10 @@ class ArmSimulator:
         self.qd_ref = np.zeros(n)
         # outputs
         self.tau_motor = np.zeros(n)
-        self.tau_gravity = np.zeros(n)
+        #: the gravity torques are pinocchio's own ``data.g`` (a view: computeGeneralizedGravity
+        #: writes them in place; no other algorithm used here touches it), no copy per step
+        self.tau_gravity = self.data.g
+        self.tau_gravity.fill(0.0)
         self.tau_ext = np.zeros(n)
         self.tau_wall = np.zeros(n)
         self.tau_ctrl = np.zeros(n)
@@ -218,6 +223,21 @@ class ArmSimulator:
             raise ValueError(f"unknown mode {mode}")
         self.t_last_cmd = self.t
 
+    def command_torque(self, values: np.ndarray, order: np.ndarray | None = None) -> bool:
+        """:meth:`command` of a torque command that names every joint, while in TORQUE mode
+        (the steady 1 kHz stream): ``values`` [N m], ``values[i]`` for joint ``order[i]`` (None:
+        in joint order). The same targets as ``command(TORQUE_MODE, full)`` with ``full[order] =
+        values``, without the scatter, the mask and the mode logic. Returns False, and changes
+        nothing, in another mode (then use :meth:`command`)."""
+        if self.mode != TORQUE_MODE:
+            return False
+        if order is None:
+            np.copyto(self.tau_cmd, values)
+        else:
+            self.tau_cmd[order] = values
+        self.t_last_cmd = self.t
+        return True
+
     def suppress_gravity(self) -> None:
         """Gravity compensation off until ``suppress_timeout`` s after the last call."""
         self.t_suppress = self.t
@@ -259,8 +279,8 @@ class ArmSimulator:
             self._Kw[pen_hi] = kw * self._hi[pen_hi]
             self._Kw[pen_lo] = kw * self._lo[pen_lo]
         self._update_armature()
-        self._gain_key = (mode, None if pen_hi is None else
-                          (pen_hi.tobytes(), pen_lo.tobytes(), (self.qd > 0.0).tobytes()))
+        self._gain_key = (mode if pen_hi is None else
+                          (mode, (pen_hi.tobytes(), pen_lo.tobytes(), (self.qd > 0.0).tobytes())))
 
     def _update_armature(self) -> None:
         dt = self.dt
@@ -286,6 +306,14 @@ class ArmSimulator:
             self.hold_position()
             self.timeouts += 1
             mode = POSITION_MODE
+        if (mode == TORQUE_MODE and self.contact is None and not self._ext_applied and self.p.walls
+                and self._gain_key == TORQUE_MODE):
+            # no joint past a limit: q clipped to the limits is q, to the bit (a joint past one is
+            # clipped to it; NaN stays NaN and, as in the comparisons below, is past no limit)
+            _clip(q, self._lo, self._hi, self._tmp)
+            if self._tmp.tobytes() == q.tobytes():
+                self._free_torque_step()
+                return
         tau, tmp, tmp2 = self._tau, self._tmp, self._tmp2
         q_ref, qd_ref = self.q_ref, self.qd_ref
         # --- joint-limit walls (one-sided: only joints past a limit)
@@ -299,8 +327,8 @@ class ArmSimulator:
             if self._pen.tobytes() != _NONE_PAST:
                 pen_hi = self._pen_hi
                 self.wall_hits += 1
-        key_walls = None if pen_hi is None else (pen_hi.tobytes(), pen_lo.tobytes(), (qd > 0.0).tobytes())
-        if self._gain_key != (mode, key_walls):
+        key = mode if pen_hi is None else (mode, (pen_hi.tobytes(), pen_lo.tobytes(), (qd > 0.0).tobytes()))
+        if self._gain_key != key:
             self._set_gains(mode, pen_hi, pen_lo)
         # --- controller reference
         if mode == POSITION_MODE:
@@ -327,7 +355,7 @@ class ArmSimulator:
         # --- gravity compensation (its own channel, not clipped)
         grav = self.t - self.t_suppress > self.p.suppress_timeout
         if grav:
-            self.tau_gravity[:] = pin.computeGeneralizedGravity(self.model, self.data, q)
+            pin.computeGeneralizedGravity(self.model, self.data, q)   # into tau_gravity (data.g)
             np.add(tau, self.tau_gravity, tau)
         elif self._grav_applied:
             self.tau_gravity.fill(0.0)
@@ -432,6 +460,39 @@ class ArmSimulator:
         elif self._wall_nonzero:
             self.tau_wall.fill(0.0)
         self._wall_nonzero = pen_hi is not None
+
+    def _free_torque_step(self) -> None:
+        """The step of :meth:`_step` in torque mode without a contact model, with no joint past a
+        limit and the torque-mode gains set (the 1 kHz torque stream of the impedance bridge):
+        the same operations on the same values, so the same results to the bit, with fewer
+        calls. The motor torque is summed in ``tau_motor`` itself (the general step sums it in a
+        scratch buffer and copies it there); the clip to the effort limits is one ``clip`` ufunc
+        (``min(max(x, -e), e)``: with ``e > 0`` the value of ``max(min(x, e), -e)``, signed zeros
+        included); :meth:`_damped_step` and :meth:`_integrate` inline."""
+        q, qd, dtv, tmp3 = self.q, self.qd, self._dtv, self._tmp3
+        tau = self.tau_motor
+        _clip(self.tau_cmd, self._neffort, self._effort, tau)
+        grav = self.t - self.t_suppress > self.p.suppress_timeout
+        if grav:
+            pin.computeGeneralizedGravity(self.model, self.data, q)   # into tau_gravity (data.g)
+            np.add(tau, self.tau_gravity, tau)
+        elif self._grav_applied:
+            self.tau_gravity.fill(0.0)
+        self._grav_applied = grav
+        tmp = self._tmp2
+        np.multiply(self._C, qd, tmp3)
+        np.subtract(tau, tmp3, tmp)
+        a = pin.aba(self.model, self.data, q, qd, tmp)
+        np.multiply(a, dtv, tmp3)
+        np.add(qd, tmp3, qd)
+        np.multiply(qd, dtv, tmp3)
+        np.add(q, tmp3, q)
+        if self._ctrl_nonzero:
+            self.tau_ctrl.fill(0.0)
+            self._ctrl_nonzero = False
+        if self._wall_nonzero:
+            self.tau_wall.fill(0.0)
+            self._wall_nonzero = False
 
     def _implicit_step(self, tau_explicit: np.ndarray) -> None:
         """qd += dt a, q += dt qd with a from ABA on armature + dt (C + dt K) (see module doc)."""

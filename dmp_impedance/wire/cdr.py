@@ -116,6 +116,17 @@ class JointStateReader:
             return np.frombuffer(buf, "<f8", lay[6], lay[5]) if lay[6] else _EMPTY
         return None
 
+    def steady(self) -> tuple[int, bytes, bytes, int, int] | None:
+        """What :meth:`values` compares and reads, for a caller that keeps it (the remembered
+        :attr:`layout` with at most one non-empty array; None otherwise or before a read):
+        ``(length, prefix, suffix, offset, count)``. A message ``buf`` has that layout when
+        ``len(buf) == length and buf.startswith(prefix, 12) and buf.endswith(suffix)``; its values
+        are then ``np.frombuffer(buf, "<f8", count, offset)`` (``count`` 0: none)."""
+        lay = self._layout
+        if lay is None or lay[8]:
+            return None
+        return lay[0], lay[1], lay[7], lay[5], lay[6]
+
     def _read(self, buf: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None:
         if buf[:2] != _CDR_LE:
             return None
