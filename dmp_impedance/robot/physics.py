@@ -40,7 +40,7 @@ from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
-from numpy._core.umath import clip as _clip
+from numpy._core import umath as _umath
 
 
 from dmp_impedance.robot.baxter import (EFFORT_LIMIT, N_JOINTS, POSITION_LOWER, POSITION_UPPER, URDF_DAMPING,
@@ -52,6 +52,9 @@ TORQUE_MODE = 3
 MODE_NAMES = {POSITION_MODE: "position", VELOCITY_MODE: "velocity", TORQUE_MODE: "torque"}
 _NONE_PAST = bytes(2 * N_JOINTS)   # the bytes of the walls' (upper, lower) masks with no joint past a limit
 _NONE_SATURATED = bytes(N_JOINTS)  # the bytes of the saturation mask with no joint saturated
+#: numpy's clip ufunc, ``clip(x, lo, hi, out)`` = ``min(max(x, lo), hi)`` per element (what
+#: ``np.clip`` calls after ~4 us of Python-level dispatch); numpy is pinned (constraints.txt)
+_clip: np.ufunc = _umath.clip  # type: ignore[attr-defined]  # not in numpy's stubs
 
 
 class ContactModel(Protocol):
