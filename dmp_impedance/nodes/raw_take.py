@@ -124,6 +124,11 @@ class GidTake:
         self._gid = (ctypes.c_char * _GID_SIZE).from_address(
             ctypes.addressof(self._info) + _MessageInfo.publisher_gid.offset + _Gid.data.offset)
         self._head = _Uint8ArrayHead.from_address(ctypes.addressof(self._buf))
+        #: for :meth:`drain`: the serialized buffer as a char array of its current address and
+        #: length (``.raw`` copies the bytes out without a foreign-function call such as
+        #: ``ctypes.string_at``); rebuilt whenever the take leaves another address or length
+        self._view: Any = None
+        self._view_at = (0, -1)
 
     def take(self) -> tuple[bytes, dict[str, Any]] | None:
         """The oldest queued message, or None if there is none."""
@@ -150,19 +155,27 @@ class GidTake:
         handle = self.sub.handle
         take = _rcl.rcl_take_serialized_message
         head, buf_ref, info, info_ref, gid = self._head, self._buf_ref, self._info, self._info_ref, self._gid
-        string_at, append = ctypes.string_at, out.append
+        append = out.append
+        view, view_at = self._view, self._view_at
         n = 0
-        with handle:
-            ptr = handle.pointer
-            while True:
-                rc = take(ptr, buf_ref, info_ref, None)
-                if rc:
-                    if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
-                        _rcutils.rcutils_reset_error()
-                        raise RuntimeError(f"rcl_take_serialized_message failed: {rc}")
-                    return n
-                append((info.received_timestamp, string_at(head.buffer, head.buffer_length), gid.raw))
-                n += 1
+        try:
+            with handle:
+                ptr = handle.pointer
+                while True:
+                    rc = take(ptr, buf_ref, info_ref, None)
+                    if rc:
+                        if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+                            _rcutils.rcutils_reset_error()
+                            raise RuntimeError(f"rcl_take_serialized_message failed: {rc}")
+                        return n
+                    at = (head.buffer, head.buffer_length)
+                    if at != view_at:     # (the same address and length: the same bytes' place)
+                        view_at = at
+                        view = (ctypes.c_char * at[1]).from_address(at[0]) if at[1] else None
+                    append((info.received_timestamp, view.raw if view is not None else b"", gid.raw))
+                    n += 1
+        finally:
+            self._view, self._view_at = view, view_at
 
     def __iter__(self) -> Iterator[tuple[bytes, dict[str, Any]]]:
         """Every queued message, oldest first."""
