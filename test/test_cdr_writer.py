@@ -62,3 +62,20 @@ def test_diagnostic_status_bytes_equal_the_canonical_serialization() -> None:
     back = deserialize_message(raw, DiagnosticStatus)
     assert back.level == DiagnosticStatus.WARN
     assert [(kv.key, kv.value) for kv in back.values] == values
+
+
+def test_diagnostic_status_bytes_stay_canonical_as_the_pair_cache_fills_and_clears() -> None:
+    """Statuses whose values change between calls (the remembered pairs of the one before, new
+    ones, and more new ones than the cache holds, so it is cleared on the way), each equal to
+    the canonical serialization; the last pair with and without padding after it."""
+    from dmp_impedance.wire import cdr_writer
+
+    for i in range(2 * cdr_writer._PAIRS_MAX // 3):
+        values = [("ready", "true"), ("count", str(i)), ("stamp_s", f"{i}.{i:09d}"), ("x", "y" * (i % 4))]
+        raw = diagnostic_status_cdr(DiagnosticStatus.OK[0], "robot", "enabled", "fake_baxter", values)
+        msg = DiagnosticStatus(level=DiagnosticStatus.OK, name="robot", message="enabled", hardware_id="fake_baxter",
+                               values=[KeyValue(key=k, value=v) for k, v in values])
+        assert raw == encode(msg, canonical=True), i
+    assert len(cdr_writer._PAIRS) <= cdr_writer._PAIRS_MAX
+    empty = DiagnosticStatus(level=DiagnosticStatus.OK, name="r", message="", hardware_id="h")
+    assert diagnostic_status_cdr(DiagnosticStatus.OK[0], "r", "", "h", []) == encode(empty, canonical=True)

@@ -38,10 +38,11 @@ _AFTER_POINTS = (_U32.pack(0) + _U32.pack(1) + b"\x00" + bytes(3)      # colors 
 _AFTER_TEXT = _U32.pack(1) + b"\x00" + bytes(3) + _U32.pack(1) + b"\x00" + bytes(3) + _U32.pack(0) + b"\x00"
 
 
-#: CDR strings (uint32 length with the NUL, bytes, NUL) of the KeyValue keys seen (a status
-#: repeats its keys; at most _KEYS_MAX remembered)
-_KEYS: dict[str, bytes] = {}
-_KEYS_MAX = 256
+#: the CDR bytes of the KeyValue pairs seen, each padded to a multiple of 4 (a KeyValue starts
+#: 4-aligned, so its bytes do not depend on where it is), with that padding's length: a status
+#: repeats most of its pairs; at most _PAIRS_MAX remembered (then forgotten all at once)
+_PAIRS: dict[tuple[str, str], tuple[bytes, int]] = {}
+_PAIRS_MAX = 512
 
 
 def _string(out: bytearray, s: bytes) -> None:
@@ -60,10 +61,21 @@ def _align(out: bytearray, n: int) -> None:
         out += _ZEROS[:pad]
 
 
+def _pair(k: str, v: str) -> tuple[bytes, int]:
+    """One KeyValue from a 4-aligned offset: (its bytes padded to a multiple of 4, the padding)."""
+    kb, vb = k.encode(), v.encode()
+    out = _U32.pack(len(kb) + 1) + kb + b"\x00"
+    out += _ZEROS[:-len(out) % 4]
+    out += _U32.pack(len(vb) + 1) + vb + b"\x00"
+    pad = -len(out) % 4
+    return out + _ZEROS[:pad], pad
+
+
 def diagnostic_status_cdr(level: int, name: str, message: str, hardware_id: str,
                           values: Sequence[tuple[str, str]]) -> bytes:
     """CDR bytes of ``diagnostic_msgs/DiagnosticStatus`` (``level`` a byte; ``values`` the
-    KeyValue pairs in order)."""
+    KeyValue pairs in order). The pairs' bytes come from :data:`_PAIRS` (fake_baxter's
+    /robot/state: 32 pairs at 10 Hz, most of them as in the status before), joined once."""
     out = bytearray(_HEADER)
     out.append(level & 0xFF)
     _string(out, name.encode())
@@ -71,26 +83,23 @@ def diagnostic_status_cdr(level: int, name: str, message: str, hardware_id: str,
     _string(out, hardware_id.encode())
     _align(out, 4)
     out += _U32.pack(len(values))
-    zeros, pack, keys = _ZEROS, _U32.pack, _KEYS
-    for k, v in values:          # _string inlined (36 pairs at 10 Hz in fake_baxter)
-        pad = -len(out) % 4      # (len - 4) % 4: alignment after the encapsulation header
-        if pad:
-            out += zeros[:pad]
-        key = keys.get(k)
-        if key is None:
-            kb = k.encode()
-            key = pack(len(kb) + 1) + kb + b"\x00"
-            if len(keys) < _KEYS_MAX:
-                keys[k] = key
-        out += key
-        pad = -len(out) % 4
-        if pad:
-            out += zeros[:pad]
-        vb = v.encode()
-        out += pack(len(vb) + 1)
-        out += vb
-        out += b"\x00"
-    return bytes(out)
+    if not values:
+        return bytes(out)
+    pairs = _PAIRS
+    parts = []
+    pad = 0
+    for kv in values:
+        got = pairs.get(kv)
+        if got is None:
+            got = _pair(*kv)
+            if len(pairs) >= _PAIRS_MAX:
+                pairs.clear()
+            pairs[kv] = got
+        parts.append(got[0])
+        pad = got[1]
+    out += b"".join(parts)
+    # the last pair's padding is not part of the message (nothing aligned follows it)
+    return bytes(out[:len(out) - pad]) if pad else bytes(out)
 
 
 def marker_array_cdr(sec: int, nanosec: int, frame_id: str, layout: Sequence[tuple[str, int]],
