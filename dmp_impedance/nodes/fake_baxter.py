@@ -345,12 +345,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _set_rates(self) -> None:
         dt = self.sim.dt
-        self._pub_every = max(1, int(round(1.0 / (self.params["joint_state_rate_hz"] * dt))))
-        self._state_every = max(1, int(round(1.0 / (self.params["state_rate_hz"] * dt))))
-        self._clock_every = max(1, int(round(self.params["clock_period"] / dt)))
-        rate = float(self.params["marker_rate"])   # a multiple of the joint_states period: same stamps
-        self._marker_every = (0 if rate <= 0.0 else
-                              self._pub_every * max(1, int(round(1.0 / (rate * self._pub_every * dt)))))
+        with self.lock:   # the physics thread's _quiet_until follows them (_advance)
+            self._pub_every = max(1, int(round(1.0 / (self.params["joint_state_rate_hz"] * dt))))
+            self._state_every = max(1, int(round(1.0 / (self.params["state_rate_hz"] * dt))))
+            self._clock_every = max(1, int(round(self.params["clock_period"] / dt)))
+            rate = float(self.params["marker_rate"])   # a multiple of the joint_states period: same stamps
+            self._marker_every = (0 if rate <= 0.0 else
+                                  self._pub_every * max(1, int(round(1.0 / (rate * self._pub_every * dt)))))
+            self._quiet_until = 0          # the next step computes it again (_advance)
 
     def _load_task(self, name: str) -> None:
         if not name:
@@ -671,19 +673,30 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _advance(self, step: Any) -> None:
         """One physics step (``step``: the simulator's step method) and the publications due at
-        its end (in lockstep, joint states and /clock after every step)."""
+        its end (in lockstep, joint states and /clock after every step).
+
+        Real time: a step before ``_quiet_until`` (the next one that publishes on a period or
+        checks the listeners, :meth:`_next_due`) returns at once unless a status is due; a
+        joint_states step with no side stream due writes the joint states under the lock (no
+        copy of the state, as lockstep does)."""
         sim = self.sim
+        snap = None
         with self.lock:
             step()
             n = sim.steps
+            if n < self._quiet_until and not self._state_dirty and sim.timeouts == self._n_timeouts:
+                return
             pub = n % self._pub_every == 0
             if pub:
-                snap = self._snapshot()
+                if self.lockstep or self._side_due(n):
+                    snap = self._snapshot()
+                else:
+                    self._fill_js(n, sim.q, sim.qd, sim.tau_motor)
             elif self.lockstep:   # written under the lock: no copy of the state needed
                 self._fill_js(n, sim.q, sim.qd, sim.tau_motor)
-        if pub:
+        if snap is not None:
             self._publish(n, snap)
-        elif self.lockstep:
+        elif pub or self.lockstep:
             self._send_js()
         if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
             self._clock_listeners = (self.params["publish_clock"]
@@ -699,6 +712,30 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if n % self._state_every == 0 or self._state_dirty:
             self._state_dirty = False
             self._publish_state(n)
+        if not self.lockstep:
+            with self.lock:   # (the rates change under it, _set_rates)
+                self._quiet_until = self._next_due(n)
+
+    def _next_due(self, n: int) -> int:
+        """Real time: the first step after ``n`` that publishes on a period (joint_states,
+        /robot/state, /clock while listened to; the markers and side streams come with joint
+        states) or checks the listeners (every 100 steps)."""
+        nxt = n - n % 100 + 100
+        every = self._pub_every
+        nxt = min(nxt, n - n % every + every)
+        every = self._state_every
+        nxt = min(nxt, n - n % every + every)
+        if self._clock_listeners:
+            every = self._clock_every
+            nxt = min(nxt, n - n % every + every)
+        return nxt
+
+    def _side_due(self, n: int) -> bool:
+        """Real time: whether a joint_states step ``n`` also publishes a side stream (one is
+        listened to) or markers."""
+        on = self._listened
+        return (on[0] or on[1] or on[2] or on[3] or on[4]
+                or bool(on[5] and self._marker_every and n % self._marker_every == 0))
 
     def _publish_clock(self, n: int) -> None:
         self._clock_out.set_stamp(*self._stamp(n))
