@@ -85,6 +85,10 @@ def _load(name: str) -> ctypes.CDLL | None:
 
 _rcl_lib = _load("librcl.so")
 _rcutils_lib = _load("librcutils.so")
+#: librcl once more, for GidTake.drain's take without argtypes (a CDLL keeps one function object
+#: per name, whose argtypes would be shared)
+_rcl_raw_lib = _load("librcl.so")
+_take_unchecked: Any = None
 #: whether the per-message publisher GID is available (librcl and librcutils found)
 GID_AVAILABLE = _rcl_lib is not None and _rcutils_lib is not None
 _rcl: Any = _rcl_lib
@@ -98,6 +102,11 @@ if GID_AVAILABLE:
     _rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Uint8Array),
                                                  ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
     _rcl.rcl_take_serialized_message.restype = ctypes.c_int
+    # drain(): every argument a ctypes object (c_void_p, byref, byref, None), so no conversion by
+    # argtypes per call (~0.4 us less per take here, 1 kHz)
+    _take_unchecked = _rcl_raw_lib.rcl_take_serialized_message if _rcl_raw_lib is not None else None
+    if _take_unchecked is not None:
+        _take_unchecked.restype = ctypes.c_int
 
 
 class GidTake:
@@ -153,14 +162,14 @@ class GidTake:
         dict per message and with the subscription's handle held once for the whole queue (the
         1 kHz command stream of fake_baxter: ~10 messages per wake-up)."""
         handle = self.sub.handle
-        take = _rcl.rcl_take_serialized_message
+        take = _take_unchecked if _take_unchecked is not None else _rcl.rcl_take_serialized_message
         head, buf_ref, info, info_ref, gid = self._head, self._buf_ref, self._info, self._info_ref, self._gid
         append = out.append
         view, view_at = self._view, self._view_at
         n = 0
         try:
             with handle:
-                ptr = handle.pointer
+                ptr = ctypes.c_void_p(handle.pointer)
                 while True:
                     rc = take(ptr, buf_ref, info_ref, None)
                     if rc:
