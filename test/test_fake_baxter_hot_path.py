@@ -53,6 +53,8 @@ def test_steady_torque_path_applies_and_refuses_as_the_general_path(ros_env) -> 
             node._running = False
             node._thread.join()
             node._running = True
+            node.sim.reset(node.q0)                        # the steps its thread made before it stopped
+            node.sim.t, node.sim.steps = 0.0, 0
             if not fast:
                 node._fast_plan = lambda *_a: None          # the general path only
             node._owned.enabled = True
