@@ -222,6 +222,11 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._cmd_reader = JointStateReader()
         #: (reader layout, mode, (indices, mask)) of the last command read in place and accepted
         self._cmd_plan: tuple[object, int, Resolved] | None = None
+        #: the steady torque stream's path (:meth:`_apply_taken`): a torque command naming every
+        #: joint, read in place and accepted, as (length, prefix, suffix, offset, count of its
+        #: CDR layout (JointStateReader.steady), joint order or None (in order), its resolved
+        #: (indices, mask), the finiteness scratch mask and the bytes of an all-True one)
+        self._cmd_fast: tuple[int, bytes, bytes, int, int, np.ndarray | None, Resolved, np.ndarray, bytes] | None = None
         self._cmd_full = np.zeros(7)
         self.commands_accepted = 0
         self.overruns = 0
@@ -350,12 +355,14 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
 
     def _set_rates(self) -> None:
         dt = self.sim.dt
-        self._pub_every = max(1, int(round(1.0 / (self.params["joint_state_rate_hz"] * dt))))
-        self._state_every = max(1, int(round(1.0 / (self.params["state_rate_hz"] * dt))))
-        self._clock_every = max(1, int(round(self.params["clock_period"] / dt)))
-        rate = float(self.params["marker_rate"])   # a multiple of the joint_states period: same stamps
-        self._marker_every = (0 if rate <= 0.0 else
-                              self._pub_every * max(1, int(round(1.0 / (rate * self._pub_every * dt)))))
+        with self.lock:   # the physics thread's _quiet_until follows them (_advance)
+            self._pub_every = max(1, int(round(1.0 / (self.params["joint_state_rate_hz"] * dt))))
+            self._state_every = max(1, int(round(1.0 / (self.params["state_rate_hz"] * dt))))
+            self._clock_every = max(1, int(round(self.params["clock_period"] / dt)))
+            rate = float(self.params["marker_rate"])   # a multiple of the joint_states period: same stamps
+            self._marker_every = (0 if rate <= 0.0 else
+                                  self._pub_every * max(1, int(round(1.0 / (rate * self._pub_every * dt)))))
+            self._quiet_until = 0          # the next step computes it again (_advance)
 
     def _load_task(self, name: str) -> None:
         if not name:
@@ -645,25 +652,61 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         return out
 
     def _apply_taken(self, cmd: Taken) -> None:
-        """Apply one command of :meth:`_take_commands` if its publisher may command the arm."""
-        if self._owner_accepts(cmd[2]):
-            self._apply_raw_command(cmd[1])
+        """Apply one command of :meth:`_take_commands` if its publisher may command the arm.
+
+        The steady torque stream (``_cmd_fast``: from the owner, nothing held, the CDR layout
+        of the last torque command naming every joint read in place and accepted, robot
+        enabled, finite values, torque mode) goes straight to :meth:`ArmSimulator.command_torque`:
+        the checks and the result of :meth:`_owner_accepts` and :meth:`_apply_raw_command`, in
+        one call instead of about ten (1 kHz). Anything else takes that general path."""
+        fast = self._cmd_fast
+        gid, raw = cmd[2], cmd[1]
+        if fast is not None and gid is not None and not self._cmd_held:
+            owned = self._owned
+            own = owned.own
+            if (owned.enabled and own.intruder is None and own.is_owner(gid) and len(raw) == fast[0]
+                    and raw.startswith(fast[1], 12) and raw.endswith(fast[2]) and self.sim.enabled
+                    and not self.stopped):
+                values = np.frombuffer(raw, "<f8", fast[4], fast[3])
+                finite = fast[7]
+                np.isfinite(values, finite)
+                if finite.tobytes() == fast[8]:
+                    with self.lock:
+                        applied = self.sim.command_torque(values, fast[5])
+                    if applied:
+                        self.commands_accepted += 1
+                        return
+                    self._apply_command(TORQUE_MODE, fast[6], values)   # another mode: switch
+                    return
+        if self._owner_accepts(gid):
+            self._apply_raw_command(raw)
 
     def _advance(self, step: Any) -> None:
         """One physics step (``step``: the simulator's step method) and the publications due at
-        its end (in lockstep, joint states and /clock after every step)."""
+        its end (in lockstep, joint states and /clock after every step).
+
+        Real time: a step before ``_quiet_until`` (the next one that publishes on a period or
+        checks the listeners, :meth:`_next_due`) returns at once unless a status is due; a
+        joint_states step with no side stream due writes the joint states under the lock (no
+        copy of the state, as lockstep does)."""
         sim = self.sim
+        snap = None
         with self.lock:
             step()
             n = sim.steps
+            if n < self._quiet_until and not self._state_dirty and sim.timeouts == self._n_timeouts:
+                return
             pub = n % self._pub_every == 0
             if pub:
-                snap = self._snapshot()
+                if self.lockstep or self._side_due(n):
+                    snap = self._snapshot()
+                else:
+                    self._fill_js(n, sim.q, sim.qd, sim.tau_motor)
             elif self.lockstep:   # written under the lock: no copy of the state needed
                 self._fill_js(n, sim.q, sim.qd, sim.tau_motor)
-        if pub:
+        if snap is not None:
             self._publish(n, snap)
-        elif self.lockstep:
+        elif pub or self.lockstep:
             self._send_js()
         if n % 100 == 0:   # /clock only while someone listens (checked every 0.1 s sim)
             self._clock_listeners = (self.params["publish_clock"]
@@ -679,6 +722,30 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         if n % self._state_every == 0 or self._state_dirty:
             self._state_dirty = False
             self._publish_state(n)
+        if not self.lockstep:
+            with self.lock:   # (the rates change under it, _set_rates)
+                self._quiet_until = self._next_due(n)
+
+    def _next_due(self, n: int) -> int:
+        """Real time: the first step after ``n`` that publishes on a period (joint_states,
+        /robot/state, /clock while listened to; the markers and side streams come with joint
+        states) or checks the listeners (every 100 steps)."""
+        nxt = n - n % 100 + 100
+        every = self._pub_every
+        nxt = min(nxt, n - n % every + every)
+        every = self._state_every
+        nxt = min(nxt, n - n % every + every)
+        if self._clock_listeners:
+            every = self._clock_every
+            nxt = min(nxt, n - n % every + every)
+        return nxt
+
+    def _side_due(self, n: int) -> bool:
+        """Real time: whether a joint_states step ``n`` also publishes a side stream (one is
+        listened to) or markers."""
+        on = self._listened
+        return (on[0] or on[1] or on[2] or on[3] or on[4]
+                or bool(on[5] and self._marker_every and n % self._marker_every == 0))
 
     def _publish_clock(self, n: int) -> None:
         self._clock_out.set_stamp(*self._stamp(n))
@@ -788,6 +855,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
                 # a stream of commands with this CDR layout (JointStateReader.values) has these
                 # names, this mode and these lengths: only the values remain to check
                 self._cmd_plan = (reader.layout, *applied)
+                self._cmd_fast = self._fast_plan(*applied)
             return
         msg = self.deserialize_or_reject(raw, JointState, "malformed", "joint command")
         if msg is None:
@@ -795,6 +863,18 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         self._on_command(msg)
         if view is not None:
             self._cmd_check.remember_cdr(view[0], msg.name)
+
+    def _fast_plan(self, mode: int, resolved: Resolved
+                   ) -> tuple[int, bytes, bytes, int, int, np.ndarray | None, Resolved, np.ndarray, bytes] | None:
+        """``_cmd_fast`` for the command just read in place and accepted (mode ``mode``, joints
+        ``resolved``): only a torque command naming every joint, with one non-empty array."""
+        steady = self._cmd_reader.steady()
+        idx, mask = resolved
+        n = len(idx)
+        if steady is None or mode != TORQUE_MODE or n != len(mask) or not mask.all() or steady[4] != n:
+            return None
+        order = None if np.array_equal(idx, np.arange(n)) else idx.copy()
+        return (*steady, order, resolved, np.zeros(n, dtype=bool), b"\x01" * n)
 
     def _snapshot(self) -> tuple[Any, ...]:
         s = self.sim

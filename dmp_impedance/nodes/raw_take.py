@@ -85,6 +85,10 @@ def _load(name: str) -> ctypes.CDLL | None:
 
 _rcl_lib = _load("librcl.so")
 _rcutils_lib = _load("librcutils.so")
+#: librcl once more, for GidTake.drain's take without argtypes (a CDLL keeps one function object
+#: per name, whose argtypes would be shared)
+_rcl_raw_lib = _load("librcl.so")
+_take_unchecked: Any = None
 #: whether the per-message publisher GID is available (librcl and librcutils found)
 GID_AVAILABLE = _rcl_lib is not None and _rcutils_lib is not None
 _rcl: Any = _rcl_lib
@@ -98,6 +102,11 @@ if GID_AVAILABLE:
     _rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Uint8Array),
                                                  ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
     _rcl.rcl_take_serialized_message.restype = ctypes.c_int
+    # drain(): every argument a ctypes object (c_void_p, byref, byref, None), so no conversion by
+    # argtypes per call (~0.4 us less per take here, 1 kHz)
+    _take_unchecked = _rcl_raw_lib.rcl_take_serialized_message if _rcl_raw_lib is not None else None
+    if _take_unchecked is not None:
+        _take_unchecked.restype = ctypes.c_int
 
 
 class GidTake:
@@ -124,6 +133,11 @@ class GidTake:
         self._gid = (ctypes.c_char * _GID_SIZE).from_address(
             ctypes.addressof(self._info) + _MessageInfo.publisher_gid.offset + _Gid.data.offset)
         self._head = _Uint8ArrayHead.from_address(ctypes.addressof(self._buf))
+        #: for :meth:`drain`: the serialized buffer as a char array of its current address and
+        #: length (``.raw`` copies the bytes out without a foreign-function call such as
+        #: ``ctypes.string_at``); rebuilt whenever the take leaves another address or length
+        self._view: Any = None
+        self._view_at = (0, -1)
 
     def take(self) -> tuple[bytes, dict[str, Any]] | None:
         """The oldest queued message, or None if there is none."""
@@ -148,21 +162,29 @@ class GidTake:
         dict per message and with the subscription's handle held once for the whole queue (the
         1 kHz command stream of fake_baxter: ~10 messages per wake-up)."""
         handle = self.sub.handle
-        take = _rcl.rcl_take_serialized_message
+        take = _take_unchecked if _take_unchecked is not None else _rcl.rcl_take_serialized_message
         head, buf_ref, info, info_ref, gid = self._head, self._buf_ref, self._info, self._info_ref, self._gid
-        string_at, append = ctypes.string_at, out.append
+        append = out.append
+        view, view_at = self._view, self._view_at
         n = 0
-        with handle:
-            ptr = handle.pointer
-            while True:
-                rc = take(ptr, buf_ref, info_ref, None)
-                if rc:
-                    if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
-                        _rcutils.rcutils_reset_error()
-                        raise RuntimeError(f"rcl_take_serialized_message failed: {rc}")
-                    return n
-                append((info.received_timestamp, string_at(head.buffer, head.buffer_length), gid.raw))
-                n += 1
+        try:
+            with handle:
+                ptr = ctypes.c_void_p(handle.pointer)
+                while True:
+                    rc = take(ptr, buf_ref, info_ref, None)
+                    if rc:
+                        if rc != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+                            _rcutils.rcutils_reset_error()
+                            raise RuntimeError(f"rcl_take_serialized_message failed: {rc}")
+                        return n
+                    at = (head.buffer, head.buffer_length)
+                    if at != view_at:     # (the same address and length: the same bytes' place)
+                        view_at = at
+                        view = (ctypes.c_char * at[1]).from_address(at[0]) if at[1] else None
+                    append((info.received_timestamp, view.raw if view is not None else b"", gid.raw))
+                    n += 1
+        finally:
+            self._view, self._view_at = view, view_at
 
     def __iter__(self) -> Iterator[tuple[bytes, dict[str, Any]]]:
         """Every queued message, oldest first."""
