@@ -193,7 +193,8 @@ def subscribed_and_served() -> dict[str, set[str]]:
         names: set[str] = set()
         for n in ast.walk(ast.parse(path.read_text())):
             if not (isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
-                    and n.func.attr in ("create_subscription", "create_service", "_sub_both") and len(n.args) > 1):
+                    and n.func.attr in ("create_subscription", "create_service", "_sub_both",
+                                                  "lockstep_subscription") and len(n.args) > 1):
                 continue
             arg = n.args[1]
             if isinstance(arg, ast.Attribute) and isinstance(arg.value, ast.Name) and arg.value.id == "topics":
@@ -213,7 +214,9 @@ DYNAMIC = {("bag_recorder", "<topic>"): "`topics`", ("impedance_bridge", "<topic
            ("fake_baxter", "<stiffness_topic>"): "`marker_stiffness_topic`",
            ("impedance_bridge", "<js_topic>"): "`joint_states_topic`",
            ("teleop_demonstrator", "<p['start_topic']>"): "`start_topic`",
-           ("lockstep_link", "<topics.lockstep_grant(peer)>"): "`/lockstep/grant/<peer>`"}
+           ("lockstep_link", "<topics.lockstep_grant(peer)>"): "`/lockstep/grant/<peer>`",
+           # LockstepNode.lockstep_subscription: the topics its callers pass (scanned at the calls)
+           ("lockstep_link", "<topic>"): "`lockstep_subscription`"}
 
 
 def test_the_threat_model_lists_every_entry_point() -> None:
