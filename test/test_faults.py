@@ -327,8 +327,12 @@ def _limit_file_size(limit: int) -> Callable[[], None]:
 #: Fast DDS's shared-memory segment in /dev/shm (512 KiB payload + bookkeeping = ~549 kB): at
 #: 500 kB the recorder lost its shared-memory transport ("Failed to create segment", "Unable to
 #: Register SHM Transport") and talked UDP only. 1 MB leaves the segment room; the bag reaches
-#: the limit within ~10-20 s.
+#: the limit within ~10-20 s of the stack's 100 Hz streams; with the 1 kHz torque commands recorded
+#: too (FULL_DISK_TOPICS) within a few seconds.
 FULL_DISK_LIMIT = 1_000_000
+#: what the full-disk recorder records (uncompressed): the stack recorder's topics and the bridge's
+#: 1 kHz torque commands (the plan is executing), so that the limit is reached within seconds
+FULL_DISK_TOPICS = "topics:=['/robot/joint_states', '/emg/raw', '/stiffness/joint', '/robot/limb/left/joint_command']"
 
 
 def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -> None:
@@ -336,7 +340,9 @@ def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -
 
     stack, mon, logs = faults
     bag = logs / "bag_full"
-    stack.argv["recorder_full"] = restarted_recorder_argv(stack.argv["bag_recorder"], bag)
+    stack.argv["recorder_full"] = [*(a if not a.startswith("topics:=") else FULL_DISK_TOPICS
+                                     for a in restarted_recorder_argv(stack.argv["bag_recorder"], bag)),
+                                   "-p", "compression:=none"]   # the bytes as they come: the limit sooner
     p = stack.start("recorder_full", preexec=_limit_file_size(FULL_DISK_LIMIT))
     mon.spin(120.0, lambda: p.poll() is not None)
     log = stack.log_text("recorder_full")
@@ -354,4 +360,5 @@ def test_full_disk_while_recording_clear_error_and_earlier_data_intact(faults) -
     for topic, _type, log_ns, _data in read_messages(bag):
         assert log_ns >= last.get(topic, 0)
         last[topic] = log_ns
-    assert set(last) >= {"/robot/joint_states", "/emg/raw"}, (sorted(last), log[-2000:])
+    assert set(last) >= {"/robot/joint_states", "/emg/raw", "/robot/limb/left/joint_command"}, (sorted(last),
+                                                                                               log[-2000:])
