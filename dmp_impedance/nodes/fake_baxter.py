@@ -629,15 +629,7 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
     def _next_wake(self, n: int) -> int:
         """The first step after ``n`` that publishes something on a period (joint_states,
         /clock while listened to, /robot/state), at most ``steps_per_wake`` steps later."""
-        nxt = n + self._steps_per_wake
-        every = self._pub_every
-        nxt = min(nxt, n - n % every + every)
-        every = self._state_every
-        nxt = min(nxt, n - n % every + every)
-        if self._clock_listeners:
-            every = self._clock_every
-            nxt = min(nxt, n - n % every + every)
-        return nxt
+        return self._next_periodic(n, n + self._steps_per_wake)
 
     def _take_commands(self, held: list[Taken]) -> list[Taken]:
         """``held`` and every joint command queued now, oldest first, as ``(reception stamp
@@ -730,13 +722,13 @@ task whose contact force acts on the arm. Publishes /clock (sim time) for use_si
         """Real time: the first step after ``n`` that publishes on a period (joint_states,
         /robot/state, /clock while listened to; the markers and side streams come with joint
         states) or checks the listeners (every 100 steps)."""
-        nxt = n - n % 100 + 100
-        every = self._pub_every
-        nxt = min(nxt, n - n % every + every)
-        every = self._state_every
-        nxt = min(nxt, n - n % every + every)
-        if self._clock_listeners:
-            every = self._clock_every
+        return self._next_periodic(n, n - n % 100 + 100)
+
+    def _next_periodic(self, n: int, nxt: int) -> int:
+        """The first step after ``n`` that publishes joint_states, /robot/state or (while
+        listened to) /clock on its period, if before step ``nxt``; else ``nxt``."""
+        for every in ((self._pub_every, self._state_every, self._clock_every) if self._clock_listeners
+                      else (self._pub_every, self._state_every)):
             nxt = min(nxt, n - n % every + every)
         return nxt
 

@@ -355,14 +355,7 @@ class ArmSimulator:
         else:
             np.minimum(self.tau_cmd, self._effort, out=tau)
             np.maximum(tau, self._neffort, out=tau)
-        # --- gravity compensation (its own channel, not clipped)
-        grav = self.t - self.t_suppress > self.p.suppress_timeout
-        if grav:
-            pin.computeGeneralizedGravity(self.model, self.data, q)   # into tau_gravity (data.g)
-            np.add(tau, self.tau_gravity, tau)
-        elif self._grav_applied:
-            self.tau_gravity.fill(0.0)
-        self._grav_applied = grav
+        self._add_gravity(q, tau)   # --- gravity compensation (its own channel, not clipped)
         # --- task contact (explicit)
         if self.contact is not None:
             ext = self.contact.joint_torque(q, qd, self.t, dt)
@@ -464,6 +457,18 @@ class ArmSimulator:
             self.tau_wall.fill(0.0)
         self._wall_nonzero = pen_hi is not None
 
+    def _add_gravity(self, q: np.ndarray, tau: np.ndarray) -> None:
+        """Gravity compensation, its own channel (not clipped): ``tau += g(q)`` [N m] into
+        ``tau_gravity`` (pinocchio's ``data.g``), unless suppressed within ``suppress_timeout``
+        s (then ``tau_gravity`` is zero)."""
+        grav = self.t - self.t_suppress > self.p.suppress_timeout
+        if grav:
+            pin.computeGeneralizedGravity(self.model, self.data, q)   # into tau_gravity (data.g)
+            np.add(tau, self.tau_gravity, tau)
+        elif self._grav_applied:
+            self.tau_gravity.fill(0.0)
+        self._grav_applied = grav
+
     def _free_torque_step(self) -> None:
         """The step of :meth:`_step` in torque mode without a contact model, with no joint past a
         limit and the torque-mode gains set (the 1 kHz torque stream of the impedance bridge):
@@ -475,13 +480,7 @@ class ArmSimulator:
         q, qd, dtv, tmp3 = self.q, self.qd, self._dtv, self._tmp3
         tau = self.tau_motor
         _clip(self.tau_cmd, self._neffort, self._effort, tau)
-        grav = self.t - self.t_suppress > self.p.suppress_timeout
-        if grav:
-            pin.computeGeneralizedGravity(self.model, self.data, q)   # into tau_gravity (data.g)
-            np.add(tau, self.tau_gravity, tau)
-        elif self._grav_applied:
-            self.tau_gravity.fill(0.0)
-        self._grav_applied = grav
+        self._add_gravity(q, tau)
         tmp = self._tmp2
         np.multiply(self._C, qd, tmp3)
         np.subtract(tau, tmp3, tmp)
