@@ -1,6 +1,7 @@
 """rclpy messages <-> CDR bytes that every bag reader accepts (canonical CDR when needed)."""
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 from dmp_impedance.bags.errors import BagError
@@ -57,15 +58,44 @@ def _rclpy_type_name(msg: Any) -> str:
     return f"{mod[0]}/{mod[1]}/{type(msg).__name__}"
 
 
+@functools.lru_cache(maxsize=1)
+def _cdr_typestore() -> Any:
+    """An empty ``rosbags`` type store; :func:`_typestore_for` adds each type on its first use.
+
+    rosbags' built-in Jazzy store imports the stores of seven ROS 2 releases (hundreds of
+    dataclasses, ~0.08 CPU-s); a node building a few message templates at start-up needs five
+    types (~4 ms each from their definitions)."""
+    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+
+    return get_typestore(Stores.EMPTY)
+
+
+def _typestore_for(full: str) -> Any:
+    """The :func:`_cdr_typestore` with ``full`` (``pkg/msg/Type``) and the types it uses registered,
+    from the same complete definition that a bag's schema holds (:func:`msgdefs.message_definition`:
+    the installed ``.msg`` files, rosbags' Jazzy definitions where a file is missing)."""
+    ts = _cdr_typestore()
+    if full not in ts.fielddefs:
+        from rosbags.typesys import get_types_from_msg  # noqa: PLC0415
+
+        _, text = msgdefs.message_definition(full)
+        ts.register(get_types_from_msg(text, full))
+    return ts
+
+
 def canonical_cdr(type_name: str, data: bytes) -> bytes:
     """Canonical CDR of the message in ``data``: trailing junk dropped, padding bytes zeroed.
 
-    The message is decoded with the ``rosbags`` Jazzy type store (after cutting up to 8
-    trailing bytes if needed) and encoded again, which gives deterministic bytes identical to
-    what ``rosbags`` and ``mcap_ros2`` write. Field values are unchanged.
+    The message is decoded with a ``rosbags`` type store that knows the type from its Jazzy
+    definition (:func:`_typestore_for`; after cutting up to 8 trailing bytes if needed) and
+    encoded again, which gives deterministic bytes identical to what ``rosbags`` and
+    ``mcap_ros2`` write. Field values are unchanged.
     """
-    ts = msgdefs.jazzy_typestore()
     full = msgdefs.normalize_type_name(type_name)
+    try:
+        ts = _typestore_for(full)
+    except (msgdefs.DefinitionNotFound, ValueError) as exc:
+        raise BagError(f"no message definition for {full}: {exc}") from None
     for cut in range(0, min(len(data), 8) + 1):
         try:
             obj = ts.deserialize_cdr(data[:len(data) - cut], full)
