@@ -98,9 +98,13 @@ def test_ctrl_c_stops_every_child_and_leaves_a_complete_bag(ros_env: dict, tmp_p
         while time.monotonic() < deadline and not log.exists():   # the demonstration is running
             time.sleep(0.2)
         assert log.exists(), "the demonstration never started"
-        # Ctrl-C once the demonstration's nodes run (the demo and >= 4 children; their start
-        # takes seconds on a busy machine: waited for, bounded)
-        time.sleep(3.0)
+        # Ctrl-C once the demonstration runs: the sEMG stream reached the teleoperation stand-in
+        # (its log line: every node is up and the motion started), the demo and >= 4 children
+        # live (their start takes seconds on a busy machine: waited for, bounded)
+        teleop = out / "logs" / "demo_teleop.log"
+        while time.monotonic() < deadline and proc.poll() is None and \
+                "demonstration starts" not in (teleop.read_text(errors="replace") if teleop.exists() else ""):
+            time.sleep(0.1)
         while time.monotonic() < deadline and len(children_on_domain(domain)) < 5 and proc.poll() is None:
             time.sleep(0.2)
         assert len(children_on_domain(domain)) >= 5

@@ -70,3 +70,32 @@ def test_a_lockstep_priority_outside_0_99_stops_the_demo_before_any_work(tmp_pat
     assert err == ("dmp-impedance demo: error: --lockstep-priority must be in [0, 99] (0: normal scheduling), "
                    f"got {prio}\n")
     assert not (tmp_path / "out").exists()
+
+
+def test_the_observer_profile_is_the_package_profile_with_a_fast_participant_announcement(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The demo process's own participant (experiment/observer.py): the package profile's endpoint
+    values, plus a 0.2 s announcement period; the user's profiles file stays, and the variables
+    are restored after the participant is made."""
+    import os
+
+    from test_lockstep import _profile_values
+
+    from dmp_impedance.experiment.observer import observer_profile, observer_profile_path
+    from dmp_impedance.resources import DDS_PROFILE_VARS, dds_profile_path
+
+    base, obs = _profile_values(dds_profile_path()), _profile_values(observer_profile_path())
+    differ = {k: (base.get(k), obs.get(k)) for k in base.keys() | obs.keys() if base.get(k) != obs.get(k)}
+    lease = "/profiles/participant[dmp_impedance_observer]/rtps/builtin/discovery_config/leaseAnnouncement"
+    assert differ == {f"{lease}/sec": (None, "0"), f"{lease}/nanosec": (None, "200000000")}
+    for start in ({}, {v: str(dds_profile_path(True)) for v in DDS_PROFILE_VARS}, {DDS_PROFILE_VARS[0]: "/my.xml"}):
+        for v in DDS_PROFILE_VARS:
+            monkeypatch.delenv(v, raising=False)
+        for v, value in start.items():
+            monkeypatch.setenv(v, value)
+        with observer_profile():
+            inside = {v: os.environ.get(v) for v in DDS_PROFILE_VARS}
+        assert {v: os.environ.get(v) for v in DDS_PROFILE_VARS} == {v: start.get(v) for v in DDS_PROFILE_VARS}
+        users = start.get(DDS_PROFILE_VARS[0]) == "/my.xml"
+        want = "/my.xml" if users else str(observer_profile_path())
+        assert inside[DDS_PROFILE_VARS[0]] == want, (start, inside)

@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
                 _write_params(params, n.parameters)
                 sup.start(n.name, [*node_command(cfg, n.executable), "--ros-args", "-r", f"__node:={n.name}",
                                    "-r", f"__ns:={n.ros_namespace}", "--enclave", n.enclave,
-                                   "--params-file", str(params)])
+                                   "--params-file", str(params)],
+                          stop_last=n.executable == "bag_recorder")   # every publisher gone first
             missing = watch.wait(sup, [n.fqn for n in nodes], args.timeout)
             if missing:
                 code = _fail(f"not in the ROS graph after {args.timeout:.0f} s: {', '.join(missing)} "

@@ -34,25 +34,35 @@ def bag_series(bag: Path, topic: str, names: Sequence[str] | None = None
             ) -> tuple[np.ndarray, list[str], np.ndarray]:
     """(stamps [s], names, values (M, n)) of a JointState named-vector topic in a bag; the
     columns are ``names`` (default: those of the first message), looked up by name."""
+    return bag_series_many(bag, {topic: names})[topic]
+
+
+def bag_series_many(bag: Path, wanted: dict[str, Sequence[str] | None]
+                    ) -> dict[str, tuple[np.ndarray, list[str], np.ndarray]]:
+    """:func:`bag_series` of each topic of ``wanted`` (topic -> names, None: those of its first
+    message) in one pass over the bag (each pass decompresses every chunk that holds one of them)."""
     from rosbags.typesys import Stores, get_typestore
 
     from dmp_impedance.bags.reader import read_messages
 
     ts = get_typestore(Stores.ROS2_JAZZY)
-    t, rows = [], []
-    names = list(names) if names else []
-    for _, type_name, _, data in read_messages(bag, [topic]):
+    acc: dict[str, tuple[list[float], list[str], list[np.ndarray]]] = {
+        topic: ([], list(names) if names else [], []) for topic, names in wanted.items()}
+    for topic, type_name, _, data in read_messages(bag, list(wanted)):
+        t, names, rows = acc[topic]
         m: Any = ts.deserialize_cdr(data, type_name)
         msg_names = list(m.name)
         if not names:
-            names = msg_names
+            names.extend(msg_names)
         if len(m.position) != len(msg_names) or not set(names) <= set(msg_names):
             continue
         t.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
         rows.append(np.asarray(m.position, dtype=float)[[msg_names.index(n) for n in names]])
-    if not rows:
-        return np.zeros(0), names, np.zeros((0, len(names)))
-    return np.asarray(t), names, np.vstack(rows)
+    out = {}
+    for topic, (t, names, rows) in acc.items():
+        out[topic] = ((np.asarray(t), names, np.vstack(rows)) if rows else
+                      (np.zeros(0), names, np.zeros((0, len(names)))))
+    return out
 
 
 def analyse_trial(bag: Path, goal: Goal, goal_file: Path, t_start: float,
@@ -60,14 +70,18 @@ def analyse_trial(bag: Path, goal: Goal, goal_file: Path, t_start: float,
     """Outcome of one trial bag; t = 0 at the plan's first setpoint. With ``settle``, the trial
     ends ``settle`` s (sim time) after the plan's phase ran out (the first /dmp/progress of 1),
     whatever was recorded after that (the recording stops at a wall-clock moment)."""
-    tt, names, task = bag_series(bag, topics.TASK_STATE)
+    wanted: dict[str, Sequence[str] | None] = {topics.TASK_STATE: None, topics.PLAN_STIFFNESS_INDICATOR: None}
+    if settle is not None:
+        wanted[topics.PLAN_PROGRESS] = ["progress"]
+    got = bag_series_many(bag, wanted)   # one pass over the bag
+    tt, names, task = got[topics.TASK_STATE]
     if len(tt) == 0:
         raise RuntimeError(f"trial bag {bag} holds no {topics.TASK_STATE} messages")
     col = {n: i for i, n in enumerate(names)}
-    tp, _, p = bag_series(bag, topics.PLAN_STIFFNESS_INDICATOR)
+    tp, _, p = got[topics.PLAN_STIFFNESS_INDICATOR]
     t0 = tp[0] if len(tp) else t_start
     if settle is not None:
-        tg, _, prog = bag_series(bag, topics.PLAN_PROGRESS, ["progress"])
+        tg, _, prog = got[topics.PLAN_PROGRESS]
         done = tg[prog[:, 0] >= 1.0] if len(tg) else tg
         if len(done):
             end = done[0] + settle + 1e-6

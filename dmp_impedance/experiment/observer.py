@@ -1,14 +1,67 @@
 """The experiment process's own rclpy node on the experiment's domain (:class:`Observer`): it
-follows the trial (latched status, task state, lockstep grants) and calls services."""
+follows the trial (latched status, task state, lockstep grants) and calls services.
+
+What it watches costs CPU here per message: an executor wakes up once per message and builds its
+wait set in Python each time (~0.3-0.5 ms here; with the sEMG chunks and the planner's progress,
+which nothing reads, ~9700 messages made 4-5 s of the demo process's CPU). So the watched topics
+(the latched statuses of robot, bridge and planner, the task state, the estimator's indicator)
+are subscribed on a hidden node that no executor spins: :meth:`Observer.spin_until` takes what
+is queued on them (CDR bytes) between its waits and deserialises only the newest message of each;
+the executor spins the node with the services and the subscriptions made for one wait. Each
+subscriber costs its publisher too (one more delivery to another process), so the observer
+subscribes to nothing it does not read.
+
+Its DDS participant announces itself every 0.2 s (``config/dds/dmp_impedance_observer.xml``,
+unless the user chose a profiles file): started together, the demonstration's nodes were often
+seen by this process only at the next periodic announcement, Fast DDS's default every 3 s.
+"""
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import time
-from typing import Any, Callable, Sequence
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
 
 from dmp_impedance import topics
 from dmp_impedance.experiment.supervisor import Supervisor
 from dmp_impedance.nodes.client import call_trigger
+from dmp_impedance.resources import DDS_PROFILE_VARS, config_path, dds_profile_path
+
+#: how long :meth:`Observer.spin_until` waits between two looks at the watched topics [s]
+POLL_S = 0.01
+
+
+def observer_profile_path() -> Path:
+    """The Fast DDS profile of the experiment process's participant: the package's profile
+    (``config/dds/dmp_impedance.xml``, the same endpoint settings) with a 0.2 s participant
+    announcement period."""
+    return config_path("dds", "dmp_impedance_observer.xml")
+
+
+@contextlib.contextmanager
+def observer_profile() -> Iterator[None]:
+    """Around the creation of this process's first DDS participant: the observer profile
+    (:func:`observer_profile_path`) unless a profiles file of the user's is chosen (a variable of
+    :data:`~dmp_impedance.resources.DDS_PROFILE_VARS` set to anything but one of the package's
+    profiles); the environment is restored after (children started later do not inherit it).
+    Fast DDS reads the file once per process: in a process that already made a participant
+    (a test's) this changes nothing."""
+    saved = {v: os.environ.get(v) for v in DDS_PROFILE_VARS}
+    ours = (None, str(dds_profile_path(False)), str(dds_profile_path(True)))
+    path = observer_profile_path()
+    if all(v in ours for v in saved.values()) and path.is_file():
+        for v in DDS_PROFILE_VARS:
+            os.environ[v] = str(path)
+    try:
+        yield
+    finally:
+        for v, value in saved.items():
+            if value is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = value
 
 
 class Observer:
@@ -18,7 +71,8 @@ class Observer:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import Image, JointState
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
 
         from dmp_impedance.nodes.qos import LATCHED_QOS, SENSOR_QOS
 
@@ -27,31 +81,43 @@ class Observer:
         self.rclpy = rclpy
         self.context = rclpy.Context()
         # SROS2 enclave /dmp_impedance/demo; a security failure is one line (SecurityUnavailable)
-        with checked():
+        with checked(), observer_profile():
             rclpy.init(args=["--ros-args", *enclave_arguments("demo")], context=self.context, domain_id=domain_id)
             try:
                 self.node = rclpy.create_node("dmp_impedance_demo", context=self.context)
+                # the watched topics: taken by spin_until, never by an executor
+                self.watch_node = rclpy.create_node("_dmp_impedance_demo_watch", context=self.context,
+                                                    start_parameter_services=False, enable_rosout=False)
             except Exception:
                 rclpy.try_shutdown(context=self.context)
                 raise
         self.ex = SingleThreadedExecutor(context=self.context)
         self.ex.add_node(self.node)
         self.last: dict[str, Any] = {}
-        self.counts: dict[str, int] = {}
+        self._deserialize = deserialize_message
+        #: (name, subscription) of the watched topics: the newest message of each goes to last[name]
+        self._watched = [(name, self.watch_node.create_subscription(msg_type, topic, _never_called, qos, raw=True))
+                         for name, msg_type, topic, qos in (
+                             ("task", JointState, topics.TASK_STATE, SENSOR_QOS),
+                             ("plan_status", DiagnosticStatus, topics.PLAN_STATUS, LATCHED_QOS),
+                             ("indicator", JointState, topics.STIFFNESS_INDICATOR, SENSOR_QOS),
+                             ("bridge", DiagnosticStatus, topics.BRIDGE_STATUS, LATCHED_QOS),
+                             ("robot", DiagnosticStatus, topics.ROBOT_STATE, LATCHED_QOS))]
 
-        def keep(name: str) -> Callable[[Any], None]:
-            def cb(msg: Any) -> None:
-                self.last[name] = msg
-                self.counts[name] = self.counts.get(name, 0) + 1
-            return cb
+    def poll(self) -> int:
+        """Take every message queued on the watched topics; the newest of each, deserialised,
+        becomes ``last[name]``. Returns how many were taken."""
+        from dmp_impedance.nodes.raw_take import take_serialized
 
-        self.node.create_subscription(JointState, topics.TASK_STATE, keep("task"), SENSOR_QOS)
-        self.node.create_subscription(DiagnosticStatus, topics.PLAN_STATUS, keep("plan_status"), LATCHED_QOS)
-        self.node.create_subscription(JointState, topics.PLAN_PROGRESS, keep("progress"), SENSOR_QOS)
-        self.node.create_subscription(JointState, topics.STIFFNESS_INDICATOR, keep("indicator"), SENSOR_QOS)
-        self.node.create_subscription(Image, topics.EMG_RAW, keep("emg"), SENSOR_QOS)
-        self.node.create_subscription(DiagnosticStatus, topics.BRIDGE_STATUS, keep("bridge"), LATCHED_QOS)
-        self.node.create_subscription(DiagnosticStatus, topics.ROBOT_STATE, keep("robot"), LATCHED_QOS)
+        n = 0
+        for name, sub in self._watched:
+            newest = None
+            for raw, _info in take_serialized(sub):
+                newest = raw
+                n += 1
+            if newest is not None:
+                self.last[name] = self._deserialize(newest, sub.msg_type)
+        return n
 
     def wait_recorded(self, t_s: float, sup: Supervisor, timeout: float = 60.0) -> None:
         """Lockstep: spin until the recorder has recorded the joint state of sim time ``t_s`` (the
@@ -74,6 +140,25 @@ class Observer:
         finally:
             self.node.destroy_subscription(sub)
 
+    @contextlib.contextmanager
+    def counted_subscriber(self, topic: str, msg_type: Any) -> Iterator[Callable[[], bool]]:
+        """Inside the block this process subscribes to ``topic`` (raw, nothing deserialised) until
+        its first message; yields whether that came. A publisher that waits for N subscribers
+        (emg_publisher's ``wait_for_subscribers``) counts this one: it starts only once this
+        process subscribes, and this subscription ends with its first message (the stream
+        started), so the stream is not delivered here."""
+        from dmp_impedance.nodes.qos import SENSOR_QOS
+
+        got = [False]
+
+        def first(_raw: bytes) -> None:
+            got[0] = True
+        sub = self.node.create_subscription(msg_type, topic, first, SENSOR_QOS, raw=True)
+        try:
+            yield lambda: got[0]
+        finally:
+            self.node.destroy_subscription(sub)
+
     def paused_at(self) -> float:
         """Lockstep: sim time [s] at which fake_baxter waits for a peer (NaN while it runs)."""
         vals = self.status_values("robot")
@@ -82,20 +167,25 @@ class Observer:
         return float(vals["stamp_s"])
 
     def reset(self) -> None:
+        self.poll()   # (what was queued belongs to the phase before)
         self.last.clear()
-        self.counts.clear()
 
     def spin_until(self, cond: Callable[[], bool], timeout: float, sup: Supervisor,
                    tick: Callable[[], None] | None = None) -> bool:
+        """Until ``cond()`` holds (True) or ``timeout`` [s] passed (False): take the watched
+        topics (:meth:`poll`), check ``cond``, the children (``sup.check``) and ``tick``, then
+        spin the executor (services, a wait's own subscriptions) for up to :data:`POLL_S`."""
         end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.05)
+        while True:
+            self.poll()
             if cond():
                 return True
+            if time.monotonic() >= end:
+                return False
             sup.check()
             if tick is not None:
                 tick()
-        return False
+            self.ex.spin_once(timeout_sec=POLL_S)
 
     def trigger(self, service: str, timeout: float = 15.0) -> tuple[bool, str]:
         """Call the Trigger ``service``: ``(success, message)`` (see :func:`call_trigger`)."""
@@ -139,5 +229,10 @@ class Observer:
 
     def close(self) -> None:
         self.ex.shutdown()
+        self.watch_node.destroy_node()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.context)
+
+
+def _never_called(_msg: Any) -> None:
+    """The callback of a watched subscription (no executor spins its node)."""

@@ -126,12 +126,15 @@ class Experiment:
         return ["-p", f"output:={bag}", "-p", f"topics:={list(topic_list)}", "-p", "discovery_period:=0.2", *lock]
 
     def _recorder(self, sup: Supervisor, bag: Path, topic_list: Sequence[str], name: str) -> None:
-        sup.start(name, [*node_command(self.cfg, "bag_recorder"), "--ros-args", *self._recorder_args(bag, topic_list)])
+        sup.start(name, [*node_command(self.cfg, "bag_recorder"), "--ros-args", *self._recorder_args(bag, topic_list)],
+                  stop_last=True)   # every publisher gone before it closes the bag
 
     # ------------------------------------------------------------------ phases
     def demonstrate(self, sup: Supervisor, obs: Observer, variation: TutorVariation | None = None) -> Path:
         """Record one demonstration; ``variation``: one of several repetitions (its own bag,
         activation profile, logs, timing and sEMG seed), None: the single nominal one."""
+        from sensor_msgs.msg import Image
+
         from dmp_impedance.robot.baxter import LeftArm
         from dmp_impedance.experiment.demonstration import CutDemonstration
 
@@ -163,20 +166,22 @@ class Experiment:
                                            "-p", f"duration:={demo.duration}", "-p", f"t_rest:={demo.t_rest}",
                                            *lock()],
                            expect_exit=True)
+        # started with the others (its start-up overlaps theirs), the stream waits for its four
+        # subscribers: the estimator, the teleoperation stand-in, the recorder and this process,
+        # which subscribes only once the recorder is ready (below): one time origin
+        sup.start(f"{tag}_emg_publisher", [*node_command(cfg, "emg_publisher"), "--ros-args",
+                                         "-p", f"profile_file:={profile}", "-p", "profile_loop:=false",
+                                         "-p", f"seed:={seed}", "-p", "wait_for_subscribers:=4", *lock()])
         obs.reset()
         # fake_baxter is up (its latched state; no 1 kHz joint-state stream to this process: on
         # two cores every subscriber of it costs the control loop)
         if not obs.spin_until(lambda: "robot" in obs.last, 60.0, sup):
             raise RuntimeError("fake_baxter does not come up (no /robot/state)")
-        # the recorder subscribed to every demonstration topic published so far (the sEMG topics
-        # appear with emg_publisher, which itself waits for its subscribers, the recorder included)
+        # every demonstration topic has its publisher (every node is up) and the recorder's
+        # subscription, before the stream (and with it the teleoperated motion) may start
         obs.wait_ready("demonstration recorder", lambda: ", ".join(
-            f"not subscribed to {t}" for t in obs.recorder_missing(DEMO_TOPICS)), 60.0, sup)
-        # the stream (and with it the teleoperated motion) starts once the estimator, the
-        # teleoperation stand-in, the recorder and this observer all subscribe: one time origin
-        sup.start(f"{tag}_emg_publisher", [*node_command(cfg, "emg_publisher"), "--ros-args",
-                                         "-p", f"profile_file:={profile}", "-p", "profile_loop:=false",
-                                         "-p", f"seed:={seed}", "-p", "wait_for_subscribers:=4", *lock()])
+            [f"no publisher of {t}" for t in DEMO_TOPICS if not obs.node.count_publishers(t)]
+            + [f"not subscribed to {t}" for t in obs.recorder_missing(DEMO_TOPICS)]), 60.0, sup)
         total = demo.duration + 1.0
         t0 = math.nan
         phase = "demonstration" if variation is None else f"demonstration {variation.index}/{cfg.n_demos}"
@@ -186,6 +191,10 @@ class Experiment:
             if math.isnan(t0):
                 t0 = obs.sim_time()
             self.progress(phase, min(max(obs.sim_time() - t0, 0.0), total) if t0 == t0 else 0.0, total)
+        with obs.counted_subscriber(topics.EMG_RAW, Image) as streaming:   # the fourth subscriber
+            if not obs.spin_until(streaming, 60.0, sup, tick=tick):
+                raise RuntimeError("the sEMG stream did not start (emg_publisher waits for its subscribers: "
+                                   "the estimator, the teleoperation stand-in, the recorder, this process)")
         done = obs.spin_until(lambda: teleop.proc.poll() is not None, total * 10 + 60.0, sup, tick=tick)
         if not done or teleop.proc.returncode != 0:
             raise RuntimeError(f"the demonstration did not finish:\n{teleop.tail()}")

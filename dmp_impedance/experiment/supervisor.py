@@ -6,7 +6,10 @@ child. A child that exits while it should be running raises :class:`ChildDied` w
 its log; :meth:`Supervisor.stop_all` sends SIGINT (nodes finalise, e.g. the bag recorder closes
 its bag), then SIGTERM, then SIGABRT (a node of the package, which enables :mod:`faulthandler`,
 then writes every thread's Python stack to its log: where a shutdown hung), then SIGKILL, and
-always reaps every child.
+always reaps every child. It stops the children in two waves, each all at once (a node's
+shutdown takes ~0.3 s, mostly waiting: one after another the demonstration's five took 1.2 s):
+first every child, then those started with ``stop_last`` (the recorders: every publisher is gone
+before a recorder closes its bag).
 
 A Ctrl-C of the supervisor raises KeyboardInterrupt wherever the main thread is. Inside
 :meth:`Supervisor.start` that could be after the fork and before the child is in the list, and
@@ -60,6 +63,8 @@ class Child:
     log: Path
     expect_exit: bool = False
     log_file: object = field(default=None, repr=False)
+    #: stopped by :meth:`Supervisor.stop_all` after every other child (a recorder)
+    stop_last: bool = False
 
     def tail(self, n_bytes: int = 3000) -> str:
         try:
@@ -78,7 +83,9 @@ class Supervisor:
         self.env = dict(os.environ if env is None else env)
         self.children: list[Child] = []
 
-    def start(self, name: str, argv: Sequence[str], *, expect_exit: bool = False) -> Child:
+    def start(self, name: str, argv: Sequence[str], *, expect_exit: bool = False, stop_last: bool = False) -> Child:
+        """Start ``argv`` as the child ``name`` (its log ``<log_dir>/<name>.log``); ``expect_exit``:
+        it may end by itself; ``stop_last``: :meth:`stop_all` stops it after every other child."""
         log = self.log_dir / f"{name}.log"
         with interrupts_deferred():   # a started child is always in self.children
             fh = open(log, "ab")  # noqa: SIM115 - closed in _reap
@@ -88,7 +95,7 @@ class Supervisor:
             except BaseException:
                 fh.close()
                 raise
-            child = Child(name, proc, log, expect_exit, fh)
+            child = Child(name, proc, log, expect_exit, fh, stop_last)
             self.children.append(child)
         return child
 
@@ -112,31 +119,44 @@ class Supervisor:
             time.sleep(poll)
         raise ChildDied(f"{child.name} did not finish within {timeout:.0f} s:\n{child.tail()}")
 
+    #: the signals of a stop and how long each may take [s] (SIGINT's: the ``timeout`` argument)
+    ESCALATION = ((signal.SIGINT, None), (signal.SIGTERM, 3.0), (signal.SIGABRT, 3.0), (signal.SIGKILL, 3.0))
+
     def stop(self, child: Child, timeout: float = 10.0) -> int:
         """SIGINT, then SIGTERM, then SIGABRT, then SIGKILL; returns the exit code (-6: it did not
         end within ``timeout`` + 3 s and its log ends with every thread's Python stack: the
         package's nodes enable :mod:`faulthandler`)."""
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGABRT, 3.0),
-                          (signal.SIGKILL, 3.0)):
-            if child.proc.poll() is not None:
+        return self._stop_together([child], timeout)[child.name]
+
+    def _stop_together(self, children: Sequence[Child], timeout: float) -> dict[str, int]:
+        """:meth:`stop` for all of ``children`` at once: each signal of the escalation goes to every
+        one still running, which then all have the same time [s] to end."""
+        for sig, wait in self.ESCALATION:
+            running = [c for c in children if c.proc.poll() is None]
+            if not running:
                 break
-            try:
-                child.proc.send_signal(sig)
-            except ProcessLookupError:
-                break
-            try:
-                child.proc.wait(timeout=wait)
-            except subprocess.TimeoutExpired:
-                continue
-        code = child.proc.wait()
-        self._reap(child)
-        return code
+            for c in running:
+                with contextlib.suppress(ProcessLookupError):
+                    c.proc.send_signal(sig)
+            end = time.monotonic() + (timeout if wait is None else wait)
+            for c in running:
+                try:
+                    c.proc.wait(timeout=max(0.0, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    continue
+        codes = {}
+        for c in children:
+            codes[c.name] = c.proc.wait()
+            self._reap(c)
+        return codes
 
     def stop_all(self, timeout: float = 10.0) -> dict[str, int]:
-        """Stop every child, latest started first (recorders are started first: stopped last)."""
-        codes = {}
-        for child in reversed(self.children):
-            codes[child.name] = self.stop(child, timeout)
+        """Stop every child: all at once, except those started with ``stop_last`` (recorders),
+        stopped together after the others have ended; returns each one's exit code."""
+        codes: dict[str, int] = {}
+        for wave in ([c for c in self.children if not c.stop_last], [c for c in self.children if c.stop_last]):
+            if wave:
+                codes.update(self._stop_together(wave, timeout))
         self.children.clear()
         return codes
 
