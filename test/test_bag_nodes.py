@@ -101,12 +101,52 @@ def recording(tmp_path_factory):
     (their own domains), and the tests that judge it last in the module."""
     tmp = tmp_path_factory.mktemp("recorded")
     ps = Procs(tmp, isolated_env())
+    # test_max_duration_shuts_down_and_finalizes's recorder (a fixed 1.5 s, idle: /rosout of a
+    # domain of its own), started now beside the others and judged by its test
+    timed = Procs(tmp, isolated_env())
+    killed = Procs(tmp, isolated_env())
     try:
         rec = ps.recorder(tmp / "demo", f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]")
         pub = ps.publisher("--duration", "10")
-        yield {"bag": tmp / "demo", "rec": rec, "pub": pub, "procs": ps}
+        timed_rec = timed.recorder(tmp / "timed", "max_duration:=1.5", "topics:=[/rosout]", name="timed")
+        yield {"bag": tmp / "demo", "rec": rec, "pub": pub, "procs": ps, "timed": (tmp / "timed", timed_rec),
+               "killed": KilledRecording(killed, tmp / "killed")}
     finally:
         ps.cleanup()
+        timed.cleanup()
+        killed.cleanup()
+
+
+class KilledRecording:
+    """test_sigkill_then_reindex_recovers_up_to_last_chunk's run (on a domain of its own), started
+    with the module's recording: a recorder SIGKILLed 2 s into a 4 s publication, by a thread of
+    its own (the same times from the publisher's start as in the test itself)."""
+
+    def __init__(self, ps: Procs, out: Path) -> None:
+        import threading
+
+        self.out = out
+        self.rec = ps.recorder(out, f"topics:=[{JS_TOPIC}]", "flush_period:=0.25", name="killed_recorder")
+        self.pub = ps.publisher("--duration", "4", "--emg-rate", "0", "--ack-timeout", "1", name="killed_publisher")
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._kill, daemon=True)
+        self.thread.start()
+
+    def _kill(self) -> None:
+        try:
+            wait_for_line(self.pub, "publishing")
+            time.sleep(2.0)
+            stop(self.rec, signal.SIGKILL)
+        except BaseException as exc:  # noqa: BLE001 - pytest.fail too; re-raised by result()
+            self.error = exc
+
+    def result(self) -> dict:
+        """The publisher's result, once the recorder was killed."""
+        self.thread.join(60.0)
+        assert not self.thread.is_alive(), "the recorder was never killed"
+        if self.error is not None:
+            raise self.error
+        return publisher_result(self.pub)
 
 
 @pytest.fixture
@@ -139,32 +179,12 @@ def test_sigterm_finalizes(procs, tmp_path):
     assert bag_info(tmp_path / "term").topic(JS_TOPIC).message_count == res["counts"]["js"] == 500
 
 
-def test_max_duration_shuts_down_and_finalizes(procs, tmp_path):
-    rec = procs.recorder(tmp_path / "timed", "max_duration:=1.5", "topics:=[/rosout]")
+def test_max_duration_shuts_down_and_finalizes(recording):
+    out, rec = recording["timed"]   # started with the module's recording
     assert wait_exit(rec, 30.0) == 0, rec.log.read_text()
-    info = bag_info(tmp_path / "timed")
+    info = bag_info(out)
     assert info.metadata_version == 9
     assert [t.name for t in info.topics] in ([], ["/rosout"])
-
-
-def test_sigkill_then_reindex_recovers_up_to_last_chunk(procs, tmp_path):
-    out = tmp_path / "killed"
-    rec = procs.recorder(out, f"topics:=[{JS_TOPIC}]", "flush_period:=0.25")
-    pub = procs.publisher("--duration", "4", "--emg-rate", "0", "--ack-timeout", "1")
-    wait_for_line(pub, "publishing")
-    time.sleep(2.0)
-    stop(rec, signal.SIGKILL)
-    res = publisher_result(pub)
-    assert not (out / "metadata.yaml").exists()
-    with pytest.raises(BagError, match="reindex"):
-        list(read_messages(out))
-    report = reindex(out)
-    assert report.files[0][2] is True  # repaired
-    got = [decode(t, d).position[0] for _, t, _, d in read_messages(out)]
-    assert 0 < len(got) < res["counts"]["js"]
-    assert got == [float(i) for i in range(len(got))]  # a clean prefix: nothing lost inside
-    with RosbagsReader(out) as r:
-        assert sum(1 for c, _, d in r.messages() if TS.deserialize_cdr(d, c.msgtype)) == len(got)
 
 
 def test_recorder_refuses_to_overwrite(procs, tmp_path):
@@ -276,18 +296,24 @@ def test_config_files_load(procs, tmp_path, listener):
     from dmp_impedance.resources import config_path
 
     got, spin_until = listener
-    rec = procs.start("rec_cfg", [executable("bag_recorder"), "--ros-args", "--params-file",
-                                  str(config_path("bag_recorder.yaml")), "-p",
-                                  f"output:={tmp_path / 'cfg'}", "-p", "max_duration:=1.0"])
-    assert wait_exit(rec, 30.0) == 0, rec.log.read_text()
-    assert bag_info(tmp_path / "cfg").metadata_version == 9
-    bag = _small_bag(tmp_path / "small")
-    player = procs.start("player_cfg", [
-        executable("bag_player"), "--ros-args", "--params-file", str(config_path("bag_player.yaml")),
-        "-p", f"bag:={bag}", "-p", "rate:=5.0", "-p", "wait_for_subscribers:=1"])
-    spin_until(lambda: player.poll() is not None and len(got["/a"]) >= 100 and len(got["/c"]) >= 100, 30.0)
-    assert player.wait(10) == 0, player.log.read_text()
-    assert got["/a"] == got["/c"] == [float(i) for i in range(100)]
+    # the recorder (a fixed 1 s) and the player together, the recorder on a domain of its own (it
+    # records every topic: the player, which waits for one subscriber, must find the listener)
+    rec_procs = Procs(tmp_path, isolated_env())
+    try:
+        rec = rec_procs.start("rec_cfg", [executable("bag_recorder"), "--ros-args", "--params-file",
+                                          str(config_path("bag_recorder.yaml")), "-p",
+                                          f"output:={tmp_path / 'cfg'}", "-p", "max_duration:=1.0"])
+        bag = _small_bag(tmp_path / "small")
+        player = procs.start("player_cfg", [
+            executable("bag_player"), "--ros-args", "--params-file", str(config_path("bag_player.yaml")),
+            "-p", f"bag:={bag}", "-p", "rate:=5.0", "-p", "wait_for_subscribers:=1"])
+        spin_until(lambda: player.poll() is not None and len(got["/a"]) >= 100 and len(got["/c"]) >= 100, 30.0)
+        assert player.wait(10) == 0, player.log.read_text()
+        assert got["/a"] == got["/c"] == [float(i) for i in range(100)]
+        assert wait_exit(rec, 30.0) == 0, rec.log.read_text()
+        assert bag_info(tmp_path / "cfg").metadata_version == 9
+    finally:
+        rec_procs.cleanup()
 
 
 def test_reading_needs_no_rclpy(tmp_path):
@@ -298,6 +324,22 @@ def test_reading_needs_no_rclpy(tmp_path):
             "print(n, info.message_count, 'rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split() == ["200", "200", "False"], out.stderr
+
+
+def test_sigkill_then_reindex_recovers_up_to_last_chunk(recording):
+    killed = recording["killed"]   # started with the module's recording (late in the module: it has run meanwhile)
+    out = killed.out
+    res = killed.result()
+    assert not (out / "metadata.yaml").exists()
+    with pytest.raises(BagError, match="reindex"):
+        list(read_messages(out))
+    report = reindex(out)
+    assert report.files[0][2] is True  # repaired
+    got = [decode(t, d).position[0] for _, t, _, d in read_messages(out)]
+    assert 0 < len(got) < res["counts"]["js"]
+    assert got == [float(i) for i in range(len(got))]  # a clean prefix: nothing lost inside
+    with RosbagsReader(out) as r:
+        assert sum(1 for c, _, d in r.messages() if TS.deserialize_cdr(d, c.msgtype)) == len(got)
 
 
 # --------------------------------------------------------------------------- the 10 s recording

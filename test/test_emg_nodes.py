@@ -182,7 +182,8 @@ def test_estimator_bad_input_over_dds(ros_env, collector, tmp_path):
         # stale: no data -> STALE, K ramps down to k_safe
         k_live = np.array(c.k[-1].position)
         assert c.spin_until(lambda: c.last_status().get("state") == "STALE", 5.0)
-        c.spin(1.5)
+        # within 1.5 s (ending when it has)
+        c.spin(1.5, until=lambda: np.all(np.array(c.k[-1].position) < k_live))
         k_stale = np.array(c.k[-1].position)
         assert np.all(k_stale < k_live) and np.all(k_stale >= mapping.k_safe)
         assert c.status[-1].level == DiagnosticStatus.STALE

@@ -34,10 +34,11 @@ class Probe(ProbeNode):
     """The shared probe node on the test's domain, watching the command path."""
 
     def __init__(self, domain: int) -> None:
+        from diagnostic_msgs.msg import DiagnosticStatus
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from dmp_impedance.nodes.qos import STREAM_QOS
+        from dmp_impedance.nodes.qos import LATCHED_QOS, STREAM_QOS
 
         super().__init__("probe", domain)
         self.states: list[tuple[float, np.ndarray]] = []
@@ -51,6 +52,11 @@ class Probe(ProbeNode):
         self.node.create_subscription(JointTrajectory, "/dmp/setpoint",
                                       lambda m: self.setpoints.append(np.array(m.points[0].positions)), STREAM_QOS)
         self.node.create_subscription(JointState, "/dmp/stiffness", self._on_stiffness, STREAM_QOS)
+        #: the planner's newest latched /dmp/status (key -> value)
+        self.plan: dict[str, str] = {}
+        self.node.create_subscription(DiagnosticStatus, "/dmp/status",
+                                      lambda m: setattr(self, "plan", {kv.key: kv.value for kv in m.values}),
+                                      LATCHED_QOS)
 
     def _on_stiffness(self, m) -> None:
         self.stiffness.append(np.array(m.position))
@@ -59,6 +65,10 @@ class Probe(ProbeNode):
     def _on_state(self, m) -> None:
         names = list(m.name)
         self.states.append((time.monotonic(), np.array([m.position[names.index(j)] for j in LEFT])))
+
+
+#: how long the tele test's ignored plan stiffness is on the bridge's reader before the command is judged [s]
+IGNORED_S = 2.0
 
 
 def stop(procs: list[subprocess.Popen]) -> list[int]:
@@ -126,10 +136,14 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         probe.spin(2.0)
         n_switch = len(probe.stiffness)
         assert probe.set_params("dmp_planner", stiffness_goal=[0.8])[0].successful   # mid-run
-        probe.spin(5.5)
-        # the arm followed the plan to the demonstrated joint goal: the plan (tau = 5 s) has
-        # ended by now in wall time; the simulated arm, which a busy machine slows down (its
-        # physics skips steps beyond max_lag), may still be on the way: wait for it (bounded)
+        # the arm followed the plan to the demonstrated joint goal: 5.5 s, or less once the plan
+        # (tau = 5 s) has ended (its latched status DONE) and the stiffness stream is at the new
+        # goal's (judged below); the simulated arm, which a busy machine slows down (its physics
+        # skips steps beyond max_lag), may still be on the way: wait for it (bounded)
+        mapping = load_mapping()
+        k_goal = mapping.stiffness_scalar(0.8)
+        probe.spin(5.5, until=lambda: probe.plan.get("state") == "DONE"
+                   and np.allclose(probe.stiffness[-1], k_goal, rtol=1e-3, atol=0.0))
         probe.spin(30.0, until=lambda: np.max(np.abs(probe.states[-1][1] - q_goal)) < 0.08)
         for p in procs:
             assert p.poll() is None, f"a node died: see {tmp_path}"
@@ -141,8 +155,7 @@ def test_skill_executes_in_torque_mode_and_goals_are_validated(ros_env, tmp_path
         C = np.array(probe.commands)
         assert len(C) > 100 and np.all(np.isfinite(C)) and np.all(np.abs(C) <= EFFORT_LIMIT + 1e-9)
         # the mid-run goal change is reached smoothly: no jump in the stiffness stream
-        mapping = load_mapping()
-        np.testing.assert_allclose(probe.stiffness[-1], mapping.stiffness_scalar(0.8), rtol=1e-3)
+        np.testing.assert_allclose(probe.stiffness[-1], k_goal, rtol=1e-3)
         # per message interval dt (header stamps), a goal change through the first-order goal
         # filter moves K by at most jump * (1 - exp(-dt / T_f)) (x 1.5 for the log encoding and
         # the mapping's curvature); an instant switch would move it by the whole jump. Judged
@@ -199,12 +212,21 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
 
         def tracking() -> bool:   # 50 commands, the newest the law's with the live stiffness
             return len(probe.commands) > 50 and np.allclose(probe.commands[-1], expected, rtol=1e-9, atol=1e-12)
-        # feed for 6 s, and on (60 s at most) until the bridge (3-5 s to start on a busy machine)
-        # tracks: a stall of this process beyond the bridge's 0.1 s input timeouts makes it hold
-        # (zero torque here) and then ramp the stiffness back, so the newest command may be a
-        # hold's when the feed ends at a fixed time
-        t_min, t_end = time.monotonic() + 6.0, time.monotonic() + 60.0
-        while time.monotonic() < t_end and (time.monotonic() < t_min or not tracking()):
+        # the plan stiffness (k_max, which the tele mode ignores) is on the bridge's
+        # /dmp/stiffness reader for the whole judged window: from IGNORED_S after our writer
+        # matched it (the reader matches ours about then: discovery runs both ways)
+        matched: list[float] = []
+
+        def judged() -> bool:
+            if not matched and plan_k.get_subscription_count() > 0:
+                matched.append(time.monotonic())
+            return bool(matched) and time.monotonic() - matched[0] >= IGNORED_S and tracking()
+        # feed until (60 s at most) the plan stiffness has been ignored for IGNORED_S and the
+        # bridge (3-5 s to start on a busy machine) tracks: a stall of this process beyond the
+        # bridge's 0.1 s input timeouts makes it hold (zero torque here) and then ramp the
+        # stiffness back, so the newest command may be a hold's when the feed ends at a fixed time
+        t_end = time.monotonic() + 60.0
+        while time.monotonic() < t_end and not judged():
             hdr = Header(stamp=probe.node.get_clock().now().to_msg())
             js.publish(JointState(header=hdr, name=LEFT, position=q.tolist(), velocity=[0.0] * 7, effort=[0.0] * 7))
             sp.publish(JointTrajectory(header=hdr, joint_names=LEFT, points=[
@@ -212,6 +234,7 @@ def test_tele_impedance_mode_applies_live_stiffness_exactly(ros_env, tmp_path) -
             tele.publish(JointState(header=hdr, name=LEFT, position=k_live.tolist()))
             plan_k.publish(JointState(header=hdr, name=LEFT, position=mapping.k_max.tolist()))  # ignored
             probe.spin(0.01)
+        assert matched and time.monotonic() - matched[0] >= IGNORED_S, "the bridge never matched /dmp/stiffness"
         assert len(probe.commands) > 50, (tmp_path / "bridge.log").read_text()
         np.testing.assert_allclose(probe.commands[-1], expected, rtol=1e-9, atol=1e-12)
         assert PM_QOS_DEVICE not in open_files(bridge.pid)   # cpu_wakeup_latency_us:=-1: no request
@@ -228,6 +251,7 @@ def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) 
 
     from dmp_impedance.robot.baxter import EFFORT_LIMIT, NEUTRAL
     from dmp_impedance.nodes.qos import STREAM_QOS
+    from dmp_impedance.robot.stiffness_map import load_mapping
 
     procs = [
         start_process([executable("fake_baxter")], ros_env, tmp_path / "fake_baxter.log"),
@@ -273,12 +297,23 @@ def test_bridge_rejects_bad_setpoints_and_never_commands_nan(ros_env, tmp_path) 
                                            points=[JointTrajectoryPoint(positions=pos)]))
             k_pub.publish(JointState(header=hdr, name=LEFT, position=[float("nan")] * 7))
             probe.spin(0.05)
+        # good input (100 messages, or fewer once the bridge tracks it with the clamped k_max and
+        # the arm is near it)
+        k_max = load_mapping().k_max
+
+        def took_good() -> bool:
+            k = bridge.get("k", "")
+            return (bridge.get("state") == "TRACKING" and bool(k) and bool(probe.states)
+                    and np.allclose([float(v) for v in k.split(",")], k_max, rtol=1e-3)
+                    and np.max(np.abs(probe.states[-1][1] - good)) < 0.1)
         for _ in range(100):
             hdr = Header(stamp=probe.node.get_clock().now().to_msg())
             sp_pub.publish(JointTrajectory(header=hdr, joint_names=LEFT,
                                            points=[JointTrajectoryPoint(positions=list(good), velocities=[0.0] * 7)]))
             k_pub.publish(JointState(header=hdr, name=LEFT, position=[1e6] * 7))   # clamped to k_max
             probe.spin(0.05)
+            if took_good():
+                break
         probe.spin(1.0)
         assert probe.commands, "the bridge never commanded"
         C = np.array(probe.commands)
