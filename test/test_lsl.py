@@ -143,32 +143,91 @@ def test_disconnect_goes_stale_and_reconnects(ros_env, tmp_path):
         stop_process(out)
 
 
-def test_calibrate_live_from_lsl(ros_env, tmp_path):
-    """The test plays the subject: it reads calibrate's prompts and sets the outlet's activation."""
-    name = unique_name()
-    with open(tmp_path / "outlet.log", "wb") as olog:
-        out = subprocess.Popen(outlet_command(name, "--signal", "semg", "--levels-from-stdin", "--duration", "60",
-                                              "--seed", "4"),
-                               env=ros_env, stdin=subprocess.PIPE, stdout=olog, stderr=subprocess.STDOUT, text=True)
+class LiveCalibration:
+    """test_calibrate_live_from_lsl's run: an outlet and ``dmp-impedance calibrate --lsl`` on it,
+    started when the module's first test starts (its phases count samples, not wall time: the
+    other tests beside it change none of its results), by a thread that plays the subject as the
+    test did: it reads calibrate's prompts and sets the outlet's activation."""
+
+    def __init__(self, tmp: Path, env: dict[str, str]) -> None:
+        import threading
+
+        self.tmp, self.env = tmp, env
+        self.name = unique_name()
+        self.lines: list[str] = []
+        self.returncode: int | None = None
+        self.error: BaseException | None = None
+        self.out: subprocess.Popen | None = None
+        self.cal: subprocess.Popen | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        tmp_path, name = self.tmp, self.name
+        try:
+            with open(tmp_path / "outlet.log", "wb") as olog:
+                self.out = out = subprocess.Popen(
+                    outlet_command(name, "--signal", "semg", "--levels-from-stdin", "--duration", "60", "--seed", "4"),
+                    env=self.env, stdin=subprocess.PIPE, stdout=olog, stderr=subprocess.STDOUT, text=True)
+            try:
+                wait_ready(tmp_path / "outlet.log", out)
+                self.cal = cal = subprocess.Popen(
+                    [executable("dmp-impedance"), "calibrate", "--lsl", name, "--lsl-scope", "machine",
+                     "--lsl-channels", "1,0,3,2", "--channel-names", "a,b,c,d",
+                     "--rest-s", "1.5", "--mvc-s", "0.8", "--mvc-reps", "2", "--break-s", "0.3",
+                     "--skip", "0.3",
+                     "--out", str(tmp_path / "calib.yaml"), "--save-recording", str(tmp_path / "rec.npz")],
+                    env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                assert cal.stdout is not None and out.stdin is not None
+                for line in cal.stdout:
+                    self.lines.append(line.rstrip())
+                    if line.startswith("phase ") and not line.rstrip().endswith(" done"):
+                        out.stdin.write("1.0\n" if line.startswith("phase contraction") else "0.02\n")
+                        out.stdin.flush()
+                self.returncode = cal.wait(60)
+            finally:
+                out.kill()
+                out.wait(10)
+        except BaseException as exc:  # noqa: BLE001 - re-raised by result()
+            self.error = exc
+
+    def result(self) -> tuple[list[str], int | None]:
+        """calibrate's output lines and exit code, once it has ended."""
+        self.thread.join(120.0)
+        assert not self.thread.is_alive(), "calibrate did not end: " + "\n".join(self.lines)
+        if self.error is not None:
+            raise self.error
+        return self.lines, self.returncode
+
+    def stop(self) -> None:
+        for p in (self.cal, self.out):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(10)
+        self.thread.join(10.0)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def live_calibration(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """The :class:`LiveCalibration` run, started with the module's first test when
+    test_calibrate_live_from_lsl is to run (None otherwise)."""
+    from dmp_impedance.testing.ros_env import isolated_env
+
+    if not any(item.name == "test_calibrate_live_from_lsl" for item in request.session.items):
+        yield None
+        return
+    run = LiveCalibration(tmp_path_factory.mktemp("calibrate"), isolated_env())
     try:
-        wait_ready(tmp_path / "outlet.log", out)
-        cal = subprocess.Popen([executable("dmp-impedance"), "calibrate", "--lsl", name, "--lsl-scope", "machine",
-                                "--lsl-channels", "1,0,3,2", "--channel-names", "a,b,c,d",
-                                "--rest-s", "1.5", "--mvc-s", "0.8", "--mvc-reps", "2", "--break-s", "0.3",
-                                "--skip", "0.3",
-                                "--out", str(tmp_path / "calib.yaml"), "--save-recording", str(tmp_path / "rec.npz")],
-                               env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        lines = []
-        assert cal.stdout is not None and out.stdin is not None
-        for line in cal.stdout:
-            lines.append(line.rstrip())
-            if line.startswith("phase ") and not line.rstrip().endswith(" done"):
-                out.stdin.write("1.0\n" if line.startswith("phase contraction") else "0.02\n")
-                out.stdin.flush()
-        assert cal.wait(60) == 0, "\n".join(lines)
+        yield run
     finally:
-        out.kill()
-        out.wait(10)
+        run.stop()
+
+
+def test_calibrate_live_from_lsl(live_calibration):
+    """The test plays the subject (:class:`LiveCalibration`, started with the module)."""
+    lines, code = live_calibration.result()
+    tmp_path = live_calibration.tmp
+    assert code == 0, "\n".join(lines)
     text = "\n".join(lines)
     assert "phase rest: relax" in text and "phase contraction 2/2" in text and "phase break" in text
     assert "  1 s left" in text and "wrote" in text      # the countdown of the 1.5 s rest
