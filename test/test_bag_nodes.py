@@ -104,14 +104,19 @@ def recording(tmp_path_factory):
     # test_max_duration_shuts_down_and_finalizes's recorder (a fixed 1.5 s, idle: /rosout of a
     # domain of its own), started now beside the others and judged by its test
     timed = Procs(tmp, isolated_env())
+    # and test_sigkill_then_reindex_recovers_up_to_last_chunk's run (KilledRecording)
     killed = Procs(tmp, isolated_env())
+    run: KilledRecording | None = None
     try:
         rec = ps.recorder(tmp / "demo", f"topics:=[{JS_TOPIC}, {EMG_TOPIC}]")
         pub = ps.publisher("--duration", "10")
         timed_rec = timed.recorder(tmp / "timed", "max_duration:=1.5", "topics:=[/rosout]", name="timed")
+        run = KilledRecording(killed, tmp / "killed", after=pub)
         yield {"bag": tmp / "demo", "rec": rec, "pub": pub, "procs": ps, "timed": (tmp / "timed", timed_rec),
-               "killed": KilledRecording(killed, tmp / "killed")}
+               "killed": run}
     finally:
+        if run is not None:
+            run.thread.join(60.0)   # (its processes started before they are stopped)
         ps.cleanup()
         timed.cleanup()
         killed.cleanup()
@@ -119,24 +124,28 @@ def recording(tmp_path_factory):
 
 class KilledRecording:
     """test_sigkill_then_reindex_recovers_up_to_last_chunk's run (on a domain of its own), started
-    with the module's recording: a recorder SIGKILLed 2 s into a 4 s publication, by a thread of
-    its own (the same times from the publisher's start as in the test itself)."""
+    by a thread of its own once the module's recording publishes (``after``: its start-up not
+    beside theirs): a recorder SIGKILLed 2 s into a 4 s publication (the same times from the
+    publisher's start as in the test itself)."""
 
-    def __init__(self, ps: Procs, out: Path) -> None:
+    def __init__(self, ps: Procs, out: Path, after: subprocess.Popen) -> None:
         import threading
 
-        self.out = out
-        self.rec = ps.recorder(out, f"topics:=[{JS_TOPIC}]", "flush_period:=0.25", name="killed_recorder")
-        self.pub = ps.publisher("--duration", "4", "--emg-rate", "0", "--ack-timeout", "1", name="killed_publisher")
+        self.ps, self.out, self.after = ps, out, after
+        self.pub: subprocess.Popen | None = None
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._kill, daemon=True)
         self.thread.start()
 
     def _kill(self) -> None:
         try:
+            wait_for_line(self.after, "publishing")
+            rec = self.ps.recorder(self.out, f"topics:=[{JS_TOPIC}]", "flush_period:=0.25", name="killed_recorder")
+            self.pub = self.ps.publisher("--duration", "4", "--emg-rate", "0", "--ack-timeout", "1",
+                                         name="killed_publisher")
             wait_for_line(self.pub, "publishing")
             time.sleep(2.0)
-            stop(self.rec, signal.SIGKILL)
+            stop(rec, signal.SIGKILL)
         except BaseException as exc:  # noqa: BLE001 - pytest.fail too; re-raised by result()
             self.error = exc
 
@@ -146,6 +155,7 @@ class KilledRecording:
         assert not self.thread.is_alive(), "the recorder was never killed"
         if self.error is not None:
             raise self.error
+        assert self.pub is not None
         return publisher_result(self.pub)
 
 
