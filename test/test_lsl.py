@@ -145,9 +145,9 @@ def test_disconnect_goes_stale_and_reconnects(ros_env, tmp_path):
 
 class LiveCalibration:
     """test_calibrate_live_from_lsl's run: an outlet and ``dmp-impedance calibrate --lsl`` on it,
-    started when the module's first test starts (its phases count samples, not wall time: the
-    other tests beside it change none of its results), by a thread that plays the subject as the
-    test did: it reads calibrate's prompts and sets the outlet's activation."""
+    started with the test before (its phases count samples, not wall time: the test beside it
+    changes none of its results), by a thread that plays the subject as the test did: it reads
+    calibrate's prompts and sets the outlet's activation."""
 
     def __init__(self, tmp: Path, env: dict[str, str]) -> None:
         import threading
@@ -207,20 +207,28 @@ class LiveCalibration:
         self.thread.join(10.0)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def live_calibration(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
-    """The :class:`LiveCalibration` run, started with the module's first test when
-    test_calibrate_live_from_lsl is to run (None otherwise)."""
+@pytest.fixture(scope="module")
+def live_calibration(tmp_path_factory: pytest.TempPathFactory):
+    """The :class:`LiveCalibration` run, started by :func:`calibrate_beside_the_disconnect`, or
+    by its test if that did not."""
     from dmp_impedance.testing.ros_env import isolated_env
 
-    if not any(item.name == "test_calibrate_live_from_lsl" for item in request.session.items):
-        yield None
-        return
     run = LiveCalibration(tmp_path_factory.mktemp("calibrate"), isolated_env())
     try:
         yield run
     finally:
         run.stop()
+
+
+@pytest.fixture(autouse=True)
+def calibrate_beside_the_disconnect(request: pytest.FixtureRequest) -> None:
+    """The live calibration runs beside test_disconnect_goes_stale_and_reconnects (when its test
+    is to run), not beside test_samples_one_for_one_and_stamps_within_1ms: its 1 ms stamp bound
+    rests on LSL's clock offsets, which a loaded machine measures less well (seen once: the
+    stamps 2.5-7.5 ms off with the calibration beside it)."""
+    if (request.node.name == "test_disconnect_goes_stale_and_reconnects"
+            and any(item.name == "test_calibrate_live_from_lsl" for item in request.session.items)):
+        request.getfixturevalue("live_calibration")
 
 
 def test_calibrate_live_from_lsl(live_calibration):
