@@ -69,26 +69,9 @@ def test_every_executable_is_installed_where_ros2_run_looks(workspace: Path) -> 
     for name in names:
         exe = libexec / name
         assert exe.is_file() and os.access(exe, os.X_OK), f"{exe} missing"
-    # the `--help` runs (each mostly its Python's start-up) two at a time (this machine's cores;
-    # more would starve the other pytest-xdist worker's real-time nodes), judged one by one
-    def start(name: str) -> subprocess.Popen:
-        return subprocess.Popen(["bash", "-c", f"source {workspace}/install/setup.bash && {libexec / name} --help"],
-                                cwd=workspace, env=colcon_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
-    procs: dict[str, subprocess.Popen] = {}
-    try:
-        for i, name in enumerate(names):
-            procs.setdefault(name, start(name))
-            if i + 1 < len(names):
-                procs.setdefault(names[i + 1], start(names[i + 1]))
-            stdout, stderr = procs[name].communicate(timeout=120)
-            assert procs[name].returncode == 0, f"{name} --help failed: {stdout}{stderr}"
-            assert "usage" in stdout.lower(), stdout
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(10)
+        res = in_sourced_shell(workspace, f"{exe} --help")
+        assert res.returncode == 0, f"{name} --help failed: {res.stdout}{res.stderr}"
+        assert "usage" in res.stdout.lower(), res.stdout
 
 
 def test_ament_index_resolves_package_and_config(workspace: Path) -> None:
