@@ -90,9 +90,10 @@ EXCLUSIVE = ("test_faults",)
 FUZZ = ("test_fuzz",)
 LOCKSTEP = ("test_demo_e2e", "test_lockstep_loop")
 #: modules whose nodes run in real time (their assertions need the machine to keep up), longest first
-REALTIME = ("test_ros_cli", "test_bag_nodes", "test_planner_bridge", "test_emg_nodes", "test_launch_files",
-            "test_lsl", "test_fake_baxter", "test_markers", "test_packaging", "test_command_ownership",
-            "test_ros2_control_output", "test_safety_bounds", "test_bag_filter", "test_lockstep")
+#: (their walls in the suite, 2026-12-18 session 14)
+REALTIME = ("test_ros_cli", "test_emg_nodes", "test_launch_files", "test_bag_nodes", "test_planner_bridge",
+            "test_command_ownership", "test_fake_baxter", "test_packaging", "test_lsl", "test_markers",
+            "test_ros2_control_output", "test_lockstep", "test_safety_bounds", "test_bag_filter")
 #: the collection order: groups of modules (in the listed order inside a group); the modules
 #: named nowhere (no nodes, seconds each) go where None is
 #: (pytest-xdist hands each worker one module, then the next one whenever its module has at most
