@@ -41,11 +41,10 @@ def bag_series_many(bag: Path, wanted: dict[str, Sequence[str] | None]
                     ) -> dict[str, tuple[np.ndarray, list[str], np.ndarray]]:
     """:func:`bag_series` of each topic of ``wanted`` (topic -> names, None: those of its first
     message) in one pass over the bag (each pass decompresses every chunk that holds one of them)."""
-    from rosbags.typesys import Stores, get_typestore
-
     from dmp_impedance.bags.reader import read_messages
+    from dmp_impedance.wire.msgdefs import jazzy_typestore
 
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts = jazzy_typestore()   # built once per process
     acc: dict[str, tuple[list[float], list[str], list[np.ndarray]]] = {
         topic: ([], list(names) if names else [], []) for topic, names in wanted.items()}
     for topic, type_name, _, data in read_messages(bag, list(wanted)):

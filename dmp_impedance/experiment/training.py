@@ -60,9 +60,9 @@ class Demonstration:
 
 
 def _typestore():
-    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+    from dmp_impedance.wire.msgdefs import jazzy_typestore  # noqa: PLC0415
 
-    return get_typestore(Stores.ROS2_JAZZY)
+    return jazzy_typestore()   # built once per process
 
 
 def _named_series(path: str | Path, topic: str, names: Sequence[str] | None, indicator_only: bool = False

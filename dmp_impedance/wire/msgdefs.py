@@ -138,7 +138,9 @@ def _from_files(root: str) -> str:
 
 
 @functools.lru_cache(maxsize=1)
-def jazzy_typestore():  # pragma: no cover - only used when the .msg files are missing
+def jazzy_typestore():
+    """rosbags' Jazzy type store, built once per process (~0.08 CPU-s): the bag readers' decoder
+    and the fallback where an interface file is missing."""
     from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
 
     return get_typestore(Stores.ROS2_JAZZY)
