@@ -8,7 +8,9 @@ preemption (``CONFIG_PREEMPT_NONE``, ``uname -v`` says ``PREEMPT_DYNAMIC`` and
 ``/sys/kernel/debug/sched/preempt`` which mode is live) a FIFO thread waits until the task
 running on a core leaves the kernel, however high its priority.
 
-Run beside the full stack (``--seconds`` long) or alone:
+By default the loop holds the CPU wake-up latency request that the bridge holds
+(``--cpu-wakeup-latency-us 0``, :mod:`dmp_impedance.nodes.cpu_wakeup`; -1: none), so the floor is
+the one the bridge meets. Run beside the full stack (``--seconds`` long) or alone:
 
     .venv/bin/python benchmarks/wake_bench.py --seconds 30 --priority 50
 """
@@ -22,6 +24,7 @@ import time
 
 import numpy as np
 
+from dmp_impedance.nodes.cpu_wakeup import CpuWakeupLatency
 from dmp_impedance.nodes.periodic import PeriodicLoop, realtime_thread
 
 
@@ -47,9 +50,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority (0: normal)")
+    ap.add_argument("--cpu-wakeup-latency-us", type=int, default=0,
+                    help="CPU wake-up latency request held meanwhile, as the bridge's (-1: none)")
     args = ap.parse_args()
-    res = measure(args.seconds, args.priority)
-    res.update(date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), kernel=platform.version(),
+    with CpuWakeupLatency(args.cpu_wakeup_latency_us) as request:
+        held = request.held
+        res = measure(args.seconds, args.priority)
+    res.update(cpu_wakeup_latency_us=args.cpu_wakeup_latency_us if held else None,
+               date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), kernel=platform.version(),
                load_before=round(os.getloadavg()[0], 2))
     print(json.dumps(res))
 

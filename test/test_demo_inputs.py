@@ -72,22 +72,32 @@ def test_a_lockstep_priority_outside_0_99_stops_the_demo_before_any_work(tmp_pat
     assert not (tmp_path / "out").exists()
 
 
-def test_the_observer_profile_is_the_package_profile_with_a_fast_participant_announcement(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """The demo process's own participant (experiment/observer.py): the package profile's endpoint
-    values, plus a 0.2 s announcement period; the user's profiles file stays, and the variables
+def test_every_package_profile_announces_its_participants_every_half_second() -> None:
+    """config/dds/dmp_impedance.xml, its lockstep variant and udp_only.xml: a participant
+    announcement every 0.5 s (Fast DDS: 3 s; see dmp_impedance.xml why), and no other
+    participant setting in the first two."""
+    from test_lockstep import _profile_values
+
+    from dmp_impedance.resources import config_path, dds_profile_path
+
+    for path in (dds_profile_path(), dds_profile_path(lockstep=True), config_path("dds", "udp_only.xml")):
+        values = _profile_values(path)
+        part = [k for k in values if k.startswith("/profiles/participant[")]
+        lease = [k for k in part if "/rtps/builtin/discovery_config/leaseAnnouncement/" in k]
+        assert sorted(values[k] for k in lease) == ["0", "500000000"], (path.name, lease)
+        if path.name != "udp_only.xml":
+            assert sorted(part) == sorted(lease), path.name
+
+
+def test_the_observer_gets_the_package_profile_unless_the_user_chose_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The demo process's own participant (experiment/observer.py): the package profile (also
+    when the process was given the lockstep one), the user's profiles file stays, and the variables
     are restored after the participant is made."""
     import os
 
-    from test_lockstep import _profile_values
-
-    from dmp_impedance.experiment.observer import observer_profile, observer_profile_path
+    from dmp_impedance.experiment.observer import observer_profile
     from dmp_impedance.resources import DDS_PROFILE_VARS, dds_profile_path
 
-    base, obs = _profile_values(dds_profile_path()), _profile_values(observer_profile_path())
-    differ = {k: (base.get(k), obs.get(k)) for k in base.keys() | obs.keys() if base.get(k) != obs.get(k)}
-    lease = "/profiles/participant[dmp_impedance_observer]/rtps/builtin/discovery_config/leaseAnnouncement"
-    assert differ == {f"{lease}/sec": (None, "0"), f"{lease}/nanosec": (None, "200000000")}
     for start in ({}, {v: str(dds_profile_path(True)) for v in DDS_PROFILE_VARS}, {DDS_PROFILE_VARS[0]: "/my.xml"}):
         for v in DDS_PROFILE_VARS:
             monkeypatch.delenv(v, raising=False)
@@ -97,5 +107,5 @@ def test_the_observer_profile_is_the_package_profile_with_a_fast_participant_ann
             inside = {v: os.environ.get(v) for v in DDS_PROFILE_VARS}
         assert {v: os.environ.get(v) for v in DDS_PROFILE_VARS} == {v: start.get(v) for v in DDS_PROFILE_VARS}
         users = start.get(DDS_PROFILE_VARS[0]) == "/my.xml"
-        want = "/my.xml" if users else str(observer_profile_path())
+        want = "/my.xml" if users else str(dds_profile_path())
         assert inside[DDS_PROFILE_VARS[0]] == want, (start, inside)

@@ -19,6 +19,17 @@
   5 ms. (The control path is subscribed best-effort anyway: there a loss is simply the next sample
   5-10 ms later; this profile bounds the stall of what must stay reliable: bags, status, services.)
 
+  Participant announcements every 0.5 s (Fast DDS's default: 3 s). A participant that another
+  one learns of late is answered only at that one's next periodic announcement: a node started
+  beside running ones, a `ros2 param` call, a test's probe, the demo's own process. With 3 s the
+  tests that start nodes and call them waited for it nearly every time; each module alone,
+  alternated (benchmarks/REALTIME_RESULTS.md, session 15), 3 s / 1 s / 0.5 s / 0.2 s:
+  test_ros_cli 26.6-27.8 / 16.8 / 12.3 / 11.9-13.7 s, test_launch_files 18.9-22.0 / 14.0 / 10.5 /
+  10.0-12.7 s, test_command_ownership 10.8-11.0 / 9.3 / 8.3 / 7.4-8.4 s: the wait follows the
+  period. The cost is CPU in every participant, for each peer: eight idle participants took
+  0.85-1.0 / 1.6-1.75 / 3.5-3.8 % of one core in all at 3 s / 0.5 s / 0.2 s. 0.5 s keeps most of
+  the gain for a quarter of the 0.2 s cost.
+
   Resource limits: Fast DDS caps every reader and writer history at 5000 samples by default
   (max_samples), whatever KEEP_LAST depth rmw asks for; rmw_fastrtps does not raise it. A
   bag_recorder subscription of depth 60000 (2 s at 30 kHz) or a deep publisher silently got 5000
@@ -30,6 +41,16 @@
   still grows with use (100 samples allocated at first).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="dmp_impedance_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <!-- a participant announcement every 0.5 s (Fast DDS: 3 s); see the comment at the top -->
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
     <topic>
       <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->

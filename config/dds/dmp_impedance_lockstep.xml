@@ -18,6 +18,16 @@
   (ParamNode.wait_for_acks), which takes at most one heartbeat period longer.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="dmp_impedance_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <!-- a participant announcement every 0.5 s, as in dmp_impedance.xml (see there why) -->
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <data_writer profile_name="dmp_impedance_writer" is_default_profile="true">
     <topic>
       <resourceLimitsQos>   <!-- Fast DDS's default caps every history at 5000 samples, whatever its depth -->

@@ -26,6 +26,12 @@
         <transport_id>dmp_udpv4</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <builtin>
+        <discovery_config>
+          <!-- a participant announcement every 0.5 s, as in dmp_impedance.xml (see there why) -->
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
     </rtps>
   </participant>
   <!-- Reliable writers and readers: the times of dmp_impedance.xml (heartbeat every 5 ms, no

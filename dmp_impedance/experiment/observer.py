@@ -11,9 +11,10 @@ the executor spins the node with the services and the subscriptions made for one
 subscriber costs its publisher too (one more delivery to another process), so the observer
 subscribes to nothing it does not read.
 
-Its DDS participant announces itself every 0.2 s (``config/dds/dmp_impedance_observer.xml``,
-unless the user chose a profiles file): started together, the demonstration's nodes were often
-seen by this process only at the next periodic announcement, Fast DDS's default every 3 s.
+Its DDS participant has the package's profile (``config/dds/dmp_impedance.xml``, unless the user
+chose a profiles file), as the demo's children have: among others a participant announcement
+every 0.5 s (Fast DDS: 3 s). Started together, the demonstration's nodes were seen by this process
+only at a node's next periodic announcement (benchmarks/LOCKSTEP_RESULTS.md, session 14).
 """
 from __future__ import annotations
 
@@ -21,36 +22,29 @@ import contextlib
 import math
 import os
 import time
-from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
 from dmp_impedance import topics
 from dmp_impedance.experiment.supervisor import Supervisor
 from dmp_impedance.nodes.client import call_trigger
-from dmp_impedance.resources import DDS_PROFILE_VARS, config_path, dds_profile_path
+from dmp_impedance.resources import DDS_PROFILE_VARS, dds_profile_path
 
 #: how long :meth:`Observer.spin_until` waits between two looks at the watched topics [s]
 POLL_S = 0.01
 
 
-def observer_profile_path() -> Path:
-    """The Fast DDS profile of the experiment process's participant: the package's profile
-    (``config/dds/dmp_impedance.xml``, the same endpoint settings) with a 0.2 s participant
-    announcement period."""
-    return config_path("dds", "dmp_impedance_observer.xml")
-
-
 @contextlib.contextmanager
 def observer_profile() -> Iterator[None]:
-    """Around the creation of this process's first DDS participant: the observer profile
-    (:func:`observer_profile_path`) unless a profiles file of the user's is chosen (a variable of
+    """Around the creation of this process's first DDS participant: the package's profile
+    (:func:`~dmp_impedance.resources.dds_profile_path`, the real-time one: the observer is no part
+    of a lockstep loop) unless a profiles file of the user's is chosen (a variable of
     :data:`~dmp_impedance.resources.DDS_PROFILE_VARS` set to anything but one of the package's
     profiles); the environment is restored after (children started later do not inherit it).
     Fast DDS reads the file once per process: in a process that already made a participant
     (a test's) this changes nothing."""
     saved = {v: os.environ.get(v) for v in DDS_PROFILE_VARS}
     ours = (None, str(dds_profile_path(False)), str(dds_profile_path(True)))
-    path = observer_profile_path()
+    path = dds_profile_path(False)
     if all(v in ours for v in saved.values()) and path.is_file():
         for v in DDS_PROFILE_VARS:
             os.environ[v] = str(path)
