@@ -14,7 +14,7 @@ import pytest
 
 from dmp_impedance.resources import apply_dds_profile
 from dmp_impedance.testing import processes
-from dmp_impedance.testing.ros_env import isolated_env, next_domain
+from dmp_impedance.testing.ros_env import default_domain, isolated_env, next_domain
 
 # Every ROS process of the tests (this one's in-process nodes and every child, which inherit the
 # environment) runs with the package's Fast DDS profile, as the nodes do by default; set before
@@ -22,11 +22,13 @@ from dmp_impedance.testing.ros_env import isolated_env, next_domain
 apply_dds_profile()
 
 # A child that a test starts without an isolated environment of its own (a CLI that fails before
-# any node, say) would sit on domain 0 (the demo: 100 + pid % 100), where another pytest-xdist
-# worker's child could be too: default both to a domain of this worker's share
-# (dmp_impedance.testing.ros_env). Tests that want a domain of their own still take one.
+# any node, say) would sit on domain 0 (the demo: 100 + pid % 100), or on whatever the process
+# that started the workers left in their environment, where another pytest-xdist worker's child
+# or test could be too: both are set to this worker's reserved default domain, which no test's
+# domain equals (dmp_impedance.testing.ros_env.default_domain). Set, not defaulted: a value
+# inherited from the pytest process (its own conftest import) or the shell is no worker's own.
 for _key in ("ROS_DOMAIN_ID", "DMP_IMPEDANCE_DOMAIN_ID"):
-    os.environ.setdefault(_key, str(next_domain()))
+    os.environ[_key] = str(default_domain())
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent

@@ -33,6 +33,19 @@ def children_on_domain(domain: int) -> list[int]:
     return pids
 
 
+def described(pids: list[int]) -> list[str]:
+    """``pid: command line (state, parent)`` of each of ``pids`` still there (for a failure message)."""
+    out = []
+    for pid in pids:
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out.append(f"{pid}: {cmd.strip()} (state {stat[0]}, parent {stat[1]})")
+    return out
+
+
 def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> None:
     from dmp_impedance.bags.reader import bag_info, read_messages
     from dmp_impedance.dmp.impedance_dmp import ImpedanceDMP
@@ -81,7 +94,8 @@ def test_shortened_demo_outcome_and_artifacts(ros_env: dict, tmp_path: Path) -> 
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert {"cut_demo.yaml", "cut_hard.yaml", "stiffness_mapping.yaml", "hard_object.yaml"} <= \
         {p.name for p in (out / "params").iterdir()}
-    assert children_on_domain(domain) == []
+    left = children_on_domain(domain)
+    assert left == [], described(left)
 
 
 def test_ctrl_c_stops_every_child_and_leaves_a_complete_bag(ros_env: dict, tmp_path: Path) -> None:
@@ -116,6 +130,7 @@ def test_ctrl_c_stops_every_child_and_leaves_a_complete_bag(ros_env: dict, tmp_p
             proc.wait()
     assert proc.returncode == 130, output[-3000:]
     assert "interrupted" in output
-    assert children_on_domain(domain) == []
+    left = children_on_domain(domain)
+    assert left == [], described(left)
     info = bag_info(out / "bags" / "demonstration")      # finalised: metadata + summary readable
     assert info.message_count > 0

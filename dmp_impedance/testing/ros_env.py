@@ -6,7 +6,11 @@ host, so parallel runs (and other sessions on the machine) never cross-talk. Tes
 
 Under pytest-xdist (``pytest -n N``; the worker ``gwK`` of N has ``PYTEST_XDIST_WORKER=gwK`` and
 ``PYTEST_XDIST_WORKER_COUNT=N`` in its environment, and so have its children) worker K takes only
-the ids 20 + K + N*j: two workers never share a domain, however many each uses.
+the ids 20 + K + N*j: two workers never share a domain, however many each uses. The first of
+them, 20 + K (:func:`default_domain`), is the worker's default (``test/conftest.py`` puts it in the
+worker's environment: a child started without an isolated environment of its own sits there);
+:func:`next_domain` never hands it out, so no test's domain holds such a child of its worker or
+of another one.
 """
 from __future__ import annotations
 
@@ -29,13 +33,26 @@ def worker_slot(environ: dict[str, str] | None = None) -> tuple[int, int]:
     return k, n
 
 
+def default_domain(environ: dict[str, str] | None = None) -> int:
+    """This worker's default domain id, 20 + K (20 outside pytest-xdist): reserved, never a test's."""
+    k, _ = worker_slot(environ)
+    return FIRST + k
+
+
+def domains_for_tests(environ: dict[str, str] | None = None) -> list[int]:
+    """Every domain id that :func:`next_domain` may hand out in this worker: 20 + K + N*j, j >= 1."""
+    k, n = worker_slot(environ)
+    return [FIRST + k + n * j for j in range(1, COUNT // n)]
+
+
 _domains = itertools.count(random.Random(os.getpid()).randrange(0, COUNT))
 
 
 def next_domain() -> int:
-    """The next test domain id, 20..99, of this worker's share (the start is drawn per process)."""
-    k, n = worker_slot()
-    return FIRST + k + n * (next(_domains) % (COUNT // n))
+    """The next test domain id of this worker's share (:func:`domains_for_tests`, in turn, the start
+    drawn per process)."""
+    share = domains_for_tests()
+    return share[next(_domains) % len(share)]
 
 
 def isolated_env(domain: int | None = None, base: dict[str, str] | None = None) -> dict[str, str]:
