@@ -13,7 +13,7 @@ def _worker(k: int, n: int) -> dict[str, str]:
     return {"PYTEST_XDIST_WORKER": f"gw{k}", "PYTEST_XDIST_WORKER_COUNT": str(n)}
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 8])
+@pytest.mark.parametrize("n", [1, 2, 3, 8, COUNT // 2])
 def test_workers_have_disjoint_domains_and_each_default_is_no_tests_domain(n: int) -> None:
     envs = [_worker(k, n) for k in range(n)] if n > 1 else [{}]
     defaults = [default_domain(e) for e in envs]
@@ -28,8 +28,10 @@ def test_worker_slot_reads_the_xdist_variables() -> None:
     assert worker_slot({}) == (0, 1)
     assert worker_slot(_worker(1, 2)) == (1, 2)
     assert worker_slot({"PYTEST_XDIST_WORKER": "master"}) == (0, 1)
-    with pytest.raises(RuntimeError):
-        worker_slot(_worker(2, 2))
+    for bad in (_worker(2, 2), _worker(0, COUNT // 2 + 1)):
+        with pytest.raises(RuntimeError):
+            worker_slot(bad)
+    assert domains_for_tests(_worker(COUNT // 2 - 1, COUNT // 2)) == [FIRST + COUNT - 1]
 
 
 def test_this_process_defaults_to_its_reserved_domain_and_hands_out_others() -> None:

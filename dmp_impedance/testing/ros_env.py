@@ -28,8 +28,8 @@ def worker_slot(environ: dict[str, str] | None = None) -> tuple[int, int]:
     if not (name.startswith("gw") and name[2:].isdigit() and count.isdigit() and int(count) > 0):
         return 0, 1
     k, n = int(name[2:]), int(count)
-    if not 0 <= k < n <= COUNT:
-        raise RuntimeError(f"pytest-xdist worker {name} of {count}: at most {COUNT} workers have test domains")
+    if not 0 <= k < n <= COUNT // 2:   # each worker: its default and at least one test domain
+        raise RuntimeError(f"pytest-xdist worker {name} of {count}: at most {COUNT // 2} workers have test domains")
     return k, n
 
 
