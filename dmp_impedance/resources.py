@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import MutableMapping
+from typing import Mapping, MutableMapping
 
 PACKAGE = "dmp_impedance"
 _SOURCE_SHARE = Path(__file__).resolve().parent.parent
@@ -50,6 +50,13 @@ def dds_profile_path(lockstep: bool = False) -> Path:
     return config_path("dds", "dmp_impedance_lockstep.xml" if lockstep else "dmp_impedance.xml")
 
 
+def users_dds_profile_chosen(env: Mapping[str, str]) -> bool:
+    """Whether ``env`` names a profiles file of the user's: a variable of :data:`DDS_PROFILE_VARS`
+    set to anything but one of the package's two profiles (even to "")."""
+    ours = (None, str(dds_profile_path(False)), str(dds_profile_path(True)))
+    return any(env.get(v) not in ours for v in DDS_PROFILE_VARS)
+
+
 def apply_dds_profile(env: MutableMapping[str, str] | None = None, lockstep: bool = False) -> MutableMapping[str, str]:
     """Point ``env`` (default: this process's ``os.environ``) at :func:`dds_profile_path` (``lockstep``:
     the lockstep profile) unless a profiles file of the user's is chosen there (see
@@ -62,8 +69,7 @@ def apply_dds_profile(env: MutableMapping[str, str] | None = None, lockstep: boo
     the file once. Child processes started with ``env`` inherit the choice.
     """
     env = os.environ if env is None else env
-    ours = (None, str(dds_profile_path(False)), str(dds_profile_path(True)))
-    users = any(env.get(v) not in ours for v in DDS_PROFILE_VARS)
+    users = users_dds_profile_chosen(env)
     chosen = any(v in env for v in DDS_PROFILE_VARS)   # by the user or the package
     path = dds_profile_path(lockstep)
     if not users and (lockstep or not chosen) and path.is_file():

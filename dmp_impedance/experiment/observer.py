@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterator, Sequence
 from dmp_impedance import topics
 from dmp_impedance.experiment.supervisor import Supervisor
 from dmp_impedance.nodes.client import call_trigger
-from dmp_impedance.resources import DDS_PROFILE_VARS, dds_profile_path
+from dmp_impedance.resources import DDS_PROFILE_VARS, dds_profile_path, users_dds_profile_chosen
 
 #: how long :meth:`Observer.spin_until` waits between two looks at the watched topics [s]
 POLL_S = 0.01
@@ -43,9 +43,8 @@ def observer_profile() -> Iterator[None]:
     Fast DDS reads the file once per process: in a process that already made a participant
     (a test's) this changes nothing."""
     saved = {v: os.environ.get(v) for v in DDS_PROFILE_VARS}
-    ours = (None, str(dds_profile_path(False)), str(dds_profile_path(True)))
     path = dds_profile_path(False)
-    if all(v in ours for v in saved.values()) and path.is_file():
+    if not users_dds_profile_chosen(os.environ) and path.is_file():
         for v in DDS_PROFILE_VARS:
             os.environ[v] = str(path)
     try:
